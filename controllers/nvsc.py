@@ -1,0 +1,609 @@
+"""Neural-variable-structure consensus controller (SPEC 5-6, paper (15)-(22), (38)-(41), (61)-(64)).
+
+One implementation, vectorised over vehicles: the in-process simulation calls it for the
+whole platoon, a bus controller node for a single vehicle (``n = 1``). The per-tick work is a
+numba kernel looping over vehicles; :func:`design` does the one-off algebra (CARE, ``G_i``).
+
+Per follower ``i`` at a control tick, with ``E = X - X_0 - delta``, ``th = tanh(P E / phi)``::
+
+    fhat  = sum_{l,k} eta[l,k] tanh((x_l - c_lk) / s_l)                       (9)
+    ubar  = B_f (f_0 - fhat) - K_u th - (A - A_0) X_0 - A delta                 (19)
+    u_d   = eps G ubar,  G = (B B^T + eps)^-1                                   (18)
+    uhat  = -K_o tanh(P (X - Xhat) / phi)                                        (22)
+    u     = -1/2 B^T P sum_j alpha_ij (E - th * E_j + K_C th * Ebar_j)
+            + g_o . uhat + B^T G ubar                                           (16)
+    eta'  = K_eta^-1 phi(X) (P E)_3                                             (20)
+    Xhat' = A Xhat + B u_applied + u_d - uhat + B_f fhat(Xhat)                  (21)
+
+``phi`` is the boundary layer of the switching terms (1 = the paper). ``g_o`` is ``B^T G``
+(regularised observer injection, the default) or ``B^T`` (the paper's literal (16)).
+While the plant reports that the link is attacked (its hold flag), ``eta`` and ``uhat`` are
+frozen at their values at ``t_k``, the tick of the last command the plant accepted
+((41), (63), (64)); they resume with fresh values when the link returns.
+
+The observer is propagated over the *previous* period at each tick, with the measured
+state interpolated linearly between the two samples and ``n_obs`` Euler sub-steps: the
+observer gain is high (``K_o P``) and a single Euler step of the control period would be
+unstable, while holding the sample would pull ``Xhat`` towards a stale position.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+from scipy.linalg import solve_continuous_are
+
+from nvsc.errors import ConfigError
+
+CONTROLLERS: dict[str, Callable[[NvscConfig], NvscConfig]] = {}
+
+
+def register_controller(
+    name: str,
+) -> Callable[[Callable[[NvscConfig], NvscConfig]], Callable[[NvscConfig], NvscConfig]]:
+    """Register a controller variant: a function that adjusts an :class:`NvscConfig`."""
+
+    def deco(fn: Callable[[NvscConfig], NvscConfig]) -> Callable[[NvscConfig], NvscConfig]:
+        CONTROLLERS[name] = fn
+        return fn
+
+    return deco
+
+
+@dataclass(frozen=True)
+class NvscConfig:
+    """Gains and switches of the controller (same for every vehicle unless arrays are given).
+
+    Parameters
+    ----------
+    psi
+        ARE weight ``psi_i`` of (17) (-).
+    k_u, k_o, k_c
+        Diagonals of ``K_u`` (m/s^3), ``K_o`` (state units/s) and ``K_C`` (-), length 3.
+    varrho
+        Shape of ``Ebar = E tanh(varrho E)`` (1/state unit); the paper needs ``> 1``.
+    k_eta
+        ``K_eta`` of (20) (scalar diagonal); learning rate is ``1/k_eta``.
+    eps
+        Diagonal of ``eps`` in ``G = (B B^T + eps)^-1``, length 3.
+    boundary_layer
+        ``phi`` in ``tanh(P E / phi)`` of every switching term (1 = the paper).
+    neurons
+        Number ``m`` of neurons per state component.
+    activation
+        ``"spread"``: ``tanh((x_l - c_lk)/s_l)`` with centres spread over ``centres_range``;
+        ``"literal"``: ``tanh(x_l)`` for every k, the paper's (7).
+    centres_range
+        Per state component ``(low, high)`` of the neuron centres (m, m/s, m/s^2).
+    estimator, observer, variable_structure
+        Switch off the neural estimator, the disturbance observer, or the tanh-based terms
+        (``K_u``, the ``th * E_j`` and ``K_C`` consensus terms).
+    freeze_on_attack
+        Freeze ``eta`` and ``uhat`` while the plant reports an attacked link.
+    observer_injection
+        ``"regularised"`` (``B^T G uhat``) or ``"paper"`` (``B^T uhat``).
+    observer_substeps
+        Euler sub-steps of the observer per control period.
+    leakage
+        sigma-modification of (20), ``eta' -= leakage * eta`` (1/s); 0 is the paper.
+    """
+
+    psi: float = 10.0
+    k_u: tuple[float, float, float] = (100.0, 100.0, 100.0)
+    k_o: tuple[float, float, float] = (10.0, 10.0, 10.0)
+    k_c: tuple[float, float, float] = (2.0, 2.0, 2.0)
+    varrho: float = 2.0
+    k_eta: float = 0.1
+    eps: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    boundary_layer: float = 1.0
+    neurons: int = 25
+    activation: str = "spread"
+    centres_range: tuple[tuple[float, float], ...] = ((0.0, 1000.0), (0.0, 40.0), (-8.0, 8.0))
+    estimator: bool = True
+    observer: bool = True
+    variable_structure: bool = True
+    freeze_on_attack: bool = True
+    observer_injection: str = "regularised"
+    observer_substeps: int = 10
+    leakage: float = 0.0
+
+
+@register_controller("nvsc")
+def _nvsc(cfg: NvscConfig) -> NvscConfig:
+    return cfg
+
+
+@register_controller("zim")
+def _zim(cfg: NvscConfig) -> NvscConfig:
+    # The Fig. 9 comparison as far as the paper describes it: no freezing on attack; the
+    # plant side zeroes the input on timeout (plant.timeout_action = "zero").
+    return replace(cfg, freeze_on_attack=False)
+
+
+@register_controller("linear")
+def _linear(cfg: NvscConfig) -> NvscConfig:
+    # The ARE term alone plus the leader feed-forward of (19): no estimator, no observer,
+    # no switching terms.
+    return replace(cfg, estimator=False, observer=False, variable_structure=False)
+
+
+@dataclass(frozen=True)
+class NvscDesign:
+    """Everything computed once per platoon; arrays have a leading vehicle axis ``n``.
+
+    Attributes
+    ----------
+    a, a0
+        Plant matrices ``A_i`` (n, 3, 3) and leader ``A_0`` (3, 3).
+    b
+        ``B_i`` as vectors (n, 3).
+    p
+        ARE solutions ``P_i`` (n, 3, 3).
+    s
+        In-degrees ``s_i`` (n,).
+    btp
+        ``B_i^T P_i`` (n, 3).
+    g_ubar, g_obs
+        Row vectors applied to ``ubar`` and ``uhat`` in (16) (n, 3).
+    eps_g
+        ``eps G_i`` (n, 3, 3).
+    delta
+        Formation offsets ``delta_i`` (n, 3).
+    centres, inv_scales
+        Neuron centres (3, m) and inverse scales (3, m).
+    """
+
+    config: NvscConfig
+    a: NDArray[np.float64]
+    a0: NDArray[np.float64]
+    b: NDArray[np.float64]
+    p: NDArray[np.float64]
+    s: NDArray[np.float64]
+    btp: NDArray[np.float64]
+    g_ubar: NDArray[np.float64]
+    g_obs: NDArray[np.float64]
+    eps_g: NDArray[np.float64]
+    delta: NDArray[np.float64]
+    centres: NDArray[np.float64]
+    inv_scales: NDArray[np.float64]
+    k_u: NDArray[np.float64]
+    k_o: NDArray[np.float64]
+    k_c: NDArray[np.float64]
+
+    @property
+    def n(self) -> int:
+        """Number of vehicles this design controls."""
+        return int(self.s.shape[0])
+
+    def select(self, idx: list[int]) -> NvscDesign:
+        """The design restricted to vehicles ``idx`` (0-based), for a single-vehicle node."""
+        take = {
+            k: getattr(self, k)[idx]
+            for k in ("a", "b", "p", "s", "btp", "g_ubar", "g_obs", "eps_g", "delta")
+        }
+        return replace(self, **take)
+
+
+def cav_matrices(tau: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``A_i`` and ``B_i`` of (77) for drivetrain constant ``tau`` (s)."""
+    a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0 / tau]])
+    b = np.array([0.0, 0.0, 1.0 / tau])
+    return a, b
+
+
+def solve_are(
+    a: NDArray[np.float64], b: NDArray[np.float64], psi: float, s: float
+) -> NDArray[np.float64]:
+    """``P`` of (17): ``A^T P + P A - s P B B^T P + psi I = 0`` (CARE with ``R = 1/s``)."""
+    p = solve_continuous_are(a, b.reshape(3, 1), psi * np.eye(3), np.array([[1.0 / s]]))
+    return 0.5 * (p + p.T)
+
+
+def design(
+    cfg: NvscConfig,
+    taus: NDArray[np.float64],
+    tau0: float,
+    in_degree: NDArray[np.float64],
+    delta: NDArray[np.float64],
+) -> NvscDesign:
+    """Compute the per-vehicle matrices of the controller.
+
+    Parameters
+    ----------
+    cfg
+        Gains and switches.
+    taus
+        Follower drivetrain constants (s), shape ``(n,)``.
+    tau0
+        Leader drivetrain constant (s).
+    in_degree
+        ``s_i`` per follower, shape ``(n,)``; all must be > 0.
+    delta
+        Formation offsets ``delta_i`` (m, m/s, m/s^2), shape ``(n, 3)``.
+    """
+    n = len(taus)
+    if np.any(in_degree <= 0):
+        raise ConfigError("topology", "", "every follower needs at least one neighbour (s_i > 0)")
+    a = np.empty((n, 3, 3))
+    b = np.empty((n, 3))
+    p = np.empty((n, 3, 3))
+    eps_g = np.empty((n, 3, 3))
+    g_ubar = np.empty((n, 3))
+    g_obs = np.empty((n, 3))
+    eps = np.diag(np.asarray(cfg.eps, dtype=np.float64))
+    for i, tau in enumerate(taus):
+        a[i], b[i] = cav_matrices(float(tau))
+        p[i] = solve_are(a[i], b[i], cfg.psi, float(in_degree[i]))
+        g = np.linalg.inv(np.outer(b[i], b[i]) + eps)
+        eps_g[i] = eps @ g
+        g_ubar[i] = b[i] @ g
+        g_obs[i] = g_ubar[i] if cfg.observer_injection == "regularised" else b[i]
+    a0, _ = cav_matrices(tau0)
+    m = cfg.neurons
+    centres = np.empty((3, m))
+    inv_scales = np.empty((3, m))
+    for l_, (lo, hi) in enumerate(cfg.centres_range):
+        if cfg.activation == "literal":
+            centres[l_] = 0.0
+            inv_scales[l_] = 1.0
+        else:
+            centres[l_] = np.linspace(lo, hi, m) if m > 1 else 0.5 * (lo + hi)
+            width = (hi - lo) / max(m - 1, 1)
+            inv_scales[l_] = 1.0 / width
+    return NvscDesign(
+        config=cfg,
+        a=a,
+        a0=a0,
+        b=b,
+        p=p,
+        s=np.asarray(in_degree, dtype=np.float64).copy(),
+        btp=np.einsum("ni,nij->nj", b, p),
+        g_ubar=g_ubar,
+        g_obs=g_obs,
+        eps_g=eps_g,
+        delta=np.asarray(delta, dtype=np.float64).copy(),
+        centres=centres,
+        inv_scales=inv_scales,
+        k_u=np.asarray(cfg.k_u, dtype=np.float64),
+        k_o=np.asarray(cfg.k_o, dtype=np.float64),
+        k_c=np.asarray(cfg.k_c, dtype=np.float64),
+    )
+
+
+def neighbour_sums(
+    alpha_rows: NDArray[np.float64], e_all: NDArray[np.float64], varrho: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``sum_j alpha_ij E_j`` and ``sum_j alpha_ij Ebar_j`` for the rows ``alpha_rows``.
+
+    Parameters
+    ----------
+    alpha_rows
+        Rows of the adjacency for the controlled vehicles, shape ``(n, N+1)``.
+    e_all
+        Errors of every node, leader first (its error is zero), shape ``(N+1, 3)``.
+    varrho
+        Shape parameter of ``Ebar``.
+    """
+    ebar = e_all * np.tanh(varrho * e_all)
+    return alpha_rows @ e_all, alpha_rows @ ebar
+
+
+@dataclass
+class NvscState:
+    """Mutable controller state (one row per vehicle); owned by one controller.
+
+    Attributes
+    ----------
+    xhat
+        Observer state (n, 3).
+    eta
+        Estimator weights (n, 3, m).
+    frozen
+        Whether the vehicle's adaptation is frozen (n,).
+    uhat_frozen
+        ``uhat`` held while frozen (n, 3).
+    x_prev, u_d_prev, u_applied_prev
+        Previous tick's measurement, virtual disturbance and applied input.
+    ring_eta, ring_uhat, ring_seq
+        Snapshots of the last ticks by command counter, for the roll-back to ``t_k``.
+    started
+        False until the first tick.
+    """
+
+    xhat: NDArray[np.float64]
+    eta: NDArray[np.float64]
+    frozen: NDArray[np.bool_]
+    uhat_frozen: NDArray[np.float64]
+    x_prev: NDArray[np.float64]
+    u_d_prev: NDArray[np.float64]
+    ring_eta: NDArray[np.float64]
+    ring_uhat: NDArray[np.float64]
+    ring_seq: NDArray[np.int64]
+    started: bool = False
+
+
+@dataclass(frozen=True)
+class TickInputs:
+    """What a controller knows at a tick.
+
+    Attributes
+    ----------
+    x
+        Own measured states (n, 3).
+    x0
+        Leader state (3,).
+    f0
+        Leader ``f_0`` (m/s^3).
+    nbr_e, nbr_ebar
+        Neighbour sums from :func:`neighbour_sums` (n, 3).
+    attacked
+        Plant-reported hold flags: link attacked (n,).
+    last_accepted
+        Counter of the last command the plant accepted (n,), -1 for none.
+    u_applied
+        Input the plant applied over the previous period (m/s^2) (n,).
+    seq
+        Counter of the command computed at this tick.
+    """
+
+    x: NDArray[np.float64]
+    x0: NDArray[np.float64]
+    f0: float
+    nbr_e: NDArray[np.float64]
+    nbr_ebar: NDArray[np.float64]
+    attacked: NDArray[np.bool_]
+    last_accepted: NDArray[np.int64]
+    u_applied: NDArray[np.float64]
+    seq: int
+
+
+@dataclass(frozen=True)
+class TickOutputs:
+    """Command and internals of one tick (arrays over vehicles).
+
+    Attributes
+    ----------
+    u
+        Command (m/s^2) (n,).
+    e
+        Tracking error ``E`` (n, 3).
+    eo
+        Observer error ``X - Xhat`` (n, 3).
+    fhat
+        Estimate of ``f_i`` (m/s^3) (n,).
+    uhat, u_d
+        Disturbance estimate and virtual disturbance (n, 3).
+    frozen
+        Adaptation frozen at this tick (n,).
+    """
+
+    u: NDArray[np.float64]
+    e: NDArray[np.float64]
+    eo: NDArray[np.float64]
+    fhat: NDArray[np.float64]
+    uhat: NDArray[np.float64]
+    u_d: NDArray[np.float64]
+    frozen: NDArray[np.bool_]
+
+
+class NvscController:
+    """The controller of ``design.n`` vehicles, stepped once per control period.
+
+    Parameters
+    ----------
+    design
+        From :func:`design` (or ``design.select([i])`` for one vehicle).
+    period_s
+        Control period (s).
+    ring
+        Number of past ticks kept for the roll-back to ``t_k``; must exceed the plant's
+        deadline in periods.
+    """
+
+    def __init__(self, design: NvscDesign, period_s: float, ring: int = 16) -> None:
+        self.design = design
+        self.period_s = float(period_s)
+        self.ring = int(ring)
+        self._flags = np.array(
+            [
+                design.config.estimator,
+                design.config.observer,
+                design.config.variable_structure,
+                design.config.freeze_on_attack,
+            ],
+            dtype=np.bool_,
+        )
+
+    def initial_state(self, x: NDArray[np.float64]) -> NvscState:
+        """State before the first tick: observer at the first measurement, weights zero."""
+        n, m = self.design.n, self.design.config.neurons
+        return NvscState(
+            xhat=np.array(x, dtype=np.float64, copy=True),
+            eta=np.zeros((n, 3, m)),
+            frozen=np.zeros(n, np.bool_),
+            uhat_frozen=np.zeros((n, 3)),
+            x_prev=np.array(x, dtype=np.float64, copy=True),
+            u_d_prev=np.zeros((n, 3)),
+            ring_eta=np.zeros((self.ring, n, 3, m)),
+            ring_uhat=np.zeros((self.ring, n, 3)),
+            ring_seq=np.full((self.ring, n), -1, np.int64),
+        )
+
+    def step(self, state: NvscState, inp: TickInputs) -> TickOutputs:
+        """Compute this tick's command and advance ``state`` in place."""
+        d = self.design
+        cfg = d.config
+        n = d.n
+        u = np.empty(n)
+        e = np.empty((n, 3))
+        eo = np.empty((n, 3))
+        fhat = np.empty(n)
+        uhat = np.empty((n, 3))
+        u_d = np.empty((n, 3))
+        _tick(
+            inp.x, inp.x0, float(inp.f0), inp.nbr_e, inp.nbr_ebar,
+            inp.attacked, inp.last_accepted, inp.u_applied, int(inp.seq), bool(state.started),
+            d.a, d.a0, d.b, d.p, d.s, d.btp, d.g_ubar, d.g_obs, d.eps_g, d.delta,
+            d.centres, d.inv_scales, d.k_u, d.k_o, d.k_c,
+            1.0 / cfg.k_eta, cfg.leakage, 1.0 / cfg.boundary_layer, self.period_s,
+            int(cfg.observer_substeps), self._flags,
+            state.xhat, state.eta, state.frozen, state.uhat_frozen, state.x_prev,
+            state.u_d_prev, state.ring_eta, state.ring_uhat, state.ring_seq,
+            u, e, eo, fhat, uhat, u_d,
+        )  # fmt: skip
+        state.started = True
+        return TickOutputs(u, e, eo, fhat, uhat, u_d, state.frozen.copy())
+
+
+@njit(cache=True)
+def _fhat(x, eta, centres, inv_scales):  # pragma: no cover - jitted
+    acc = 0.0
+    m = centres.shape[1]
+    for l_ in range(3):
+        for k in range(m):
+            acc += eta[l_, k] * np.tanh((x[l_] - centres[l_, k]) * inv_scales[l_, k])
+    return acc
+
+
+@njit(cache=True)
+def _tick(
+    x, x0, f0, nbr_e, nbr_ebar, attacked, last_accepted, u_applied, seq, started,
+    a, a0, b, p, s, btp, g_ubar, g_obs, eps_g, delta, centres, inv_scales, k_u, k_o, k_c,
+    inv_k_eta, leakage, inv_phi, period, n_obs, flags,
+    xhat, eta, frozen, uhat_frozen, x_prev, u_d_prev, ring_eta, ring_uhat, ring_seq,
+    u_out, e_out, eo_out, fhat_out, uhat_out, u_d_out,
+):  # pragma: no cover - jitted  # fmt: skip
+    use_est, use_obs, use_vs, use_freeze = flags[0], flags[1], flags[2], flags[3]
+    n = x.shape[0]
+    m = centres.shape[1]
+    ring = ring_seq.shape[0]
+    e = np.empty(3)
+    pe = np.empty(3)
+    th = np.empty(3)
+    ubar = np.empty(3)
+    eo = np.empty(3)
+    uh = np.empty(3)
+    xi = np.empty(3)
+    dx = np.empty(3)
+    act = np.empty((3, m))
+    for i in range(n):
+        # Reliability rule: freeze at t_k when the plant reports a held input.
+        if use_freeze and attacked[i]:
+            if not frozen[i]:
+                frozen[i] = True
+                la = last_accepted[i]
+                slot = la % ring if la >= 0 else 0
+                if la >= 0 and ring_seq[slot, i] == la:
+                    eta[i] = ring_eta[slot, i]
+                    uhat_frozen[i] = ring_uhat[slot, i]
+                else:
+                    for r in range(3):
+                        uhat_frozen[i, r] = -k_o[r] * np.tanh(
+                            inv_phi * (p[i, r, 0] * (x_prev[i, 0] - xhat[i, 0])
+                                       + p[i, r, 1] * (x_prev[i, 1] - xhat[i, 1])
+                                       + p[i, r, 2] * (x_prev[i, 2] - xhat[i, 2]))
+                        )  # fmt: skip
+        else:
+            frozen[i] = False
+        fr = frozen[i]
+
+        # Observer (21) over the previous period, measurement interpolated linearly. The
+        # estimate term B_f fhat(Xhat) is evaluated once per period: it is smooth in Xhat and
+        # its activations dominate the cost.
+        if use_obs and started:
+            h = period / n_obs
+            fo = _fhat(xhat[i], eta[i], centres, inv_scales) if use_est else 0.0
+            for k in range(n_obs):
+                frac = k / n_obs
+                for r in range(3):
+                    xi[r] = x_prev[i, r] + (x[i, r] - x_prev[i, r]) * frac
+                    eo[r] = xi[r] - xhat[i, r]
+                for r in range(3):
+                    if fr:
+                        uh[r] = uhat_frozen[i, r]
+                    else:
+                        uh[r] = -k_o[r] * np.tanh(
+                            inv_phi * (p[i, r, 0] * eo[0] + p[i, r, 1] * eo[1] + p[i, r, 2] * eo[2])
+                        )
+                for r in range(3):
+                    dx[r] = (
+                        a[i, r, 0] * xhat[i, 0] + a[i, r, 1] * xhat[i, 1] + a[i, r, 2] * xhat[i, 2]
+                        + b[i, r] * u_applied[i] + u_d_prev[i, r] - uh[r]
+                    )  # fmt: skip
+                dx[2] += fo
+                for r in range(3):
+                    xhat[i, r] += h * dx[r]
+
+        # Tracking error and switching terms.
+        for r in range(3):
+            e[r] = x[i, r] - x0[r] - delta[i, r]
+        for r in range(3):
+            pe[r] = p[i, r, 0] * e[0] + p[i, r, 1] * e[1] + p[i, r, 2] * e[2]
+            th[r] = np.tanh(inv_phi * pe[r]) if use_vs else 0.0
+
+        fh = 0.0
+        if use_est:
+            for l_ in range(3):
+                for k in range(m):
+                    act[l_, k] = np.tanh((x[i, l_] - centres[l_, k]) * inv_scales[l_, k])
+                    fh += eta[i, l_, k] * act[l_, k]
+
+        # Exogenous vector (19): B_f (f0 - fhat) - K_u th - (A - A0) X0 - A delta.
+        for r in range(3):
+            acc = -k_u[r] * th[r]
+            for c in range(3):
+                acc -= (a[i, r, c] - a0[r, c]) * x0[c] + a[i, r, c] * delta[i, c]
+            ubar[r] = acc
+        ubar[2] += f0 - fh
+        for r in range(3):
+            u_d_out[i, r] = (
+                eps_g[i, r, 0] * ubar[0] + eps_g[i, r, 1] * ubar[1] + eps_g[i, r, 2] * ubar[2]
+            )
+
+        # Disturbance estimate (22) or its frozen value (63).
+        for r in range(3):
+            eo[r] = x[i, r] - xhat[i, r]
+        for r in range(3):
+            if not use_obs:
+                uh[r] = 0.0
+            elif fr:
+                uh[r] = uhat_frozen[i, r]
+            else:
+                uh[r] = -k_o[r] * np.tanh(
+                    inv_phi * (p[i, r, 0] * eo[0] + p[i, r, 1] * eo[1] + p[i, r, 2] * eo[2])
+                )
+
+        # Control law (16).
+        uc = 0.0
+        for r in range(3):
+            v = s[i] * e[r] - th[r] * nbr_e[i, r] + k_c[r] * th[r] * nbr_ebar[i, r]
+            uc += btp[i, r] * v
+        ui = -0.5 * uc
+        for r in range(3):
+            ui += g_ubar[i, r] * ubar[r] + g_obs[i, r] * uh[r]
+
+        # Snapshot for the roll-back, then the adaptive law (20) / (64).
+        slot = seq % ring
+        ring_seq[slot, i] = seq
+        ring_eta[slot, i] = eta[i]
+        for r in range(3):
+            ring_uhat[slot, i, r] = uh[r]
+        if use_est and not fr:
+            g3 = period * inv_k_eta * pe[2]
+            decay = 1.0 - period * leakage
+            for l_ in range(3):
+                for k in range(m):
+                    eta[i, l_, k] = decay * eta[i, l_, k] + g3 * act[l_, k]
+
+        for r in range(3):
+            x_prev[i, r] = x[i, r]
+            u_d_prev[i, r] = u_d_out[i, r]
+            e_out[i, r] = e[r]
+            eo_out[i, r] = eo[r]
+            uhat_out[i, r] = uh[r]
+        u_out[i] = ui
+        fhat_out[i] = fh

@@ -1,0 +1,24 @@
+"""Named gain presets of the NVSC controller (SPEC 9).
+
+``paper-table2`` keeps Table 2 literally (psi = gamma = 1000, K_eta = K_mu = 1000; K_C and
+varrho, which the paper does not give, at 2). ``default`` is the preset found by the sweep
+in ``docs/tuning.md``: smooth input at the 10 ms control period and the paper's claims.
+"""
+
+from __future__ import annotations
+
+from controllers.nvsc import NvscConfig
+
+PRESETS: dict[str, NvscConfig] = {
+    "default": NvscConfig(),
+    "paper-table2": NvscConfig(
+        psi=1000.0,
+        k_u=(1000.0, 1000.0, 1000.0),
+        k_o=(1000.0, 1000.0, 1000.0),
+        k_c=(2.0, 2.0, 2.0),
+        varrho=2.0,
+        k_eta=1000.0,
+        eps=(0.5, 0.5, 0.5),
+        boundary_layer=1.0,
+    ),
+}

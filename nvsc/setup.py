@@ -1,0 +1,204 @@
+"""Turn a validated :class:`~scenarios.schema.Scenario` into the objects a run needs.
+
+Pure: the same scenario always gives the same :class:`RunSetup`, in any process; the
+simulation and the bus nodes both start from here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controllers.nvsc import NvscDesign, design
+from controllers.nvsc import cav_matrices as _cav
+from nvsc import dos
+from nvsc.errors import ConfigError, ScheduleError
+from nvsc.seeding import STREAM_DISTURBANCE, STREAM_DOS, stream
+from nvsc.topology import Topology, make_topology
+from plants.disturbance import Disturbance
+from plants.leader import PROFILES, LeaderTrajectory, Profile, leader_trajectory
+from plants.vehicle import TABLE1, Platoon, Road, VehicleParams
+from scenarios.loader import resolve_controller
+from scenarios.schema import DosLinkCfg, Scenario
+
+NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class AttackedLink:
+    """One attacked link and its schedule."""
+
+    vehicle: int  # 1-based follower
+    link: str  # "command"
+    schedule: dos.Schedule
+
+
+@dataclass(frozen=True)
+class RunSetup:
+    """Everything derived from a scenario before time starts.
+
+    Attributes
+    ----------
+    h_ns, period_ns
+        Plant step and control period (ns); ``n_sub = period_ns // h_ns``.
+    n_ticks
+        Control ticks in the run (the run covers ``[0, n_ticks * period_ns)``).
+    delta
+        Formation offsets ``delta_i`` (m), shape ``(N, 3)``.
+    lengths
+        Vehicle lengths, leader first (m), shape ``(N+1,)``.
+    x_init
+        Initial follower states, shape ``(N, 3)``.
+    """
+
+    scenario: Scenario
+    platoon: Platoon
+    profile: Profile
+    leader: LeaderTrajectory
+    topology: Topology
+    design: NvscDesign
+    disturbance: Disturbance | None
+    links: tuple[AttackedLink, ...]
+    h_ns: int
+    period_ns: int
+    n_sub: int
+    n_ticks: int
+    delta: NDArray[np.float64]
+    lengths: NDArray[np.float64]
+    x_init: NDArray[np.float64]
+
+    @property
+    def n(self) -> int:
+        """Number of followers."""
+        return self.platoon.n
+
+    @property
+    def tick_ns(self) -> NDArray[np.int64]:
+        """Tick times (ns), shape ``(n_ticks,)``."""
+        return np.arange(self.n_ticks, dtype=np.int64) * self.period_ns
+
+    def command_attacked(self) -> NDArray[np.bool_]:
+        """Whether each tick's command to each vehicle is dropped, shape ``(n_ticks, N)``."""
+        out = np.zeros((self.n_ticks, self.n), np.bool_)
+        t = self.tick_ns
+        for link in self.links:
+            if link.link == "command":
+                out[:, link.vehicle - 1] |= link.schedule.active(t)
+        return out
+
+
+def vehicles_of(sc: Scenario) -> list[VehicleParams]:
+    """Follower parameters: explicit, or Table 1 Veh1..Veh5 repeated cyclically."""
+    pc = sc.platoon
+    if pc.vehicles:
+        return [VehicleParams(**vars(v)) for v in pc.vehicles]
+    rows = TABLE1[1:]
+    out = []
+    for i in range(pc.n_followers):
+        r = rows[i % len(rows)]
+        out.append(VehicleParams(**{**vars(r), "length": pc.length_m}))
+    return out
+
+
+def road_of(sc: Scenario) -> Road:
+    """The road of the scenario."""
+    gp = sc.platoon.grade_profile
+    if gp:
+        return Road(np.array([r[0] for r in gp]), np.deg2rad([r[1] for r in gp]))
+    return Road.constant(sc.platoon.grade_deg)
+
+
+def profile_of(sc: Scenario) -> Profile:
+    """The leader's driving profile."""
+    lc = sc.leader
+    params = {k: v for k, v in vars(lc).items() if k not in ("profile", "tau_s", "tau_a_s")}
+    return PROFILES[lc.profile](**params)
+
+
+def schedule_of(cfg: DosLinkCfg, seed: int, index: int, duration_s: float) -> dos.Schedule:
+    """The schedule of one link; link ``index`` draws from its own random stream."""
+    rng = stream(seed, STREAM_DOS, index)
+    end = min(cfg.end_s, duration_s)
+    start = min(cfg.start_s, end)
+    if cfg.schedule == "windows":
+        return dos.explicit_windows(cfg.windows)
+    if cfg.schedule == "periodic-random-duty":
+        return dos.periodic_random_duty(cfg.period_s, cfg.duty_min, cfg.duty_max, start, end, rng)
+    return dos.random_onoff(
+        cfg.mean_off_s, cfg.on_min_s, cfg.on_max_s, start, end, rng, cfg.off_min_s
+    )
+
+
+def build_setup(sc: Scenario) -> RunSetup:
+    """Build the :class:`RunSetup` of a scenario."""
+    h_ns = round(sc.timing.plant_step_s * NS)
+    period_ns = round(sc.timing.control_period_s * NS)
+    n_sub = period_ns // h_ns
+    n_ticks = int(round(sc.scenario.duration_s * NS)) // period_ns
+    vehicles = vehicles_of(sc)
+    n = len(vehicles)
+    platoon = Platoon.from_params(vehicles, road_of(sc))
+    lengths = np.concatenate([[sc.platoon.length_m], platoon.length])
+    d0 = sc.platoon.standstill_gap_m
+    delta = np.zeros((n, 3))
+    delta[:, 0] = -np.cumsum(d0 + lengths[:-1])
+    try:
+        topo = make_topology(sc.topology.kind, n, sc.topology.matrix or None)
+    except Exception as exc:
+        raise ConfigError("topology", "topology.kind", str(exc)) from exc
+    cfg = resolve_controller(sc.controller)
+    from controllers.nvsc import CONTROLLERS
+
+    cfg = CONTROLLERS[sc.controller.kind](cfg)
+    des = design(cfg, platoon.tau, sc.leader.tau_s, topo.in_degree, delta)
+
+    profile = profile_of(sc)
+    x0 = np.array([0.0, sc.leader.initial_speed_mps, 0.0])
+    leader = leader_trajectory(profile, x0, sc.leader.tau_s, sc.leader.tau_a_s, h_ns, n_ticks * n_sub)
+
+    dc = sc.disturbance
+    dist = None
+    if dc.enabled:
+        rngs = [stream(sc.scenario.seed, STREAM_DISTURBANCE, i) for i in range(n)]
+        dist = Disturbance.build(
+            rngs, dc.amplitude, dc.frequency_hz, dc.noise, dc.components, tuple(dc.band_hz)
+        )
+    links = []
+    for i, lc in enumerate(sc.dos.links):
+        try:
+            sch = schedule_of(lc, sc.scenario.seed, i, sc.scenario.duration_s)
+        except ScheduleError as exc:
+            raise ConfigError("scenario", f"dos.links.{i}", str(exc)) from exc
+        links.append(AttackedLink(lc.vehicle, lc.link, sch))
+
+    x_init = np.zeros((n, 3))
+    x_init[:, 0] = x0[0] + delta[:, 0]
+    x_init[:, 1] = x0[1]
+    if sc.platoon.initial_position_error_m:
+        x_init[:, 0] += np.asarray(sc.platoon.initial_position_error_m)
+    if sc.platoon.initial_velocity_error_mps:
+        x_init[:, 1] += np.asarray(sc.platoon.initial_velocity_error_mps)
+    return RunSetup(
+        scenario=sc,
+        platoon=platoon,
+        profile=profile,
+        leader=leader,
+        topology=topo,
+        design=des,
+        disturbance=dist,
+        links=tuple(links),
+        h_ns=h_ns,
+        period_ns=period_ns,
+        n_sub=n_sub,
+        n_ticks=n_ticks,
+        delta=delta,
+        lengths=lengths,
+        x_init=x_init,
+    )
+
+
+def cav_a(tau: float) -> NDArray[np.float64]:
+    """``A_i`` for ``tau`` (re-exported for the checks)."""
+    return _cav(tau)[0]

@@ -1,0 +1,241 @@
+"""Load, merge and validate scenarios; the built-in registry."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import os
+import tomllib
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from controllers.nvsc import NvscConfig
+from controllers.presets import PRESETS
+from nvsc.errors import ConfigError
+from scenarios.schema import ControllerCfg, Scenario, Sources, build, to_dict
+
+BUILTIN_DIR = Path(__file__).parent / "builtin"
+
+#: Built-in scenarios by name -> file.
+SCENARIOS: dict[str, Path] = {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.toml"))}
+
+ENV_PREFIX = "NVSC_"
+
+
+def describe_scenarios() -> list[tuple[str, str]]:
+    """``(name, description)`` of every built-in scenario."""
+    out = []
+    for name, path in SCENARIOS.items():
+        data = _read_toml(path)
+        out.append((name, str(data.get("scenario", {}).get("description", ""))))
+    return out
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except OSError as exc:
+        raise ConfigError(str(path), "", f"cannot read: {exc.strerror}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(path), "", f"invalid TOML: {exc}") from exc
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` or environment value: a TOML value, else a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _set_path(data: dict[str, Any], key: str, value: Any, src: str) -> None:
+    parts = key.split(".")
+    if not key or any(not p for p in parts):
+        raise ConfigError(src, key, "empty key segment")
+    node: Any = data
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        here = ".".join(parts[: i + 1])
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ConfigError(src, here, f"no element {part} (the array has {len(node)})")
+            if last:
+                node[int(part)] = value
+            else:
+                node = node[int(part)]
+        elif isinstance(node, dict):
+            if last:
+                node[part] = value
+            else:
+                nxt = node.get(part)
+                if nxt is None:
+                    nxt = node[part] = {}
+                node = nxt
+        else:
+            raise ConfigError(src, here, "is not a table or array")
+
+
+def _env_overrides(env: Mapping[str, str]) -> list[tuple[str, Any, str]]:
+    out = []
+    for name in sorted(env):
+        if not name.startswith(ENV_PREFIX):
+            continue
+        if name == "NVSC_SEED":
+            try:
+                out.append(("scenario.seed", int(env[name]), name))
+            except ValueError as exc:
+                raise ConfigError(
+                    name, "scenario.seed", f"expected an integer, got {env[name]!r}"
+                ) from exc
+        elif "__" in name:
+            key = name[len(ENV_PREFIX) :].lower().replace("__", ".")
+            out.append((key, parse_value(env[name]), name))
+    return out
+
+
+def load_scenario(
+    name_or_path: str | Path,
+    sets: Sequence[str] = (),
+    seed: int | None = None,
+    env: Mapping[str, str] | None = None,
+) -> Scenario:
+    """Resolve a scenario from its name or path, the environment and CLI overrides.
+
+    Parameters
+    ----------
+    name_or_path
+        A built-in name (see :data:`SCENARIOS`) or a TOML file.
+    sets
+        ``dotted.key=value`` overrides (values are TOML, bare words are strings).
+    seed
+        Replaces ``scenario.seed`` (highest precedence).
+    env
+        Environment to read ``NVSC_*`` from; ``os.environ`` by default.
+    """
+    key = str(name_or_path)
+    if key in SCENARIOS:
+        path = SCENARIOS[key]
+        src = f"scenario {key} ({path.name})"
+    else:
+        path = Path(key)
+        if not path.exists():
+            known = ", ".join(SCENARIOS)
+            raise ConfigError(key, "", f"no such scenario file and not a built-in ({known})")
+        src = str(path)
+    data = _read_toml(path)
+    sources: Sources = {}
+    for k, v, s in _env_overrides(os.environ if env is None else env):
+        _set_path(data, k, v, s)
+        sources[k] = s
+    for item in sets:
+        if "=" not in item:
+            raise ConfigError("--set", item, "expected dotted.key=value")
+        k, _, v = item.partition("=")
+        k = k.strip()
+        _set_path(data, k, parse_value(v.strip()), "--set")
+        sources[k] = "--set"
+    if seed is not None:
+        _set_path(data, "scenario.seed", seed, "--seed")
+        sources["scenario.seed"] = "--seed"
+    sc = build(Scenario, data, sources, default_src=src)
+    _cross_checks(sc, sources, src)
+    return dataclasses.replace(sc, controller=_resolved_controller_cfg(sc.controller, sources, src))
+
+
+def _resolved_controller_cfg(c: ControllerCfg, sources: Sources, src: str) -> ControllerCfg:
+    nv = resolve_controller(c, sources, src)
+    vals = {}
+    for f in dataclasses.fields(NvscConfig):
+        v = getattr(nv, f.name)
+        if isinstance(v, tuple):
+            v = [list(x) if isinstance(x, tuple) else x for x in v]
+        vals[f.name] = v
+    return dataclasses.replace(c, **vals)
+
+
+def resolve_controller(
+    c: ControllerCfg, sources: Sources | None = None, src: str = "scenario"
+) -> NvscConfig:
+    """The :class:`NvscConfig` of a ``[controller]`` section: preset, then explicit keys."""
+    sources = sources or {}
+    base = PRESETS[c.preset]
+    kw: dict[str, Any] = {}
+    for f in dataclasses.fields(NvscConfig):
+        v = getattr(c, f.name)
+        if v is None:
+            continue
+        key = f"controller.{f.name}"
+        where = sources.get(key, src)
+        if f.name in ("k_u", "k_o", "k_c", "eps"):
+            if len(v) != 3 or any(x <= 0 for x in v):
+                raise ConfigError(where, key, f"expected 3 positive numbers, got {v}")
+            v = tuple(v)
+        elif f.name == "centres_range":
+            if len(v) != 3 or any(len(r) != 2 or not r[0] < r[1] for r in v):
+                raise ConfigError(where, key, "expected [[lo, hi]] x 3 with lo < hi")
+            v = tuple(tuple(r) for r in v)
+        kw[f.name] = v
+    return dataclasses.replace(base, **kw)
+
+
+def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
+    def err(key: str, msg: str) -> ConfigError:
+        return ConfigError(sources.get(key, src), key, msg)
+
+    t = sc.timing
+    ratio = t.control_period_s / t.plant_step_s
+    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+        raise err(
+            "timing.control_period_s",
+            f"must be an integer multiple of timing.plant_step_s ({t.plant_step_s:g} s)",
+        )
+    n = sc.platoon.n_followers
+    if sc.platoon.vehicles and len(sc.platoon.vehicles) != n:
+        raise err("platoon.vehicles", f"has {len(sc.platoon.vehicles)} entries, expected {n}")
+    for key in ("initial_position_error_m", "initial_velocity_error_mps"):
+        v = getattr(sc.platoon, key)
+        if v and len(v) != n:
+            raise err(f"platoon.{key}", f"has {len(v)} entries, expected {n} (one per follower)")
+    for i, row in enumerate(sc.platoon.grade_profile):
+        if len(row) != 2:
+            raise err(f"platoon.grade_profile.{i}", "expected [position_m, grade_deg]")
+    gp = [r[0] for r in sc.platoon.grade_profile]
+    if any(b <= a for a, b in itertools.pairwise(gp)):
+        raise err("platoon.grade_profile", "positions must increase")
+    for i, row in enumerate(sc.leader.segments):
+        if len(row) != 3 or not row[0] < row[1]:
+            raise err(f"leader.segments.{i}", "expected [t_start_s, t_end_s, accel_mps2]")
+    if (
+        len(sc.disturbance.band_hz) != 2
+        or not 0 < sc.disturbance.band_hz[0] <= sc.disturbance.band_hz[1]
+    ):
+        raise err("disturbance.band_hz", "expected [low, high] with 0 < low <= high")
+    for i, link in enumerate(sc.dos.links):
+        if link.vehicle > n:
+            raise err(f"dos.links.{i}.vehicle", f"must be <= {n} (platoon.n_followers)")
+        if link.duty_min > link.duty_max:
+            raise err(f"dos.links.{i}.duty_min", "must be <= duty_max")
+        if link.on_min_s > link.on_max_s:
+            raise err(f"dos.links.{i}.on_min_s", "must be <= on_max_s")
+        for j, w in enumerate(link.windows):
+            if len(w) != 2 or not w[0] < w[1]:
+                raise err(f"dos.links.{i}.windows.{j}", "expected [start_s, end_s], start < end")
+    w = sc.metrics.window_s
+    if w and (len(w) != 2 or not 0 <= w[0] < w[1]):
+        raise err("metrics.window_s", "expected [start_s, end_s] with 0 <= start < end")
+    if w and w[1] > sc.scenario.duration_s + 1e-9:
+        raise err(
+            "metrics.window_s",
+            f"ends after the run (scenario.duration_s = {sc.scenario.duration_s:g})",
+        )
+    if sc.topology.kind == "explicit" and not sc.topology.matrix:
+        raise err("topology.matrix", "is required when topology.kind = 'explicit'")
+
+
+def dump_toml(sc: Scenario) -> str:
+    """The scenario as TOML (the resolved form: every key explicit)."""
+    return tomli_w.dumps(to_dict(sc))

@@ -1,0 +1,361 @@
+"""Scenario settings: frozen dataclasses, strict validation, one-way precedence.
+
+Settings flow ``CLI (--set, --seed) > NVSC_* environment > scenario file > defaults`` into a
+frozen :class:`Scenario`. Every key is checked: an unknown key, a wrong type or an
+out-of-range value raises :class:`~nvsc.errors.ConfigError` naming the source (file path,
+``--set`` or the environment variable) and the dotted key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from nvsc.errors import ConfigError
+
+
+def fld(
+    default: Any,
+    doc: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    choices: tuple[str, ...] | None = None,
+) -> Any:
+    """A dataclass field with its documentation and bounds (inclusive unless ``lo_open``)."""
+    meta = {"doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices}
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    if dataclasses.is_dataclass(default):
+        return field(default_factory=lambda: default, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ScenarioMeta:
+    """``[scenario]``: identity and length of the run."""
+
+    name: str = fld("custom", "scenario name")
+    description: str = fld("", "one-line description")
+    duration_s: float = fld(40.0, "simulated time (s)", lo=0.0, lo_open=True, hi=1e6)
+    seed: int = fld(0, "seed of every random stream", lo=0, hi=2**63 - 1)
+
+
+@dataclass(frozen=True)
+class TimingCfg:
+    """``[timing]``: plant integration step and control/sensor period (SPEC 8)."""
+
+    plant_step_s: float = fld(0.001, "fixed RK4 step of the plant (s)", lo=1e-6, hi=1.0)
+    control_period_s: float = fld(0.01, "control and sensor period, ZOH (s)", lo=1e-5, hi=10.0)
+
+
+@dataclass(frozen=True)
+class VehicleCfg:
+    """``[[platoon.vehicles]]``: one follower's Table 1 parameters."""
+
+    tau: float = fld(0.1, "drivetrain time constant (s)", lo=1e-3, hi=10.0)
+    mass: float = fld(1500.0, "mass M (kg)", lo=1.0, lo_open=True, hi=1e6)
+    d_m: float = fld(5.0, "mechanical drag (N)", lo=0.0, hi=1e6)
+    air_density: float = fld(1.2, "air density sigma (kg/m^3)", lo=0.0, hi=100.0)
+    frontal_area: float = fld(2.2, "frontal area S (m^2)", lo=0.0, hi=1000.0)
+    c_d: float = fld(0.35, "drag coefficient (-)", lo=0.0, hi=10.0)
+    f_roll: float = fld(0.02, "rolling-resistance coefficient (-)", lo=0.0, hi=1.0)
+    length: float = fld(4.0, "vehicle length L (m)", lo=0.0, lo_open=True, hi=100.0)
+
+
+@dataclass(frozen=True)
+class PlatoonCfg:
+    """``[platoon]``: the followers and the road."""
+
+    n_followers: int = fld(5, "number of followers N", lo=1, hi=100000)
+    vehicles: list[VehicleCfg] = fld(
+        [], "explicit followers; empty = Table 1 rows Veh1..Veh5, repeated cyclically"
+    )
+    length_m: float = fld(4.0, "vehicle length L for Table 1 vehicles (m)", lo=0.0, lo_open=True)
+    standstill_gap_m: float = fld(7.0, "desired bumper-to-bumper gap d_0 (m)", lo=0.0)
+    grade_deg: float = fld(30.0, "constant road grade rho (deg)", lo=-45.0, hi=45.0)
+    grade_profile: list[list[float]] = fld(
+        [], "piecewise-linear grade [[position_m, grade_deg], ...]; overrides grade_deg"
+    )
+    initial_position_error_m: list[float] = fld(
+        [], "initial spacing error per follower (m); empty = formation"
+    )
+    initial_velocity_error_mps: list[float] = fld(
+        [], "initial velocity error per follower (m/s); empty = leader speed"
+    )
+
+
+@dataclass(frozen=True)
+class LeaderCfg:
+    """``[leader]``: the command generator (SPEC 2)."""
+
+    profile: str = fld(
+        "accel-cruise-brake",
+        "driving profile",
+        choices=("accel-cruise-brake", "sinusoidal", "emergency-braking", "constant", "piecewise"),
+    )
+    initial_speed_mps: float = fld(20.0, "leader speed at t = 0 (m/s)", lo=0.0, hi=100.0)
+    tau_s: float = fld(0.1, "leader drivetrain constant tau_0 (s)", lo=1e-3, hi=10.0)
+    tau_a_s: float = fld(0.05, "reference-tracking lag tau_a (s)", lo=1e-3, hi=10.0)
+    accel_mps2: float = fld(1.0, "accel-cruise-brake: acceleration (m/s^2)", lo=0.0, hi=20.0)
+    decel_mps2: float = fld(2.0, "braking profiles: deceleration (m/s^2)", lo=0.0, hi=20.0)
+    ramp_s: float = fld(1.0, "raised-cosine edge of acceleration steps (s)", lo=0.0, hi=60.0)
+    amplitude_mps2: float = fld(1.0, "sinusoidal: amplitude (m/s^2)", lo=0.0, hi=20.0)
+    period_s: float = fld(10.0, "sinusoidal: period (s)", lo=0.0, lo_open=True, hi=1e4)
+    start_s: float = fld(2.0, "sinusoidal: start (s)", lo=0.0)
+    brake_time_s: float = fld(10.0, "emergency-braking: brake onset (s)", lo=0.0)
+    segments: list[list[float]] = fld([], "piecewise: [[t_start_s, t_end_s, accel_mps2], ...]")
+
+
+@dataclass(frozen=True)
+class TopologyCfg:
+    """``[topology]``: the communication graph (SPEC 3)."""
+
+    kind: str = fld("LPF", "graph", choices=("LPF", "PF", "BD", "BDL", "TPF", "TPLF", "explicit"))
+    matrix: list[list[float]] = fld([], "explicit: (N+1)x(N+1) adjacency, leader first")
+
+
+@dataclass(frozen=True)
+class DisturbanceCfg:
+    """``[disturbance]``: bounded seeded ``w_i(t)`` (m/s^3)."""
+
+    enabled: bool = fld(True, "apply the disturbance")
+    amplitude: float = fld(0.2, "sinusoid amplitude (m/s^3)", lo=0.0, hi=1e4)
+    frequency_hz: float = fld(0.5, "sinusoid frequency (Hz)", lo=0.0, hi=1e3)
+    noise: float = fld(0.1, "bound of the band-limited noise (m/s^3)", lo=0.0, hi=1e4)
+    components: int = fld(8, "sinusoids making up the noise", lo=0, hi=1000)
+    band_hz: list[float] = fld([0.2, 5.0], "noise frequency band [low, high] (Hz)")
+
+
+@dataclass(frozen=True)
+class ControllerCfg:
+    """``[controller]``: which law and its gains; unset gains come from ``preset``."""
+
+    kind: str = fld("nvsc", "control law", choices=("nvsc", "zim", "linear"))
+    preset: str = fld("default", "gain preset", choices=("default", "paper-table2"))
+    psi: float | None = fld(None, "ARE weight psi_i", lo=0.0, lo_open=True)
+    k_u: list[float] | None = fld(None, "diag K_u (m/s^3)")
+    k_o: list[float] | None = fld(None, "diag K_o")
+    k_c: list[float] | None = fld(None, "diag K_C (paper: > 1)")
+    varrho: float | None = fld(None, "Ebar shape varrho (paper: > 1)", lo=0.0, lo_open=True)
+    k_eta: float | None = fld(None, "K_eta of the adaptive law", lo=0.0, lo_open=True)
+    eps: list[float] | None = fld(None, "diag eps of G = (B B^T + eps)^-1")
+    boundary_layer: float | None = fld(None, "phi in tanh(P E / phi)", lo=0.0, lo_open=True)
+    neurons: int | None = fld(None, "neurons m per state component", lo=1, hi=10000)
+    activation: str | None = fld(None, "activation layout", choices=("spread", "literal"))
+    centres_range: list[list[float]] | None = fld(
+        None, "[[lo, hi]] x 3 of the neuron centres (m, m/s, m/s^2)"
+    )
+    estimator: bool | None = fld(None, "neural estimator on")
+    observer: bool | None = fld(None, "disturbance observer on")
+    variable_structure: bool | None = fld(None, "tanh switching terms on")
+    freeze_on_attack: bool | None = fld(None, "freeze eta and uhat while attacked")
+    observer_injection: str | None = fld(
+        None, "B^T G uhat (regularised) or B^T uhat (paper)", choices=("regularised", "paper")
+    )
+    observer_substeps: int | None = fld(None, "observer Euler sub-steps per period", lo=1, hi=10000)
+    leakage: float | None = fld(None, "sigma-modification of the adaptive law (1/s)", lo=0.0)
+
+
+@dataclass(frozen=True)
+class PlantCfg:
+    """``[plant]``: deadline monitoring of commands (SPEC 6, Remark 4)."""
+
+    timeout_action: str = fld(
+        "hold", "on timeout: hold the last input, zero it, or substitute a value",
+        choices=("hold", "zero", "substitute"),
+    )  # fmt: skip
+    substitute_value_mps2: float = fld(0.0, "input applied on timeout when substituting (m/s^2)")
+    deadline_periods: int = fld(3, "deadline, in control periods", lo=1, hi=100000)
+
+
+@dataclass(frozen=True)
+class DosLinkCfg:
+    """``[[dos.links]]``: the schedule of one attacked link."""
+
+    vehicle: int = fld(1, "follower whose link is attacked (1-based)", lo=1)
+    link: str = fld("command", "which frames are blocked", choices=("command",))
+    schedule: str = fld(
+        "periodic-random-duty", "schedule type",
+        choices=("windows", "periodic-random-duty", "random"),
+    )  # fmt: skip
+    windows: list[list[float]] = fld([], "windows: [[start_s, end_s], ...]")
+    period_s: float = fld(2.0, "periodic: period (s)", lo=0.0, lo_open=True)
+    duty_min: float = fld(0.05, "periodic: smallest duty cycle", lo=0.0, hi=1.0)
+    duty_max: float = fld(0.6, "periodic: largest duty cycle", lo=0.0, hi=1.0)
+    start_s: float = fld(2.0, "first possible attack (s)", lo=0.0)
+    end_s: float = fld(1e9, "no attack from this time on (s)", lo=0.0)
+    mean_off_s: float = fld(2.0, "random: mean off time (s)", lo=0.0, lo_open=True)
+    off_min_s: float = fld(0.0, "random: shortest off time (s)", lo=0.0)
+    on_min_s: float = fld(0.1, "random: shortest attack (s)", lo=0.0)
+    on_max_s: float = fld(1.2, "random: longest attack (s)", lo=0.0)
+
+
+@dataclass(frozen=True)
+class DosCfg:
+    """``[dos]``: attacked links and the constants of Assumptions 1-2 and Lemma 1."""
+
+    links: list[DosLinkCfg] = fld([], "attacked links")
+    n0: float = fld(1.0, "Assumption 1: n_0", lo=0.0)
+    tau_d_s: float = fld(1.0, "Assumption 1: tau_D (s)", lo=0.0, lo_open=True)
+    T: float = fld(2.0, "Assumption 2: T (>= 1)", lo=1.0)
+    kappa_s: float = fld(0.0, "Assumption 2 offset kappa (s); 0 is the paper's form", lo=0.0)
+    gamma1: float = fld(1.0, "Lemma 1: gamma_1i", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class MetricsCfg:
+    """``[metrics]``: the evaluation window of SPEC 10."""
+
+    window_s: list[float] = fld([], "[start_s, end_s]; empty = second half of the run")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole, validated scenario."""
+
+    scenario: ScenarioMeta = fld(ScenarioMeta(), "identity")
+    timing: TimingCfg = fld(TimingCfg(), "timing")
+    platoon: PlatoonCfg = fld(PlatoonCfg(), "platoon")
+    leader: LeaderCfg = fld(LeaderCfg(), "leader")
+    topology: TopologyCfg = fld(TopologyCfg(), "topology")
+    disturbance: DisturbanceCfg = fld(DisturbanceCfg(), "disturbance")
+    controller: ControllerCfg = fld(ControllerCfg(), "controller")
+    plant: PlantCfg = fld(PlantCfg(), "plant")
+    dos: DosCfg = fld(DosCfg(), "dos")
+    metrics: MetricsCfg = fld(MetricsCfg(), "metrics")
+
+
+# ---------------------------------------------------------------------------------------
+# Validation
+
+
+Sources = dict[str, str]  # dotted key -> where its value came from
+
+
+def _source(sources: Sources, key: str, default: str) -> str:
+    best = default
+    parts = key.split(".")
+    for n in range(len(parts), 0, -1):
+        k = ".".join(parts[:n])
+        if k in sources:
+            return sources[k]
+    return best
+
+
+def build(cls: type, data: Any, sources: Sources, prefix: str = "", default_src: str = "") -> Any:
+    """Validate ``data`` (a dict) into an instance of the dataclass ``cls``."""
+    src = _source(sources, prefix, default_src) if prefix else default_src
+    if not isinstance(data, dict):
+        raise ConfigError(src, prefix, f"expected a table, got {_tname(data)}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k in data:
+        if k not in names:
+            key = f"{prefix}.{k}" if prefix else k
+            near = ", ".join(sorted(names))
+            raise ConfigError(
+                _source(sources, key, default_src), key, f"unknown key (known: {near})"
+            )
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        key = f"{prefix}.{f.name}" if prefix else f.name
+        kwargs[f.name] = _convert(
+            hints[f.name], data[f.name], f.metadata, sources, key, default_src
+        )
+    return cls(**kwargs)
+
+
+def _tname(v: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "an array", dict: "a table"}.get(type(v), type(v).__name__)  # fmt: skip
+
+
+def _convert(tp: Any, v: Any, meta: Any, sources: Sources, key: str, dsrc: str) -> Any:
+    src = _source(sources, key, dsrc)
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if v is None:
+            return None
+        return _convert(args[0], v, meta, sources, key, dsrc)
+    if dataclasses.is_dataclass(tp):
+        return build(tp, v, sources, key, dsrc)
+    if origin is list:
+        (item,) = typing.get_args(tp)
+        if not isinstance(v, list):
+            raise ConfigError(src, key, f"expected an array, got {_tname(v)}")
+        return [_convert(item, x, {}, sources, f"{key}.{i}", dsrc) for i, x in enumerate(v)]
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise ConfigError(src, key, f"expected true or false, got {_tname(v)}")
+        return v
+    if tp is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(src, key, f"expected an integer, got {_tname(v)}")
+        _check_range(float(v), meta, src, key)
+        return v
+    if tp is float:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ConfigError(src, key, f"expected a number, got {_tname(v)}")
+        fv = float(v)
+        if not math.isfinite(fv):
+            raise ConfigError(src, key, f"expected a finite number, got {fv}")
+        _check_range(fv, meta, src, key)
+        return fv
+    if tp is str:
+        if not isinstance(v, str):
+            raise ConfigError(src, key, f"expected a string, got {_tname(v)}")
+        choices = meta.get("choices") if meta else None
+        if choices and v not in choices:
+            raise ConfigError(src, key, f"must be one of {', '.join(choices)}; got {v!r}")
+        return v
+    raise TypeError(f"unsupported setting type {tp!r} at {key}")  # a schema bug, not user input
+
+
+def _check_range(v: float, meta: Any, src: str, key: str) -> None:
+    if not meta:
+        return
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (v <= lo if meta.get("lo_open") else v < lo):
+        op = ">" if meta.get("lo_open") else ">="
+        raise ConfigError(src, key, f"must be {op} {lo:g}, got {v:g}")
+    if hi is not None and v > hi:
+        raise ConfigError(src, key, f"must be <= {hi:g}, got {v:g}")
+
+
+def to_dict(obj: Any) -> Any:
+    """A dataclass tree as plain TOML-ready data (``None`` values dropped)."""
+    if dataclasses.is_dataclass(obj):
+        out = {}
+        for f in dataclasses.fields(obj):
+            val = to_dict(getattr(obj, f.name))
+            if val is not None:
+                out[f.name] = val
+        return out
+    if isinstance(obj, list | tuple):
+        return [to_dict(x) for x in obj]
+    return obj
+
+
+def iter_fields(cls: type, prefix: str = "") -> typing.Iterator[tuple[str, Any, dict[str, Any]]]:
+    """Every leaf setting ``(dotted key, default, metadata)``, for docs and the env map."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        key = f"{prefix}.{f.name}" if prefix else f.name
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            yield from iter_fields(tp, key)
+        else:
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            yield key, default, dict(f.metadata)
