@@ -136,7 +136,7 @@ def build_setup(sc: Scenario) -> RunSetup:
     h_ns = round(sc.timing.plant_step_s * NS)
     period_ns = round(sc.timing.control_period_s * NS)
     n_sub = period_ns // h_ns
-    n_ticks = int(round(sc.scenario.duration_s * NS)) // period_ns
+    n_ticks = round(sc.scenario.duration_s * NS) // period_ns
     vehicles = vehicles_of(sc)
     n = len(vehicles)
     platoon = Platoon.from_params(vehicles, road_of(sc))
@@ -156,7 +156,9 @@ def build_setup(sc: Scenario) -> RunSetup:
 
     profile = profile_of(sc)
     x0 = np.array([0.0, sc.leader.initial_speed_mps, 0.0])
-    leader = leader_trajectory(profile, x0, sc.leader.tau_s, sc.leader.tau_a_s, h_ns, n_ticks * n_sub)
+    leader = leader_trajectory(
+        profile, x0, sc.leader.tau_s, sc.leader.tau_a_s, h_ns, n_ticks * n_sub
+    )
 
     dc = sc.disturbance
     dist = None

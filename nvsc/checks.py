@@ -1,0 +1,138 @@
+"""``nvsc check``: the ARE solutions, closed-loop eigenvalues and the theorem conditions.
+
+Static conditions come from the design alone; the run-dependent ones (Theorem 1's observer
+condition (25), the ``K_u`` condition of Theorem 2 with assumption (29)) need the signals of
+a run, measured on the scenario's own simulation. Unknown constants of the paper
+(``eta*``, ``xi``) are replaced by measured or stated values, and every row says so.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from nvsc import dos
+from nvsc.setup import RunSetup, cav_a
+from nvsc.sim import SimResult
+
+
+def _cond(name: str, holds: bool, lhs: float, rhs: float, note: str) -> dict[str, Any]:
+    return {
+        "condition": name,
+        "holds": bool(holds),
+        "lhs": float(lhs),
+        "rhs": float(rhs),
+        "note": note,
+    }
+
+
+def check(setup: RunSetup, result: SimResult | None) -> dict[str, Any]:
+    """All checks of a scenario; ``result`` adds the run-dependent ones."""
+    d = setup.design
+    cfg = d.config
+    sc = setup.scenario
+    vehicles = []
+    for i in range(d.n):
+        p = d.p[i]
+        a, b = d.a[i], d.b[i]
+        s = d.s[i]
+        bbt = np.outer(b, b)
+        residual = a.T @ p + p @ a - s * p @ bbt @ p + cfg.psi * np.eye(3)
+        eig_p = np.linalg.eigvalsh(p)
+        cl_half = np.linalg.eigvals(a - 0.5 * s * bbt @ p)
+        cl_full = np.linalg.eigvals(a - s * bbt @ p)
+        conds = [
+            _cond(
+                "P_i > 0 (17)",
+                eig_p.min() > 0,
+                float(eig_p.min()),
+                0.0,
+                "smallest eigenvalue of P_i",
+            ),
+            _cond("K_C > 1 (16)", min(cfg.k_c) > 1, min(cfg.k_c), 1.0, "smallest diagonal entry"),
+            _cond("varrho > 1 (16)", cfg.varrho > 1, cfg.varrho, 1.0, ""),
+            _cond(
+                "linear part Hurwitz",
+                bool(np.all(cl_half.real < 0)),
+                float(cl_half.real.max()),
+                0.0,
+                "max Re eig(A_i - s_i/2 B B^T P_i), the linear part of (18)",
+            ),
+        ]
+        row: dict[str, Any] = {
+            "vehicle": i + 1,
+            "tau_s": float(setup.platoon.tau[i]),
+            "s_i": float(s),
+            "P": p.round(6).tolist(),
+            "P_eigenvalues": eig_p.round(6).tolist(),
+            "are_residual": float(np.abs(residual).max()),
+            "closed_loop_eig_half": [complex(z) for z in cl_half],
+            "closed_loop_eig_are": [complex(z) for z in cl_full],
+            "conditions": conds,
+        }
+        if result is not None:
+            # (29) with the injection actually used: the plant sees B (g_o . uhat).
+            inj = np.outer(b, d.g_obs[i])
+            resid = result.uhat[:, i] @ inj.T - result.u_d[:, i]
+            u_d_star = float(np.linalg.norm(resid, axis=1).max())
+            sigma_d = float(np.linalg.norm(result.u_d[:, i], axis=1).max())
+            w_star = float(setup.disturbance.bound[i]) if setup.disturbance is not None else 0.0
+            ku = float(np.linalg.norm(np.diag(cfg.k_u), 2))
+            conds.append(
+                _cond(
+                    "min K_o > sup||u_d|| (25, xi = 1, eta* = 0)",
+                    min(cfg.k_o) > sigma_d,
+                    min(cfg.k_o),
+                    sigma_d,
+                    "sigma_d* measured on the run; eta* is unknown: necessary, not sufficient",
+                )
+            )
+            conds.append(
+                _cond(
+                    "||K_u|| >= ||B_w|| w* + u_d* (19), (29)",
+                    ku >= w_star + u_d_star,
+                    ku,
+                    w_star + u_d_star,
+                    "u_d* = sup||B B^T G uhat - u_d|| measured on the run",
+                )
+            )
+        vehicles.append(row)
+    links = []
+    for link in setup.links:
+        tau = float(setup.platoon.tau[link.vehicle - 1])
+        bound = dos.lemma1_bound_s(cav_a(tau), sc.dos.gamma1)
+        a1 = dos.check_assumption1(link.schedule, sc.dos.n0, sc.dos.tau_d_s)
+        a2 = dos.check_assumption2(link.schedule, sc.dos.T, sc.dos.kappa_s)
+        links.append(
+            {
+                "vehicle": link.vehicle,
+                "link": link.link,
+                "windows": link.schedule.n_windows,
+                "longest_window_s": link.schedule.longest_ns / 1e9,
+                "assumption1": {
+                    "holds": a1.holds,
+                    "n0": a1.n0,
+                    "tau_d_s": a1.tau_d_s,
+                    "n0_required": a1.n0_required,
+                },
+                "assumption2": {
+                    "holds": a2.holds,
+                    "T": a2.T,
+                    "kappa_s": a2.kappa_s,
+                    "kappa_required_s": a2.kappa_required_s,
+                },
+                "lemma1": {
+                    "gamma1": sc.dos.gamma1,
+                    "norm_A": float(np.linalg.norm(cav_a(tau), 2)),
+                    "bound_s": bound,
+                    "windows_exceeding": dos.lemma1_violations(link.schedule, bound),
+                },
+            }
+        )
+    return {
+        "scenario": sc.scenario.name,
+        "seed": sc.scenario.seed,
+        "vehicles": vehicles,
+        "dos": links,
+    }

@@ -1,0 +1,1 @@
+"""The ``nvsc`` command line: parses, wires, prints. No math here."""

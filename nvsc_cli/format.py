@@ -1,0 +1,137 @@
+"""Human-readable tables of metrics and checks (plain text: stable for golden files)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def table(headers: list[str], rows: list[list[str]]) -> str:
+    """A left-aligned text table with a dashed rule under the header."""
+    widths = [
+        max(len(h), *(len(r[c]) for r in rows)) if rows else len(h) for c, h in enumerate(headers)
+    ]
+    line = "  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True)).rstrip()
+    rule = "  ".join("-" * w for w in widths)
+    body = ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    return "\n".join([line, rule, *body])
+
+
+def _f(v: float | None, nd: int = 3) -> str:
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def metrics_text(m: dict[str, Any], timing: bool = True) -> str:
+    """The metrics of one run as text."""
+    head = (
+        f"scenario {m['scenario']}  seed {m['seed']}  controller {m['controller']}  "
+        f"timeout {m['timeout_action']}  window [{m['evaluation_window_s'][0]:.2f}, "
+        f"{m['evaluation_window_s'][1]:.2f}] s"
+    )
+    rows = []
+    for v in m["min_gap_m"]:
+        rows.append(
+            [
+                v,
+                _f(m["min_gap_m"][v], 3),
+                _f(m["rms_spacing_error_m"][v], 4),
+                _f(m["max_abs_spacing_error_m"][v], 4),
+                _f(m["max_abs_velocity_error_mps"][v], 4),
+                _f(m["max_abs_accel_error_mps2"][v], 4),
+                _f(m["chattering_index"][v], 3),
+            ]
+        )
+    t = table(
+        [
+            "vehicle",
+            "min_gap_m",
+            "rms_e_p_m",
+            "max|e_p|_m",
+            "max|e_v|_m/s",
+            "max|e_a|_m/s2",
+            "chattering",
+        ],
+        rows,
+    )
+    out = [head, t]
+    if m["collisions"]:
+        first = ", ".join(f"{c['i']}-{c['j']} at {c['t']:.2f} s" for c in m["collisions"][:6])
+        more = f" (+{len(m['collisions']) - 6} more)" if len(m["collisions"]) > 6 else ""
+        out.append(f"collisions: {first}{more}")
+    else:
+        out.append("collisions: none")
+    for d in m["dos"]:
+        lat = d["detection_latency_s"]
+        a1 = "holds" if d["assumption1_holds"] else "fails"
+        a2 = "holds" if d["assumption2_holds"] else "fails"
+        out.append(
+            f"dos vehicle {d['vehicle']} {d['link']}: {d['n_windows']} windows, "
+            f"{100 * d['attacked_fraction']:.1f}% attacked, longest {d['longest_window_s']:.3f} s; "
+            f"Assumption 1 {a1} (n0 >= {d['assumption1_n0_required']:.2f}), "
+            f"Assumption 2 {a2} (kappa >= {d['assumption2_kappa_required_s']:.3f} s); "
+            f"Lemma 1 bound {d['lemma1_bound_s']:.3f} s, {d['lemma1_violations']} windows longer; "
+            f"detection latency max {_f(lat['max'])} s ({lat['undetected']} windows too short to detect)"
+        )
+    if timing and "wall_s" in m:
+        out.append(
+            f"simulated {m['sim_s']:.1f} s in {m['wall_s']:.3f} s (real-time factor {m['real_time_factor']:.0f})"
+        )
+    return "\n".join(out)
+
+
+def check_text(c: dict[str, Any]) -> str:
+    """The checks of a scenario as text."""
+    out = [f"scenario {c['scenario']}  seed {c['seed']}"]
+    rows = []
+    for v in c["vehicles"]:
+        eig = ", ".join(
+            f"{z.real:.3g}{z.imag:+.3g}j" if abs(z.imag) > 1e-12 else f"{z.real:.3g}"
+            for z in v["closed_loop_eig_half"]
+        )
+        rows.append(
+            [
+                str(v["vehicle"]),
+                f"{v['tau_s']:.2f}",
+                f"{v['s_i']:.0f}",
+                ", ".join(f"{x:.4g}" for x in v["P_eigenvalues"]),
+                f"{v['are_residual']:.1e}",
+                eig,
+            ]
+        )
+    out.append(
+        table(["vehicle", "tau_s", "s_i", "eig(P_i)", "ARE residual", "eig(A - s/2 BB^T P)"], rows)
+    )
+    crow = []
+    for v in c["vehicles"]:
+        for k in v["conditions"]:
+            crow.append(
+                [
+                    str(v["vehicle"]),
+                    k["condition"],
+                    "yes" if k["holds"] else "NO",
+                    f"{k['lhs']:.4g}",
+                    f"{k['rhs']:.4g}",
+                    k["note"],
+                ]
+            )
+    out.append("")
+    out.append(table(["vehicle", "condition", "holds", "lhs", "rhs", "note"], crow))
+    for d in c["dos"]:
+        l1 = d["lemma1"]
+        a1, a2 = d["assumption1"], d["assumption2"]
+        out.append("")
+        out.append(
+            f"dos vehicle {d['vehicle']} {d['link']}: {d['windows']} windows, longest {d['longest_window_s']:.3f} s"
+        )
+        out.append(
+            f"  Assumption 1 (n0 = {a1['n0']:g}, tau_D = {a1['tau_d_s']:g} s): "
+            f"{'holds' if a1['holds'] else 'fails'}; needs n0 >= {a1['n0_required']:.3f}"
+        )
+        out.append(
+            f"  Assumption 2 (T = {a2['T']:g}, kappa = {a2['kappa_s']:g} s): "
+            f"{'holds' if a2['holds'] else 'fails'}; needs kappa >= {a2['kappa_required_s']:.3f} s"
+        )
+        out.append(
+            f"  Lemma 1 (gamma_1 = {l1['gamma1']:g}, ||A|| = {l1['norm_A']:.3f}): bound {l1['bound_s']:.3f} s; "
+            f"{len(l1['windows_exceeding'])} windows longer"
+        )
+    return "\n".join(out)
