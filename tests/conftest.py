@@ -1,0 +1,29 @@
+"""Shared fixtures. Tests mirror the packages: tests/<package>/test_<module>.py."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from functools import cache  # noqa: E402
+
+import pytest  # noqa: E402
+
+from nvsc.metrics import History, compute_metrics  # noqa: E402
+from nvsc.setup import build_setup  # noqa: E402
+from nvsc.sim import simulate  # noqa: E402
+from scenarios import load_scenario  # noqa: E402
+
+
+@cache
+def run_metrics(name: str, seed: int = 0, sets: tuple[str, ...] = ()) -> dict:
+    """Metrics of one simulated scenario (cached across tests)."""
+    setup = build_setup(load_scenario(name, sets, seed, env={}))
+    res = simulate(setup)
+    return compute_metrics(setup, History(res.t_ns, res.x0, res.x, res.u_cmd, res.hold), res.wall_s)
+
+
+@pytest.fixture
+def metrics_of():
+    return run_metrics
