@@ -183,8 +183,17 @@ def resolve_controller(
 
 
 def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
-    def err(key: str, msg: str) -> ConfigError:
-        return ConfigError(sources.get(key, src), key, msg)
+    def err(key: str, msg: str, *related: str) -> ConfigError:
+        # A relation between keys is blamed on the one that was overridden, if any.
+        for k in (key, *related):
+            hit = [
+                s
+                for kk, s in sources.items()
+                if kk == k or kk.startswith(k + ".") or k.startswith(kk + ".")
+            ]
+            if hit:
+                return ConfigError(hit[0], k if k != key else key, msg)
+        return ConfigError(src, key, msg)
 
     t = sc.timing
     ratio = t.control_period_s / t.plant_step_s
@@ -192,14 +201,23 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
         raise err(
             "timing.control_period_s",
             f"must be an integer multiple of timing.plant_step_s ({t.plant_step_s:g} s)",
+            "timing.plant_step_s",
         )
     n = sc.platoon.n_followers
     if sc.platoon.vehicles and len(sc.platoon.vehicles) != n:
-        raise err("platoon.vehicles", f"has {len(sc.platoon.vehicles)} entries, expected {n}")
+        raise err(
+            "platoon.vehicles",
+            f"has {len(sc.platoon.vehicles)} entries, expected {n}",
+            "platoon.n_followers",
+        )
     for key in ("initial_position_error_m", "initial_velocity_error_mps"):
         v = getattr(sc.platoon, key)
         if v and len(v) != n:
-            raise err(f"platoon.{key}", f"has {len(v)} entries, expected {n} (one per follower)")
+            raise err(
+                f"platoon.{key}",
+                f"has {len(v)} entries, expected {n} (one per follower)",
+                "platoon.n_followers",
+            )
     for i, row in enumerate(sc.platoon.grade_profile):
         if len(row) != 2:
             raise err(f"platoon.grade_profile.{i}", "expected [position_m, grade_deg]")
@@ -216,11 +234,15 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
         raise err("disturbance.band_hz", "expected [low, high] with 0 < low <= high")
     for i, link in enumerate(sc.dos.links):
         if link.vehicle > n:
-            raise err(f"dos.links.{i}.vehicle", f"must be <= {n} (platoon.n_followers)")
+            raise err(
+                f"dos.links.{i}.vehicle",
+                f"must be <= {n} (platoon.n_followers)",
+                "platoon.n_followers",
+            )
         if link.duty_min > link.duty_max:
-            raise err(f"dos.links.{i}.duty_min", "must be <= duty_max")
+            raise err(f"dos.links.{i}.duty_min", "must be <= duty_max", f"dos.links.{i}.duty_max")
         if link.on_min_s > link.on_max_s:
-            raise err(f"dos.links.{i}.on_min_s", "must be <= on_max_s")
+            raise err(f"dos.links.{i}.on_min_s", "must be <= on_max_s", f"dos.links.{i}.on_max_s")
         for j, w in enumerate(link.windows):
             if len(w) != 2 or not w[0] < w[1]:
                 raise err(f"dos.links.{i}.windows.{j}", "expected [start_s, end_s], start < end")

@@ -242,13 +242,16 @@ Sources = dict[str, str]  # dotted key -> where its value came from
 
 
 def _source(sources: Sources, key: str, default: str) -> str:
-    best = default
+    """Where ``key`` came from: its own override, an enclosing one, or one inside it."""
     parts = key.split(".")
     for n in range(len(parts), 0, -1):
         k = ".".join(parts[:n])
         if k in sources:
             return sources[k]
-    return best
+    for k, src in sources.items():
+        if k.startswith(key + "."):
+            return src
+    return default
 
 
 def build(cls: type, data: Any, sources: Sources, prefix: str = "", default_src: str = "") -> Any:

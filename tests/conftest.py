@@ -6,14 +6,14 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from functools import cache  # noqa: E402
+from functools import cache
 
-import pytest  # noqa: E402
+import pytest
 
-from nvsc.metrics import History, compute_metrics  # noqa: E402
-from nvsc.setup import build_setup  # noqa: E402
-from nvsc.sim import simulate  # noqa: E402
-from scenarios import load_scenario  # noqa: E402
+from nvsc.metrics import History, compute_metrics
+from nvsc.setup import build_setup
+from nvsc.sim import simulate
+from scenarios import load_scenario
 
 
 @cache

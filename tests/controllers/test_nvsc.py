@@ -37,7 +37,9 @@ def test_are_matches_scipy_and_hamiltonian(tau, psi, s):
     p = solve_are(a, b, psi, s)
     ref = scipy.linalg.solve_continuous_are(a, b[:, None], psi * np.eye(3), np.array([[1 / s]]))
     np.testing.assert_allclose(p, ref, rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(p, hamiltonian_care(a, b[:, None], psi * np.eye(3), np.array([[1 / s]])), rtol=1e-6)
+    np.testing.assert_allclose(
+        p, hamiltonian_care(a, b[:, None], psi * np.eye(3), np.array([[1 / s]])), rtol=1e-6
+    )
     residual = a.T @ p + p @ a - s * p @ np.outer(b, b) @ p + psi * np.eye(3)
     assert np.abs(residual).max() < 1e-8 * max(1.0, np.abs(p).max())
     assert np.all(np.linalg.eigvalsh(p) > 0)
@@ -63,7 +65,7 @@ def reference_tick(d, x, x0, f0, ne, neb, xhat, eta, x_prev, u_app, u_d_prev, pe
         g = np.linalg.inv(b @ b.T + eps)
         bf = np.array([[0.0], [0.0], [1.0]])
         act = lambda z: np.tanh((z[:, None] - d.centres) * d.inv_scales)  # noqa: E731
-        fhat = lambda z, i=i: float(np.sum(eta[i] * act(z)))  # noqa: E731
+        fhat = lambda z, i=i, act=act: float(np.sum(eta[i] * act(z)))  # noqa: E731
         # observer over the previous period
         xh = xhat[i].copy()
         fo = fhat(xh)
@@ -87,7 +89,14 @@ def reference_tick(d, x, x0, f0, ne, neb, xhat, eta, x_prev, u_app, u_d_prev, pe
         )
         pe3 = (e @ p @ bf)[0]
         eta_new = eta[i] + period / cfg.k_eta * act(x[i]) * pe3
-        for k_, v in (("u", u), ("xhat", xh), ("eta", eta_new), ("fhat", fh), ("uhat", uhat), ("u_d", u_d)):
+        for k_, v in (
+            ("u", u),
+            ("xhat", xh),
+            ("eta", eta_new),
+            ("fhat", fh),
+            ("uhat", uhat),
+            ("u_d", u_d),
+        ):
             out[k_].append(v)
     return {k: np.array(v) for k, v in out.items()}
 
@@ -97,7 +106,9 @@ def random_inputs(rng, d):
     x0 = np.array([120.0, 21.0, 0.4])
     x = np.stack([x0 + d.delta[i] + rng.normal(0, [0.5, 0.3, 0.2]) for i in range(n)])
     e_all = np.vstack([np.zeros(3), x - x0 - d.delta])
-    alpha = np.array([[0, 0, 0, 0], [1, 0, 0, 0], [1, 1, 0, 0], [1, 0, 1, 0]], float)[: n + 1, : n + 1]
+    alpha = np.array([[0, 0, 0, 0], [1, 0, 0, 0], [1, 1, 0, 0], [1, 0, 1, 0]], float)[
+        : n + 1, : n + 1
+    ]
     ne, neb = neighbour_sums(alpha[1:], e_all, d.config.varrho)
     return x, x0, ne, neb
 
@@ -115,8 +126,24 @@ def test_kernel_matches_reference_transcription():
     st.x_prev[:] = x - np.array([0.2, 0.004, 0.0])
     st.u_d_prev[:] = rng.normal(0, 1.0, (d.n, 3))
     u_app = rng.normal(5.0, 0.5, d.n)
-    ref = reference_tick(d, x, x0, -3.0, ne, neb, st.xhat.copy(), st.eta.copy(), st.x_prev.copy(), u_app, st.u_d_prev.copy(), 0.01, d.config.observer_substeps)
-    out = ctrl.step(st, TickInputs(x, x0, -3.0, ne, neb, np.zeros(d.n, bool), np.full(d.n, -1), u_app, 7))
+    ref = reference_tick(
+        d,
+        x,
+        x0,
+        -3.0,
+        ne,
+        neb,
+        st.xhat.copy(),
+        st.eta.copy(),
+        st.x_prev.copy(),
+        u_app,
+        st.u_d_prev.copy(),
+        0.01,
+        d.config.observer_substeps,
+    )
+    out = ctrl.step(
+        st, TickInputs(x, x0, -3.0, ne, neb, np.zeros(d.n, bool), np.full(d.n, -1), u_app, 7)
+    )
     np.testing.assert_allclose(out.u, ref["u"], rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(out.fhat, ref["fhat"], rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(out.uhat, ref["uhat"], rtol=1e-10, atol=1e-12)
@@ -131,11 +158,26 @@ def test_single_vehicle_selection_gives_the_same_command():
     x, x0, ne, neb = random_inputs(rng, d)
     full = NvscController(d, 0.01)
     st = full.initial_state(x)
-    out = full.step(st, TickInputs(x, x0, 1.0, ne, neb, np.zeros(3, bool), np.full(3, -1), np.zeros(3), 0))
+    out = full.step(
+        st, TickInputs(x, x0, 1.0, ne, neb, np.zeros(3, bool), np.full(3, -1), np.zeros(3), 0)
+    )
     for i in range(3):
         one = NvscController(d.select([i]), 0.01)
         s1 = one.initial_state(x[[i]])
-        o1 = one.step(s1, TickInputs(x[[i]], x0, 1.0, ne[[i]], neb[[i]], np.zeros(1, bool), np.full(1, -1), np.zeros(1), 0))
+        o1 = one.step(
+            s1,
+            TickInputs(
+                x[[i]],
+                x0,
+                1.0,
+                ne[[i]],
+                neb[[i]],
+                np.zeros(1, bool),
+                np.full(1, -1),
+                np.zeros(1),
+                0,
+            ),
+        )
         assert o1.u[0] == pytest.approx(out.u[i], rel=1e-12)
 
 
@@ -145,7 +187,10 @@ def test_linear_baseline_is_the_are_term_plus_feedforward():
     rng = np.random.default_rng(3)
     x, x0, ne, neb = random_inputs(rng, d)
     ctrl = NvscController(d, 0.01)
-    out = ctrl.step(ctrl.initial_state(x), TickInputs(x, x0, 2.0, ne, neb, np.zeros(3, bool), np.full(3, -1), np.zeros(3), 0))
+    out = ctrl.step(
+        ctrl.initial_state(x),
+        TickInputs(x, x0, 2.0, ne, neb, np.zeros(3, bool), np.full(3, -1), np.zeros(3), 0),
+    )
     for i in range(3):
         e = x[i] - x0 - d.delta[i]
         ff = np.array([0.0, 0.0, 2.0]) - (d.a[i] - d.a0) @ x0 - d.a[i] @ d.delta[i]
@@ -164,18 +209,27 @@ def test_freezing_rolls_back_to_tk_and_holds_until_the_link_returns():
     for k in range(6):
         xk = x + rng.normal(0, 0.05, (1, 3))
         etas.append(st.eta.copy())
-        out = ctrl.step(st, TickInputs(xk, x0, 0.0, z, z, np.zeros(1, bool), np.array([k - 1]), np.zeros(1), k))
+        out = ctrl.step(
+            st, TickInputs(xk, x0, 0.0, z, z, np.zeros(1, bool), np.array([k - 1]), np.zeros(1), k)
+        )
         uhats.append(out.uhat.copy())
     # The plant accepted command 2 last and now reports a hold: roll back to t_k = tick 2.
-    out = ctrl.step(st, TickInputs(x, x0, 0.0, z, z, np.ones(1, bool), np.array([2]), np.zeros(1), 6))
+    out = ctrl.step(
+        st, TickInputs(x, x0, 0.0, z, z, np.ones(1, bool), np.array([2]), np.zeros(1), 6)
+    )
     assert out.frozen[0]
     np.testing.assert_array_equal(st.eta, etas[2])
     np.testing.assert_array_equal(out.uhat, uhats[2])
     for k in range(7, 10):
-        out = ctrl.step(st, TickInputs(x + 0.1 * k, x0, 0.0, z, z, np.ones(1, bool), np.array([2]), np.zeros(1), k))
+        out = ctrl.step(
+            st,
+            TickInputs(x + 0.1 * k, x0, 0.0, z, z, np.ones(1, bool), np.array([2]), np.zeros(1), k),
+        )
         np.testing.assert_array_equal(st.eta, etas[2])
         np.testing.assert_array_equal(out.uhat, uhats[2])
-    out = ctrl.step(st, TickInputs(x, x0, 0.0, z, z, np.zeros(1, bool), np.array([9]), np.zeros(1), 10))
+    out = ctrl.step(
+        st, TickInputs(x, x0, 0.0, z, z, np.zeros(1, bool), np.array([9]), np.zeros(1), 10)
+    )
     assert not out.frozen[0]
     assert not np.array_equal(st.eta, etas[2])
 
@@ -189,7 +243,20 @@ def test_zim_does_not_freeze():
     st = ctrl.initial_state(x)
     z = np.zeros((1, 3))
     before = st.eta.copy()
-    out = ctrl.step(st, TickInputs(x, np.array([0.0, 20.0, 0.0]), 0.0, z, z, np.ones(1, bool), np.array([0]), np.zeros(1), 1))
+    out = ctrl.step(
+        st,
+        TickInputs(
+            x,
+            np.array([0.0, 20.0, 0.0]),
+            0.0,
+            z,
+            z,
+            np.ones(1, bool),
+            np.array([0]),
+            np.zeros(1),
+            1,
+        ),
+    )
     assert not out.frozen[0]
     assert not np.array_equal(st.eta, before)
 

@@ -25,7 +25,17 @@ def test_chattering_index_white_noise_and_smooth():
 
 @pytest.fixture(scope="module")
 def setup3():
-    return build_setup(load_scenario("paper-nodos", ["platoon.n_followers=3", "platoon.initial_position_error_m=[]", "platoon.initial_velocity_error_mps=[]"], env={}))
+    return build_setup(
+        load_scenario(
+            "paper-nodos",
+            [
+                "platoon.n_followers=3",
+                "platoon.initial_position_error_m=[]",
+                "platoon.initial_velocity_error_mps=[]",
+            ],
+            env={},
+        )
+    )
 
 
 def test_gaps_and_collisions(setup3):
@@ -55,6 +65,9 @@ def test_window_defaults_to_second_half(setup3):
     from nvsc.metrics import window_mask
 
     sc = setup3.scenario
-    s2 = dataclasses.replace(setup3, scenario=dataclasses.replace(sc, metrics=dataclasses.replace(sc.metrics, window_s=[])))
+    s2 = dataclasses.replace(
+        setup3,
+        scenario=dataclasses.replace(sc, metrics=dataclasses.replace(sc.metrics, window_s=[])),
+    )
     m = window_mask(s2, s2.tick_ns)
     assert m.sum() == s2.n_ticks // 2

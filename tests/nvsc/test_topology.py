@@ -35,7 +35,9 @@ def test_pf_bd_tpf_structure():
 
 def test_explicit_matrix_without_spanning_tree_is_an_error():
     m = [[0, 0, 0, 0], [1, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0]]
-    with pytest.raises(TopologyError, match=r"no spanning tree rooted at the leader: vehicle\(s\) 2, 3"):
+    with pytest.raises(
+        TopologyError, match=r"no spanning tree rooted at the leader: vehicle\(s\) 2, 3"
+    ):
         make_topology("explicit", 3, m)
 
 

@@ -32,7 +32,9 @@ def test_f0_realises_the_exosystem():
     # a_ref is held over each step, so the central difference is off by ~h/(2 tau_a) da_ref.
     np.testing.assert_allclose(da, -a[1:-1] / 0.1 + tr.f0[1:-1], atol=1e-2)
     # p' = v exactly (up to the integration).
-    np.testing.assert_allclose(np.diff(tr.x[:, 0]) / h, 0.5 * (tr.x[1:, 1] + tr.x[:-1, 1]), atol=1e-5)
+    np.testing.assert_allclose(
+        np.diff(tr.x[:, 0]) / h, 0.5 * (tr.x[1:, 1] + tr.x[:-1, 1]), atol=1e-5
+    )
 
 
 def test_emergency_braking_stops_without_reversing():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from plants.vehicle import G, TABLE1, Platoon, Road
+from plants.vehicle import TABLE1, G, Platoon, Road
 
 
 def platoon(grade_deg=30.0):
@@ -83,7 +83,11 @@ def test_linearised_plant_matches_scipy_signal(grade):
     for i in range(5):
         sys = scipy.signal.StateSpace(a_lin[i], b_lin[i], np.eye(3), np.zeros((3, 1)))
         _, y, _ = scipy.signal.lsim(sys, du, t, interp=False)
-        dev = traj[:, i] - x_star[i] - np.column_stack([v_star * t, np.zeros_like(t), np.zeros_like(t)])
+        dev = (
+            traj[:, i]
+            - x_star[i]
+            - np.column_stack([v_star * t, np.zeros_like(t), np.zeros_like(t)])
+        )
         scale = np.abs(y).max(axis=0)
         # Second-order terms of a 0.05 m/s^2 excitation are far below 1 % of the response.
         np.testing.assert_allclose(dev[:, 1:], y[:, 1:], atol=0.01 * scale[1:].max())
