@@ -10,6 +10,7 @@ so a simulation and a bus run of a scenario are comparable.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,8 +52,21 @@ class SimResult:
     wall_s: float
 
 
-def simulate(setup: RunSetup) -> SimResult:
-    """Run the closed loop of ``setup`` over its whole duration."""
+#: ``advance(x, u, t0_s) -> x`` integrates the plants over one control period.
+Advance = Callable[[NDArray[np.float64], NDArray[np.float64], float], NDArray[np.float64]]
+
+
+def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
+    """Run the closed loop of ``setup`` over its whole duration.
+
+    Parameters
+    ----------
+    setup
+        From :func:`nvsc.setup.build_setup`.
+    advance
+        Replaces the fixed-step RK4 plant integration over each control period (the
+        benchmark passes scipy's ``solve_ivp`` here); ``None`` for the default.
+    """
     n, k_ticks, n_sub = setup.n, setup.n_ticks, setup.n_sub
     h = setup.h_ns * 1e-9
     period = setup.period_ns * 1e-9
@@ -100,7 +114,6 @@ def simulate(setup: RunSetup) -> SimResult:
             ),
         )
         applied = monitor.update(int(t_ns[k]), ~attacked[k], out.u, k)
-        w = dist(t_ns[k] * 1e-9 + sub_t) if dist is not None else zeros_w
         xs[k] = x
         u_cmd[k] = out.u
         u_app[k] = applied
@@ -112,7 +125,11 @@ def simulate(setup: RunSetup) -> SimResult:
         uhat[k] = out.uhat
         u_d[k] = out.u_d
         eta_norm[k] = np.sqrt(np.einsum("nlm,nlm->n", state.eta, state.eta))
-        x = setup.platoon.advance(x, applied, w, h)
+        if advance is None:
+            w = dist(t_ns[k] * 1e-9 + sub_t) if dist is not None else zeros_w
+            x = setup.platoon.advance(x, applied, w, h)
+        else:
+            x = advance(x, applied, t_ns[k] * 1e-9)
         u_prev = applied
         if k % 256 == 0 and not np.all(np.isfinite(x)):
             raise SimulationError(f"state became non-finite at t = {t_ns[k] * 1e-9:.3f} s")

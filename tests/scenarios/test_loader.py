@@ -135,3 +135,10 @@ def test_parse_value_reads_toml_scalars(v):
     if isinstance(v, float) and text in ("inf", "-inf"):
         return
     assert parse_value(text) == v
+
+
+def test_docs_scenarios_md_is_current():
+    from scenarios.docs import render_markdown
+
+    path = Path(__file__).parents[2] / "docs" / "scenarios.md"
+    assert path.read_text() == render_markdown(), "run: python -m scenarios.docs > docs/scenarios.md"

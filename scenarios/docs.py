@@ -1,0 +1,78 @@
+"""Render the scenario reference (``docs/scenarios.md``) from the schema itself.
+
+``python -m scenarios.docs > docs/scenarios.md``; a test keeps the file current.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+
+from scenarios.loader import describe_scenarios
+from scenarios.schema import Scenario, iter_fields
+
+HEADER = """# Scenario files
+
+A scenario is a TOML file; the built-ins live in `scenarios/builtin/`. Every key below is
+optional (its default applies) and every key is checked: an unknown key, a wrong type or an
+out-of-range value is a one-line error naming the file and the key (exit code 2).
+
+Precedence, highest first: `--set dotted.key=value` and `--seed N` on the command line, then
+`NVSC_*` environment variables (`NVSC_SEED`, or the dotted key upper-cased with `__` between
+levels: `NVSC_CONTROLLER__PSI=20`, `NVSC_DOS__LINKS__0__DUTY_MAX=0.3`), then the file, then
+the defaults. Values of `--set` and of the variables are TOML (`[1, 2, 3]`, `true`, `0.5`);
+a bare word is a string. Array elements are addressed by index (`dos.links.0.duty_max`).
+
+`nvsc scenarios show NAME` prints the resolved scenario (every key explicit, the gain preset
+applied); that output loads back unchanged.
+
+This file is generated: `python -m scenarios.docs > docs/scenarios.md`.
+"""
+
+
+def _type_name(tp: typing.Any) -> str:
+    s = str(tp).replace("typing.", "")
+    for a, b in (("<class '", ""), ("'>", ""), ("scenarios.schema.", "")):
+        s = s.replace(a, b)
+    return s
+
+
+def render_markdown() -> str:
+    """The whole reference as markdown."""
+    out = [HEADER, "## Built-in scenarios", "", "| name | description |", "| --- | --- |"]
+    out += [f"| `{n}` | {d} |" for n, d in describe_scenarios()]
+    hints = typing.get_type_hints(Scenario)
+    for f in dataclasses.fields(Scenario):
+        cls = hints[f.name]
+        out += ["", f"## `[{f.name}]`", "", (cls.__doc__ or "").strip(), ""]
+        out += ["| key | type | default | meaning |", "| --- | --- | --- | --- |"]
+        sub = typing.get_type_hints(cls)
+        for key, default, meta in iter_fields(cls):
+            tp = _type_name(sub.get(key.split(".")[0], ""))
+            doc = meta.get("doc", "")
+            rng = []
+            if meta.get("choices"):
+                rng.append("one of " + ", ".join(f"`{c}`" for c in meta["choices"]))
+            if meta.get("lo") is not None:
+                rng.append(f"{'>' if meta.get('lo_open') else '>='} {meta['lo']:g}")
+            if meta.get("hi") is not None:
+                rng.append(f"<= {meta['hi']:g}")
+            extra = f" ({'; '.join(rng)})" if rng else ""
+            shown = "preset" if default is None else f"`{default!r}`".replace("'", '"')
+            out.append(f"| `{f.name}.{key}` | `{tp}` | {shown} | {doc}{extra} |")
+    out += ["", "## `[[platoon.vehicles]]` and `[[dos.links]]` entries", ""]
+    from scenarios.schema import DosLinkCfg, VehicleCfg
+
+    for name, cls in (("platoon.vehicles", VehicleCfg), ("dos.links", DosLinkCfg)):
+        out += [f"### `{name}.N`", "", (cls.__doc__ or "").strip(), ""]
+        out += ["| key | default | meaning |", "| --- | --- | --- |"]
+        for key, default, meta in iter_fields(cls):
+            out.append(f"| `{key}` | `{default!r}` | {meta.get('doc', '')} |".replace("'", '"'))
+        out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.stdout.write(render_markdown())
