@@ -17,9 +17,10 @@ Per follower ``i`` at a control tick, with ``E = X - X_0 - delta``, ``th = tanh(
 
 ``phi`` is the boundary layer of the switching terms (1 = the paper). ``g_o`` is ``B^T G``
 (regularised observer injection, the default) or ``B^T`` (the paper's literal (16)).
-While the plant reports that the link is attacked (its hold flag), ``eta`` and ``uhat`` are
-frozen at their values at ``t_k``, the tick of the last command the plant accepted
-((41), (63), (64)); they resume with fresh values when the link returns.
+While the plant reports that the link is attacked (its hold flag), ``eta`` and the ``uhat``
+of the command are frozen at their values at ``t_k``, the tick of the last command the plant
+accepted ((41), (63), (64)); they resume with fresh values when the link returns. The
+observer itself keeps running on the measurements and the applied (held) input.
 
 The observer is propagated over the *previous* period at each tick, with the measured
 state interpolated linearly between the two samples and ``n_obs`` Euler sub-steps: the
@@ -40,6 +41,11 @@ from scipy.linalg import solve_continuous_are
 from nvsc.errors import ConfigError
 
 CONTROLLERS: dict[str, Callable[[NvscConfig], NvscConfig]] = {}
+
+#: Cap of the automatic observer sub-stepping (a cost bound for very stiff gains).
+MAX_OBSERVER_SUBSTEPS = 1000
+#: Target of ``h * K_o * lambda_max(P) / phi`` for the explicit observer step.
+OBSERVER_STEP_TARGET = 0.5
 
 
 def register_controller(
@@ -87,7 +93,9 @@ class NvscConfig:
     observer_injection
         ``"regularised"`` (``B^T G uhat``) or ``"paper"`` (``B^T uhat``).
     observer_substeps
-        Euler sub-steps of the observer per control period.
+        Least number of Euler sub-steps of the observer per control period; the controller
+        raises it (up to :data:`MAX_OBSERVER_SUBSTEPS`) until the explicit step of the
+        observer injection is stable, ``h K_o lambda_max(P) / phi <= 0.5``.
     leakage
         sigma-modification of (20), ``eta' -= leakage * eta`` (1/s); 0 is the paper.
     """
@@ -390,6 +398,18 @@ class TickOutputs:
     frozen: NDArray[np.bool_]
 
 
+def observer_stiffness(d: NvscDesign) -> float:
+    """Largest rate ``K_o lambda_max(P) / phi`` (1/s) of the observer injection."""
+    pmax = float(np.linalg.eigvalsh(d.p).max()) if d.n else 0.0
+    return float(np.max(d.k_o)) * pmax / d.config.boundary_layer
+
+
+def observer_substeps(d: NvscDesign, period_s: float) -> int:
+    """Euler sub-steps per period that keep the observer step stable (capped)."""
+    need = int(np.ceil(period_s * observer_stiffness(d) / OBSERVER_STEP_TARGET))
+    return int(min(max(d.config.observer_substeps, need), MAX_OBSERVER_SUBSTEPS))
+
+
 class NvscController:
     """The controller of ``design.n`` vehicles, stepped once per control period.
 
@@ -408,6 +428,7 @@ class NvscController:
         self.design = design
         self.period_s = float(period_s)
         self.ring = int(ring)
+        self.observer_substeps = observer_substeps(design, self.period_s)
         self._flags = np.array(
             [
                 design.config.estimator,
@@ -450,7 +471,7 @@ class NvscController:
             d.a, d.a0, d.b, d.p, d.s, d.btp, d.g_ubar, d.g_obs, d.eps_g, d.delta,
             d.centres, d.inv_scales, d.k_u, d.k_o, d.k_c,
             1.0 / cfg.k_eta, cfg.leakage, 1.0 / cfg.boundary_layer, self.period_s,
-            int(cfg.observer_substeps), self._flags,
+            self.observer_substeps, self._flags,
             state.xhat, state.eta, state.frozen, state.uhat_frozen, state.x_prev,
             state.u_d_prev, state.ring_eta, state.ring_uhat, state.ring_seq,
             u, e, eo, fhat, uhat, u_d,
@@ -522,13 +543,12 @@ def _tick(
                 for r in range(3):
                     xi[r] = x_prev[i, r] + (x[i, r] - x_prev[i, r]) * frac
                     eo[r] = xi[r] - xhat[i, r]
+                # The observer's own injection stays live while attacked: only the uhat
+                # that enters the command is frozen (63); the measurements still arrive.
                 for r in range(3):
-                    if fr:
-                        uh[r] = uhat_frozen[i, r]
-                    else:
-                        uh[r] = -k_o[r] * np.tanh(
-                            inv_phi * (p[i, r, 0] * eo[0] + p[i, r, 1] * eo[1] + p[i, r, 2] * eo[2])
-                        )
+                    uh[r] = -k_o[r] * np.tanh(
+                        inv_phi * (p[i, r, 0] * eo[0] + p[i, r, 1] * eo[1] + p[i, r, 2] * eo[2])
+                    )
                 for r in range(3):
                     dx[r] = (
                         a[i, r, 0] * xhat[i, 0] + a[i, r, 1] * xhat[i, 1] + a[i, r, 2] * xhat[i, 2]

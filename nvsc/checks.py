@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers.nvsc import OBSERVER_STEP_TARGET, observer_stiffness, observer_substeps
 from nvsc import dos
 from nvsc.setup import RunSetup, cav_a
 from nvsc.sim import SimResult
@@ -60,6 +61,19 @@ def check(setup: RunSetup, result: SimResult | None) -> dict[str, Any]:
                 "max Re eig(A_i - s_i/2 B B^T P_i), the linear part of (18)",
             ),
         ]
+        one = d.select([i])
+        period = setup.period_ns / 1e9
+        n_obs = observer_substeps(one, period)
+        step = period / n_obs * observer_stiffness(one)
+        conds.append(
+            _cond(
+                "observer step stable",
+                step <= OBSERVER_STEP_TARGET,
+                step,
+                OBSERVER_STEP_TARGET,
+                f"h K_o lambda_max(P)/phi with {n_obs} sub-steps per period (numerics, not the paper)",
+            )
+        )
         row: dict[str, Any] = {
             "vehicle": i + 1,
             "tau_s": float(setup.platoon.tau[i]),

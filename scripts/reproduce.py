@@ -1,0 +1,344 @@
+"""Regenerate docs/reproduction.md and its figures: the paper's Section 4 claims vs nvsc.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/reproduce.py
+
+Every number in the report is measured by this script in the run that writes it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from nvsc.checks import check
+from nvsc.metrics import History, compute_metrics, gaps
+from nvsc.setup import build_setup
+from nvsc.sim import SimResult, simulate
+from scenarios import load_scenario
+
+SEEDS = range(10)
+NEURONS = (1, 3, 5, 10, 25, 50, 100)
+
+
+def run(name: str, seed: int = 0, sets: tuple[str, ...] = ()) -> tuple[SimResult, dict[str, Any]]:
+    setup = build_setup(load_scenario(name, list(sets), seed, env={}))
+    res = simulate(setup)
+    m = compute_metrics(setup, History(res.t_ns, res.x0, res.x, res.u_cmd, res.hold), res.wall_s)
+    return res, m
+
+
+def at(res: SimResult, t_s: float) -> int:
+    return int(np.searchsorted(res.t_ns, round(t_s * 1e9)))
+
+
+def neuron_study(fig_dir: Path) -> tuple[str, dict[str, Any]]:
+    rows = []
+    data: dict[str, Any] = {}
+    for act in ("spread", "literal"):
+        errs = []
+        for m in NEURONS:
+            res, _ = run("paper-nodos", 0, (f"controller.neurons={m}", f"controller.activation={act}"))
+            k = at(res, 25.0)
+            e = np.abs(res.e[k])  # (N, 3) at t = 25 s
+            errs.append(e)
+            rows.append(
+                f"| {act} | {m} | {e[:, 0].max():.4f} | {e[:, 1].max():.4f} | {e[:, 2].max():.4f} "
+                f"| {e[0, 0]:.4f} | {res.wall_s:.2f} |"
+            )
+        data[act] = np.array(errs)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    for c, (ax, label) in enumerate(zip(axes, ("|e_p| (m)", "|e_v| (m/s)", "|e_a| (m/s^2)"), strict=True)):
+        for act, style in (("spread", "o-"), ("literal", "s--")):
+            ax.semilogy(NEURONS, data[act][:, :, c].max(axis=1), style, label=f"{act}: max over vehicles")
+        ax.set_xscale("log")
+        ax.set_xlabel("neurons m")
+        ax.set_title(f"{label} at t = 25 s")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(fig_dir / "repro_fig4_neurons.png", dpi=110)
+    plt.close(fig)
+    table = "\n".join(
+        ["| activation | m | max \\|e_p\\| (m) | max \\|e_v\\| (m/s) | max \\|e_a\\| (m/s^2) | vehicle 1 \\|e_p\\| (m) | loop wall (s) |",
+         "| --- | --- | --- | --- | --- | --- | --- |", *rows]
+    )  # fmt: skip
+    return table, data
+
+
+def plot_states(res: SimResult, path: Path, title: str) -> None:
+    t = res.t_ns * 1e-9
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for c, (ax, lab) in enumerate(zip(axes, ("position (m)", "velocity (m/s)", "acceleration (m/s^2)"), strict=True)):
+        ax.plot(t, res.x0[:, c], "k--", lw=1.5, label="leader")
+        for i in range(res.x.shape[1]):
+            ax.plot(t, res.x[:, i, c], lw=0.9, label=f"veh {i + 1}")
+        ax.set_xlabel("t (s)")
+        ax.set_title(lab)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_observer(res: SimResult, path: Path) -> None:
+    t = res.t_ns * 1e-9
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
+    for c, (ax, lab) in enumerate(zip(axes, ("e_o position (m)", "e_o velocity (m/s)", "e_o acceleration (m/s^2)"), strict=True)):
+        for i in range(res.eo.shape[1]):
+            ax.plot(t, res.eo[:, i, c], lw=0.8, label=f"veh {i + 1}")
+        ax.set_title(lab)
+        ax.set_xlabel("t (s)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_dos(hold: SimResult, zim: SimResult, path: Path) -> None:
+    t = hold.t_ns * 1e-9
+    fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True)
+    axes[0].step(t, hold.dropped[:, 0].astype(int), where="post", color="tab:red")
+    axes[0].set_ylabel("DoS on veh 1")
+    axes[0].set_yticks([0, 1])
+    for i in range(hold.x.shape[1]):
+        axes[1].plot(t, hold.e[:, i, 0], lw=0.9, label=f"veh {i + 1}")
+    axes[1].set_ylabel("e_p hold-input (m)")
+    axes[1].legend(fontsize=7, ncol=5)
+    g = gaps(hold.setup, hold.x0, hold.x)
+    gz = gaps(zim.setup, zim.x0, zim.x)
+    for i in range(hold.x.shape[1]):
+        axes[2].plot(t, g[:, i], lw=0.9, label=f"hold veh {i + 1}")
+    axes[2].plot(t, gz[:, 0], "k--", lw=1.2, label="zero-input veh 1")
+    axes[2].plot(t, gz[:, 1], "k:", lw=1.2, label="zero-input veh 2")
+    axes[2].axhline(0, color="r", lw=1)
+    axes[2].set_ylim(-10, 15)
+    axes[2].set_ylabel("gap (m)")
+    axes[2].legend(fontsize=7, ncol=4)
+    axes[3].plot(t, hold.u_applied[:, 0], lw=0.9, label="hold: applied u_1")
+    axes[3].plot(t, zim.u_applied[:, 0], lw=0.9, alpha=0.7, label="zero-input: applied u_1")
+    axes[3].set_ylim(-30, 30)
+    axes[3].set_ylabel("u_1 (m/s^2)")
+    axes[3].set_xlabel("t (s)")
+    axes[3].legend(fontsize=7)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", default="docs")
+    args = ap.parse_args()
+    out = Path(args.out)
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+
+    nodos, m_nodos = run("paper-nodos")
+    _, m_noest = run("paper-nodos", 0, ("controller.estimator=false",))
+    _, m_noobs = run("paper-nodos", 0, ("controller.observer=false",))
+    _, m_lin = run("paper-nodos", 0, ("controller.kind=linear",))
+    plot_states(nodos, fig_dir / "repro_fig7_nodos.png", "paper-nodos: no DoS (cf. Fig. 7)")
+    plot_observer(nodos, fig_dir / "repro_fig6_observer.png")
+    half = nodos.t_ns >= nodos.t_ns[-1] // 2
+    eo_max = np.abs(nodos.eo[half]).max(axis=(0, 1))
+    eo_early = np.abs(nodos.eo[nodos.t_ns < 2e9]).max(axis=(0, 1))
+
+    hold_runs = [run("paper-dos", s) for s in SEEDS]
+    zim_runs = [run("paper-dos-zim", s) for s in SEEDS]
+    plot_states(hold_runs[0][0], fig_dir / "repro_fig8_dos.png", "paper-dos seed 0: DoS on vehicle 1, hold-input (cf. Fig. 8)")
+    plot_dos(hold_runs[0][0], zim_runs[0][0], fig_dir / "repro_fig5_fig9_dos.png")
+    chk = check(hold_runs[0][0].setup, hold_runs[0][0])
+    neuron_table, _ = neuron_study(fig_dir)
+    _, m_t2 = run("paper-table2", 0, ("dos.links=[]",))
+    _, m_t2dos = run("paper-table2", 0)
+    _, m_t2_1k = run("paper-table2", 0, ("dos.links=[]", "timing.control_period_s=0.001"))
+    _, m_t2dos_1k = run("paper-table2", 0, ("timing.control_period_s=0.001",))
+
+    def mx(m: dict[str, Any], key: str) -> float:
+        return max(m[key].values())
+
+    rows = []
+    for s, ((_, h), (_, z)) in enumerate(zip(hold_runs, zim_runs, strict=True)):
+        zc = z["collisions"][0] if z["collisions"] else None
+        first = f"{zc['i']}-{zc['j']} at {zc['t']:.2f} s" if zc else "-"
+        rows.append(
+            f"| {s} | {h['dos'][0]['n_windows']} | {100 * h['dos'][0]['attacked_fraction']:.0f}% "
+            f"| {h['dos'][0]['longest_window_s']:.2f} | {'yes' if h['collided'] else 'no'} "
+            f"| {min(h['min_gap_m'].values()):.2f} | {h['max_abs_spacing_error_m']['1']:.3f} "
+            f"| {'yes' if z['collided'] else 'no'} | {min(z['min_gap_m'].values()):.1f} "
+            f"| {first} |"
+        )
+    n_hold_col = sum(h["collided"] for _, h in hold_runs)
+    n_zim_col = sum(z["collided"] for _, z in zim_runs)
+    n_zim_worse = sum(
+        z["collided"] or min(z["min_gap_m"].values()) < min(h["min_gap_m"].values())
+        for (_, h), (_, z) in zip(hold_runs, zim_runs, strict=True)
+    )
+    conds = {}
+    for v in chk["vehicles"]:
+        for c in v["conditions"]:
+            conds.setdefault(c["condition"], []).append((v["vehicle"], c["holds"], c["lhs"], c["rhs"]))
+    cond_rows = "\n".join(
+        f"| {name} | {sum(h for _, h, _, _ in vals)}/{len(vals)} | "
+        + ", ".join(f"{v}: {lhs:.3g} vs {rhs:.3g}" for v, _, lhs, rhs in vals)
+        + " |"
+        for name, vals in conds.items()
+    )
+    d0 = chk["dos"][0]
+    cfg = nodos.setup.design.config
+    text = TEMPLATE.format(
+        preset=f"psi = {cfg.psi:g}, K_u = {cfg.k_u[0]:g} I, K_o = {cfg.k_o[0]:g} I, K_C = {cfg.k_c[0]:g} I, "
+        f"varrho = {cfg.varrho:g}, K_eta = {cfg.k_eta:g}, eps = {cfg.eps[0]:g} I, phi = {cfg.boundary_layer:g}, m = {cfg.neurons}",
+        nodos_ep=mx(m_nodos, "max_abs_spacing_error_m"),
+        nodos_ev=mx(m_nodos, "max_abs_velocity_error_mps"),
+        nodos_ea=mx(m_nodos, "max_abs_accel_error_mps2"),
+        nodos_gap=min(m_nodos["min_gap_m"].values()),
+        nodos_chat=mx(m_nodos, "chattering_index"),
+        eo_early=", ".join(f"{x:.3g}" for x in eo_early),
+        eo_late=", ".join(f"{x:.3g}" for x in eo_max),
+        est_on=m_nodos["rms_spacing_error_m"]["1"],
+        est_off=m_noest["rms_spacing_error_m"]["1"],
+        obs_off=m_noobs["rms_spacing_error_m"]["1"],
+        lin=m_lin["rms_spacing_error_m"]["1"],
+        lin_max=mx(m_lin, "max_abs_spacing_error_m"),
+        n_hold_col=n_hold_col,
+        n_zim_col=n_zim_col,
+        n_zim_worse=n_zim_worse,
+        dos_rows="\n".join(rows),
+        hold_gap=min(min(h["min_gap_m"].values()) for _, h in hold_runs),
+        hold_e1=max(h["max_abs_spacing_error_m"]["1"] for _, h in hold_runs),
+        hold_chat=max(mx(h, "chattering_index") for _, h in hold_runs),
+        lat=max(h["dos"][0]["detection_latency_s"]["max"] or 0 for _, h in hold_runs),
+        a1=d0["assumption1"],
+        a2=d0["assumption2"],
+        l1=d0["lemma1"],
+        l1n=len(d0["lemma1"]["windows_exceeding"]),
+        cond_rows=cond_rows,
+        neuron_table=neuron_table,
+        t2_col="yes" if m_t2["collided"] else "no",
+        t2_chat=mx(m_t2, "chattering_index"),
+        t2_ep=mx(m_t2, "max_abs_spacing_error_m"),
+        t2dos_col="yes" if m_t2dos["collided"] else "no",
+        t2dos_gap=min(m_t2dos["min_gap_m"].values()),
+        t2_1k_col="yes" if m_t2_1k["collided"] else "no",
+        t2_1k_chat=mx(m_t2_1k, "chattering_index"),
+        t2_1k_ep=mx(m_t2_1k, "max_abs_spacing_error_m"),
+        t2dos_1k_col="yes" if m_t2dos_1k["collided"] else "no",
+        t2dos_1k_gap=min(m_t2dos_1k["min_gap_m"].values()),
+    )
+    (out / "reproduction.md").write_text(text)
+
+
+TEMPLATE = """# Reproduction of the paper's Section 4
+
+Generated by `OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/reproduce.py`; every number
+below was measured by that run. Scenarios: `paper-nodos`, `paper-dos`, `paper-dos-zim`,
+`paper-table2` (`nvsc scenarios`). Default gain preset: {preset}
+(how it was found: [tuning.md](tuning.md)). Readings of the paper: [design.md](design.md).
+
+The paper gives no numbers for its figures, no leader profile, no initial conditions and no
+disturbance; nvsc's choices for those are in `scenarios/builtin/` and [design.md](design.md).
+"Reproduces" below therefore means the qualitative claim holds, with the numbers nvsc measures.
+
+## Summary
+
+| claim (paper) | nvsc | verdict |
+| --- | --- | --- |
+| 4.3, Fig. 7: without DoS all followers track the leader's velocity and acceleration and keep the spacing; no collision | paper-nodos over [20, 40] s: max \\|e_p\\| {nodos_ep:.4f} m, max \\|e_v\\| {nodos_ev:.4f} m/s, max \\|e_a\\| {nodos_ea:.4f} m/s^2; min gap {nodos_gap:.2f} m; chattering index <= {nodos_chat:.3f} | reproduces |
+| 4.3, Fig. 6: observer errors are UUB and converge to a small region | max \\|E_o\\| per component (p, v, a): first 2 s {eo_early}; second half {eo_late} | reproduces (bounded; see note on K_o) |
+| 4.4, Fig. 8: with a sustained random-duty DoS on vehicle 1 and hold-input, no collision and the spacing is kept | paper-dos, 10 seeds: collisions in {n_hold_col}/10; smallest gap {hold_gap:.2f} m; vehicle 1 max \\|e_p\\| over [20, 40] s <= {hold_e1:.3f} m; detection latency <= {lat:.3f} s | reproduces |
+| 4.4, Fig. 9: the protocol of [7] (zero input) collides | paper-dos-zim (approximation: zero input on timeout, no freezing): collisions in {n_zim_col}/10 seeds, worse than hold-input in {n_zim_worse}/10 | reproduces qualitatively; [7] itself is not reproduced |
+| 4.2, Fig. 4: more neurons, better precision; 25 neurons chosen | see the neuron study: no monotone improvement with m under nvsc's estimator (table) | does not reproduce as stated |
+| Table 2 gains | at 10 ms control: collision {t2_col}, chattering {t2_chat:.2f}; at 1 ms: collision {t2_1k_col}, chattering {t2_1k_chat:.2f} | works only at a fast control rate |
+
+## No DoS (Section 4.3; Figs. 6, 7)
+
+![states](figures/repro_fig7_nodos.png)
+
+![observer errors](figures/repro_fig6_observer.png)
+
+The neural estimator earns its place: vehicle 1's rms spacing error over [20, 40] s is
+{est_on:.4f} m with it and {est_off:.4f} m without (`--set controller.estimator=false`);
+without the disturbance observer it is {obs_off:.4f} m; the linear baseline (ARE term and
+leader feed-forward only) keeps {lin:.3f} m (max over vehicles {lin_max:.3f} m): on the
+30-degree grade the unknown resistance is the whole problem.
+
+## DoS on vehicle 1's controller link (Section 4.4; Figs. 5, 8, 9)
+
+![states under DoS](figures/repro_fig8_dos.png)
+
+![DoS signal, spacing errors, gaps and input](figures/repro_fig5_fig9_dos.png)
+
+| seed | windows | attacked | longest (s) | hold: collided | hold: min gap (m) | hold: veh 1 max \\|e_p\\| (m) | zero-input: collided | zero-input: min gap (m) | zero-input: first collision |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+{dos_rows}
+
+The paper's Fig. 9 reports collisions between vehicles 1-2 at 5.8 s, 1-3 at 9.2 s and 2-3
+at 17 s; nvsc's zero-input baseline collides too, at the times in the table. Without
+freezing, the estimator keeps adapting while vehicle 1 coasts at zero input up a 30-degree
+grade, its weights wind up, and the loop leaves the region where the law is stable; the
+paper's claim that zero input is worse than hold input is borne out, but the mechanism in
+nvsc is estimator wind-up as much as the lost actuation.
+
+## DoS assumptions and Lemma 1 (paper-dos, seed 0)
+
+- Assumption 1 (n0 = {a1[n0]:g}, tau_D = {a1[tau_d_s]:g} s): {a1[holds]}; the schedule needs n0 >= {a1[n0_required]:.3f}.
+- Assumption 2 (T = {a2[T]:g}, kappa = {a2[kappa_s]:g} s): {a2[holds]}; it needs kappa >= {a2[kappa_required_s]:.3f} s.
+  As printed, without an offset, Assumption 2 cannot hold for any non-empty attack when T > 1.
+- Lemma 1 with gamma_1 = {l1[gamma1]:g}: ||A_1|| = {l1[norm_A]:.3f}, bound {l1[bound_s]:.3f} s; {l1n} windows are longer.
+  The schedule (windows up to about 1.2 s, as SPEC 9 used) is far outside the lemma's
+  guarantee, and hold-input still keeps the platoon intact: the lemma is sufficient, not
+  necessary, and very conservative here.
+
+## Theorem conditions that can be checked (paper-dos seed 0, `nvsc check paper-dos`)
+
+| condition | holds (vehicles) | measured lhs vs rhs per vehicle |
+| --- | --- | --- |
+{cond_rows}
+
+## Neuron count (Section 4.2, Fig. 4): errors at t = 25 s in paper-nodos
+
+![neurons](figures/repro_fig4_neurons.png)
+
+{neuron_table}
+
+Under the paper's literal activations (7), `phi_k(x_l) = tanh(x_l)` for every k, all m
+neurons of a component are the same function: the estimate is `sum_k eta_lk tanh(x_l)` and
+the adaptive law moves every `eta_lk` identically, so m neurons act as one neuron with m times
+the learning rate. m changes the adaptation speed, not the approximation capacity, and Fig. 4's
+trend cannot come from (7) as printed. With spread centres the estimator's capacity does grow
+with m, but in this closed loop the disturbance observer and the switching terms absorb most
+of the remaining error, and the error at t = 25 s is not monotone in m.
+
+## Table 2 gains (`paper-table2`)
+
+| run | collided | chattering index (max) | max \\|e_p\\| over [20, 40] s (m) / min gap (m) |
+| --- | --- | --- | --- |
+| no DoS, 10 ms control | {t2_col} | {t2_chat:.2f} | {t2_ep:.3f} |
+| DoS, 10 ms control | {t2dos_col} | - | min gap {t2dos_gap:.2f} |
+| no DoS, 1 ms control | {t2_1k_col} | {t2_1k_chat:.2f} | {t2_1k_ep:.3f} |
+| DoS, 1 ms control | {t2dos_1k_col} | - | min gap {t2dos_1k_gap:.2f} |
+
+With psi = 1000 the ARE solution is large and `tanh(P E)` acts as `sign(E)`: the input flips
+sign from one tick to the next (a chattering index near 2 is a sign flip every tick). A held
+sample of such an input is arbitrary, which is why the default preset is not Table 2.
+"""
+
+
+if __name__ == "__main__":
+    main()
