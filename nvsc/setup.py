@@ -11,10 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers.nvsc import NvscDesign, design
-from controllers.nvsc import cav_matrices as _cav
+from controllers.nvsc import CONTROLLERS, NvscDesign, cav_matrices, design
 from nvsc import dos
-from nvsc.errors import ConfigError, ScheduleError
+from nvsc.errors import ConfigError, ScheduleError, TopologyError
 from nvsc.seeding import STREAM_DISTURBANCE, STREAM_DOS, stream
 from nvsc.topology import Topology, make_topology
 from plants.disturbance import Disturbance
@@ -146,12 +145,9 @@ def build_setup(sc: Scenario) -> RunSetup:
     delta[:, 0] = -np.cumsum(d0 + lengths[:-1])
     try:
         topo = make_topology(sc.topology.kind, n, sc.topology.matrix or None)
-    except Exception as exc:
-        raise ConfigError("topology", "topology.kind", str(exc)) from exc
-    cfg = resolve_controller(sc.controller)
-    from controllers.nvsc import CONTROLLERS
-
-    cfg = CONTROLLERS[sc.controller.kind](cfg)
+    except TopologyError as exc:
+        raise ConfigError(f"scenario {sc.scenario.name}", "topology", str(exc)) from exc
+    cfg = CONTROLLERS[sc.controller.kind](resolve_controller(sc.controller))
     des = design(cfg, platoon.tau, sc.leader.tau_s, topo.in_degree, delta)
 
     profile = profile_of(sc)
@@ -172,7 +168,7 @@ def build_setup(sc: Scenario) -> RunSetup:
         try:
             sch = schedule_of(lc, sc.scenario.seed, i, sc.scenario.duration_s)
         except ScheduleError as exc:
-            raise ConfigError("scenario", f"dos.links.{i}", str(exc)) from exc
+            raise ConfigError(f"scenario {sc.scenario.name}", f"dos.links.{i}", str(exc)) from exc
         links.append(AttackedLink(lc.vehicle, lc.link, sch))
 
     x_init = np.zeros((n, 3))
@@ -202,5 +198,5 @@ def build_setup(sc: Scenario) -> RunSetup:
 
 
 def cav_a(tau: float) -> NDArray[np.float64]:
-    """``A_i`` for ``tau`` (re-exported for the checks)."""
-    return _cav(tau)[0]
+    """``A_i`` of (77) for drivetrain constant ``tau`` (s)."""
+    return cav_matrices(tau)[0]

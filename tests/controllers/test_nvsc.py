@@ -273,3 +273,16 @@ def test_literal_activation_is_tanh_of_the_state():
     cfg = NvscConfig(neurons=5, activation="literal")
     d = make(cfg)
     assert np.all(d.centres == 0) and np.all(d.inv_scales == 1)
+
+
+def test_observer_substeps_keep_the_explicit_step_stable():
+    from controllers.nvsc import OBSERVER_STEP_TARGET, observer_stiffness, observer_substeps
+
+    for k_o, phi in ((10.0, 1.0), (200.0, 1.0), (200.0, 10.0)):
+        d = make(NvscConfig(neurons=3, k_o=(k_o,) * 3, boundary_layer=phi))
+        n = observer_substeps(d, 0.01)
+        assert n >= d.config.observer_substeps
+        assert 0.01 / n * observer_stiffness(d) <= OBSERVER_STEP_TARGET
+    # Very stiff gains hit the cost cap; `nvsc check` reports the resulting step.
+    d = make(NvscConfig(neurons=3, psi=1000.0, k_o=(1000.0,) * 3))
+    assert observer_substeps(d, 0.01) == 1000
