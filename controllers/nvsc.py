@@ -39,25 +39,16 @@ from numpy.typing import NDArray
 from scipy.linalg import solve_continuous_are
 
 from nvsc.errors import ConfigError
+from nvsc.registry import Registry
 
-CONTROLLERS: dict[str, Callable[[NvscConfig], NvscConfig]] = {}
+#: Controller variants: functions that adjust an :class:`NvscConfig`.
+CONTROLLERS: Registry[Callable[[NvscConfig], NvscConfig]] = Registry("controller")
+register_controller = CONTROLLERS.register
 
 #: Cap of the automatic observer sub-stepping (a cost bound for very stiff gains).
 MAX_OBSERVER_SUBSTEPS = 1000
 #: Target of ``h * K_o * lambda_max(P) / phi`` for the explicit observer step.
 OBSERVER_STEP_TARGET = 0.5
-
-
-def register_controller(
-    name: str,
-) -> Callable[[Callable[[NvscConfig], NvscConfig]], Callable[[NvscConfig], NvscConfig]]:
-    """Register a controller variant: a function that adjusts an :class:`NvscConfig`."""
-
-    def deco(fn: Callable[[NvscConfig], NvscConfig]) -> Callable[[NvscConfig], NvscConfig]:
-        CONTROLLERS[name] = fn
-        return fn
-
-    return deco
 
 
 @dataclass(frozen=True)

@@ -14,25 +14,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from nvsc.errors import TopologyError
+from nvsc.registry import Registry
 
-TOPOLOGIES: dict[str, Callable[[int], NDArray[np.float64]]] = {}
-
-
-def register_topology(
-    name: str, description: str
-) -> Callable[[Callable[[int], NDArray[np.float64]]], Callable[[int], NDArray[np.float64]]]:
-    """Register a named topology builder ``n_followers -> adjacency``."""
-
-    def deco(fn: Callable[[int], NDArray[np.float64]]) -> Callable[[int], NDArray[np.float64]]:
-        fn.__doc__ = description
-        TOPOLOGIES[name] = fn
-        return fn
-
-    return deco
+#: Named topology builders ``n_followers -> adjacency``; the docstring describes the graph.
+TOPOLOGIES: Registry[Callable[[int], NDArray[np.float64]]] = Registry("topology")
 
 
-@register_topology("LPF", "leader-predecessor following: i hears the leader and i-1")
+@TOPOLOGIES.register("LPF")
 def _lpf(n: int) -> NDArray[np.float64]:
+    """Leader-predecessor following: i hears the leader and i-1."""
     a = np.zeros((n + 1, n + 1))
     for i in range(1, n + 1):
         a[i, 0] = 1.0
@@ -41,39 +31,44 @@ def _lpf(n: int) -> NDArray[np.float64]:
     return a
 
 
-@register_topology("PF", "predecessor following: i hears i-1 (vehicle 1 hears the leader)")
+@TOPOLOGIES.register("PF")
 def _pf(n: int) -> NDArray[np.float64]:
+    """Predecessor following: i hears i-1 (vehicle 1 hears the leader)."""
     a = np.zeros((n + 1, n + 1))
     for i in range(1, n + 1):
         a[i, i - 1] = 1.0
     return a
 
 
-@register_topology("BD", "bidirectional: i hears i-1 and i+1")
+@TOPOLOGIES.register("BD")
 def _bd(n: int) -> NDArray[np.float64]:
+    """Bidirectional: i hears i-1 and i+1."""
     a = _pf(n)
     for i in range(1, n):
         a[i, i + 1] = 1.0
     return a
 
 
-@register_topology("BDL", "bidirectional-leader: i hears the leader, i-1 and i+1")
+@TOPOLOGIES.register("BDL")
 def _bdl(n: int) -> NDArray[np.float64]:
+    """Bidirectional-leader: i hears the leader, i-1 and i+1."""
     a = _bd(n)
     a[1:, 0] = 1.0
     return a
 
 
-@register_topology("TPF", "two-predecessor following: i hears i-1 and i-2")
+@TOPOLOGIES.register("TPF")
 def _tpf(n: int) -> NDArray[np.float64]:
+    """Two-predecessor following: i hears i-1 and i-2."""
     a = _pf(n)
     for i in range(2, n + 1):
         a[i, i - 2] = 1.0
     return a
 
 
-@register_topology("TPLF", "two-predecessor-leader following: i hears the leader, i-1, i-2")
+@TOPOLOGIES.register("TPLF")
 def _tplf(n: int) -> NDArray[np.float64]:
+    """Two-predecessor-leader following: i hears the leader, i-1, i-2."""
     a = _tpf(n)
     a[1:, 0] = 1.0
     return a

@@ -21,17 +21,10 @@ from numba import njit
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
-PROFILES: dict[str, Callable[..., Profile]] = {}
+from nvsc.registry import Registry
 
-
-def register_profile(name: str) -> Callable[[Callable[..., Profile]], Callable[..., Profile]]:
-    """Register a profile factory under ``name`` (decorator)."""
-
-    def deco(factory: Callable[..., Profile]) -> Callable[..., Profile]:
-        PROFILES[name] = factory
-        return factory
-
-    return deco
+PROFILES: Registry[Callable[..., Profile]] = Registry("profile")
+register_profile = PROFILES.register
 
 
 @dataclass(frozen=True)
