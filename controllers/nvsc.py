@@ -92,13 +92,13 @@ class NvscConfig:
     """
 
     psi: float = 10.0
-    k_u: tuple[float, float, float] = (100.0, 100.0, 100.0)
-    k_o: tuple[float, float, float] = (10.0, 10.0, 10.0)
+    k_u: tuple[float, float, float] = (300.0, 300.0, 300.0)
+    k_o: tuple[float, float, float] = (300.0, 300.0, 300.0)
     k_c: tuple[float, float, float] = (2.0, 2.0, 2.0)
     varrho: float = 2.0
     k_eta: float = 0.1
     eps: tuple[float, float, float] = (0.5, 0.5, 0.5)
-    boundary_layer: float = 1.0
+    boundary_layer: float = 30.0
     neurons: int = 25
     activation: str = "spread"
     centres_range: tuple[tuple[float, float], ...] = ((0.0, 1000.0), (0.0, 40.0), (-8.0, 8.0))

@@ -141,4 +141,6 @@ def test_docs_scenarios_md_is_current():
     from scenarios.docs import render_markdown
 
     path = Path(__file__).parents[2] / "docs" / "scenarios.md"
-    assert path.read_text() == render_markdown(), "run: python -m scenarios.docs > docs/scenarios.md"
+    assert path.read_text() == render_markdown(), (
+        "run: python -m scenarios.docs > docs/scenarios.md"
+    )
