@@ -27,6 +27,13 @@ from nvsc.sim import SimResult, simulate
 from scenarios import load_scenario
 
 SEEDS = range(10)
+ABLATIONS = (
+    ("hold input, freezing (NVSC)", "paper-dos", ()),
+    ("hold input, no freezing", "paper-dos", ("controller.freeze_on_attack=false",)),
+    ("zero input, freezing", "paper-dos", ("plant.timeout_action=zero",)),
+    ("zero input, no freezing (zim)", "paper-dos-zim", ()),
+    ("zero input, no freezing, no estimator", "paper-dos-zim", ("controller.estimator=false",)),
+)
 NEURONS = (1, 3, 5, 10, 25, 50, 100)
 
 
@@ -47,7 +54,9 @@ def neuron_study(fig_dir: Path) -> tuple[str, dict[str, Any]]:
     for act in ("spread", "literal"):
         errs = []
         for m in NEURONS:
-            res, _ = run("paper-nodos", 0, (f"controller.neurons={m}", f"controller.activation={act}"))
+            res, _ = run(
+                "paper-nodos", 0, (f"controller.neurons={m}", f"controller.activation={act}")
+            )
             k = at(res, 25.0)
             e = np.abs(res.e[k])  # (N, 3) at t = 25 s
             errs.append(e)
@@ -57,9 +66,13 @@ def neuron_study(fig_dir: Path) -> tuple[str, dict[str, Any]]:
             )
         data[act] = np.array(errs)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    for c, (ax, label) in enumerate(zip(axes, ("|e_p| (m)", "|e_v| (m/s)", "|e_a| (m/s^2)"), strict=True)):
+    for c, (ax, label) in enumerate(
+        zip(axes, ("|e_p| (m)", "|e_v| (m/s)", "|e_a| (m/s^2)"), strict=True)
+    ):
         for act, style in (("spread", "o-"), ("literal", "s--")):
-            ax.semilogy(NEURONS, data[act][:, :, c].max(axis=1), style, label=f"{act}: max over vehicles")
+            ax.semilogy(
+                NEURONS, data[act][:, :, c].max(axis=1), style, label=f"{act}: max over vehicles"
+            )
         ax.set_xscale("log")
         ax.set_xlabel("neurons m")
         ax.set_title(f"{label} at t = 25 s")
@@ -78,7 +91,9 @@ def neuron_study(fig_dir: Path) -> tuple[str, dict[str, Any]]:
 def plot_states(res: SimResult, path: Path, title: str) -> None:
     t = res.t_ns * 1e-9
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for c, (ax, lab) in enumerate(zip(axes, ("position (m)", "velocity (m/s)", "acceleration (m/s^2)"), strict=True)):
+    for c, (ax, lab) in enumerate(
+        zip(axes, ("position (m)", "velocity (m/s)", "acceleration (m/s^2)"), strict=True)
+    ):
         ax.plot(t, res.x0[:, c], "k--", lw=1.5, label="leader")
         for i in range(res.x.shape[1]):
             ax.plot(t, res.x[:, i, c], lw=0.9, label=f"veh {i + 1}")
@@ -95,7 +110,13 @@ def plot_states(res: SimResult, path: Path, title: str) -> None:
 def plot_observer(res: SimResult, path: Path) -> None:
     t = res.t_ns * 1e-9
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
-    for c, (ax, lab) in enumerate(zip(axes, ("e_o position (m)", "e_o velocity (m/s)", "e_o acceleration (m/s^2)"), strict=True)):
+    for c, (ax, lab) in enumerate(
+        zip(
+            axes,
+            ("e_o position (m)", "e_o velocity (m/s)", "e_o acceleration (m/s^2)"),
+            strict=True,
+        )
+    ):
         for i in range(res.eo.shape[1]):
             ax.plot(t, res.eo[:, i, c], lw=0.8, label=f"veh {i + 1}")
         ax.set_title(lab)
@@ -160,10 +181,36 @@ def main() -> None:
 
     hold_runs = [run("paper-dos", s) for s in SEEDS]
     zim_runs = [run("paper-dos-zim", s) for s in SEEDS]
-    plot_states(hold_runs[0][0], fig_dir / "repro_fig8_dos.png", "paper-dos seed 0: DoS on vehicle 1, hold-input (cf. Fig. 8)")
+    plot_states(
+        hold_runs[0][0],
+        fig_dir / "repro_fig8_dos.png",
+        "paper-dos seed 0: DoS on vehicle 1, hold-input (cf. Fig. 8)",
+    )
     plot_dos(hold_runs[0][0], zim_runs[0][0], fig_dir / "repro_fig5_fig9_dos.png")
     chk = check(hold_runs[0][0].setup, hold_runs[0][0])
-    neuron_table, _ = neuron_study(fig_dir)
+    ablation = []
+    for label, name, sets in ABLATIONS:
+        ms = [run(name, s, sets)[1] for s in SEEDS]
+        gaps_ = [min(m["min_gap_m"].values()) for m in ms]
+        ablation.append(
+            f"| {label} | `{name}` {' '.join(f'`--set {x}`' for x in sets)} | {sum(m['collided'] for m in ms)}/10 "
+            f"| {min(gaps_):.2f} | {float(np.median(gaps_)):.2f} |"
+        )
+    neuron_table, ndata = neuron_study(fig_dir)
+    sp = ndata["spread"].max(axis=1)  # (len(NEURONS), 3): max over vehicles
+    mono = [bool(np.all(np.diff(sp[:, c]) <= 1e-4)) for c in range(3)]
+    k25 = NEURONS.index(25)
+    neuron_verdict = (
+        (
+            "reproduces for position"
+            + (" and velocity" if mono[1] else "")
+            + (" and acceleration" if mono[2] else "")
+            + f" (spread centres): max \\|e_p\\| at t = 25 s falls from {sp[0, 0]:.3g} m (m = 1) to "
+            f"{sp[k25, 0]:.3g} m (m = 25) and {sp[-1, 0]:.3g} m (m = {NEURONS[-1]})"
+        )
+        if mono[0]
+        else "does not reproduce: the position error is not monotone in m"
+    )
     _, m_t2 = run("paper-table2", 0, ("dos.links=[]",))
     _, m_t2dos = run("paper-table2", 0)
     _, m_t2_1k = run("paper-table2", 0, ("dos.links=[]", "timing.control_period_s=0.001"))
@@ -192,7 +239,9 @@ def main() -> None:
     conds = {}
     for v in chk["vehicles"]:
         for c in v["conditions"]:
-            conds.setdefault(c["condition"], []).append((v["vehicle"], c["holds"], c["lhs"], c["rhs"]))
+            conds.setdefault(c["condition"], []).append(
+                (v["vehicle"], c["holds"], c["lhs"], c["rhs"])
+            )
     cond_rows = "\n".join(
         f"| {name} | {sum(h for _, h, _, _ in vals)}/{len(vals)} | "
         + ", ".join(f"{v}: {lhs:.3g} vs {rhs:.3g}" for v, _, lhs, rhs in vals)
@@ -230,6 +279,8 @@ def main() -> None:
         l1n=len(d0["lemma1"]["windows_exceeding"]),
         cond_rows=cond_rows,
         neuron_table=neuron_table,
+        neuron_verdict=neuron_verdict,
+        ablation_rows="\n".join(ablation),
         t2_col="yes" if m_t2["collided"] else "no",
         t2_chat=mx(m_t2, "chattering_index"),
         t2_ep=mx(m_t2, "max_abs_spacing_error_m"),
@@ -260,11 +311,11 @@ disturbance; nvsc's choices for those are in `scenarios/builtin/` and [design.md
 | claim (paper) | nvsc | verdict |
 | --- | --- | --- |
 | 4.3, Fig. 7: without DoS all followers track the leader's velocity and acceleration and keep the spacing; no collision | paper-nodos over [20, 40] s: max \\|e_p\\| {nodos_ep:.4f} m, max \\|e_v\\| {nodos_ev:.4f} m/s, max \\|e_a\\| {nodos_ea:.4f} m/s^2; min gap {nodos_gap:.2f} m; chattering index <= {nodos_chat:.3f} | reproduces |
-| 4.3, Fig. 6: observer errors are UUB and converge to a small region | max \\|E_o\\| per component (p, v, a): first 2 s {eo_early}; second half {eo_late} | reproduces (bounded; see note on K_o) |
+| 4.3, Fig. 6: observer errors are UUB and converge to a small region | max \\|E_o\\| per component (p, v, a): first 2 s {eo_early}; second half {eo_late} | reproduces |
 | 4.4, Fig. 8: with a sustained random-duty DoS on vehicle 1 and hold-input, no collision and the spacing is kept | paper-dos, 10 seeds: collisions in {n_hold_col}/10; smallest gap {hold_gap:.2f} m; vehicle 1 max \\|e_p\\| over [20, 40] s <= {hold_e1:.3f} m; detection latency <= {lat:.3f} s | reproduces |
 | 4.4, Fig. 9: the protocol of [7] (zero input) collides | paper-dos-zim (approximation: zero input on timeout, no freezing): collisions in {n_zim_col}/10 seeds, worse than hold-input in {n_zim_worse}/10 | reproduces qualitatively; [7] itself is not reproduced |
-| 4.2, Fig. 4: more neurons, better precision; 25 neurons chosen | see the neuron study: no monotone improvement with m under nvsc's estimator (table) | does not reproduce as stated |
-| Table 2 gains | at 10 ms control: collision {t2_col}, chattering {t2_chat:.2f}; at 1 ms: collision {t2_1k_col}, chattering {t2_1k_chat:.2f} | works only at a fast control rate |
+| 4.2, Fig. 4: more neurons, better precision in position and acceleration; 25 neurons chosen | neuron study below | {neuron_verdict} |
+| Table 2 gains (the paper's own simulation) | 10 ms control: collision without DoS {t2_col}, with DoS {t2dos_col}, chattering index {t2_chat:.2f}; 1 ms control: collision without DoS {t2_1k_col}, with DoS {t2dos_1k_col}, chattering {t2_1k_chat:.2f} | does not reproduce in sampled data: the input flips sign every tick (see below) |
 
 ## No DoS (Section 4.3; Figs. 6, 7)
 
@@ -289,11 +340,19 @@ leader feed-forward only) keeps {lin:.3f} m (max over vehicles {lin_max:.3f} m):
 {dos_rows}
 
 The paper's Fig. 9 reports collisions between vehicles 1-2 at 5.8 s, 1-3 at 9.2 s and 2-3
-at 17 s; nvsc's zero-input baseline collides too, at the times in the table. Without
-freezing, the estimator keeps adapting while vehicle 1 coasts at zero input up a 30-degree
-grade, its weights wind up, and the loop leaves the region where the law is stable; the
-paper's claim that zero input is worse than hold input is borne out, but the mechanism in
-nvsc is estimator wind-up as much as the lost actuation.
+at 17 s; nvsc's zero-input baseline collides too, at the times in the table (later than the
+paper's: its schedule and profile are nvsc's own).
+
+Which part of the resilient design does the work? The same schedules, seeds 0-9:
+
+| variant | command | collisions | smallest min gap (m) | median min gap (m) |
+| --- | --- | --- | --- | --- |
+{ablation_rows}
+
+On the 30-degree grade a zero input is a 5 m/s^2 deceleration of vehicle 1, so zero input
+costs gap even with freezing; without freezing the estimator keeps adapting on errors it
+cannot act on, its weights wind up and the loop diverges (the zero-input runs reach gaps of
+kilometres). Hold input keeps the gap whether or not the controller freezes.
 
 ## DoS assumptions and Lemma 1 (paper-dos, seed 0)
 
@@ -321,9 +380,9 @@ Under the paper's literal activations (7), `phi_k(x_l) = tanh(x_l)` for every k,
 neurons of a component are the same function: the estimate is `sum_k eta_lk tanh(x_l)` and
 the adaptive law moves every `eta_lk` identically, so m neurons act as one neuron with m times
 the learning rate. m changes the adaptation speed, not the approximation capacity, and Fig. 4's
-trend cannot come from (7) as printed. With spread centres the estimator's capacity does grow
-with m, but in this closed loop the disturbance observer and the switching terms absorb most
-of the remaining error, and the error at t = 25 s is not monotone in m.
+trend cannot come from (7) as printed. With spread centres both the capacity and the effective adaptation
+gain grow with m (each neuron adds a feature of magnitude up to 1 to the same law), so the
+trend of Fig. 4 appears, but it cannot be attributed to capacity alone.
 
 ## Table 2 gains (`paper-table2`)
 
@@ -334,9 +393,11 @@ of the remaining error, and the error at t = 25 s is not monotone in m.
 | no DoS, 1 ms control | {t2_1k_col} | {t2_1k_chat:.2f} | {t2_1k_ep:.3f} |
 | DoS, 1 ms control | {t2dos_1k_col} | - | min gap {t2dos_1k_gap:.2f} |
 
-With psi = 1000 the ARE solution is large and `tanh(P E)` acts as `sign(E)`: the input flips
-sign from one tick to the next (a chattering index near 2 is a sign flip every tick). A held
-sample of such an input is arbitrary, which is why the default preset is not Table 2.
+With psi = 1000 the ARE solution is large (largest eigenvalue of P_1 about 2.7e3) and
+`tanh(P E)` acts as `sign(E)`: the input flips sign from one tick to the next (a chattering
+index of 2 is a sign flip every tick), even at 1 ms. The paper's continuous-time Simulink
+runs do not show this; any sampled implementation will. A held sample of such an input is
+arbitrary, which is why the default preset is not Table 2 ([tuning.md](tuning.md)).
 """
 
 
