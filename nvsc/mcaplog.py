@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,8 @@ from nvsc import __version__
 from nvsc.errors import LogError
 
 SCHEMA_VERSION = "1"
+#: What the mcap reader raises on a file that is not (or no longer) valid MCAP.
+_BAD_FILE = (McapError, ValueError, EOFError, struct.error)
 
 
 def _obj(props: dict[str, Any], title: str, desc: str) -> dict[str, Any]:
@@ -341,7 +344,7 @@ def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
             meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     except OSError as exc:
         raise LogError(f"{path}: cannot read: {exc.strerror}") from exc
-    except (McapError, ValueError, EOFError) as exc:
+    except _BAD_FILE as exc:
         raise LogError(f"{path}: not a readable MCAP file ({exc})") from exc
     if "nvsc" not in meta:
         raise LogError(f"{path}: an MCAP file, but not an nvsc log (no 'nvsc' metadata)")
@@ -364,7 +367,7 @@ def iter_messages(path: str | Path, topics: list[str] | None = None) -> Iterator
                 )
     except OSError as exc:
         raise LogError(f"{path}: cannot read: {exc.strerror}") from exc
-    except (McapError, ValueError, EOFError) as exc:
+    except _BAD_FILE as exc:
         raise LogError(f"{path}: not a readable MCAP file ({exc})") from exc
 
 
