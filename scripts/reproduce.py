@@ -243,7 +243,7 @@ def main() -> None:
                 (v["vehicle"], c["holds"], c["lhs"], c["rhs"])
             )
     cond_rows = "\n".join(
-        f"| {name} | {sum(h for _, h, _, _ in vals)}/{len(vals)} | "
+        f"| {name.replace('|', chr(92) + '|')} | {sum(h for _, h, _, _ in vals)}/{len(vals)} | "
         + ", ".join(f"{v}: {lhs:.3g} vs {rhs:.3g}" for v, _, lhs, rhs in vals)
         + " |"
         for name, vals in conds.items()
