@@ -549,14 +549,21 @@ def run_sweep(quick: bool) -> Sweep:
 
 
 def source_digest() -> str:
-    """Short SHA-256 of the simulation sources and built-in scenarios the sweep ran on."""
+    """Short SHA-256 of the project modules the sweep has loaded, and the built-in scenarios.
+
+    Only what is on the simulation path counts (log writers, the CLI and docs do not), so the
+    digest changes exactly when the numbers of this page may.
+    """
     root = Path(__file__).resolve().parent.parent
+    files = set((root / "scenarios" / "builtin").glob("*.toml"))
+    for mod in list(sys.modules.values()):
+        path = getattr(mod, "__file__", None)
+        if path and Path(path).resolve().is_relative_to(root) and "scripts" not in Path(path).parts:
+            files.add(Path(path).resolve())
     h = hashlib.sha256()
-    for sub in ("controllers", "nvsc", "plants", "scenarios"):
-        for f in sorted((root / sub).rglob("*")):
-            if f.suffix in (".py", ".toml") and f.is_file():
-                h.update(str(f.relative_to(root)).encode())
-                h.update(f.read_bytes())
+    for f in sorted(files):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
     return h.hexdigest()[:12]
 
 
