@@ -1276,8 +1276,8 @@ def write_doc(sw: Sweep, out: Path, cmd: str) -> Path:
         f"{n_simulations(sw)} simulations, one process, {sw.wall_s:.0f} s wall time"
         + (" (**--quick: tiny grid, 2 seeds; not the full sweep**)." if sw.quick else ".")
         + f" Digest of the simulation sources and scenarios it ran on: `{sw.digest}` "
-        "(SHA-256 over `controllers/`, `nvsc/`, `plants/`, `scenarios/` *.py and *.toml, "
-        "see `source_digest()`); if the code has changed since, rerun."
+        "(SHA-256 over the project modules on the simulation path and the built-in "
+        "scenarios, see `source_digest()`); if they have changed since, rerun."
     )
     a("")
     a("## Summary")
