@@ -198,6 +198,7 @@ def main() -> None:
         )
     neuron_table, ndata = neuron_study(fig_dir)
     sp = ndata["spread"].max(axis=1)  # (len(NEURONS), 3): max over vehicles
+    lit = ndata["literal"].max(axis=1)
     mono = [bool(np.all(np.diff(sp[:, c]) <= 1e-4)) for c in range(3)]
     k25 = NEURONS.index(25)
     neuron_verdict = (
@@ -280,6 +281,8 @@ def main() -> None:
         cond_rows=cond_rows,
         neuron_table=neuron_table,
         neuron_verdict=neuron_verdict,
+        lit25=lit[NEURONS.index(25), 0],
+        sp25=sp[NEURONS.index(25), 0],
         ablation_rows="\n".join(ablation),
         t2_col="yes" if m_t2["collided"] else "no",
         t2_chat=mx(m_t2, "chattering_index"),
@@ -382,7 +385,10 @@ the adaptive law moves every `eta_lk` identically, so m neurons act as one neuro
 the learning rate. m changes the adaptation speed, not the approximation capacity, and Fig. 4's
 trend cannot come from (7) as printed. With spread centres both the capacity and the effective adaptation
 gain grow with m (each neuron adds a feature of magnitude up to 1 to the same law), so the
-trend of Fig. 4 appears, but it cannot be attributed to capacity alone.
+trend of Fig. 4 appears, but it cannot be attributed to capacity alone. At m = 25 the
+literal form even reaches a smaller max \\|e_p\\| ({lit25:.2g} m against {sp25:.2g} m with
+spread centres): on this road `f_i` is dominated by the constant grade term, and the
+saturated `tanh(p)`, `tanh(v)` (both about 1) learn it as a bias with an m-fold gain.
 
 ## Table 2 gains (`paper-table2`)
 
