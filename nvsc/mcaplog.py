@@ -13,7 +13,7 @@ import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from mcap.exceptions import McapError
@@ -22,6 +22,9 @@ from mcap.writer import CompressionType, Writer
 
 from nvsc import __version__
 from nvsc.errors import LogError
+
+if TYPE_CHECKING:
+    from nvsc.sim import SimResult
 
 SCHEMA_VERSION = "1"
 #: What the mcap reader raises on a file that is not (or no longer) valid MCAP.
@@ -214,7 +217,7 @@ class RunLogWriter:
 
 
 def write_simulation(
-    path: str | Path, result: Any, metrics: dict[str, Any], scenario_toml: str
+    path: str | Path, result: SimResult, metrics: dict[str, Any], scenario_toml: str
 ) -> Path:
     """Write a :class:`~nvsc.sim.SimResult` and its metrics as an MCAP log."""
     from nvsc.metrics import gaps
