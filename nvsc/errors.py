@@ -46,3 +46,7 @@ class SimulationError(NvscError):
 
 class LogError(NvscError):
     """An MCAP log is missing, truncated, foreign or unreadable."""
+
+
+class FrameError(NvscError):
+    """A bus frame cannot be encoded or decoded (unknown id, wrong length, CRC, range)."""

@@ -1,0 +1,134 @@
+"""Frame codecs against the DBC: round trips, E2E CRC and counter, strict errors."""
+
+from __future__ import annotations
+
+import cantools
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nvsc.errors import FrameError
+from transport import ids
+from transport.dbcgen import render
+from transport.e2e import CounterCheck, CounterStatus, crc8
+from transport.frames import (
+    DBC_PATH,
+    Command,
+    CrcError,
+    LeaderRef,
+    LeaderState,
+    PlantStatus,
+    VehicleState,
+    database,
+    decode,
+    encode,
+)
+
+vehicles = st.integers(1, ids.MAX_FOLLOWERS)
+pos = st.floats(-2_000_000, 2_000_000)
+vel = st.floats(-65, 65)
+acc = st.floats(-32, 32)
+cmd = st.floats(-327, 327)
+
+
+def test_dbc_is_current_and_readable_by_cantools():
+    assert DBC_PATH.read_text() == render(), "run: python -m transport.dbcgen > transport/nvsc.dbc"
+    db = cantools.database.load_file(str(DBC_PATH))
+    m = db.get_message_by_name("Command_5")
+    assert m.frame_id == ids.COMMAND.can_id(5) and m.length == 6 and m.cycle_time == 10
+    assert len(db.messages) == 2 + 3 * ids.MAX_FOLLOWERS
+
+
+def test_crc8_sae_j1850_check_value():
+    # The catalogue check value of CRC-8/SAE-J1850 is 0x4B for "123456789"; with a data ID
+    # prefix the same routine runs over the ID bytes first.
+    from crccheck.crc import Crc8SaeJ1850
+
+    assert Crc8SaeJ1850.calc(b"123456789") == 0x4B
+    assert crc8(0x3231, b"3456789") == 0x4B  # "12" as a little-endian data ID
+
+
+@settings(max_examples=200, deadline=None)
+@given(v=vehicles, p=pos, vv=vel, a=acc)
+def test_state_round_trip_within_half_lsb(v, p, vv, a):
+    out = decode(*encode(VehicleState(v, p, vv, a)))
+    assert out.vehicle == v
+    assert abs(out.p_m - p) <= 0.0005 + 1e-9
+    assert abs(out.v_mps - vv) <= 0.001 + 1e-9
+    assert abs(out.a_mps2 - a) <= 0.0005 + 1e-9
+    lead = decode(*encode(LeaderState(p, vv, a)))
+    assert isinstance(lead, LeaderState) and abs(lead.p_m - p) <= 0.0005 + 1e-9
+
+
+@settings(max_examples=200, deadline=None)
+@given(v=vehicles, seq=st.integers(0, 65535), u=cmd, alive=st.integers(0, 15))
+def test_command_round_trip(v, seq, u, alive):
+    out = decode(*encode(Command(v, seq, u, alive)))
+    assert (out.vehicle, out.seq, out.alive) == (v, seq, alive)
+    assert abs(out.u_mps2 - u) <= 0.005 + 1e-9
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    v=vehicles, seq=st.integers(0, 65535), u=cmd, alive=st.integers(0, 15), bit=st.integers(0, 47)
+)
+def test_every_single_bit_flip_of_a_command_is_caught(v, seq, u, alive, bit):
+    cid, data = encode(Command(v, seq, u, alive))
+    bad = bytearray(data)
+    bad[bit // 8] ^= 1 << (bit % 8)
+    with pytest.raises(CrcError):
+        decode(cid, bytes(bad))
+
+
+def test_command_for_another_vehicle_fails_its_crc():
+    _, data = encode(Command(3, 10, 1.0, 2))
+    with pytest.raises(CrcError, match="Command_4"):
+        decode(ids.COMMAND.can_id(4), data)
+
+
+def test_status_and_ref_round_trip():
+    s = PlantStatus(7, True, 1234, -12.34, 255)
+    assert decode(*encode(s)) == s
+    r = LeaderRef(-51.2345, 4_000_000_000)
+    out = decode(*encode(r))
+    assert out.tick == r.tick and abs(out.f0_mps3 - r.f0_mps3) < 5e-5
+
+
+def test_strict_errors_name_the_frame():
+    with pytest.raises(FrameError, match="Command_2"):
+        encode(Command(2, 1, 400.0, 0))  # out of the int16 range at 0.01
+    with pytest.raises(FrameError, match="unknown frame id 0x7FF"):
+        decode(0x7FF, bytes(8))
+    cid, data = encode(VehicleState(1, 0.0, 0.0, 0.0))
+    with pytest.raises(FrameError, match=r"VehicleState_1 \(0x201\): length 7, expected 8"):
+        decode(cid, data[:7])
+    with pytest.raises(FrameError):
+        encode(VehicleState(ids.MAX_FOLLOWERS + 1, 0.0, 0.0, 0.0))
+
+
+def test_alive_counter_states():
+    c = CounterCheck(max_delta=3)
+    assert c.check(14) is CounterStatus.INITIAL
+    assert c.check(15) is CounterStatus.OK
+    assert c.check(15) is CounterStatus.REPEATED
+    assert c.check(1) is CounterStatus.OK_SOME_LOST  # wraps: 15 -> 1 is +2
+    assert c.check(6) is CounterStatus.WRONG_SEQUENCE
+    assert c.last == 1
+    c.resync()
+    assert c.check(6) is CounterStatus.INITIAL
+    assert all(
+        s.accepted for s in (CounterStatus.INITIAL, CounterStatus.OK, CounterStatus.OK_SOME_LOST)
+    )
+    assert not CounterStatus.REPEATED.accepted and not CounterStatus.WRONG_SEQUENCE.accepted
+
+
+def test_zenoh_keys_and_ids_come_from_one_map():
+    assert ids.COMMAND.key("nvsc/run1", 3) == "nvsc/run1/vehicle/3/command"
+    assert ids.lookup(ids.PLANT_STATUS.can_id(9)) == (ids.PLANT_STATUS, 9)
+    assert ids.lookup(ids.LEADER_REF.can_id()) == (ids.LEADER_REF, 0)
+    seen = {
+        k.can_id(v)
+        for k in ids.KINDS
+        for v in (range(1, ids.MAX_FOLLOWERS + 1) if k.per_vehicle else [0])
+    }
+    assert len(seen) == len(database().messages)

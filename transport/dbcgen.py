@@ -1,0 +1,118 @@
+"""Generate ``transport/nvsc.dbc`` from :mod:`transport.ids` and the signal layouts below.
+
+``python -m transport.dbcgen > transport/nvsc.dbc``; a test keeps the file current. The DBC
+is then the source of truth: :mod:`transport.frames` encodes and decodes with cantools from
+it, so a third-party tool (``cantools decode``, CANoe, SavvyCAN) reads the same frames.
+
+Quantisation (little-endian, signed where marked):
+
+- position: int32, 1 mm (+-2147 km); velocity: int16, 2 mm/s (+-65.5 m/s);
+  acceleration: int16, 1 mm/s^2 (+-32.7 m/s^2);
+- ``f0``: int32, 1e-4 m/s^3; commands and applied inputs: int16, 0.01 m/s^2 (+-327 m/s^2);
+- counters: a 4-bit alive counter and a 16-bit sequence number (the command's tick).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from transport.ids import (
+    COMMAND,
+    KINDS,
+    LEADER_REF,
+    LEADER_STATE,
+    MAX_FOLLOWERS,
+    PLANT_STATUS,
+    VEHICLE_STATE,
+    FrameKind,
+)
+
+
+@dataclass(frozen=True)
+class Sig:
+    """One signal: name, start bit, length, signedness, scale, unit, comment."""
+
+    name: str
+    start: int
+    length: int
+    signed: bool
+    scale: float
+    unit: str
+    comment: str
+
+
+STATE = (
+    Sig("p_m", 0, 32, True, 0.001, "m", "front-bumper position"),
+    Sig("v_mps", 32, 16, True, 0.002, "m/s", "velocity"),
+    Sig("a_mps2", 48, 16, True, 0.001, "m/s^2", "acceleration"),
+)
+LAYOUTS: dict[str, tuple[Sig, ...]] = {
+    LEADER_STATE.name: STATE,
+    LEADER_REF.name: (
+        Sig("f0_mps3", 0, 32, True, 1e-4, "m/s^3", "leader f_0 of (4)"),
+        Sig("tick", 32, 32, False, 1, "", "leader tick counter (liveness)"),
+    ),
+    VEHICLE_STATE.name: STATE,
+    PLANT_STATUS.name: (
+        Sig("hold", 0, 1, False, 1, "", "deadline timeout active"),
+        Sig("last_seq", 8, 16, False, 1, "", "seq of the last accepted command"),
+        Sig("u_applied_mps2", 24, 16, True, 0.01, "m/s^2", "input applied now"),
+        Sig("invalid_count", 40, 8, False, 1, "", "invalid command frames seen (mod 256)"),
+    ),
+    COMMAND.name: (
+        Sig("crc", 0, 8, False, 1, "", "CRC-8 SAE J1850 over data ID and bytes 1..5"),
+        Sig("alive", 8, 4, False, 1, "", "E2E alive counter"),
+        Sig("seq", 16, 16, False, 1, "", "command sequence number (controller tick mod 65536)"),
+        Sig("u_mps2", 32, 16, True, 0.01, "m/s^2", "commanded acceleration"),
+    ),
+}
+
+
+def _limits(s: Sig) -> tuple[float, float]:
+    if s.signed:
+        lo, hi = -(2 ** (s.length - 1)), 2 ** (s.length - 1) - 1
+    else:
+        lo, hi = 0, 2**s.length - 1
+    return lo * s.scale, hi * s.scale
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.10g}"
+
+
+def _message(kind: FrameKind, vehicle: int) -> list[str]:
+    name = kind.message_name(vehicle)
+    out = [f"BO_ {kind.can_id(vehicle)} {name}: {kind.dlc} {kind.sender}"]
+    for s in LAYOUTS[kind.name]:
+        lo, hi = _limits(s)
+        sign = "-" if s.signed else "+"
+        out.append(
+            f" SG_ {s.name} : {s.start}|{s.length}@1{sign} ({_fmt(s.scale)},0) "
+            f'[{_fmt(lo)}|{_fmt(hi)}] "{s.unit}" Vector__XXX'
+        )
+    return out
+
+
+def render() -> str:
+    """The whole DBC file."""
+    lines = ['VERSION "nvsc 1"', "", "NS_ :", "", "BS_:", "", "BU_: Leader Plant Controller", ""]
+    msgs: list[tuple[FrameKind, int]] = []
+    for kind in KINDS:
+        vs = range(1, MAX_FOLLOWERS + 1) if kind.per_vehicle else [0]
+        msgs += [(kind, v) for v in vs]
+    for kind, v in msgs:
+        lines += [*_message(kind, v), ""]
+    lines.append('BA_DEF_ BO_ "GenMsgCycleTime" INT 0 65535;')
+    lines.append('BA_DEF_DEF_ "GenMsgCycleTime" 0;')
+    for kind, v in msgs:
+        lines.append(f'BA_ "GenMsgCycleTime" BO_ {kind.can_id(v)} {kind.cycle_ms};')
+    for kind, v in msgs:
+        for s in LAYOUTS[kind.name]:
+            lines.append(f'CM_ SG_ {kind.can_id(v)} {s.name} "{s.comment}";')
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.stdout.write(render())

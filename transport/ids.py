@@ -1,0 +1,84 @@
+"""The one map of CAN identifiers, DBC message names, E2E data IDs and zenoh key expressions.
+
+Every frame kind has a base identifier; per-vehicle kinds add the follower number
+(1-based) to it. The DBC file (``transport/nvsc.dbc``, generated from this module by
+``python -m transport.dbcgen``) lists every message up to :data:`MAX_FOLLOWERS`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: Largest platoon the DBC describes (11-bit identifiers leave room for 127).
+MAX_FOLLOWERS = 32
+
+
+@dataclass(frozen=True)
+class FrameKind:
+    """One kind of frame.
+
+    Attributes
+    ----------
+    name
+        DBC message name (per-vehicle kinds get ``_<i>`` appended).
+    base_id
+        CAN identifier of the leader frame, or of vehicle 0 for per-vehicle kinds.
+    per_vehicle
+        Whether there is one message per follower.
+    dlc
+        Payload length (bytes).
+    cycle_ms
+        Nominal cycle time (DBC ``GenMsgCycleTime``).
+    sender
+        DBC node that sends it.
+    zenoh_key
+        Key expression under the run's prefix; ``{i}`` is the follower number.
+    """
+
+    name: str
+    base_id: int
+    per_vehicle: bool
+    dlc: int
+    cycle_ms: int
+    sender: str
+    zenoh_key: str
+
+    def can_id(self, vehicle: int = 0) -> int:
+        """The CAN identifier for ``vehicle`` (ignored for leader frames)."""
+        if self.per_vehicle and not 1 <= vehicle <= MAX_FOLLOWERS:
+            raise ValueError(f"vehicle must be 1..{MAX_FOLLOWERS}, got {vehicle}")
+        return self.base_id + (vehicle if self.per_vehicle else 0)
+
+    def message_name(self, vehicle: int = 0) -> str:
+        """The DBC message name for ``vehicle``."""
+        return f"{self.name}_{vehicle}" if self.per_vehicle else self.name
+
+    def key(self, prefix: str, vehicle: int = 0) -> str:
+        """The zenoh key expression under ``prefix`` for ``vehicle``."""
+        return f"{prefix}/{self.zenoh_key.format(i=vehicle)}"
+
+
+LEADER_STATE = FrameKind("LeaderState", 0x100, False, 8, 10, "Leader", "leader/state")
+LEADER_REF = FrameKind("LeaderRef", 0x101, False, 8, 10, "Leader", "leader/ref")
+VEHICLE_STATE = FrameKind("VehicleState", 0x200, True, 8, 10, "Plant", "vehicle/{i}/state")
+PLANT_STATUS = FrameKind("PlantStatus", 0x280, True, 6, 10, "Plant", "vehicle/{i}/status")
+COMMAND = FrameKind("Command", 0x300, True, 6, 10, "Controller", "vehicle/{i}/command")
+
+KINDS: tuple[FrameKind, ...] = (LEADER_STATE, LEADER_REF, VEHICLE_STATE, PLANT_STATUS, COMMAND)
+
+
+def lookup(can_id: int) -> tuple[FrameKind, int]:
+    """``(kind, vehicle)`` of a CAN identifier; ``KeyError`` if it is not an nvsc frame."""
+    for kind in KINDS:
+        if kind.per_vehicle:
+            v = can_id - kind.base_id
+            if 1 <= v <= MAX_FOLLOWERS:
+                return kind, v
+        elif can_id == kind.base_id:
+            return kind, 0
+    raise KeyError(can_id)
+
+
+def e2e_data_id(vehicle: int) -> int:
+    """The 16-bit E2E data ID of vehicle ``vehicle``'s command (its CAN identifier)."""
+    return COMMAND.can_id(vehicle)
