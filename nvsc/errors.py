@@ -50,3 +50,7 @@ class LogError(NvscError):
 
 class FrameError(NvscError):
     """A bus frame cannot be encoded or decoded (unknown id, wrong length, CRC, range)."""
+
+
+class TransportError(NvscError):
+    """A transport cannot be opened or used as configured (or would leave the machine)."""

@@ -1,0 +1,99 @@
+"""The bus abstraction, in the manner of python-can's ``BusABC``, and the transport registry.
+
+A transport moves raw frames ``(can_id, payload)``: CAN carries them as CAN frames, zenoh as
+the same payload bytes under the key expressions of :mod:`transport.ids`. Frames are sent to
+every other endpoint of the bus; an endpoint does not receive its own frames.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any, ClassVar
+
+from nvsc.registry import Registry
+from transport import frames
+
+
+@dataclass(frozen=True)
+class RawFrame:
+    """A received frame.
+
+    Attributes
+    ----------
+    can_id
+        11-bit identifier (zenoh: the identifier its key maps to).
+    data
+        Payload bytes.
+    t_ns
+        Receive time, ``time.monotonic_ns()`` of this host (ns).
+    """
+
+    can_id: int
+    data: bytes
+    t_ns: int
+
+
+class Transport(ABC):
+    """One endpoint of a bus. Use as a context manager; :meth:`close` is idempotent."""
+
+    name: ClassVar[str]
+
+    def __init__(self) -> None:
+        self._closed = False
+
+    @abstractmethod
+    def send(self, can_id: int, data: bytes) -> None:
+        """Send one frame to every other endpoint."""
+
+    @abstractmethod
+    def recv(self, timeout_s: float | None = None) -> RawFrame | None:
+        """The next received frame, or ``None`` after ``timeout_s`` seconds (``None``: block)."""
+
+    @abstractmethod
+    def _close(self) -> None:
+        """Release the endpoint's resources (called once)."""
+
+    def close(self) -> None:
+        """Close the endpoint (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._close()
+
+    def send_frame(self, frame: frames.Frame) -> None:
+        """Encode ``frame`` with the DBC and send it."""
+        self.send(*frames.encode(frame))
+
+    def __enter__(self) -> Transport:
+        return self
+
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    @staticmethod
+    def now_ns() -> int:
+        """The receive clock (ns)."""
+        return time.monotonic_ns()
+
+
+#: Transports by name; each factory takes keyword configuration.
+TRANSPORTS: Registry[Callable[..., Transport]] = Registry("transport")
+
+
+def open_transport(name: str, **config: Any) -> Transport:
+    """Open an endpoint of the transport ``name`` (``can`` or ``zenoh``)."""
+    from nvsc.errors import TransportError
+    from transport import can_bus, zenoh_bus  # noqa: F401  (they register themselves)
+
+    try:
+        factory = TRANSPORTS[name]
+    except KeyError as exc:
+        raise TransportError(
+            f"unknown transport {name!r}; known: {', '.join(sorted(TRANSPORTS))}"
+        ) from exc
+    return factory(**config)

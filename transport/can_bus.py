@@ -1,0 +1,86 @@
+"""CAN through python-can: ``virtual`` (one process), ``udp_multicast`` (processes on this
+host), ``socketcan`` (real or vcan interfaces) and any other python-can interface by
+configuration.
+
+Network rule of this project: ``udp_multicast`` is only opened on an interface-local IPv6
+group (``ff11::/16``) with ``hop_limit = 0``, so no frame leaves the machine.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from typing import Any
+
+import can
+
+from nvsc.errors import TransportError
+from transport.base import TRANSPORTS, RawFrame, Transport
+
+
+def check_local_only(interface: str, channel: str, config: dict[str, Any]) -> None:
+    """Refuse a ``udp_multicast`` configuration that could reach another host."""
+    if interface != "udp_multicast":
+        return
+    if not channel.lower().startswith("ff11:"):
+        raise TransportError(
+            f"udp_multicast channel {channel!r} is not an interface-local IPv6 group (ff11::/16)"
+        )
+    if config.get("hop_limit", 1) != 0:
+        raise TransportError("udp_multicast needs hop_limit=0 (frames must stay on this host)")
+
+
+@TRANSPORTS.register("can")
+class CanTransport(Transport):
+    """An endpoint on a python-can bus.
+
+    Parameters
+    ----------
+    interface
+        python-can interface name (``virtual``, ``udp_multicast``, ``socketcan``, ...).
+    channel
+        Its channel (virtual: a bus name; udp_multicast: an ``ff11::`` group; socketcan:
+        ``can0``/``vcan0``).
+    **config
+        Passed to :class:`can.Bus` (e.g. ``port``, ``hop_limit``, ``bitrate``).
+    """
+
+    name = "can"
+
+    def __init__(self, interface: str = "virtual", channel: str = "nvsc", **config: Any) -> None:
+        super().__init__()
+        check_local_only(interface, channel, config)
+        config.setdefault("receive_own_messages", False)
+        try:
+            self.bus = can.Bus(interface=interface, channel=channel, **config)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise TransportError(
+                f"cannot open CAN interface {interface!r} channel {channel!r}: {exc}"
+            ) from exc
+        self.interface = interface
+        # udp_multicast loops every frame back to its sender (python-can does not implement
+        # receive_own_messages=False there); the packed message carries its channel field,
+        # so each endpoint tags what it sends and drops its own echoes.
+        self._tag = f"nvsc-{uuid.uuid4().hex}" if interface == "udp_multicast" else None
+
+    def send(self, can_id: int, data: bytes) -> None:
+        msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False, channel=self._tag)
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            raise TransportError(f"CAN send of 0x{can_id:03X} failed: {exc}") from exc
+
+    def recv(self, timeout_s: float | None = None) -> RawFrame | None:
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            msg = self.bus.recv(left)
+            if msg is None:
+                return None
+            if self._tag is None or msg.channel != self._tag:
+                return RawFrame(msg.arbitration_id, bytes(msg.data), self.now_ns())
+            if deadline is not None and time.monotonic() >= deadline:
+                return None
+
+    def _close(self) -> None:
+        self.bus.shutdown()

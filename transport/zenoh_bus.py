@@ -1,0 +1,108 @@
+"""zenoh peers carrying the CAN payloads under the key expressions of :mod:`transport.ids`.
+
+Multicast and gossip scouting are always off; endpoints are explicit (``tcp/127.0.0.1:PORT``
+by default), so a session only ever talks to the peers or router it is told about.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+from typing import Any
+
+import zenoh
+
+from nvsc.errors import TransportError
+from transport import ids
+from transport.base import TRANSPORTS, RawFrame, Transport
+
+
+def peer_config(listen: list[str], connect: list[str], mode: str = "peer") -> zenoh.Config:
+    """A zenoh configuration with scouting disabled and explicit endpoints."""
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    return c
+
+
+def _key_map(prefix: str) -> dict[str, int]:
+    out = {}
+    for kind in ids.KINDS:
+        for v in range(1, ids.MAX_FOLLOWERS + 1) if kind.per_vehicle else [0]:
+            out[kind.key(prefix, v)] = kind.can_id(v)
+    return out
+
+
+@TRANSPORTS.register("zenoh")
+class ZenohTransport(Transport):
+    """An endpoint in a zenoh key space.
+
+    Parameters
+    ----------
+    prefix
+        Key prefix of the run (and of the proxy side), e.g. ``nvsc/run42/plant``.
+    listen, connect
+        zenoh endpoints, e.g. ``["tcp/127.0.0.1:7447"]``.
+    mode
+        ``peer`` (default) or ``client`` (through a ``zenohd`` router).
+    """
+
+    name = "zenoh"
+
+    def __init__(
+        self,
+        prefix: str = "nvsc/default",
+        listen: list[str] | None = None,
+        connect: list[str] | None = None,
+        mode: str = "peer",
+        **unknown: Any,
+    ) -> None:
+        super().__init__()
+        if unknown:
+            raise TransportError(f"unknown zenoh setting(s): {', '.join(sorted(unknown))}")
+        self.prefix = prefix.rstrip("/")
+        self._keys = _key_map(self.prefix)
+        self._ids = {v: k for k, v in self._keys.items()}
+        self._q: queue.SimpleQueue[RawFrame] = queue.SimpleQueue()
+        try:
+            self.session = zenoh.open(peer_config(listen or [], connect or [], mode))
+        except zenoh.ZError as exc:
+            raise TransportError(
+                f"cannot open zenoh session ({listen=}, {connect=}): {exc}"
+            ) from exc
+        self._pubs: dict[int, Any] = {}
+        self._sub = self.session.declare_subscriber(
+            f"{self.prefix}/**", self._on_sample, allowed_origin=zenoh.Locality.REMOTE
+        )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        can_id = self._keys.get(str(sample.key_expr))
+        if can_id is not None:
+            self._q.put(RawFrame(can_id, bytes(sample.payload.to_bytes()), self.now_ns()))
+
+    def send(self, can_id: int, data: bytes) -> None:
+        pub = self._pubs.get(can_id)
+        if pub is None:
+            try:
+                key = self._ids[can_id]
+            except KeyError as exc:
+                raise TransportError(f"no zenoh key for frame id 0x{can_id:03X}") from exc
+            pub = self._pubs[can_id] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
+        pub.put(data)
+
+    def recv(self, timeout_s: float | None = None) -> RawFrame | None:
+        try:
+            return self._q.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def _close(self) -> None:
+        self._sub.undeclare()
+        for p in self._pubs.values():
+            p.undeclare()
+        self.session.close()
