@@ -1,0 +1,59 @@
+"""Injected bad command frames are counted and never applied; timeouts resynchronise."""
+
+from __future__ import annotations
+
+from plants.deadline import DeadlineMonitor
+from transport import frames, ids
+from transport.base import RawFrame
+from transport.receiver import CommandReceiver
+
+P = 10_000_000
+
+
+def raw(cmd: frames.Command) -> RawFrame:
+    return RawFrame(*frames.encode(cmd), t_ns=0)
+
+
+def receiver(action="hold") -> CommandReceiver:
+    return CommandReceiver(2, DeadlineMonitor.start(1, 0, 3 * P, action))
+
+
+def test_valid_stream_is_applied_and_echoed():
+    r = receiver()
+    for k in range(5):
+        assert r.on_frame(raw(frames.Command(2, k, 1.0 + k, k % 16))) is not None
+        assert r.tick(k * P) == 1.0 + k
+    st = r.status()
+    assert st.last_seq == 4 and not st.hold and st.u_applied_mps2 == 5.0 and st.invalid_count == 0
+
+
+def test_corrupted_truncated_replayed_and_forged_frames_are_counted_and_ignored():
+    r = receiver()
+    good = raw(frames.Command(2, 0, 2.0, 0))
+    r.on_frame(good)
+    assert r.tick(0) == 2.0
+    bad = bytearray(raw(frames.Command(2, 1, 9.0, 1)).data)
+    bad[4] ^= 0x10
+    assert r.on_frame(RawFrame(good.can_id, bytes(bad), 0)) is None  # corrupted
+    assert r.on_frame(RawFrame(good.can_id, good.data[:5], 0)) is None  # truncated
+    assert r.on_frame(good) is None  # replayed: same alive counter
+    assert r.on_frame(raw(frames.Command(2, 9, 9.0, 9))) is None  # counter jumps too far
+    other = frames.encode(frames.Command(3, 1, 9.0, 1))[1]
+    assert r.on_frame(RawFrame(good.can_id, other, 0)) is None  # another vehicle's frame
+    assert r.on_frame(RawFrame(ids.COMMAND.can_id(3), other, 0)) is None  # not our id: ignored
+    assert r.tick(P) == 2.0  # nothing invalid was applied
+    c = r.counts
+    assert (c.crc, c.length, c.repeated, c.wrong_sequence, c.accepted) == (2, 1, 1, 1, 1)
+    assert r.status().invalid_count == 5
+
+
+def test_timeout_then_resync_on_the_next_valid_frame():
+    r = receiver("zero")
+    r.on_frame(raw(frames.Command(2, 0, 3.0, 0)))
+    r.tick(0)
+    for k in (1, 2):
+        assert r.tick(k * P) == 3.0
+    assert r.tick(3 * P) == 0.0 and r.status().hold
+    # The attacker kept the link for a while: the counter is far ahead, yet accepted once.
+    assert r.on_frame(raw(frames.Command(2, 40, 4.0, 40 % 16))) is not None
+    assert r.tick(4 * P) == 4.0 and not r.status().hold

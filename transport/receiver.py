@@ -1,0 +1,111 @@
+"""The plant side of a command link: E2E check, counting of invalid frames, deadline monitor.
+
+Every received frame for this vehicle's command identifier is checked in order: length,
+CRC over the data ID (:class:`~transport.frames.CrcError`), then the alive counter. Only a
+frame that passes all three can be applied; every other one is counted by reason and dropped.
+At each plant period :meth:`CommandReceiver.tick` feeds the newest accepted command to the
+:class:`~plants.deadline.DeadlineMonitor` (the same logic as the simulation's) and returns
+the input to apply. After a deadline timeout the counter check re-synchronises on the next
+valid frame, as E2E does after a loss of communication.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nvsc.errors import FrameError
+from plants.deadline import DeadlineMonitor
+from transport import frames, ids
+from transport.base import RawFrame
+from transport.e2e import CounterCheck, CounterStatus
+
+
+@dataclass
+class ReceiverCounts:
+    """Frames seen by one command receiver, by outcome."""
+
+    accepted: int = 0
+    crc: int = 0
+    length: int = 0
+    repeated: int = 0
+    wrong_sequence: int = 0
+
+    @property
+    def invalid(self) -> int:
+        """Frames rejected for any reason."""
+        return self.crc + self.length + self.repeated + self.wrong_sequence
+
+
+@dataclass
+class CommandReceiver:
+    """Receiver of vehicle ``vehicle``'s commands.
+
+    Parameters
+    ----------
+    vehicle
+        Follower number (1-based).
+    monitor
+        A one-plant deadline monitor (``DeadlineMonitor.start(1, ...)``).
+    max_delta
+        Largest accepted alive-counter increment.
+    """
+
+    vehicle: int
+    monitor: DeadlineMonitor
+    max_delta: int = 3
+    counts: ReceiverCounts = field(default_factory=ReceiverCounts)
+    _counter: CounterCheck = field(init=False)
+    _pending: frames.Command | None = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        self._counter = CounterCheck(self.max_delta)
+        self.can_id = ids.COMMAND.can_id(self.vehicle)
+
+    def on_frame(self, raw: RawFrame) -> frames.Command | None:
+        """Check one received frame; returns the command if it may be applied."""
+        if raw.can_id != self.can_id:
+            return None
+        try:
+            cmd = frames.decode(raw.can_id, raw.data)
+        except frames.CrcError:
+            self.counts.crc += 1
+            return None
+        except FrameError:
+            self.counts.length += 1
+            return None
+        assert isinstance(cmd, frames.Command)
+        status = self._counter.check(cmd.alive)
+        if status is CounterStatus.REPEATED:
+            self.counts.repeated += 1
+            return None
+        if status is CounterStatus.WRONG_SEQUENCE:
+            self.counts.wrong_sequence += 1
+            return None
+        self.counts.accepted += 1
+        self._pending = cmd
+        return cmd
+
+    def tick(self, t_ns: int) -> float:
+        """Apply the newest accepted command (if any) at ``t_ns``; returns the input (m/s^2)."""
+        cmd = self._pending
+        self._pending = None
+        was_timed_out = bool(self.monitor.timed_out[0])
+        if cmd is None:
+            out = self.monitor.update(t_ns, np.zeros(1, np.bool_), np.zeros(1), 0)
+        else:
+            out = self.monitor.update(t_ns, np.ones(1, np.bool_), np.array([cmd.u_mps2]), cmd.seq)
+        if self.monitor.timed_out[0] and not was_timed_out:
+            self._counter.resync()
+        return float(out[0])
+
+    def status(self) -> frames.PlantStatus:
+        """The plant's status frame: hold flag, echo of the last accepted seq, applied input."""
+        return frames.PlantStatus(
+            self.vehicle,
+            bool(self.monitor.timed_out[0]),
+            int(self.monitor.last_seq[0]) % 65536 if self.monitor.last_seq[0] >= 0 else 0,
+            float(self.monitor.applied()[0]),
+            self.counts.invalid % 256,
+        )
