@@ -136,8 +136,8 @@ def test_registry_and_unknown_transport():
 @pytest.mark.parametrize(
     "cfg,needle",
     [
-        ({"channel": "ff15:7079::1", "hop_limit": 0}, "not an interface-local"),
-        ({"channel": "239.74.163.2", "hop_limit": 0}, "not an interface-local"),
+        ({"channel": "ff0e::7079:1", "hop_limit": 0}, "not an interface-local"),  # global scope
+        ({"channel": "239.1.2.3", "hop_limit": 0}, "not an interface-local"),  # IPv4
         ({"channel": "ff11:7079::1", "hop_limit": 1}, "hop_limit=0"),
         ({"channel": "ff11:7079::1"}, "hop_limit=0"),
     ],
