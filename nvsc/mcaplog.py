@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -82,7 +82,10 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         {
             "vehicle": {"type": "integer", "description": "follower number, 1-based"},
             "seq": {"type": "integer", "description": "command counter (tick index)"},
-            "u_cmd_mps2": _num("command computed by the controller (m/s^2)"),
+            "u_cmd_mps2": {
+                "type": ["number", "null"],
+                "description": "command computed by the controller (m/s^2); null if none",
+            },
             "u_applied_mps2": _num("input the plant applies until the next tick (m/s^2)"),
             "dropped": {"type": "boolean", "description": "command blocked by the DoS"},
             "hold": {"type": "boolean", "description": "plant deadline timeout active"},
@@ -133,6 +136,43 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": "nvsc.Metrics",
         "description": "The SPEC 10 metrics of the run (see docs/metrics).",
+        "type": "object",
+    },
+    "nvsc.RawFrame": _obj(
+        {
+            "side": {"type": "string", "description": "ctrl or plant side of the DoS proxy"},
+            "id": {"type": "integer", "description": "CAN identifier"},
+            "data": {"type": "string", "description": "payload, hex"},
+            "t_mono_ns": {"type": "integer", "description": "receive time, logger's clock (ns)"},
+        },
+        "nvsc.RawFrame",
+        "One frame as the logger received it (bus runs only).",
+    ),
+    "nvsc.Drop": _obj(
+        {
+            "side": {"type": "string", "description": "side the frame came from"},
+            "id": {"type": "integer", "description": "CAN identifier"},
+            "link": {"type": "string", "description": "attacked link kind"},
+            "vehicle": {"type": "integer", "description": "follower of the link"},
+            "t_run_ns": {"type": "integer", "description": "run time the proxy received it (ns)"},
+            "data": {"type": "string", "description": "payload, hex"},
+        },
+        "nvsc.Drop",
+        "A frame the DoS proxy dropped (bus runs only).",
+    ),
+    "nvsc.NodeTiming": _obj(
+        {
+            "k": {"type": "integer", "description": "tick"},
+            "late_ns": {"type": "integer", "description": "wake-up lateness vs the deadline (ns)"},
+            "busy_ns": {"type": "integer", "description": "work time of the tick (ns)"},
+        },
+        "nvsc.NodeTiming",
+        "Per-tick timing of one node of a bus run.",
+    ),
+    "nvsc.BusMetrics": {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "nvsc.BusMetrics",
+        "description": "Bus figures of a run: frames per link, latency, misses (docs/runtime).",
         "type": "object",
     },
 }
@@ -217,18 +257,30 @@ class RunLogWriter:
 
 
 def write_simulation(
-    path: str | Path, result: SimResult, metrics: dict[str, Any], scenario_toml: str
+    path: str | Path,
+    result: SimResult,
+    metrics: dict[str, Any],
+    scenario_toml: str,
+    source: str = "simulate",
+    extra: Callable[[RunLogWriter], None] | None = None,
+    has_ctrl: np.ndarray | None = None,
+    meta: dict[str, str] | None = None,
 ) -> Path:
-    """Write a :class:`~nvsc.sim.SimResult` and its metrics as an MCAP log."""
+    """Write a :class:`~nvsc.sim.SimResult` and its metrics as an MCAP log.
+
+    A bus run (``source="run"``) passes ``extra`` to add its own channels, and
+    ``has_ctrl`` (K, N) to mark the ticks a controller journalled (estimator messages and
+    commands exist only there).
+    """
     from nvsc.metrics import gaps
 
     setup = result.setup
     sc = setup.scenario
     w = RunLogWriter(
         path,
-        "simulate",
+        source,
         scenario_toml,
-        {"scenario": sc.scenario.name, "seed": str(sc.scenario.seed)},
+        {"scenario": sc.scenario.name, "seed": str(sc.scenario.seed), **(meta or {})},
     )
     try:
         n = setup.n
@@ -285,13 +337,14 @@ def write_simulation(
                 xi = x[k][i]
                 ei = e[k][i]
                 w.write(cs, tk, {"vehicle": i + 1, "p_m": xi[0], "v_mps": xi[1], "a_mps2": xi[2]})
+                ctrl_ok = has_ctrl is None or bool(has_ctrl[k, i])
                 w.write(
                     ci,
                     tk,
                     {
                         "vehicle": i + 1,
                         "seq": k,
-                        "u_cmd_mps2": float(result.u_cmd[k, i]),
+                        "u_cmd_mps2": float(result.u_cmd[k, i]) if ctrl_ok else None,
                         "u_applied_mps2": float(result.u_applied[k, i]),
                         "dropped": bool(result.dropped[k, i]),
                         "hold": bool(result.hold[k, i]),
@@ -308,6 +361,8 @@ def write_simulation(
                         "gap_m": float(g[k, i]),
                     },
                 )
+                if not ctrl_ok:
+                    continue
                 w.write(
                     cest,
                     tk,
@@ -322,6 +377,8 @@ def write_simulation(
                         "frozen": bool(result.frozen[k, i]),
                     },
                 )
+        if extra is not None:
+            extra(w)
         w.write(w.channel("/run/metrics", "nvsc.Metrics"), int(t[-1]) if len(t) else 0, metrics)
     except BaseException:
         w.abort()

@@ -125,7 +125,12 @@ def compute_metrics(setup: RunSetup, hist: History, wall_s: float | None = None)
         a2 = dos.check_assumption2(link.schedule, sc.dos.T, sc.dos.kappa_s)
         tau = float(setup.platoon.tau[link.vehicle - 1])
         bound = dos.lemma1_bound_s(cav_a(tau), sc.dos.gamma1)
-        lat, undetected = detection_latencies(link.schedule, t_ns, hist.hold[:, link.vehicle - 1])
+        if link.link == "command":
+            lat, undetected = detection_latencies(
+                link.schedule, t_ns, hist.hold[:, link.vehicle - 1]
+            )
+        else:  # a plant cannot see an attack on its outgoing state frames
+            lat, undetected = [], 0
         dos_out.append(
             {
                 "vehicle": link.vehicle,

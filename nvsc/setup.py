@@ -30,7 +30,7 @@ class AttackedLink:
     """One attacked link and its schedule."""
 
     vehicle: int  # 1-based follower
-    link: str  # "command"
+    link: str  # "command" or "state"
     schedule: dos.Schedule
 
 
@@ -78,14 +78,23 @@ class RunSetup:
         """Tick times (ns), shape ``(n_ticks,)``."""
         return np.arange(self.n_ticks, dtype=np.int64) * self.period_ns
 
-    def command_attacked(self) -> NDArray[np.bool_]:
-        """Whether each tick's command to each vehicle is dropped, shape ``(n_ticks, N)``."""
-        out = np.zeros((self.n_ticks, self.n), np.bool_)
-        t = self.tick_ns
+    def attacked(self, kind: str, t_ns: NDArray[np.int64] | None = None) -> NDArray[np.bool_]:
+        """Whether vehicle ``i``'s ``kind`` link (``command`` or ``state``) is attacked at
+        each of ``t_ns`` (default: the ticks), shape ``(len(t_ns), N)``."""
+        t = self.tick_ns if t_ns is None else t_ns
+        out = np.zeros((len(t), self.n), np.bool_)
         for link in self.links:
-            if link.link == "command":
+            if link.link == kind:
                 out[:, link.vehicle - 1] |= link.schedule.active(t)
         return out
+
+    def command_attacked(self) -> NDArray[np.bool_]:
+        """Whether each tick's command to each vehicle is dropped, shape ``(n_ticks, N)``."""
+        return self.attacked("command")
+
+    def state_blocked(self) -> NDArray[np.bool_]:
+        """Whether each tick's state frames of each vehicle are dropped, ``(n_ticks, N)``."""
+        return self.attacked("state")
 
 
 def vehicles_of(sc: Scenario) -> list[VehicleParams]:

@@ -20,6 +20,7 @@ from controllers.nvsc import NvscController, TickInputs, neighbour_sums
 from nvsc.errors import SimulationError
 from nvsc.setup import RunSetup
 from plants.deadline import DeadlineMonitor
+from transport import quant
 
 
 @dataclass(frozen=True)
@@ -76,11 +77,18 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
     alpha_rows = np.ascontiguousarray(setup.topology.alpha[1:])
     delta = setup.delta
     attacked = setup.command_attacked()
+    blocked = setup.state_blocked()
+    any_blocked = bool(blocked.any())
+    quantise = setup.scenario.bus.quantise
     monitor = DeadlineMonitor.start(
         n, 0, pc.deadline_periods * setup.period_ns, pc.timeout_action, pc.substitute_value_mps2
     )
     lx = setup.leader.x[::n_sub][:k_ticks]
     lf0 = setup.leader.f0[::n_sub][:k_ticks]
+    lx_seen, lf0_seen = lx, lf0
+    if quantise:
+        lx_seen = quant.state(lx)
+        lf0_seen = np.array([quant.f0(v) for v in lf0])
 
     t_ns = setup.tick_ns
     xs = np.empty((k_ticks, n, 3))
@@ -96,26 +104,37 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
     eta_norm = np.empty((k_ticks, n))
 
     x = setup.x_init.copy()
-    state = ctrl.initial_state(x)
+    x_seen = quant.state(x) if quantise else x.copy()
+    state = ctrl.initial_state(x_seen)
     e_all = np.zeros((n + 1, 3))
     u_prev = np.zeros(n)
+    # What the controllers last heard from each plant (differs only under a state attack).
+    hold_seen = np.zeros(n, np.bool_)
+    seq_seen = np.full(n, -1, np.int64)
+    u_prev_seen = np.zeros(n)
     sub_t = np.arange(n_sub) * h
     dist = setup.disturbance
     zeros_w = np.zeros((n_sub, n))
     wall0 = time.perf_counter()
     for k in range(k_ticks):
-        x0 = lx[k]
-        e_all[1:] = x - x0 - delta
+        x0 = lx_seen[k]
+        heard = ~blocked[k] if any_blocked else slice(None)
+        x_seen[heard] = quant.state(x[heard]) if quantise else x[heard]
+        hold_seen[heard] = monitor.timed_out[heard]
+        seq_seen[heard] = monitor.last_seq[heard]
+        u_prev_seen[heard] = quant.applied(u_prev[heard]) if quantise else u_prev[heard]
+        e_all[1:] = x_seen - x0 - delta
         nbr_e, nbr_ebar = neighbour_sums(alpha_rows, e_all, varrho)
         out = ctrl.step(
             state,
             TickInputs(
-                x, x0, lf0[k], nbr_e, nbr_ebar, monitor.timed_out, monitor.last_seq, u_prev, k
+                x_seen, x0, lf0_seen[k], nbr_e, nbr_ebar, hold_seen, seq_seen, u_prev_seen, k
             ),
         )
-        applied = monitor.update(int(t_ns[k]), ~attacked[k], out.u, k)
+        u_sent = quant.command(out.u) if quantise else out.u
+        applied = monitor.update(int(t_ns[k]), ~attacked[k], u_sent, k)
         xs[k] = x
-        u_cmd[k] = out.u
+        u_cmd[k] = u_sent
         u_app[k] = applied
         hold[k] = monitor.timed_out
         frozen[k] = out.frozen

@@ -135,3 +135,42 @@ def check_text(c: dict[str, Any]) -> str:
             f"{len(l1['windows_exceeding'])} windows longer"
         )
     return "\n".join(out)
+
+
+def bus_text(b: dict[str, Any]) -> str:
+    """The bus figures of a run as text."""
+    rows = []
+    for name, lk in b["links"].items():
+        rows.append(
+            [
+                name,
+                str(lk["sent"]),
+                str(lk["forwarded"]),
+                str(lk["dropped"]),
+                str(lk.get("accepted", "-")),
+                str(lk.get("invalid", "-")),
+                str(lk.get("stale", "-")),
+            ]
+        )
+    t = table(["link", "sent", "forwarded", "dropped", "accepted", "invalid", "stale"], rows)
+    lat = b["latency_us"]
+    dm = b["deadline_misses"]
+    out = [
+        t,
+        f"controller-to-plant latency: p50 {_f(lat['p50'], 0)} us, p99 {_f(lat['p99'], 0)} us, "
+        f"max {_f(lat['max'], 0)} us over {lat['n']} commands",
+        f"deadline misses (not caused by the attack): {dm['count']} ({100 * dm['rate']:.3f} %)",
+    ]
+    worst = max(
+        ((n, v["p99"]) for n, v in b["lateness_us"].items() if v["p99"] is not None),
+        key=lambda t: t[1],
+        default=None,
+    )
+    if worst is not None:
+        out.append(f"wake-up lateness: worst p99 {worst[1]:.0f} us ({worst[0]})")
+    for side, ld in b.get("bus_load", {}).items():
+        out.append(
+            f"{side} side: {ld['frames']} frames, CAN load {100 * ld['share_of_500kbit']:.1f} % "
+            "of 500 kbit/s"
+        )
+    return "\n".join(out)

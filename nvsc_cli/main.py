@@ -171,6 +171,15 @@ def check(
         click.echo(check_text(c))
 
 
+def _register() -> None:
+    from nvsc_cli import run
+
+    run.register(cli)
+
+
+_register()
+
+
 def main() -> None:
     """Console-script entry point."""
     cli(prog_name="nvsc")

@@ -232,6 +232,12 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
         or not 0 < sc.disturbance.band_hz[0] <= sc.disturbance.band_hz[1]
     ):
         raise err("disturbance.band_hz", "expected [low, high] with 0 < low <= high")
+    if sc.bus.command_wait <= sc.bus.sensor_wait:
+        raise err(
+            "bus.command_wait",
+            f"must exceed bus.sensor_wait ({sc.bus.sensor_wait:g}): the controller sends after it",
+            "bus.sensor_wait",
+        )
     for i, link in enumerate(sc.dos.links):
         if link.vehicle > n:
             raise err(

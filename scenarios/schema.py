@@ -182,7 +182,12 @@ class DosLinkCfg:
     """``[[dos.links]]``: the schedule of one attacked link."""
 
     vehicle: int = fld(1, "follower whose link is attacked (1-based)", lo=1)
-    link: str = fld("command", "which frames are blocked", choices=("command",))
+    link: str = fld(
+        "command",
+        "which frames are blocked: command (controller to plant i) or state (plant i's state "
+        "and status frames to every controller)",
+        choices=("command", "state"),
+    )
     schedule: str = fld(
         "periodic-random-duty", "schedule type",
         choices=("windows", "periodic-random-duty", "random"),
@@ -212,6 +217,36 @@ class DosCfg:
 
 
 @dataclass(frozen=True)
+class BusCfg:
+    """``[bus]``: the bus run's timing within a control period and the simulation's model of it.
+
+    In a period starting at ``t_k`` the leader and plants send their states at ``t_k``; a
+    controller waits for the frames of tick ``k`` until ``t_k + sensor_wait`` (then uses the
+    last ones it has); a plant waits for command ``k`` until ``t_k + command_wait`` (a later
+    one counts as lost) and then integrates ``[t_k, t_k+1)`` with what its deadline monitor
+    gives. Both fractions are of the control period.
+    """
+
+    sensor_wait: float = fld(
+        0.4,
+        "controller's wait for tick-k frames (fraction of period)",
+        lo=0.0,
+        lo_open=True,
+        hi=1.0,
+    )
+    command_wait: float = fld(
+        0.8, "plant's wait for command k (fraction of period)", lo=0.0, lo_open=True, hi=1.0
+    )
+    quantise: bool = fld(
+        False,
+        "simulation only: round states, f_0 and commands to the DBC's resolution, as a bus run",
+    )
+    max_delta_counter: int = fld(
+        0, "E2E MaxDeltaCounter; 0 = min(plant.deadline_periods, 14)", lo=0, hi=14
+    )
+
+
+@dataclass(frozen=True)
 class MetricsCfg:
     """``[metrics]``: the evaluation window of SPEC 10."""
 
@@ -231,6 +266,7 @@ class Scenario:
     controller: ControllerCfg = fld(ControllerCfg(), "controller")
     plant: PlantCfg = fld(PlantCfg(), "plant")
     dos: DosCfg = fld(DosCfg(), "dos")
+    bus: BusCfg = fld(BusCfg(), "bus")
     metrics: MetricsCfg = fld(MetricsCfg(), "metrics")
 
 

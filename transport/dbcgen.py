@@ -22,7 +22,9 @@ from transport.ids import (
     LEADER_REF,
     LEADER_STATE,
     MAX_FOLLOWERS,
+    NODE_HELLO,
     PLANT_STATUS,
+    RUN_START,
     VEHICLE_STATE,
     FrameKind,
 )
@@ -55,10 +57,19 @@ LAYOUTS: dict[str, tuple[Sig, ...]] = {
     VEHICLE_STATE.name: STATE,
     PLANT_STATUS.name: (
         Sig("hold", 0, 1, False, 1, "", "deadline timeout active"),
+        Sig("valid", 1, 1, False, 1, "", "a command has been accepted (last_seq is meaningful)"),
         Sig("last_seq", 8, 16, False, 1, "", "seq of the last accepted command"),
-        Sig("u_applied_mps2", 24, 16, True, 0.01, "m/s^2", "input applied now"),
+        Sig("u_applied_mps2", 24, 16, True, 0.01, "m/s^2", "input applied over the last period"),
         Sig("invalid_count", 40, 8, False, 1, "", "invalid command frames seen (mod 256)"),
+        Sig("tick", 48, 16, False, 1, "", "plant tick of the state sent with it (mod 65536)"),
     ),
+    NODE_HELLO.name: (
+        Sig("role", 0, 8, False, 1, "", "1 leader, 2 plant, 3 controller, 4 proxy, 5 logger"),
+        Sig("index", 8, 8, False, 1, "", "follower number (0 for other roles)"),
+        Sig("state", 16, 8, False, 1, "", "0 ready, 1 running, 2 finished"),
+        Sig("pid", 24, 8, False, 1, "", "process id mod 256 (tells restarts apart)"),
+    ),
+    RUN_START.name: (Sig("t0_ns", 0, 64, False, 1, "ns", "run time zero, Unix time (ns)"),),
     COMMAND.name: (
         Sig("crc", 0, 8, False, 1, "", "CRC-8 SAE J1850 over data ID and bytes 1..5"),
         Sig("alive", 8, 4, False, 1, "", "E2E alive counter"),
@@ -95,7 +106,16 @@ def _message(kind: FrameKind, vehicle: int) -> list[str]:
 
 def render() -> str:
     """The whole DBC file."""
-    lines = ['VERSION "nvsc 1"', "", "NS_ :", "", "BS_:", "", "BU_: Leader Plant Controller", ""]
+    lines = [
+        'VERSION "nvsc 1"',
+        "",
+        "NS_ :",
+        "",
+        "BS_:",
+        "",
+        "BU_: Leader Plant Controller Node Supervisor",
+        "",
+    ]
     msgs: list[tuple[FrameKind, int]] = []
     for kind in KINDS:
         vs = range(1, MAX_FOLLOWERS + 1) if kind.per_vehicle else [0]

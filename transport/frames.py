@@ -62,13 +62,17 @@ class VehicleState:
 
 @dataclass(frozen=True)
 class PlantStatus:
-    """A plant's report: hold flag, echo of the last accepted command, applied input."""
+    """A plant's report, sent right after its state: hold flag, echo of the last accepted
+    command (``valid`` is false before the first one), the input applied over the last
+    period (m/s^2), invalid frames seen, and the tick of the state it follows."""
 
     vehicle: int
     hold: bool
     last_seq: int
     u_applied_mps2: float
     invalid_count: int
+    tick: int = 0
+    valid: bool = True
 
 
 @dataclass(frozen=True)
@@ -81,7 +85,28 @@ class Command:
     alive: int
 
 
-Frame = LeaderState | LeaderRef | VehicleState | PlantStatus | Command
+@dataclass(frozen=True)
+class NodeHello:
+    """A node's liveness report to the supervisor (role codes in :data:`ROLES`)."""
+
+    role: int
+    index: int
+    state: int
+    pid: int
+
+
+@dataclass(frozen=True)
+class RunStart:
+    """The supervisor's start signal: run time zero as Unix time (ns)."""
+
+    t0_ns: int
+
+
+#: Role codes of :class:`NodeHello`.
+ROLES = {"leader": 1, "plant": 2, "controller": 3, "proxy": 4, "logger": 5}
+ROLE_NAMES = {v: k for k, v in ROLES.items()}
+
+Frame = LeaderState | LeaderRef | VehicleState | PlantStatus | Command | NodeHello | RunStart
 
 _KIND = {
     LeaderState: ids.LEADER_STATE,
@@ -89,6 +114,8 @@ _KIND = {
     VehicleState: ids.VEHICLE_STATE,
     PlantStatus: ids.PLANT_STATUS,
     Command: ids.COMMAND,
+    NodeHello: ids.NODE_HELLO,
+    RunStart: ids.RUN_START,
 }
 _CLASS = {kind.name: cls for cls, kind in _KIND.items()}
 
@@ -98,6 +125,7 @@ def _signals(frame: Frame) -> dict[str, Any]:
     d.pop("vehicle", None)
     if isinstance(frame, PlantStatus):
         d["hold"] = int(frame.hold)
+        d["valid"] = int(frame.valid)
     return d
 
 
@@ -141,7 +169,11 @@ def decode(can_id: int, data: bytes) -> Frame:
     sig.pop("crc", None)
     if cls is PlantStatus:
         sig["hold"] = bool(sig["hold"])
-    for k in ("tick", "last_seq", "invalid_count", "seq", "alive"):
+        sig["valid"] = bool(sig["valid"])
+    for k in ("tick", "last_seq", "invalid_count", "seq", "alive", "role", "index", "state"):
+        if k in sig:
+            sig[k] = int(sig[k])
+    for k in ("pid", "t0_ns"):
         if k in sig:
             sig[k] = int(sig[k])
     if kind.per_vehicle:

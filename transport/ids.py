@@ -61,10 +61,26 @@ class FrameKind:
 LEADER_STATE = FrameKind("LeaderState", 0x100, False, 8, 10, "Leader", "leader/state")
 LEADER_REF = FrameKind("LeaderRef", 0x101, False, 8, 10, "Leader", "leader/ref")
 VEHICLE_STATE = FrameKind("VehicleState", 0x200, True, 8, 10, "Plant", "vehicle/{i}/state")
-PLANT_STATUS = FrameKind("PlantStatus", 0x280, True, 6, 10, "Plant", "vehicle/{i}/status")
+PLANT_STATUS = FrameKind("PlantStatus", 0x280, True, 8, 10, "Plant", "vehicle/{i}/status")
 COMMAND = FrameKind("Command", 0x300, True, 6, 10, "Controller", "vehicle/{i}/command")
 
-KINDS: tuple[FrameKind, ...] = (LEADER_STATE, LEADER_REF, VEHICLE_STATE, PLANT_STATUS, COMMAND)
+# Run control: low identifiers win CAN arbitration. Not forwarded by the DoS proxy.
+NODE_HELLO = FrameKind("NodeHello", 0x010, False, 4, 100, "Node", "control/hello")
+RUN_START = FrameKind("RunStart", 0x011, False, 8, 0, "Supervisor", "control/start")
+
+KINDS: tuple[FrameKind, ...] = (
+    NODE_HELLO,
+    RUN_START,
+    LEADER_STATE,
+    LEADER_REF,
+    VEHICLE_STATE,
+    PLANT_STATUS,
+    COMMAND,
+)
+#: Frames the DoS proxy forwards from the controller side to the plant side.
+TO_PLANT: tuple[FrameKind, ...] = (COMMAND,)
+#: Frames the DoS proxy forwards from the plant side to the controller side.
+TO_CONTROLLER: tuple[FrameKind, ...] = (LEADER_STATE, LEADER_REF, VEHICLE_STATE, PLANT_STATUS)
 
 
 def lookup(can_id: int) -> tuple[FrameKind, int]:

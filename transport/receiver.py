@@ -31,10 +31,15 @@ class ReceiverCounts:
     length: int = 0
     repeated: int = 0
     wrong_sequence: int = 0
+    stale: int = 0
 
     @property
     def invalid(self) -> int:
-        """Frames rejected for any reason."""
+        """Frames rejected as corrupted, truncated, repeated or out of sequence.
+
+        ``stale`` frames (a valid command for another tick: late, or replayed) are counted
+        apart: they are never applied, but a late one is a loss, not an attack.
+        """
         return self.crc + self.length + self.repeated + self.wrong_sequence
 
 
@@ -63,8 +68,13 @@ class CommandReceiver:
         self._counter = CounterCheck(self.max_delta)
         self.can_id = ids.COMMAND.can_id(self.vehicle)
 
-    def on_frame(self, raw: RawFrame) -> frames.Command | None:
-        """Check one received frame; returns the command if it may be applied."""
+    def on_frame(self, raw: RawFrame, expect_seq: int | None = None) -> frames.Command | None:
+        """Check one received frame; returns the command if it may be applied.
+
+        ``expect_seq`` (the plant's current tick mod 65536) makes a valid command for an
+        earlier tick count as ``stale``: it arrived past its deadline (or was replayed) and
+        is treated as lost.
+        """
         if raw.can_id != self.can_id:
             return None
         try:
@@ -76,6 +86,11 @@ class CommandReceiver:
             self.counts.length += 1
             return None
         assert isinstance(cmd, frames.Command)
+        # Freshness before the counter: a replayed or late frame must not move the counter,
+        # or it could make the next genuine frame look out of sequence.
+        if expect_seq is not None and cmd.seq != expect_seq % 65536:
+            self.counts.stale += 1
+            return None
         status = self._counter.check(cmd.alive)
         if status is CounterStatus.REPEATED:
             self.counts.repeated += 1
@@ -100,12 +115,20 @@ class CommandReceiver:
             self._counter.resync()
         return float(out[0])
 
-    def status(self) -> frames.PlantStatus:
-        """The plant's status frame: hold flag, echo of the last accepted seq, applied input."""
+    def status(self, tick: int = 0, u_applied: float | None = None) -> frames.PlantStatus:
+        """The plant's status frame for the state of ``tick``.
+
+        ``u_applied`` is the input applied over the period that ended at ``tick`` (m/s^2);
+        by default the value the monitor applies now.
+        """
+        seq = int(self.monitor.last_seq[0])
+        u = float(self.monitor.applied()[0]) if u_applied is None else float(u_applied)
         return frames.PlantStatus(
             self.vehicle,
             bool(self.monitor.timed_out[0]),
-            int(self.monitor.last_seq[0]) % 65536 if self.monitor.last_seq[0] >= 0 else 0,
-            float(self.monitor.applied()[0]),
+            seq % 65536 if seq >= 0 else 0,
+            float(np.clip(u, -327.68, 327.67)),
             self.counts.invalid % 256,
+            tick=tick % 65536,
+            valid=seq >= 0,
         )

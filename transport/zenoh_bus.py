@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import queue
+import threading
 from typing import Any
 
 import zenoh
@@ -26,6 +27,36 @@ def peer_config(listen: list[str], connect: list[str], mode: str = "peer") -> ze
     c.insert_json5("listen/endpoints", json.dumps(listen))
     c.insert_json5("connect/endpoints", json.dumps(connect))
     return c
+
+
+class SharedSession:
+    """A zenoh session shared by several endpoints (e.g. both sides of the DoS proxy);
+    closed when the last one closes."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._users = 0
+        self._lock = threading.Lock()
+
+    def acquire(self) -> zenoh.Session:
+        with self._lock:
+            self._users += 1
+        return self.session
+
+    def release(self) -> None:
+        with self._lock:
+            self._users -= 1
+            last = self._users == 0
+        if last:
+            self.session.close()
+
+
+def open_session(listen: list[str], connect: list[str], mode: str = "peer") -> SharedSession:
+    """Open a session (scouting off, explicit endpoints) that endpoints can share."""
+    try:
+        return SharedSession(zenoh.open(peer_config(listen, connect, mode)))
+    except zenoh.ZError as exc:
+        raise TransportError(f"cannot open zenoh session ({listen=}, {connect=}): {exc}") from exc
 
 
 def _key_map(prefix: str) -> dict[str, int]:
@@ -48,6 +79,9 @@ class ZenohTransport(Transport):
         zenoh endpoints, e.g. ``["tcp/127.0.0.1:7447"]``.
     mode
         ``peer`` (default) or ``client`` (through a ``zenohd`` router).
+    session
+        A session shared with other endpoints (from :func:`open_session`); by default the
+        endpoint opens its own.
     """
 
     name = "zenoh"
@@ -58,6 +92,7 @@ class ZenohTransport(Transport):
         listen: list[str] | None = None,
         connect: list[str] | None = None,
         mode: str = "peer",
+        session: SharedSession | None = None,
         **unknown: Any,
     ) -> None:
         super().__init__()
@@ -67,12 +102,8 @@ class ZenohTransport(Transport):
         self._keys = _key_map(self.prefix)
         self._ids = {v: k for k, v in self._keys.items()}
         self._q: queue.SimpleQueue[RawFrame] = queue.SimpleQueue()
-        try:
-            self.session = zenoh.open(peer_config(listen or [], connect or [], mode))
-        except zenoh.ZError as exc:
-            raise TransportError(
-                f"cannot open zenoh session ({listen=}, {connect=}): {exc}"
-            ) from exc
+        self._shared = session or open_session(listen or [], connect or [], mode)
+        self.session = self._shared.acquire()
         self._pubs: dict[int, Any] = {}
         self._sub = self.session.declare_subscriber(
             f"{self.prefix}/**", self._on_sample, allowed_origin=zenoh.Locality.REMOTE
@@ -105,4 +136,4 @@ class ZenohTransport(Transport):
         self._sub.undeclare()
         for p in self._pubs.values():
             p.undeclare()
-        self.session.close()
+        self._shared.release()

@@ -17,7 +17,9 @@ from transport.frames import (
     CrcError,
     LeaderRef,
     LeaderState,
+    NodeHello,
     PlantStatus,
+    RunStart,
     VehicleState,
     database,
     decode,
@@ -36,7 +38,7 @@ def test_dbc_is_current_and_readable_by_cantools():
     db = cantools.database.load_file(str(DBC_PATH))
     m = db.get_message_by_name("Command_5")
     assert m.frame_id == ids.COMMAND.can_id(5) and m.length == 6 and m.cycle_time == 10
-    assert len(db.messages) == 2 + 3 * ids.MAX_FOLLOWERS
+    assert len(db.messages) == 4 + 3 * ids.MAX_FOLLOWERS
 
 
 def test_crc8_sae_j1850_check_value():
@@ -87,8 +89,12 @@ def test_command_for_another_vehicle_fails_its_crc():
 
 
 def test_status_and_ref_round_trip():
-    s = PlantStatus(7, True, 1234, -12.34, 255)
+    s = PlantStatus(7, True, 1234, -12.34, 255, tick=65535, valid=False)
     assert decode(*encode(s)) == s
+    for hello in (NodeHello(3, 32, 2, 255), NodeHello(5, 0, 0, 0)):
+        assert decode(*encode(hello)) == hello
+    start = RunStart(1_797_134_884_745_203_651)  # 64-bit exact, no float rounding
+    assert decode(*encode(start)) == start
     r = LeaderRef(-51.2345, 4_000_000_000)
     out = decode(*encode(r))
     assert out.tick == r.tick and abs(out.f0_mps3 - r.f0_mps3) < 5e-5

@@ -1,0 +1,136 @@
+"""Per-node journals: MCAP files written as the node runs, readable after a crash.
+
+Each node writes its own journal (JSON messages, uncompressed chunks of
+:data:`CHUNK_BYTES`, an unbuffered file), so a node that dies costs only its own last
+chunk and never the others' data. :func:`read_journal` recovers every complete chunk of a
+journal whose writer was killed.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Footer, Message, Metadata
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from nvsc import __version__
+from nvsc.errors import LogError
+
+#: Chunk size of a journal: the most a killed node can lose (about 0.3 s of a plant's data).
+CHUNK_BYTES = 16 * 1024
+_GENERIC = json.dumps({"type": "object"}).encode()
+
+
+class _Unbuffered:
+    """A file that hands every write to the OS at once (mcap's Writer would buffer a raw
+    file, and a killed node would then lose the buffer)."""
+
+    def __init__(self, fh: io.FileIO) -> None:
+        self._fh = fh
+        self._pos = 0
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            n = self._fh.write(view)
+            view = view[n or 0 :]
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        """Nothing is buffered."""
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+class Journal:
+    """Writer of one node's journal.
+
+    Parameters
+    ----------
+    path
+        File to write (created or truncated).
+    meta
+        Metadata ``node`` (role, index, pid, ...), written first.
+    """
+
+    def __init__(self, path: str | Path, meta: dict[str, str]) -> None:
+        self.path = Path(path)
+        try:
+            self._fh = _Unbuffered(self.path.open("wb", buffering=0))  # type: ignore[arg-type]
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot write: {exc.strerror}") from exc
+        self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.NONE)
+        self._w.start(profile="", library=f"nvsc {__version__}")
+        self._schema = self._w.register_schema("nvsc.Journal", "jsonschema", _GENERIC)
+        self._channels: dict[str, int] = {}
+        self._w.add_metadata("node", {k: str(v) for k, v in meta.items()})
+        self._closed = False
+
+    def write(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
+        """Append one message at log time ``t_ns`` (monotonic ns of this host)."""
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self._channels[topic] = self._w.register_channel(topic, "json", self._schema)
+        data = json.dumps(obj, separators=(",", ":")).encode()
+        self._w.add_message(cid, max(0, int(t_ns)), data, max(0, int(t_ns)))
+
+    def close(self) -> None:
+        """Finish the file (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            try:
+                self._w.finish()
+            finally:
+                self._fh.close()
+
+
+@dataclass
+class JournalData:
+    """What :func:`read_journal` recovered."""
+
+    meta: dict[str, str]
+    topics: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict)
+    complete: bool = False
+
+    def get(self, topic: str) -> list[tuple[int, dict[str, Any]]]:
+        """Messages ``(log_time_ns, obj)`` of ``topic`` (empty if none)."""
+        return self.topics.get(topic, [])
+
+
+def read_journal(path: str | Path) -> JournalData:
+    """Read a journal, finished or not: every complete chunk of a killed writer is kept."""
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read: {exc.strerror}") from exc
+    out = JournalData(meta={})
+    chans: dict[int, str] = {}
+    try:
+        for rec in StreamReader(io.BytesIO(raw), skip_magic=False).records:
+            if isinstance(rec, Channel):
+                chans[rec.id] = rec.topic
+            elif isinstance(rec, Message):
+                topic = chans.get(rec.channel_id)
+                if topic is not None:
+                    out.topics.setdefault(topic, []).append((rec.log_time, json.loads(rec.data)))
+            elif isinstance(rec, Metadata) and rec.name == "node":
+                out.meta = dict(rec.metadata)
+            elif isinstance(rec, Footer):
+                out.complete = True
+    except (McapError, ValueError, EOFError, struct.error, json.JSONDecodeError):
+        out.complete = False  # a killed writer: keep what came before the cut
+    if not out.meta and not out.topics:
+        raise LogError(f"{path}: not a readable nvsc journal")
+    return out

@@ -1,0 +1,270 @@
+"""Merge a bus run's node journals into the core arrays, its metrics and one MCAP log.
+
+The plants' journals give the true states and what was applied, the controllers' the
+commands and estimator internals, the proxy's the dropped frames, the logger's the raw
+frames of both sides. Where a node died, its arrays stop; the metrics then cover the ticks
+every plant logged, and the report says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from nvsc.errors import LogError
+from nvsc.mcaplog import RunLogWriter, write_simulation
+from nvsc.metrics import History, compute_metrics
+from nvsc.runtime.journal import JournalData, read_journal
+from nvsc.setup import RunSetup
+from nvsc.sim import SimResult
+from transport import frames, ids
+
+
+@dataclass
+class Merged:
+    """A bus run, merged."""
+
+    result: SimResult
+    has_ctrl: NDArray[np.bool_]
+    metrics: dict[str, Any]
+    bus: dict[str, Any]
+    journals: dict[str, JournalData]
+
+
+def _pct(values: list[float] | NDArray[np.float64], scale: float = 1.0) -> dict[str, Any]:
+    a = np.asarray(values, dtype=np.float64)
+    if a.size == 0:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    return {
+        "n": int(a.size),
+        "p50": round(float(np.percentile(a, 50)) * scale, 3),
+        "p99": round(float(np.percentile(a, 99)) * scale, 3),
+        "max": round(float(a.max()) * scale, 3),
+    }
+
+
+def can_frame_bits(dlc: int) -> int:
+    """Bits of a standard-ID CAN 2.0A data frame with worst-case bit stuffing."""
+    return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
+
+
+def read_journals(paths: dict[str, Path]) -> dict[str, JournalData]:
+    """Every journal that exists and holds anything (a node that never started has none)."""
+    out = {}
+    for name, p in paths.items():
+        if p.exists() and p.stat().st_size > 0:
+            try:
+                out[name] = read_journal(p)
+            except LogError:
+                continue
+    return out
+
+
+def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) -> Merged:
+    """Arrays, metrics and bus figures of a run from its journals."""
+    n, k_all = setup.n, setup.n_ticks
+    nan = np.nan
+    x = np.full((k_all, n, 3), nan)
+    u_cmd = np.full((k_all, n), nan)
+    u_app = np.full((k_all, n), nan)
+    hold = np.zeros((k_all, n), np.bool_)
+    rx = np.zeros((k_all, n), np.bool_)
+    rx_mono = np.full((k_all, n), -1, np.int64)
+    send_mono = np.full((k_all, n), -1, np.int64)
+    dropped = np.zeros((k_all, n), np.bool_)
+    frozen = np.zeros((k_all, n), np.bool_)
+    eo = np.full((k_all, n, 3), nan)
+    fhat = np.full((k_all, n), nan)
+    uhat = np.full((k_all, n, 3), nan)
+    u_d = np.full((k_all, n, 3), nan)
+    eta = np.full((k_all, n), nan)
+    has_ctrl = np.zeros((k_all, n), np.bool_)
+    stale_ticks = np.zeros(n, np.int64)
+    lateness: dict[str, list[int]] = {}
+    counts: dict[str, dict[str, int]] = {}
+    proxy_counts: dict[str, dict[str, int]] = {"forwarded": {}, "dropped": {}}
+    drops: list[dict[str, Any]] = []
+
+    for name, j in journals.items():
+        role = j.meta.get("role", "")
+        i = int(j.meta.get("index", "0") or 0)
+        ticks = j.get("/tick")
+        lateness[name] = [r["late_ns"] for _, r in ticks]
+        if role == "plant" and 1 <= i <= n:
+            for _, r in ticks:
+                k = r["k"]
+                if 0 <= k < k_all:
+                    x[k, i - 1] = r["x"]
+                    u_app[k, i - 1] = r["u_applied"]
+                    hold[k, i - 1] = r["hold"]
+                    rx[k, i - 1] = r["rx"]
+                    rx_mono[k, i - 1] = r["rx_mono_ns"]
+            for _, r in j.get("/counts"):
+                counts[f"command/{i}"] = {k: int(v) for k, v in r.items()}
+        elif role == "controller" and 1 <= i <= n:
+            for _, r in ticks:
+                k = r["k"]
+                if 0 <= k < k_all:
+                    c = i - 1
+                    has_ctrl[k, c] = True
+                    u_cmd[k, c] = r["u"]
+                    eo[k, c], uhat[k, c], u_d[k, c] = r["eo"], r["uhat"], r["u_d"]
+                    fhat[k, c], eta[k, c], frozen[k, c] = r["fhat"], r["eta_norm"], r["frozen"]
+                    send_mono[k, c] = r["send_mono_ns"]
+                    stale_ticks[c] += bool(r["stale"])
+        elif role == "proxy":
+            for _, r in j.get("/drop"):
+                drops.append(r)
+                if r["link"] == "command":
+                    cmd = frames.decode(r["id"], bytes.fromhex(r["data"]))
+                    assert isinstance(cmd, frames.Command)
+                    k_guess = r["t_run_ns"] // setup.period_ns
+                    k = k_guess - ((k_guess - cmd.seq) % 65536)
+                    if 0 <= k < k_all:
+                        dropped[k, r["vehicle"] - 1] = True
+            for _, r in j.get("/counts"):
+                proxy_counts = r
+
+    # Metrics cover the ticks every plant logged.
+    have_x = np.all(np.isfinite(x), axis=(1, 2))
+    k_ok = int(np.argmin(have_x)) if not have_x.all() else k_all
+    if k_ok < 2:
+        raise LogError("the run logged fewer than two complete ticks: no metrics")
+    s = dataclasses.replace(setup, n_ticks=k_ok) if k_ok < k_all else setup
+    cut = slice(0, k_ok)
+    n_sub = setup.n_sub
+    x0 = setup.leader.x[::n_sub][:k_all]
+    f0 = setup.leader.f0[::n_sub][:k_all]
+    # The error channel is the true tracking error of the plants' states.
+    e = x - x0[:, None, :] - setup.delta[None]
+    u_for_metrics = np.where(np.isfinite(u_cmd), u_cmd, u_app)[cut]
+    result = SimResult(
+        setup=s, t_ns=setup.tick_ns[cut], x0=x0[cut], f0=f0[cut], x=x[cut],
+        u_cmd=u_cmd[cut], u_applied=u_app[cut], hold=hold[cut], dropped=dropped[cut],
+        frozen=frozen[cut], e=e[cut], eo=eo[cut], fhat=fhat[cut], uhat=uhat[cut],
+        u_d=u_d[cut], eta_norm=eta[cut], f_true=setup.platoon.nonlinearity(x[cut]),
+        wall_s=wall_s,
+    )  # fmt: skip
+    metrics = compute_metrics(s, History(result.t_ns, result.x0, result.x, u_for_metrics,
+                                         result.hold), wall_s)  # fmt: skip
+    metrics["complete"] = k_ok == k_all
+    metrics["ticks_logged"] = k_ok
+
+    # Bus figures.
+    lat = (rx_mono - send_mono)[(rx_mono > 0) & (send_mono > 0)]
+    # A miss: the controller sent command k, the proxy let it through, the plant lacked it.
+    miss = has_ctrl & ~dropped & ~rx
+    miss[k_ok:] = False
+    links: dict[str, Any] = {}
+    fwd = {int(k): v for k, v in proxy_counts.get("forwarded", {}).items()}
+    drp = {int(k): v for k, v in proxy_counts.get("dropped", {}).items()}
+    for v in range(1, n + 1):
+        cid = ids.COMMAND.can_id(v)
+        c = counts.get(f"command/{v}", {})
+        links[f"command/{v}"] = {
+            "sent": int(has_ctrl[:, v - 1].sum()),
+            "forwarded": fwd.get(cid, 0),
+            "dropped": drp.get(cid, 0),
+            "accepted": c.get("accepted", 0),
+            "invalid": c.get("invalid", 0),
+            "stale": c.get("stale", 0),
+            "invalid_by_reason": {
+                r: c.get(r, 0) for r in ("crc", "length", "repeated", "wrong_sequence")
+            },
+        }
+        sid, tid = ids.VEHICLE_STATE.can_id(v), ids.PLANT_STATUS.can_id(v)
+        links[f"state/{v}"] = {
+            "sent": 2 * int(np.isfinite(x[:, v - 1, 0]).sum()),
+            "forwarded": fwd.get(sid, 0) + fwd.get(tid, 0),
+            "dropped": drp.get(sid, 0) + drp.get(tid, 0),
+        }
+    lead = journals.get("leader")
+    links["leader"] = {
+        "sent": 2 * len(lead.get("/tick")) if lead else 0,
+        "forwarded": fwd.get(ids.LEADER_STATE.can_id(), 0) + fwd.get(ids.LEADER_REF.can_id(), 0),
+        "dropped": 0,
+    }
+    raw = journals.get("logger")
+    load: dict[str, Any] = {}
+    if raw is not None:
+        dur_s = setup.n_ticks * setup.period_ns / 1e9
+        for side in ("ctrl", "plant"):
+            recs = [r for _, r in raw.get("/raw") if r["side"] == side]
+            bits = sum(can_frame_bits(len(r["data"]) // 2) for r in recs)
+            load[side] = {
+                "frames": len(recs),
+                "bits_per_s": round(bits / dur_s, 1),
+                "share_of_500kbit": round(bits / dur_s / 500_000, 4),
+            }
+    bus: dict[str, Any] = {
+        "links": links,
+        "latency_us": _pct(lat, 1e-3),
+        "deadline_misses": {
+            "count": int(miss.sum()),
+            "rate": round(float(miss.sum() / max(1, has_ctrl[:k_ok].sum())), 6),
+            "per_vehicle": {str(v + 1): int(miss[:, v].sum()) for v in range(n)},
+        },
+        "stale_controller_ticks": {str(v + 1): int(stale_ticks[v]) for v in range(n)},
+        "lateness_us": {name: _pct(v, 1e-3) for name, v in sorted(lateness.items())},
+        "detection_latency_s": {
+            str(d["vehicle"]): d["detection_latency_s"]
+            for d in metrics["dos"]
+            if d["link"] == "command"
+        },
+        "frames_dropped": len(drops),
+        "bus_load": load,
+    }
+    return Merged(result, has_ctrl[cut], metrics, bus, journals)
+
+
+def write_run_log(path: Path, merged: Merged, scenario_toml: str, meta: dict[str, str]) -> Path:
+    """The run's MCAP log: the core channels plus raw frames, drops, node timing, bus figures."""
+    j = merged.journals
+    t0: dict[str, int] = {}
+    speed: dict[str, float] = {}
+    for name, jd in j.items():
+        st = jd.get("/start")
+        if st:
+            t0[name] = int(st[0][1]["t0_mono_ns"])
+            speed[name] = float(st[0][1]["speed"])
+
+    def extra(w: RunLogWriter) -> None:
+        logger = j.get("logger")
+        if logger is not None and "logger" in t0:
+            cid = w.channel("/bus/raw", "nvsc.RawFrame")
+            z, sp = t0["logger"], speed["logger"]
+            for t, r in logger.get("/raw"):
+                run_ns = round((t - z) * sp)
+                if run_ns >= 0:
+                    w.write(cid, run_ns, {**r, "t_mono_ns": int(t)})
+        proxy = j.get("proxy")
+        if proxy is not None:
+            cid = w.channel("/dos/drops", "nvsc.Drop")
+            for _, r in proxy.get("/drop"):
+                w.write(cid, max(0, int(r["t_run_ns"])), r)
+        for name, jd in sorted(j.items()):
+            ticks = jd.get("/tick")
+            if not ticks:
+                continue
+            cid = w.channel(f"/node/{name}/timing", "nvsc.NodeTiming")
+            for _, r in ticks:
+                w.write(
+                    cid,
+                    r["k"] * merged.result.setup.period_ns,
+                    {
+                        "k": r["k"],
+                        "late_ns": int(r["late_ns"]),
+                        "busy_ns": int(r.get("busy_ns", 0)),
+                    },
+                )
+        w.write(w.channel("/run/bus", "nvsc.BusMetrics"), 0, merged.bus)
+
+    return write_simulation(
+        path, merged.result, merged.metrics, scenario_toml, source="run", extra=extra,
+        has_ctrl=merged.has_ctrl, meta=meta,
+    )  # fmt: skip

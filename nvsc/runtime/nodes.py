@@ -1,0 +1,548 @@
+"""The nodes of a bus run: leader, plant, controller, DoS proxy and logger.
+
+Every node builds the same :class:`~nvsc.setup.RunSetup` from the scenario (it is pure), opens
+its endpoints, announces itself with ``NodeHello`` frames until the supervisor's ``RunStart``
+gives run time zero, then paces its ticks against absolute deadlines of that clock.
+
+One control period ``[t_k, t_k+1)`` on the bus (fractions from ``[bus]``):
+
+- ``t_k``: the leader sends its state and ``f_0`` (tick ``k``); each plant sends its state and
+  then its status (hold flag, echo of the last accepted command, applied input, tick ``k``).
+- A controller computes as soon as it has the tick-``k`` frames it needs (leader, itself, its
+  neighbours), or at ``t_k + sensor_wait`` with the last ones it has, and sends command ``k``.
+- A plant takes command ``k`` until ``t_k + command_wait``; a later one is stale (lost). Its
+  deadline monitor (the simulation's) decides the input, evaluated at the logical time
+  ``t_k``, and it integrates ``[t_k, t_k+1)``.
+
+So, absent losses, a bus run computes what the simulation computes with ``bus.quantise``:
+the frames' rounding is the only difference. The DoS proxy judges each frame by its own
+receive time against the schedule, so at a window's edge it may drop one command more or
+fewer than the simulation (which judges at ``t_k``).
+
+Each node writes a journal (:mod:`nvsc.runtime.journal`); the supervisor merges them.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar
+
+import numpy as np
+
+from controllers.nvsc import NvscController, TickInputs, neighbour_sums
+from nvsc.errors import FrameError, NvscError, TransportError
+from nvsc.registry import Registry
+from nvsc.runtime.busspec import BusSpec
+from nvsc.runtime.clock import RunClock
+from nvsc.runtime.journal import Journal
+from nvsc.setup import RunSetup
+from plants.deadline import DeadlineMonitor
+from transport import frames, ids, quant
+from transport.base import RawFrame, Transport
+from transport.receiver import CommandReceiver
+
+HELLO_PERIOD_S = 0.1
+#: How long a node waits for ``RunStart`` before giving up (s).
+START_TIMEOUT_S = 180.0
+READY, RUNNING, FINISHED = 0, 1, 2
+
+NODES: Registry[type[Node]] = Registry("node role")
+
+
+class RunAborted(NvscError):
+    """A node gave up (no start signal, or asked to stop before the start)."""
+
+
+class Node(ABC):
+    """One node of a bus run.
+
+    Parameters
+    ----------
+    setup
+        The run's setup (every node builds the same one).
+    bus
+        Where the nodes meet.
+    index
+        Follower number for plants and controllers (1-based), 0 otherwise.
+    journal
+        Journal file, or ``None`` for no journal.
+    speed
+        Run time per wall time (used only if the supervisor's start frame does not say).
+    """
+
+    role: ClassVar[str]
+    sides: ClassVar[tuple[str, ...]]
+
+    def __init__(
+        self,
+        setup: RunSetup,
+        bus: BusSpec,
+        index: int = 0,
+        journal: str | os.PathLike[str] | None = None,
+        speed: float = 1.0,
+    ) -> None:
+        self.setup = setup
+        self.bus = bus
+        self.index = index
+        self.journal_path = journal
+        self.speed = speed
+        self.period_ns = setup.period_ns
+        self.n_ticks = setup.n_ticks
+        self.ports: dict[str, Transport] = {}
+        self.journal: Journal | None = None
+        self.clock: RunClock | None = None
+
+    @property
+    def name(self) -> str:
+        """``plant-3``, ``controller-1``, ``leader``, ``proxy``, ``logger``."""
+        return f"{self.role}-{self.index}" if self.index else self.role
+
+    # -- life cycle -------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        """Open, announce, wait for the start, run every tick, close (even on errors)."""
+        try:
+            self.ports = self.bus.open_sides(self.sides)
+            if self.journal_path is not None:
+                self.journal = Journal(
+                    self.journal_path,
+                    {"role": self.role, "index": self.index, "pid": os.getpid(), "name": self.name},
+                )
+            self.clock = self.await_start(stop)
+            self.log("/start", {"t0_unix_ns": self.clock.t0_unix_ns,
+                                "t0_mono_ns": self.clock.t0_mono_ns, "speed": self.clock.speed})  # fmt: skip
+            self.main(self.clock, stop)
+            self.log("/end", {"stopped": stop.is_set()})
+            self.hello(FINISHED)
+        finally:
+            if self.journal is not None:
+                self.journal.close()
+            for t in self.ports.values():
+                t.close()
+
+    def hello(self, state: int) -> None:
+        """Announce this node on each of its sides."""
+        f = frames.NodeHello(frames.ROLES[self.role], self.index, state, os.getpid() % 256)
+        for t in self.ports.values():
+            try:
+                t.send_frame(f)
+            except TransportError:
+                if state != FINISHED:
+                    raise
+
+    def await_start(self, stop: threading.Event) -> RunClock:
+        """Send hellos until a ``RunStart`` arrives; returns the run clock."""
+        port = next(iter(self.ports.values()))
+        give_up = time.monotonic() + START_TIMEOUT_S
+        next_hello = 0.0
+        while not stop.is_set():
+            now = time.monotonic()
+            if now > give_up:
+                raise RunAborted(f"{self.name}: no RunStart within {START_TIMEOUT_S:.0f} s")
+            if now >= next_hello:
+                self.hello(READY)
+                next_hello = now + HELLO_PERIOD_S
+            f = port.recv(max(0.0, min(HELLO_PERIOD_S, next_hello - time.monotonic())))
+            if f is not None and f.can_id == ids.RUN_START.can_id():
+                start = frames.decode(f.can_id, f.data)
+                assert isinstance(start, frames.RunStart)
+                self.on_start_frame(f)
+                return RunClock.start(start.t0_ns, self.speed)
+            if f is not None:
+                self.on_early_frame(f)
+        raise RunAborted(f"{self.name}: stopped before the start")
+
+    def on_start_frame(self, f: RawFrame) -> None:
+        """Hook: the start frame itself (the logger records it)."""
+        del f
+
+    def on_early_frame(self, f: RawFrame) -> None:
+        """Hook: a frame received while waiting for the start."""
+        del f
+
+    @abstractmethod
+    def main(self, clock: RunClock, stop: threading.Event) -> None:
+        """Run the ticks."""
+
+    def log(self, topic: str, obj: dict[str, Any]) -> None:
+        """Journal one record now (monotonic log time)."""
+        if self.journal is not None:
+            self.journal.write(topic, time.monotonic_ns(), obj)
+
+    def tick_ns(self, k: int) -> int:
+        """Run time of tick ``k`` (ns)."""
+        return k * self.period_ns
+
+
+# ---------------------------------------------------------------------------------------
+
+
+@NODES.register("leader")
+class LeaderNode(Node):
+    """Sends ``X_0`` and ``f_0`` of the scenario's leader profile at every tick."""
+
+    role = "leader"
+    sides = ("plant",)
+
+    def main(self, clock: RunClock, stop: threading.Event) -> None:
+        port = self.ports["plant"]
+        n_sub = self.setup.n_sub
+        x0 = self.setup.leader.x[::n_sub][: self.n_ticks]
+        f0 = self.setup.leader.f0[::n_sub][: self.n_ticks]
+        for k in range(self.n_ticks):
+            if stop.is_set():
+                return
+            late = clock.sleep_until(self.tick_ns(k))
+            t_send = time.monotonic_ns()
+            p, v, a = (float(c) for c in np.clip(x0[k], quant.STATE_LO, quant.STATE_HI))
+            port.send_frame(frames.LeaderState(p, v, a))
+            port.send_frame(frames.LeaderRef(quant.f0(float(f0[k])), k % 2**32))
+            self.log("/tick", {"k": k, "late_ns": late, "busy_ns": time.monotonic_ns() - t_send})
+
+
+@NODES.register("plant")
+class PlantNode(Node):
+    """One vehicle: integrates its model, sends its state and status, monitors commands."""
+
+    role = "plant"
+    sides = ("plant",)
+
+    def main(self, clock: RunClock, stop: threading.Event) -> None:
+        s = self.setup
+        i = self.index
+        pc = s.scenario.plant
+        port = self.ports["plant"]
+        platoon = s.platoon.select([i - 1])
+        dist = s.disturbance.select([i - 1]) if s.disturbance is not None else None
+        h = s.h_ns * 1e-9
+        sub_t = np.arange(s.n_sub) * h
+        zeros_w = np.zeros((s.n_sub, 1))
+        monitor = DeadlineMonitor.start(
+            1, 0, pc.deadline_periods * s.period_ns, pc.timeout_action, pc.substitute_value_mps2
+        )
+        max_delta = s.scenario.bus.max_delta_counter or min(pc.deadline_periods, 14)
+        rx = CommandReceiver(i, monitor, max_delta=max_delta)
+        self.receiver = rx
+        wait_ns = round(s.scenario.bus.command_wait * s.period_ns)
+        x = s.x_init[i - 1 : i].copy()
+        u_prev = 0.0
+        for k in range(self.n_ticks):
+            if stop.is_set():
+                break
+            t_k = self.tick_ns(k)
+            late = clock.sleep_until(t_k)
+            t_wake = time.monotonic_ns()
+            p, v, a = (float(c) for c in quant.state(x[0]))
+            port.send_frame(frames.VehicleState(i, p, v, a))
+            port.send_frame(rx.status(tick=k, u_applied=u_prev))
+            t_sent = time.monotonic_ns()
+            cmd = None
+            rx_ns = -1
+            give_up = clock.mono_of(t_k + wait_ns)
+            while cmd is None:
+                left = (give_up - time.monotonic_ns()) / 1e9
+                if left <= 0:
+                    break
+                f = port.recv(left)
+                if f is None:
+                    break
+                cmd = rx.on_frame(f, expect_seq=k)
+                if cmd is not None:
+                    rx_ns = f.t_ns
+            t_busy = time.monotonic_ns()
+            was = bool(monitor.timed_out[0])
+            u = rx.tick(t_k)
+            now_out = bool(monitor.timed_out[0])
+            if now_out and not was:
+                self.log("/event", {"k": k, "kind": "timeout", "t_ns": t_k})
+            elif was and not now_out:
+                self.log("/event", {"k": k, "kind": "recovered", "t_ns": t_k})
+            x_k = x[0].tolist()
+            w = dist(t_k * 1e-9 + sub_t) if dist is not None else zeros_w
+            x = platoon.advance(x, np.array([u]), w, h)
+            self.log(
+                "/tick",
+                {
+                    "k": k,
+                    "x": x_k,
+                    "rx": cmd is not None,
+                    "u_rx": cmd.u_mps2 if cmd is not None else None,
+                    "rx_mono_ns": rx_ns,
+                    "u_applied": u,
+                    "hold": now_out,
+                    "late_ns": late,
+                    "send_ns": t_sent - t_wake,
+                    "busy_ns": time.monotonic_ns() - t_busy,
+                },
+            )
+            u_prev = u
+            if k % 100 == 0 and not np.all(np.isfinite(x)):
+                self.log("/event", {"k": k, "kind": "non-finite", "t_ns": t_k})
+                break
+        self.log("/counts", vars(rx.counts) | {"invalid": rx.counts.invalid})
+
+
+@NODES.register("controller")
+class ControllerNode(Node):
+    """The NVSC controller of one vehicle, on the controller side of the proxy."""
+
+    role = "controller"
+    sides = ("ctrl",)
+
+    def main(self, clock: RunClock, stop: threading.Event) -> None:
+        s = self.setup
+        i = self.index
+        n = s.n
+        port = self.ports["ctrl"]
+        ctrl = NvscController(
+            s.design.select([i - 1]), s.period_ns * 1e-9, ring=s.scenario.plant.deadline_periods + 8
+        )
+        alpha = np.ascontiguousarray(s.topology.alpha[i : i + 1])
+        nbrs = sorted({i} | {j for j in range(1, n + 1) if alpha[0, j] > 0})
+        varrho = s.design.config.varrho
+        delta = s.delta
+        wait_ns = round(s.scenario.bus.sensor_wait * s.period_ns)
+        id_ls, id_lr = ids.LEADER_STATE.can_id(), ids.LEADER_REF.can_id()
+        state_ids = {ids.VEHICLE_STATE.can_id(j): j for j in nbrs}
+        status_ids = {ids.PLANT_STATUS.can_id(j): j for j in nbrs}
+        # Last frames heard; the plants' initial states are known from the scenario.
+        x_of = {j: quant.state(s.x_init[j - 1]) for j in nbrs}
+        pending = dict(x_of)
+        status: dict[int, frames.PlantStatus | None] = {j: None for j in nbrs}
+        x0 = quant.state(s.leader.x[0])
+        x0_pending = x0
+        f0 = 0.0
+        leader_tick = -1
+        state = ctrl.initial_state(x_of[i][None, :])
+        e_all = np.zeros((n + 1, 3))
+        lo, hi = quant.COMMAND_LIMITS
+        for k in range(self.n_ticks):
+            if stop.is_set():
+                break
+            t_k = self.tick_ns(k)
+            late = clock.sleep_until(t_k)
+            give_up = clock.mono_of(t_k + wait_ns)
+            k16 = k % 65536
+
+            while not (
+                leader_tick == k
+                and all(st is not None and st.tick == k16 for st in status.values())
+            ):
+                left = (give_up - time.monotonic_ns()) / 1e9
+                if left <= 0:
+                    break
+                f = port.recv(left)
+                if f is None:
+                    break
+                cid = f.can_id
+                try:
+                    if cid in state_ids:
+                        vs = frames.decode(cid, f.data)
+                        pending[state_ids[cid]] = np.array([vs.p_m, vs.v_mps, vs.a_mps2])
+                    elif cid in status_ids:
+                        j = status_ids[cid]
+                        st = frames.decode(cid, f.data)
+                        assert isinstance(st, frames.PlantStatus)
+                        status[j] = st
+                        x_of[j] = pending[j]  # the state sent just before this status
+                    elif cid == id_ls:
+                        ls = frames.decode(cid, f.data)
+                        x0_pending = np.array([ls.p_m, ls.v_mps, ls.a_mps2])
+                    elif cid == id_lr:
+                        lr = frames.decode(cid, f.data)
+                        assert isinstance(lr, frames.LeaderRef)
+                        leader_tick, f0, x0 = lr.tick, lr.f0_mps3, x0_pending
+                except FrameError as exc:
+                    self.log("/invalid", {"k": k, "id": cid, "error": str(exc)})
+            t_c = time.monotonic_ns()
+            stale = [] if leader_tick == k else [0]
+            stale += [j for j, st in status.items() if st is None or st.tick != k16]
+            own = status[i]
+            for j in nbrs:
+                e_all[j] = x_of[j] - x0 - delta[j - 1]
+            nbr_e, nbr_ebar = neighbour_sums(alpha, e_all, varrho)
+            if own is not None and own.valid:
+                last_acc = k - ((k - own.last_seq) % 65536)
+            else:
+                last_acc = -1
+            out = ctrl.step(
+                state,
+                TickInputs(
+                    x_of[i][None, :], x0, f0, nbr_e, nbr_ebar,
+                    np.array([own.hold if own is not None else False]),
+                    np.array([last_acc], np.int64),
+                    np.array([own.u_applied_mps2 if own is not None else 0.0]), k,
+                ),
+            )  # fmt: skip
+            u = float(np.clip(out.u[0], lo, hi))
+            port.send_frame(frames.Command(i, k16, u, k % 16))
+            t_sent = time.monotonic_ns()
+            self.log(
+                "/tick",
+                {
+                    "k": k,
+                    "u": u,
+                    "u_raw": float(out.u[0]),
+                    "e": out.e[0].tolist(),
+                    "eo": out.eo[0].tolist(),
+                    "fhat": float(out.fhat[0]),
+                    "uhat": out.uhat[0].tolist(),
+                    "u_d": out.u_d[0].tolist(),
+                    "frozen": bool(out.frozen[0]),
+                    "eta_norm": float(np.sqrt(np.sum(state.eta * state.eta))),
+                    "stale": stale,
+                    "send_mono_ns": t_sent,
+                    "late_ns": late,
+                    "wait_ns": t_c - clock.mono_of(t_k),
+                    "busy_ns": t_sent - t_c,
+                },
+            )
+
+
+@NODES.register("proxy")
+class ProxyNode(Node):
+    """The DoS proxy: a gateway between the two sides that drops frames by the schedule.
+
+    Commands go from the controller side to the plant side; leader, state and status
+    frames the other way. A frame of an attacked link is dropped (and journalled) when
+    the proxy receives it inside an attack window of that link.
+    """
+
+    role = "proxy"
+    sides = ("ctrl", "plant")
+
+    def main(self, clock: RunClock, stop: threading.Event) -> None:
+        s = self.setup
+        windows: dict[tuple[str, int], np.ndarray] = {}
+        for link in s.links:
+            w = np.asarray(link.schedule.windows_ns, np.int64).reshape(-1, 2)
+            key = (link.link, link.vehicle)
+            windows[key] = np.concatenate([windows[key], w]) if key in windows else w
+        route: dict[str, tuple[str, set[int]]] = {
+            "ctrl": ("plant", {k.can_id(v) for k in ids.TO_PLANT for v in _vehicles(s)}),
+            "plant": ("ctrl", _to_controller_ids(s)),
+        }
+        self.forwarded: dict[int, int] = {}
+        self.dropped: dict[int, int] = {}
+        lock = threading.Lock()
+        end_ns = s.n_ticks * s.period_ns + s.period_ns
+        errors: list[BaseException] = []
+
+        def attacked(cid: int, t_run: int) -> tuple[str, int] | None:
+            kind, v = ids.lookup(cid)
+            link = "command" if kind is ids.COMMAND else "state"
+            if kind in (ids.LEADER_STATE, ids.LEADER_REF):
+                return None
+            w = windows.get((link, v))
+            if w is None or not len(w):
+                return None
+            if np.any((w[:, 0] <= t_run) & (t_run < w[:, 1])):
+                return link, v
+            return None
+
+        def pump(src: str) -> None:
+            dst, allowed = route[src]
+            rx, tx = self.ports[src], self.ports[dst]
+            try:
+                while not stop.is_set():
+                    f = rx.recv(0.05)
+                    if f is None:
+                        if clock.now_run_ns() > end_ns:
+                            return
+                        continue
+                    if f.can_id not in allowed:
+                        continue
+                    t_run = clock.run_of(f.t_ns)
+                    hit = attacked(f.can_id, t_run)
+                    if hit is not None:
+                        with lock:
+                            self.dropped[f.can_id] = self.dropped.get(f.can_id, 0) + 1
+                            self.log(
+                                "/drop",
+                                {"side": src, "id": f.can_id, "link": hit[0], "vehicle": hit[1],
+                                 "t_run_ns": t_run, "data": f.data.hex()},
+                            )  # fmt: skip
+                        continue
+                    tx.send(f.can_id, f.data)
+                    with lock:
+                        self.forwarded[f.can_id] = self.forwarded.get(f.can_id, 0) + 1
+            except BaseException as exc:  # reported by main, which owns the journal
+                errors.append(exc)
+                stop.set()
+
+        threads = [threading.Thread(target=pump, args=(side,), daemon=True) for side in self.sides]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        self.log(
+            "/counts",
+            {"forwarded": {str(k): v for k, v in sorted(self.forwarded.items())},
+             "dropped": {str(k): v for k, v in sorted(self.dropped.items())}},
+        )  # fmt: skip
+        if errors:
+            raise errors[0]
+
+
+@NODES.register("logger")
+class LoggerNode(Node):
+    """Records every frame on both sides of the proxy, with its receive time."""
+
+    role = "logger"
+    sides = ("ctrl", "plant")
+
+    def on_start_frame(self, f: RawFrame) -> None:
+        self._raw_locked("plant", f)
+
+    def on_early_frame(self, f: RawFrame) -> None:
+        self._raw_locked("plant", f)
+
+    def _raw(self, side: str, f: RawFrame) -> None:
+        if self.journal is not None:
+            self.journal.write("/raw", f.t_ns, {"side": side, "id": f.can_id, "data": f.data.hex()})
+
+    def await_start(self, stop: threading.Event) -> RunClock:
+        # The controller side is recorded from the start too.
+        self._early_stop = threading.Event()
+        self._lock = threading.Lock()
+        self._t = threading.Thread(target=self._record, args=("ctrl", stop), daemon=True)
+        self._t.start()
+        return super().await_start(stop)
+
+    def _record(self, side: str, stop: threading.Event) -> None:
+        port = self.ports[side]
+        while not stop.is_set() and not self._early_stop.is_set():
+            f = port.recv(0.05)
+            if f is not None:
+                self._raw_locked(side, f)
+
+    def main(self, clock: RunClock, stop: threading.Event) -> None:
+        port = self.ports["plant"]
+        end_ns = self.n_ticks * self.period_ns + self.period_ns
+        while not stop.is_set() and clock.now_run_ns() < end_ns:
+            f = port.recv(0.05)
+            if f is not None:
+                self._raw_locked("plant", f)
+        self._early_stop.set()
+        self._t.join()
+
+    def _raw_locked(self, side: str, f: RawFrame) -> None:
+        with self._lock:
+            self._raw(side, f)
+
+
+def _vehicles(s: RunSetup) -> range:
+    return range(1, s.n + 1)
+
+
+def _to_controller_ids(s: RunSetup) -> set[int]:
+    out = set()
+    for kind in ids.TO_CONTROLLER:
+        if kind.per_vehicle:
+            out |= {kind.can_id(v) for v in _vehicles(s)}
+        else:
+            out.add(kind.can_id())
+    return out

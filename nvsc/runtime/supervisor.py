@@ -1,0 +1,420 @@
+"""``nvsc run``: start every node of a bus run, start the clock, watch them, merge the logs.
+
+Nodes run as separate processes (``nvsc node ROLE``), or as threads of this process on
+python-can's ``virtual`` bus (which exists only within one process). The supervisor waits
+until every node has said hello on the bus, broadcasts run time zero, shows progress, and
+stops at the scenario's end or on Ctrl-C/SIGTERM. Children get SIGTERM (and their journals
+are finished) before the supervisor exits; a child whose supervisor dies gets SIGTERM from
+the kernel (``PR_SET_PDEATHSIG``), so no node outlives its run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nvsc.errors import NvscError, TransportError
+from nvsc.runtime.busspec import BusSpec, free_port
+from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
+from nvsc.runtime.nodes import NODES, Node
+from nvsc.setup import RunSetup
+from transport import frames, ids
+from transport.base import Transport
+
+#: How long to wait for every node's first hello (s); the first start compiles the JIT.
+HELLO_TIMEOUT_S = 120.0
+#: Lead time between the start broadcast and run time zero (s).
+START_LEAD_S = 0.5
+STDERR_LINES = 12
+
+
+class RunError(NvscError):
+    """A bus run could not start or a node failed."""
+
+
+@dataclass(frozen=True)
+class DeadNode:
+    """A node that ended before the run did, or with an error."""
+
+    name: str
+    returncode: int | None
+    stderr_tail: list[str]
+
+
+@dataclass
+class RunOutcome:
+    """What ``nvsc run`` reports."""
+
+    merged: Merged | None
+    dead: list[DeadNode]
+    interrupted: bool
+    wall_s: float
+    log_path: Path | None = None
+    bus: BusSpec | None = None
+
+
+def node_names(setup: RunSetup) -> list[tuple[str, int]]:
+    """Every node of a run: ``(role, index)``."""
+    n = setup.n
+    return (
+        [("leader", 0)]
+        + [("plant", i) for i in range(1, n + 1)]
+        + [("controller", i) for i in range(1, n + 1)]
+        + [("proxy", 0), ("logger", 0)]
+    )
+
+
+def _name(role: str, index: int) -> str:
+    return f"{role}-{index}" if index else role
+
+
+def warm_up(setup: RunSetup) -> None:
+    """Compile (and cache) the jitted controller and plant once, before the nodes start."""
+    from controllers.nvsc import NvscController, TickInputs
+
+    c = NvscController(setup.design.select([0]), setup.period_ns * 1e-9)
+    x = setup.x_init[:1].copy()
+    st = c.initial_state(x)
+    z = np.zeros((1, 3))
+    c.step(st, TickInputs(x, setup.leader.x[0], 0.0, z, z, np.zeros(1, np.bool_),
+                          np.full(1, -1, np.int64), np.zeros(1), 0))  # fmt: skip
+    setup.platoon.select([0]).advance(x, np.zeros(1), np.zeros((setup.n_sub, 1)), 1e-3)
+    if setup.disturbance is not None:
+        setup.disturbance.select([0])(np.zeros(2))
+
+
+def _pdeathsig() -> None:  # pragma: no cover - runs in the child before exec
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class _Hellos:
+    """Collects ``NodeHello`` frames from the supervisor's endpoints."""
+
+    def __init__(self, ports: dict[str, Transport]) -> None:
+        self.ports = ports
+        self.state: dict[tuple[str, int], int] = {}
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._threads = [
+            threading.Thread(target=self._listen, args=(p,), daemon=True) for p in ports.values()
+        ]
+        for t in self._threads:
+            t.start()
+
+    def _listen(self, port: Transport) -> None:
+        hid = ids.NODE_HELLO.can_id()
+        while not self._stop.is_set():
+            try:
+                f = port.recv(0.05)
+            except TransportError:
+                return
+            if f is None or f.can_id != hid:
+                continue
+            try:
+                h = frames.decode(f.can_id, f.data)
+            except NvscError:
+                continue
+            assert isinstance(h, frames.NodeHello)
+            key = (frames.ROLE_NAMES.get(h.role, "?"), h.index)
+            with self._lock:
+                self.state[key] = max(self.state.get(key, 0), h.state)
+
+    def heard(self) -> set[tuple[str, int]]:
+        with self._lock:
+            return set(self.state)
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(1.0)
+
+
+class _Child:
+    """A node: a process, or a thread of this process."""
+
+    def __init__(self, role: str, index: int) -> None:
+        self.role, self.index = role, index
+        self.name = _name(role, index)
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.thread: threading.Thread | None = None
+        self.stderr_path: Path | None = None
+        self.error: str | None = None
+        self.stop = threading.Event()
+
+    def alive(self) -> bool:
+        if self.proc is not None:
+            return self.proc.poll() is None
+        return self.thread is not None and self.thread.is_alive()
+
+    def returncode(self) -> int | None:
+        if self.proc is not None:
+            return self.proc.poll()
+        return None if self.alive() else (1 if self.error else 0)
+
+    def stderr_tail(self) -> list[str]:
+        if self.error is not None:
+            return self.error.strip().splitlines()[-STDERR_LINES:]
+        if self.stderr_path is not None and self.stderr_path.exists():
+            lines = self.stderr_path.read_text(errors="replace").strip().splitlines()
+            return lines[-STDERR_LINES:]
+        return []
+
+    def terminate(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(signal.SIGTERM)
+        self.stop.set()
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.kill()
+
+
+@dataclass
+class Supervisor:
+    """Runs one scenario over a bus.
+
+    Parameters
+    ----------
+    setup
+        The run's setup.
+    scenario_toml
+        The resolved scenario (every node loads exactly this).
+    bus
+        Where the nodes meet (:meth:`BusSpec.local` for a run on this host).
+    speed
+        Run time per wall time.
+    threads
+        Run the nodes as threads of this process (required for python-can ``virtual``).
+    workdir
+        Where journals, the scenario file and node stderr go (default: a temporary dir).
+    progress
+        Called with the run time (s) about ten times a second.
+    """
+
+    setup: RunSetup
+    scenario_toml: str
+    bus: BusSpec
+    speed: float = 1.0
+    threads: bool = False
+    workdir: Path | None = None
+    progress: Callable[[float], None] | None = None
+    children: list[_Child] = field(default_factory=list)
+    _interrupt: threading.Event = field(default_factory=threading.Event)
+
+    def interrupt(self) -> None:
+        """Ask the run to stop (Ctrl-C, SIGTERM)."""
+        self._interrupt.set()
+
+    def run(self, log_path: Path | None = None) -> RunOutcome:
+        """Run the scenario; returns the merged result (``None`` if nothing was logged)."""
+        tmp = None
+        if self.workdir is None:
+            tmp = tempfile.TemporaryDirectory(prefix="nvsc-run-")
+            self.workdir = Path(tmp.name)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        router = None
+        bus = self.bus
+        try:
+            if bus.transport == "zenoh" and not bus.zenoh_connect:
+                from transport.zenoh_bus import open_session
+
+                ep = f"tcp/127.0.0.1:{free_port()}"
+                router = open_session([ep], [], "router")
+                router.acquire()
+                bus = replace(bus, zenoh_connect=(ep,), zenoh_mode="client")
+            self.bus = bus
+            return self._run(log_path)
+        finally:
+            if router is not None:
+                router.release()
+            if tmp is not None:
+                tmp.cleanup()
+
+    def _run(self, log_path: Path | None) -> RunOutcome:
+        assert self.workdir is not None
+        setup = self.setup
+        wd = self.workdir
+        toml = wd / "scenario.toml"
+        toml.write_text(self.scenario_toml)
+        warm_up(setup)
+        ports = self.bus.open_sides(("ctrl", "plant"))
+        hellos = _Hellos(ports)
+        old_switch = sys.getswitchinterval()
+        if self.threads:
+            # Nodes that wait on a bus must get the GIL back within a fraction of a period,
+            # not CPython's default 5 ms.
+            sys.setswitchinterval(1e-4)
+        wall0 = time.monotonic()
+        dead: list[DeadNode] = []
+        started = False
+        try:
+            for role, index in node_names(setup):
+                self.children.append(self._spawn(role, index, toml))
+            self._await_hellos(hellos)
+            t0 = time.time_ns() + round(START_LEAD_S * 1e9)
+            for _ in range(3):
+                for p in ports.values():
+                    p.send_frame(frames.RunStart(t0))
+                time.sleep(0.01)
+            started = True
+            wall0 = time.monotonic()
+            # The supervisor's own endpoints would only add load from here on.
+            hellos.close()
+            for p in ports.values():
+                p.close()
+            self._watch(t0, dead)
+        finally:
+            self._shutdown(dead, started)
+            hellos.close()
+            for p in ports.values():
+                p.close()
+            sys.setswitchinterval(old_switch)
+        wall = time.monotonic() - wall0
+        paths = {c.name: wd / f"{c.name}.mcap" for c in self.children}
+        journals = read_journals(paths)
+        merged = None
+        out_path = None
+        if started and any(j.get("/tick") for j in journals.values()):
+            merged = merge_run(setup, journals, wall)
+            if log_path is not None:
+                meta = {"transport": self.bus.transport, "speed": str(self.speed),
+                        "interface": self.bus.can_interface if self.bus.transport == "can" else "",
+                        "dead_nodes": ",".join(d.name for d in dead)}  # fmt: skip
+                out_path = write_run_log(log_path, merged, self.scenario_toml, meta)
+        return RunOutcome(merged, dead, self._interrupt.is_set(), wall, out_path, self.bus)
+
+    def _spawn(self, role: str, index: int, toml: Path) -> _Child:
+        assert self.workdir is not None
+        c = _Child(role, index)
+        journal = self.workdir / f"{c.name}.mcap"
+        if self.threads:
+            node = NODES[role](self.setup, self.bus, index, journal, self.speed)
+
+            def target(node: Node = node, c: _Child = c) -> None:
+                try:
+                    node.run(c.stop)
+                except BaseException:
+                    c.error = traceback.format_exc()
+
+            c.thread = threading.Thread(target=target, name=c.name, daemon=True)
+            c.thread.start()
+            return c
+        c.stderr_path = self.workdir / f"{c.name}.stderr"
+        cmd = [
+            sys.executable, "-m", "nvsc_cli", "node", role, str(toml),
+            "--index", str(index), "--bus-json", self.bus.to_json(),
+            "--journal", str(journal), "--speed", repr(self.speed),
+        ]  # fmt: skip
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+        # The scenario file is already resolved; the environment must not override it twice.
+        env = {k: v for k, v in env.items() if not k.startswith("NVSC_")}
+        with c.stderr_path.open("wb") as err:
+            c.proc = subprocess.Popen(
+                cmd,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=err,
+                env=env,
+                start_new_session=True,
+                preexec_fn=_pdeathsig,  # noqa: PLW1509 - only prctl and a signal mask
+            )
+        return c
+
+    def _await_hellos(self, hellos: _Hellos) -> None:
+        want = {(c.role, c.index) for c in self.children}
+        give_up = time.monotonic() + HELLO_TIMEOUT_S
+        while True:
+            missing = want - hellos.heard()
+            if not missing:
+                return
+            for c in self.children:
+                if not c.alive():
+                    tail = "\n  ".join(c.stderr_tail()) or "(no stderr)"
+                    raise RunError(
+                        f"node {c.name} exited before the start (code {c.returncode()}):\n  {tail}"
+                    )
+            if self._interrupt.is_set():
+                raise RunError("interrupted before the start")
+            if time.monotonic() > give_up:
+                names = ", ".join(sorted(_name(*m) for m in missing))
+                raise RunError(f"not heard within {HELLO_TIMEOUT_S:.0f} s: {names}")
+            time.sleep(0.05)
+
+    def _watch(self, t0_unix_ns: int, dead: list[DeadNode]) -> None:
+        end_s = self.setup.n_ticks * self.setup.period_ns / 1e9
+        grace_s = 10.0 + 2.0 * self.setup.period_ns / 1e9
+        reported: set[str] = set()
+        while True:
+            run_s = (time.time_ns() - t0_unix_ns) / 1e9 * self.speed
+            if self.progress is not None:
+                self.progress(min(max(run_s, 0.0), end_s))
+            for c in self.children:
+                if c.name in reported or c.alive():
+                    continue
+                rc = c.returncode()
+                if rc != 0:
+                    dead.append(DeadNode(c.name, rc, c.stderr_tail()))
+                reported.add(c.name)
+            if all(not c.alive() for c in self.children):
+                return
+            if self._interrupt.is_set():
+                return
+            if run_s > end_s + grace_s * self.speed:
+                return
+            time.sleep(0.1)
+
+    def _shutdown(self, dead: list[DeadNode], started: bool) -> None:
+        for c in self.children:
+            c.terminate()
+        give_up = time.monotonic() + 10.0
+        for c in self.children:
+            if c.proc is not None:
+                try:
+                    c.proc.wait(max(0.1, give_up - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    c.kill()
+                    c.proc.wait(5.0)
+            elif c.thread is not None:
+                c.thread.join(max(0.1, give_up - time.monotonic()))
+        if not started:
+            return
+        named = {d.name for d in dead}
+        for c in self.children:
+            rc = c.returncode()
+            if c.name not in named and rc not in (0, None) and not self._interrupt.is_set():
+                dead.append(DeadNode(c.name, rc, c.stderr_tail()))
+
+
+def install_signal_handlers(sup: Supervisor) -> dict[int, Any]:
+    """Route SIGINT and SIGTERM to :meth:`Supervisor.interrupt`; returns the old handlers."""
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        old[sig] = signal.signal(sig, lambda *_: sup.interrupt())
+    return old
+
+
+def restore_signal_handlers(old: dict[int, Any]) -> None:
+    """Undo :func:`install_signal_handlers`."""
+    for sig, h in old.items():
+        signal.signal(sig, h)
+
+
+__all__ = ["DeadNode", "RunError", "RunOutcome", "Supervisor", "node_names"]

@@ -1,0 +1,227 @@
+"""``nvsc run`` (a scenario over a bus) and ``nvsc node`` (one node, e.g. on another host)."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import click
+
+from nvsc.errors import ConfigError
+
+EXIT_NODE_DIED = 1
+EXIT_INTERRUPTED = 130
+
+
+def bus_options(fn):  # type: ignore[no-untyped-def]
+    """Options that say where the nodes meet."""
+    opts = [
+        click.option("--transport", type=click.Choice(["can", "zenoh"]), default="can",
+                     show_default=True, help="Bus the nodes talk over."),
+        click.option("--can-interface", default="udp_multicast", show_default=True,
+                     help="python-can interface: udp_multicast (processes on this host), "
+                     "virtual (threads of one process), socketcan, or any other."),
+        click.option("--can-channel", default=None, metavar="CTRL,PLANT",
+                     help="Channels of the controller and plant sides (e.g. vcan0,vcan1); "
+                     "default: fresh ones for udp_multicast and virtual."),
+        click.option("--can-bitrate", type=int, default=None, help="Bitrate for real buses."),
+        click.option("--zenoh-connect", multiple=True, metavar="ENDPOINT",
+                     help="zenoh endpoint to connect to (repeatable); default: this run's router."),
+        click.option("--zenoh-listen", multiple=True, metavar="ENDPOINT",
+                     help="zenoh endpoint to listen on (repeatable)."),
+        click.option("--zenoh-mode", type=click.Choice(["client", "peer"]), default="client",
+                     show_default=True, help="zenoh session mode of the nodes."),
+    ]  # fmt: skip
+    for o in reversed(opts):
+        fn = o(fn)
+    return fn
+
+
+def make_bus(
+    transport: str,
+    can_interface: str,
+    can_channel: str | None,
+    can_bitrate: int | None,
+    zenoh_connect: tuple[str, ...],
+    zenoh_listen: tuple[str, ...],
+    zenoh_mode: str,
+):  # type: ignore[no-untyped-def]
+    """The :class:`BusSpec` of the command-line options."""
+    from dataclasses import replace
+
+    from nvsc.runtime.busspec import BusSpec
+
+    if transport == "zenoh":
+        bus = BusSpec.local("zenoh")
+        return replace(
+            bus, zenoh_connect=zenoh_connect, zenoh_listen=zenoh_listen, zenoh_mode=zenoh_mode
+        )
+    opts = {"bitrate": can_bitrate} if can_bitrate else {}
+    if can_channel is not None:
+        parts = tuple(p.strip() for p in can_channel.split(","))
+        if len(parts) != 2 or not all(parts):
+            raise ConfigError("--can-channel", "", f"expected CTRL,PLANT, got {can_channel!r}")
+        if can_interface in ("udp_multicast",):
+            raise ConfigError(
+                "--can-channel", "", "udp_multicast picks its own ff11:: groups; omit it"
+            )
+        return BusSpec("can", can_interface, parts, can_options=opts)  # type: ignore[arg-type]
+    bus = BusSpec.local("can", can_interface)
+    return replace(bus, can_options=opts)
+
+
+def register(cli: click.Group) -> None:
+    """Add ``run`` and ``node`` to the ``nvsc`` group."""
+    from nvsc_cli.main import _dump_json, scenario_options
+
+    @cli.command()
+    @scenario_options
+    @bus_options
+    @click.option("--speed", type=click.FloatRange(0.05, 20.0), default=1.0, show_default=True,
+                  help="Run time per wall time (0.25 = four times slower).")  # fmt: skip
+    @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+                  help="Write the run's MCAP log.")  # fmt: skip
+    @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+    @click.option("--keep-journals", type=click.Path(file_okay=False), default=None,
+                  help="Keep the nodes' journals and stderr in this directory.")  # fmt: skip
+    def run(
+        scenario: str, sets: tuple[str, ...], seed: int | None, transport: str,
+        can_interface: str, can_channel: str | None, can_bitrate: int | None,
+        zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
+        speed: float, output: str | None, as_json: bool, keep_journals: str | None,
+    ) -> None:  # fmt: skip
+        """Run SCENARIO as separate leader, plant, controller, DoS-proxy and logger nodes
+        that talk only over a bus, and print its metrics and bus figures.
+
+        \b
+        Examples:
+          nvsc run paper-dos                          # CAN over udp_multicast on this host
+          nvsc run paper-dos --transport zenoh -o run.mcap
+          nvsc run paper-dos --can-interface virtual --speed 4 --json
+          nvsc run paper-dos --can-interface socketcan --can-channel vcan0,vcan1
+        """
+        from nvsc.runtime.supervisor import (
+            Supervisor,
+            install_signal_handlers,
+            restore_signal_handlers,
+        )
+        from nvsc.setup import build_setup
+        from nvsc_cli.format import bus_text, metrics_text
+        from scenarios import dump_toml, load_scenario
+
+        sc = load_scenario(scenario, sets, seed)
+        setup = build_setup(sc)
+        bus = make_bus(transport, can_interface, can_channel, can_bitrate,
+                       zenoh_connect, zenoh_listen, zenoh_mode)  # fmt: skip
+        end_s = setup.n_ticks * setup.period_ns / 1e9
+        progress = None
+        bar = None
+        if sys.stderr.isatty() and not as_json:
+            from rich.progress import Progress
+
+            bar = Progress(transient=True)
+            task = bar.add_task(f"{sc.scenario.name} over {transport}", total=end_s)
+
+            def progress(t: float) -> None:
+                bar.update(task, completed=t)
+
+        sup = Supervisor(
+            setup, dump_toml(sc), bus, speed=speed, threads=can_interface == "virtual"
+            and transport == "can", workdir=Path(keep_journals) if keep_journals else None,
+            progress=progress,
+        )  # fmt: skip
+        old = install_signal_handlers(sup)
+        try:
+            if bar is not None:
+                with bar:
+                    out = sup.run(Path(output) if output else None)
+            else:
+                out = sup.run(Path(output) if output else None)
+        finally:
+            restore_signal_handlers(old)
+        dead = [
+            {"node": d.name, "returncode": d.returncode, "stderr": d.stderr_tail} for d in out.dead
+        ]
+        if as_json:
+            body = {
+                "transport": transport,
+                "interface": can_interface if transport == "can" else None,
+                "speed": speed,
+                "interrupted": out.interrupted,
+                "dead_nodes": dead,
+                "wall_s": round(out.wall_s, 3),
+            }
+            if out.merged is not None:
+                body.update(metrics=out.merged.metrics, bus=out.merged.bus)
+            if out.log_path is not None:
+                body["log"] = str(out.log_path)
+            _dump_json(body)
+        else:
+            if out.merged is not None:
+                click.echo(metrics_text(out.merged.metrics, timing=False))
+                click.echo(bus_text(out.merged.bus))
+            if out.log_path is not None:
+                click.echo(f"log written to {out.log_path}")
+            for d in out.dead:
+                click.echo(f"node {d.name} died (exit code {d.returncode})", err=True)
+                for line in d.stderr_tail:
+                    click.echo(f"  {line}", err=True)
+            if out.interrupted:
+                click.echo("interrupted: the run was stopped early", err=True)
+        if out.interrupted:
+            sys.exit(EXIT_INTERRUPTED)
+        if out.dead:
+            sys.exit(EXIT_NODE_DIED)
+
+    @cli.command()
+    @click.argument("role", type=click.Choice(["leader", "plant", "controller", "proxy", "logger"]))
+    @scenario_options
+    @click.option("--index", type=int, default=0, help="Follower number (plant, controller).")
+    @bus_options
+    @click.option("--bus-json", default=None, hidden=True)
+    @click.option("--prefix", default=None, help="zenoh key prefix shared by the run's nodes.")
+    @click.option("--journal", type=click.Path(dir_okay=False), default=None,
+                  help="Write this node's journal (MCAP) here.")  # fmt: skip
+    @click.option("--speed", type=click.FloatRange(0.05, 20.0), default=1.0, show_default=True)
+    def node(
+        role: str, scenario: str, sets: tuple[str, ...], seed: int | None, index: int,
+        transport: str, can_interface: str, can_channel: str | None, can_bitrate: int | None,
+        zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
+        bus_json: str | None, prefix: str | None, journal: str | None, speed: float,
+    ) -> None:  # fmt: skip
+        """Run one node of a bus run (``nvsc run`` starts these itself).
+
+        The node says hello on its side(s) of the bus and starts at the run time zero the
+        supervisor broadcasts. SIGTERM stops it with its journal finished.
+
+        \b
+        Example (nodes on two hosts, through a zenoh router):
+          nvsc node plant paper-dos --index 1 --transport zenoh \\
+              --zenoh-connect tcp/192.0.2.10:7447 --prefix nvsc/bench1
+        """
+        from dataclasses import replace
+
+        from nvsc.runtime.busspec import BusSpec
+        from nvsc.runtime.nodes import NODES
+        from nvsc.setup import build_setup
+        from scenarios import load_scenario
+
+        setup = build_setup(load_scenario(scenario, sets, seed))
+        if role in ("plant", "controller") and not 1 <= index <= setup.n:
+            raise ConfigError("--index", "", f"{role} needs 1 <= --index <= {setup.n}")
+        if bus_json is not None:
+            bus = BusSpec.from_json(bus_json)
+        else:
+            if can_channel is None and transport == "can":
+                raise ConfigError("--can-channel", "", "a node needs the run's CTRL,PLANT channels")
+            bus = make_bus(transport, can_interface, can_channel, can_bitrate,
+                           zenoh_connect, zenoh_listen, zenoh_mode)  # fmt: skip
+            if prefix:
+                bus = replace(bus, prefix=prefix)
+        stop = threading.Event()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+        NODES[role](setup, bus, index if role in ("plant", "controller") else 0, journal,
+                    speed).run(stop)  # fmt: skip
