@@ -228,14 +228,14 @@ class BusCfg:
     """
 
     sensor_wait: float = fld(
-        0.4,
+        0.5,
         "controller's wait for tick-k frames (fraction of period)",
         lo=0.0,
         lo_open=True,
         hi=1.0,
     )
     command_wait: float = fld(
-        0.8, "plant's wait for command k (fraction of period)", lo=0.0, lo_open=True, hi=1.0
+        0.9, "plant's wait for command k (fraction of period)", lo=0.0, lo_open=True, hi=1.0
     )
     quantise: bool = fld(
         False,

@@ -75,6 +75,8 @@ class Node(ABC):
 
     role: ClassVar[str]
     sides: ClassVar[tuple[str, ...]]
+    #: The side whose ``RunStart`` the node waits for.
+    start_side: ClassVar[str] = ""
 
     def __init__(
         self,
@@ -111,6 +113,7 @@ class Node(ABC):
                     self.journal_path,
                     {"role": self.role, "index": self.index, "pid": os.getpid(), "name": self.name},
                 )
+            self.prepare()
             self.clock = self.await_start(stop)
             self.log("/start", {"t0_unix_ns": self.clock.t0_unix_ns,
                                 "t0_mono_ns": self.clock.t0_mono_ns, "speed": self.clock.speed})  # fmt: skip
@@ -122,6 +125,10 @@ class Node(ABC):
                 self.journal.close()
             for t in self.ports.values():
                 t.close()
+
+    def prepare(self) -> None:
+        """Hook: work to do before saying hello (load the jitted code, so tick 0 is on time)."""
+        self.prepared = True
 
     def hello(self, state: int) -> None:
         """Announce this node on each of its sides."""
@@ -135,7 +142,7 @@ class Node(ABC):
 
     def await_start(self, stop: threading.Event) -> RunClock:
         """Send hellos until a ``RunStart`` arrives; returns the run clock."""
-        port = next(iter(self.ports.values()))
+        port = self.ports[self.start_side or self.sides[0]]
         give_up = time.monotonic() + START_TIMEOUT_S
         next_hello = 0.0
         while not stop.is_set():
@@ -209,6 +216,15 @@ class PlantNode(Node):
 
     role = "plant"
     sides = ("plant",)
+
+    def prepare(self) -> None:
+        s = self.setup
+        i = self.index
+        s.platoon.select([i - 1]).advance(
+            s.x_init[i - 1 : i].copy(), np.zeros(1), np.zeros((s.n_sub, 1)), s.h_ns * 1e-9
+        )
+        if s.disturbance is not None:
+            s.disturbance.select([i - 1])(np.zeros(s.n_sub))
 
     def main(self, clock: RunClock, stop: threading.Event) -> None:
         s = self.setup
@@ -291,6 +307,9 @@ class ControllerNode(Node):
 
     role = "controller"
     sides = ("ctrl",)
+
+    def prepare(self) -> None:
+        warm_up(self.setup)
 
     def main(self, clock: RunClock, stop: threading.Event) -> None:
         s = self.setup
@@ -493,6 +512,7 @@ class LoggerNode(Node):
 
     role = "logger"
     sides = ("ctrl", "plant")
+    start_side = "plant"  # the controller side has its own recorder thread
 
     def on_start_frame(self, f: RawFrame) -> None:
         self._raw_locked("plant", f)
@@ -532,6 +552,19 @@ class LoggerNode(Node):
     def _raw_locked(self, side: str, f: RawFrame) -> None:
         with self._lock:
             self._raw(side, f)
+
+
+def warm_up(setup: RunSetup) -> None:
+    """Compile (or load from numba's cache) the jitted controller and plant code once."""
+    c = NvscController(setup.design.select([0]), setup.period_ns * 1e-9)
+    x = setup.x_init[:1].copy()
+    st = c.initial_state(x)
+    z = np.zeros((1, 3))
+    c.step(st, TickInputs(x, setup.leader.x[0], 0.0, z, z, np.zeros(1, np.bool_),
+                          np.full(1, -1, np.int64), np.zeros(1), 0))  # fmt: skip
+    setup.platoon.select([0]).advance(x, np.zeros(1), np.zeros((setup.n_sub, 1)), 1e-3)
+    if setup.disturbance is not None:
+        setup.disturbance.select([0])(np.zeros(2))
 
 
 def _vehicles(s: RunSetup) -> range:

@@ -25,12 +25,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from nvsc.errors import NvscError, TransportError
 from nvsc.runtime.busspec import BusSpec, free_port
 from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
-from nvsc.runtime.nodes import NODES, Node
+from nvsc.runtime.nodes import NODES, Node, warm_up
 from nvsc.setup import RunSetup
 from transport import frames, ids
 from transport.base import Transport
@@ -40,6 +38,10 @@ HELLO_TIMEOUT_S = 120.0
 #: Lead time between the start broadcast and run time zero (s).
 START_LEAD_S = 0.5
 STDERR_LINES = 12
+ZENOH_NODE_RUNTIME = (
+    "(rx: (handover: app), acc: (handover: app), net: (handover: app), "
+    "app: (worker_threads: 1, max_blocking_threads: 1), tx: (worker_threads: 1))"
+)
 
 
 class RunError(NvscError):
@@ -80,21 +82,6 @@ def node_names(setup: RunSetup) -> list[tuple[str, int]]:
 
 def _name(role: str, index: int) -> str:
     return f"{role}-{index}" if index else role
-
-
-def warm_up(setup: RunSetup) -> None:
-    """Compile (and cache) the jitted controller and plant once, before the nodes start."""
-    from controllers.nvsc import NvscController, TickInputs
-
-    c = NvscController(setup.design.select([0]), setup.period_ns * 1e-9)
-    x = setup.x_init[:1].copy()
-    st = c.initial_state(x)
-    z = np.zeros((1, 3))
-    c.step(st, TickInputs(x, setup.leader.x[0], 0.0, z, z, np.zeros(1, np.bool_),
-                          np.full(1, -1, np.int64), np.zeros(1), 0))  # fmt: skip
-    setup.platoon.select([0]).advance(x, np.zeros(1), np.zeros((setup.n_sub, 1)), 1e-3)
-    if setup.disturbance is not None:
-        setup.disturbance.select([0])(np.zeros(2))
 
 
 def _pdeathsig() -> None:  # pragma: no cover - runs in the child before exec
@@ -324,6 +311,9 @@ class Supervisor:
             "--journal", str(journal), "--speed", repr(self.speed),
         ]  # fmt: skip
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+        # A node's zenoh session needs few threads; a dozen sessions with zenoh's default
+        # pools (sized for the whole machine) thrash two cores.
+        env.setdefault("ZENOH_RUNTIME", ZENOH_NODE_RUNTIME)
         # The scenario file is already resolved; the environment must not override it twice.
         env = {k: v for k, v in env.items() if not k.startswith("NVSC_")}
         with c.stderr_path.open("wb") as err:
@@ -334,7 +324,7 @@ class Supervisor:
                 stderr=err,
                 env=env,
                 start_new_session=True,
-                preexec_fn=_pdeathsig,  # noqa: PLW1509 - only prctl and a signal mask
+                preexec_fn=_pdeathsig,  # only prctl and a signal mask
             )
         return c
 

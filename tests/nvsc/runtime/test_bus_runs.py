@@ -1,0 +1,263 @@
+"""Acceptance of the bus runtime: whole runs over virtual CAN (threads), udp_multicast and
+zenoh (processes), against the simulation of the same scenario and seed.
+
+The runs are shortened (the first attack windows of paper-dos) and, where the 2-core
+machines cannot keep a dozen Python processes at real time, slowed with ``speed``: the bus
+protocol works in logical time, so a slowed run computes the same trajectory.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nvsc.mcaplog import iter_messages, read_metadata
+from nvsc.metrics import History, compute_metrics
+from nvsc.runtime.busspec import BusSpec
+from nvsc.runtime.supervisor import RunOutcome, Supervisor
+from nvsc.setup import build_setup
+from nvsc.sim import simulate
+from scenarios import dump_toml, load_scenario
+from transport import frames, ids
+from transport.base import open_transport
+
+SHORT = ("scenario.duration_s=6", "metrics.window_s=[3,6]")
+
+
+def _sim(name: str, sets: tuple[str, ...]) -> dict:
+    setup = build_setup(load_scenario(name, sets, env={}))
+    r = simulate(setup)
+    return compute_metrics(setup, History(r.t_ns, r.x0, r.x, r.u_cmd, r.hold))
+
+
+def _run(
+    name: str,
+    sets: tuple[str, ...],
+    bus: BusSpec,
+    speed: float,
+    tmp: Path,
+    during=None,  # noqa: ANN001 - callable(Supervisor) run in a thread once started
+) -> RunOutcome:
+    sc = load_scenario(name, sets, env={})
+    setup = build_setup(sc)
+    sup = Supervisor(
+        setup, dump_toml(sc), bus, speed=speed, threads=bus.can_interface == "virtual"
+        and bus.transport == "can", workdir=tmp / "journals",
+    )  # fmt: skip
+    if during is not None:
+        threading.Thread(target=during, args=(sup,), daemon=True).start()
+    return sup.run(tmp / "run.mcap")
+
+
+def _assert_close_to_simulation(out: RunOutcome, sim: dict) -> None:
+    assert out.merged is not None and not out.dead, out.dead
+    m = out.merged.metrics
+    assert not m["collided"]
+    for v, g in sim["min_gap_m"].items():
+        assert abs(m["min_gap_m"][v] - g) <= 0.5, (v, m["min_gap_m"][v], g)
+
+
+@pytest.fixture(scope="module")
+def virtual_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
+    """paper-dos on python-can's virtual bus, with bad frames injected on the plant side."""
+    tmp = tmp_path_factory.mktemp("virtual")
+    bus = BusSpec.local("can", "virtual")
+    cid = ids.COMMAND.can_id(2)
+
+    def inject(sup: Supervisor) -> None:
+        port = open_transport("can", **bus.can_config("plant"))
+        try:
+            good: list[bytes] = []
+            t_end = time.monotonic() + 60
+            while len(good) < 40 and time.monotonic() < t_end:
+                f = port.recv(0.5)
+                if f is not None and f.can_id == cid:
+                    good.append(f.data)
+            if not good:
+                return
+            bad = bytearray(good[-1])
+            bad[4] ^= 0x10  # corrupted: the CRC no longer matches
+            port.send(cid, bytes(bad))
+            port.send(cid, good[-1][:4])  # truncated
+            port.send(cid, good[0])  # replayed: an old, CRC-valid frame
+            port.send(cid, good[-1])  # repeated: the same counter again
+        finally:
+            port.close()
+
+    return _run("paper-dos", SHORT, bus, 0.25, tmp, inject)
+
+
+def test_virtual_bus_run_matches_the_simulation(virtual_run: RunOutcome) -> None:
+    _assert_close_to_simulation(virtual_run, _sim("paper-dos", SHORT))
+
+
+def test_virtual_bus_run_tracks_the_quantised_simulation(virtual_run: RunOutcome) -> None:
+    """The bus computes what the simulation does with the DBC's rounding; a late command
+    (a deadline miss: the plant holds one more tick), a late sensor frame (the controller
+    uses the previous one) and the proxy judging an attack
+    window's edge by its receive time (one command more or fewer) are the only sources of
+    difference: identical states up to the first of them, centimetres after."""
+    assert virtual_run.merged is not None
+    setup = build_setup(load_scenario("paper-dos", (*SHORT, "bus.quantise=true"), env={}))
+    ref = simulate(setup)
+    res = virtual_run.merged.result
+    first_window = min(s for link in setup.links for s, _ in link.schedule.windows_ns)
+    k = min(_first_miss(virtual_run), first_window // setup.period_ns)
+    assert k > 20, f"stale or missed frames from tick {k} on"
+    assert np.abs(res.x[:k] - ref.x[:k]).max(initial=0.0) < 1e-6
+    misses = virtual_run.merged.bus["deadline_misses"]["rate"]
+    assert misses < 0.05, misses
+    assert np.abs(res.x[:, :, 0] - ref.x[:, :, 0]).max() < 0.05
+    assert virtual_run.merged.bus["links"]["command/1"]["dropped"] > 0
+
+
+def _first_miss(out: RunOutcome) -> int:
+    assert out.merged is not None
+    res = out.merged.result
+    first = len(res.t_ns)
+    for n, j in out.merged.journals.items():
+        if n.startswith("controller-"):
+            stale = [r["k"] for _, r in j.get("/tick") if r["stale"]]
+            first = min([first, *stale[:1]])
+    plants = [j for n, j in out.merged.journals.items() if n.startswith("plant-")]
+    for j in plants:
+        i = int(j.meta["index"])
+        for _, r in j.get("/tick"):
+            if not r["rx"] and not res.dropped[r["k"], i - 1]:
+                first = min(first, r["k"])
+                break
+    return first
+
+
+def test_injected_bad_frames_are_counted_and_never_applied(virtual_run: RunOutcome) -> None:
+    assert virtual_run.merged is not None
+    link = virtual_run.merged.bus["links"]["command/2"]
+    reasons = link["invalid_by_reason"]
+    assert reasons["crc"] >= 1 and reasons["length"] >= 1
+    # The replayed old frame is stale (wrong tick); the repeated one too, or it is caught
+    # by the alive counter if it arrived within its own tick.
+    assert link["stale"] + reasons["repeated"] >= 2
+    assert not virtual_run.merged.metrics["collided"]
+
+
+@pytest.fixture(scope="module")
+def udp_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
+    return _run("paper-dos", SHORT, BusSpec.local("can", "udp_multicast"), 0.5,
+                tmp_path_factory.mktemp("udp"))  # fmt: skip
+
+
+def test_udp_multicast_run_matches_the_simulation(udp_run: RunOutcome) -> None:
+    _assert_close_to_simulation(udp_run, _sim("paper-dos", SHORT))
+
+
+def test_udp_multicast_groups_stay_on_this_host() -> None:
+    b = BusSpec.local("can", "udp_multicast")
+    for side in ("ctrl", "plant"):
+        cfg = b.can_config(side)
+        assert cfg["channel"].startswith("ff11:") and cfg["hop_limit"] == 0
+    assert BusSpec.local("can", "udp_multicast").can_channels != b.can_channels
+
+
+def test_proxy_drops_follow_the_schedule(udp_run: RunOutcome) -> None:
+    assert udp_run.merged is not None
+    setup = udp_run.merged.result.setup
+    (link,) = setup.links
+    w = np.asarray(link.schedule.windows_ns)
+    proxy = udp_run.merged.journals["proxy"]
+    drops = [r for _, r in proxy.get("/drop")]
+    assert drops
+    for r in drops:
+        t = r["t_run_ns"]
+        assert r["id"] == ids.COMMAND.can_id(1)
+        assert np.any((w[:, 0] <= t) & (t < w[:, 1])), t
+    # Each window (inside the run) drops about one command per period it covers.
+    end = setup.n_ticks * setup.period_ns
+    for s, e in w:
+        if e > end:
+            continue
+        n = sum(s <= r["t_run_ns"] < e for r in drops)
+        expect = (e - s) / setup.period_ns
+        assert abs(n - expect) <= 1.5, (s, e, n, expect)
+    # Forwarded commands of vehicle 1 never fall inside a window: the plant-side raw log.
+    logger = udp_run.merged.journals["logger"]
+    t0 = logger.get("/start")[0][1]["t0_mono_ns"]
+    speed = logger.get("/start")[0][1]["speed"]
+    for t, r in logger.get("/raw"):
+        if r["side"] == "plant" and r["id"] == ids.COMMAND.can_id(1):
+            cmd = frames.decode(r["id"], bytes.fromhex(r["data"]))
+            k_t = cmd.seq * setup.period_ns
+            # A command computed just before a window starts may arrive inside it.
+            inside = (w[:, 0] + setup.period_ns <= k_t) & (k_t < w[:, 1] - setup.period_ns)
+            assert not np.any(inside), (cmd.seq, (t - t0) * speed)
+
+
+def test_detection_latency_is_within_deadline_plus_one_period(udp_run: RunOutcome) -> None:
+    assert udp_run.merged is not None
+    setup = udp_run.merged.result.setup
+    bound = (setup.scenario.plant.deadline_periods + 1) * setup.period_ns / 1e9
+    lat = udp_run.merged.bus["detection_latency_s"]["1"]
+    assert lat["detected"] >= 1
+    assert lat["max"] <= bound + 1e-9
+
+
+def test_run_log_is_a_readable_nvsc_log(udp_run: RunOutcome) -> None:
+    assert udp_run.log_path is not None
+    meta = read_metadata(udp_run.log_path)
+    assert meta["nvsc"]["source"] == "run" and meta["nvsc"]["transport"] == "can"
+    topics = {m.topic for m in iter_messages(udp_run.log_path)}
+    for t in ("/leader/state", "/vehicle/1/input", "/bus/raw", "/dos/drops", "/run/bus",
+              "/node/plant-1/timing", "/run/metrics"):  # fmt: skip
+        assert t in topics, t
+
+
+def test_zenoh_run_matches_the_simulation(tmp_path: Path) -> None:
+    sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]")
+    out = _run("paper-dos", sets, BusSpec.local("zenoh"), 0.25, tmp_path)
+    _assert_close_to_simulation(out, _sim("paper-dos", sets))
+
+
+def test_zim_over_a_bus_collides_as_in_simulation(tmp_path: Path) -> None:
+    sets = ("scenario.duration_s=16", "metrics.window_s=[8,16]")
+    sim = _sim("paper-dos-zim", sets)
+    assert sim["collided"]
+    out = _run("paper-dos-zim", sets, BusSpec.local("can", "udp_multicast"), 1.0, tmp_path)
+    assert out.merged is not None
+    assert out.merged.metrics["collided"]
+
+
+def test_killed_controller_plant_holds_and_run_reports_it(tmp_path: Path) -> None:
+    sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]", "dos.links=[]")
+
+    def kill(sup: Supervisor) -> None:
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end:
+            c = next((c for c in sup.children if c.name == "controller-3"), None)
+            if c is not None and c.proc is not None and (sup.workdir / "plant-3.mcap").exists():
+                break
+            time.sleep(0.05)
+        time.sleep(8.0)  # well into the run (start-up plus about two seconds at speed 0.5)
+        c.kill()
+
+    out = _run("paper-dos", sets, BusSpec.local("can", "udp_multicast"), 0.5, tmp_path, kill)
+    assert [d.name for d in out.dead] == ["controller-3"]
+    assert out.dead[0].returncode == -9
+    assert out.merged is not None and out.log_path is not None
+    res = out.merged.result
+    # The controller's journal may lack its last chunk (it was killed): the plant's is
+    # the witness of the last command that arrived.
+    rx = [r["k"] for _, r in out.merged.journals["plant-3"].get("/tick") if r["rx"]]
+    last = max(rx)
+    assert last < len(res.t_ns) - 50, "the controller died before the end"
+    assert last - int(np.flatnonzero(out.merged.has_ctrl[:, 2]).max()) <= 60
+    deadline = res.setup.scenario.plant.deadline_periods
+    assert res.hold[last + deadline + 2 :, 2].all(), "plant 3 must time out and hold"
+    held = res.u_applied[last + deadline + 2 :, 2]
+    assert np.all(held == held[0])
+    # The log is complete: finished, with every topic readable.
+    assert read_metadata(out.log_path)["nvsc"]["dead_nodes"] == "controller-3"
+    n = sum(1 for _ in iter_messages(out.log_path, ["/vehicle/3/input"]))
+    assert n == len(res.t_ns)
