@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export OPENBLAS_NUM_THREADS := 1
 
-.PHONY: run test lint bench clean
+.PHONY: run simulate test lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -15,7 +15,12 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# The default scenario as separate processes over CAN (python-can udp_multicast on an
+# interface-local IPv6 group, hop limit 0: nothing leaves this host). About a minute.
 run: $(STAMP)
+	$(BIN)/nvsc run paper-dos --transport can --can-interface udp_multicast
+
+simulate: $(STAMP)
 	$(BIN)/nvsc simulate paper-dos
 
 test: $(STAMP)
@@ -29,6 +34,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_simulate.py
+	$(BIN)/python benchmarks/bench_bus.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -57,3 +57,24 @@ def test_timeout_then_resync_on_the_next_valid_frame():
     # The attacker kept the link for a while: the counter is far ahead, yet accepted once.
     assert r.on_frame(raw(frames.Command(2, 40, 4.0, 40 % 16))) is not None
     assert r.tick(4 * P) == 4.0 and not r.status().hold
+
+
+def test_stale_command_is_rejected_before_the_counter_moves() -> None:
+    """A replayed old frame whose alive counter happens to be acceptable must neither be
+    applied nor make the next genuine frame look out of sequence."""
+    from plants.deadline import DeadlineMonitor
+    from transport import frames, ids
+    from transport.base import RawFrame
+    from transport.receiver import CommandReceiver
+
+    rx = CommandReceiver(1, DeadlineMonitor.start(1, 0, 30_000_000, "hold"), max_delta=3)
+    cid = ids.COMMAND.can_id(1)
+
+    def raw(seq: int) -> RawFrame:
+        return RawFrame(cid, frames.encode(frames.Command(1, seq, 0.5, seq % 16))[1], 0)
+
+    assert rx.on_frame(raw(20), expect_seq=20) is not None
+    old = raw(5)  # alive 5 = 21 mod 16: a counter step of 1, but tick 5, not 21
+    assert rx.on_frame(old, expect_seq=21) is None and rx.counts.stale == 1
+    assert rx.on_frame(raw(21), expect_seq=21) is not None
+    assert rx.counts.wrong_sequence == 0 and rx.counts.accepted == 2

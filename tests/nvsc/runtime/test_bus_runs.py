@@ -40,7 +40,7 @@ def _run(
     bus: BusSpec,
     speed: float,
     tmp: Path,
-    during=None,  # noqa: ANN001 - callable(Supervisor) run in a thread once started
+    during=None,
 ) -> RunOutcome:
     sc = load_scenario(name, sets, env={})
     setup = build_setup(sc)
