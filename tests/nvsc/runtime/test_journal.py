@@ -45,7 +45,7 @@ def test_killed_writer_loses_at_most_one_chunk(tmp_path: Path) -> None:
 def test_unreadable_journal_is_one_clear_error(tmp_path: Path) -> None:
     p = tmp_path / "junk.mcap"
     p.write_bytes(b"not an mcap file at all")
-    with pytest.raises(LogError, match="junk.mcap"):
+    with pytest.raises(LogError, match=r"junk\.mcap"):
         read_journal(p)
 
 
