@@ -86,11 +86,15 @@ def register(cli: click.Group) -> None:
     @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
     @click.option("--keep-journals", type=click.Path(file_okay=False), default=None,
                   help="Keep the nodes' journals and stderr in this directory.")  # fmt: skip
+    @click.option("--rt-priority", type=click.IntRange(0, 99), default=10, show_default=True,
+                  help="Run the node processes SCHED_FIFO at this priority where allowed "
+                  "(CAP_SYS_NICE or root; otherwise normal scheduling); 0 = never.")  # fmt: skip
     def run(
         scenario: str, sets: tuple[str, ...], seed: int | None, transport: str,
         can_interface: str, can_channel: str | None, can_bitrate: int | None,
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         speed: float, output: str | None, as_json: bool, keep_journals: str | None,
+        rt_priority: int,
     ) -> None:  # fmt: skip
         """Run SCENARIO as separate leader, plant, controller, DoS-proxy and logger nodes
         that talk only over a bus, and print its metrics and bus figures.
@@ -130,7 +134,7 @@ def register(cli: click.Group) -> None:
         sup = Supervisor(
             setup, dump_toml(sc), bus, speed=speed, threads=can_interface == "virtual"
             and transport == "can", workdir=Path(keep_journals) if keep_journals else None,
-            progress=progress,
+            progress=progress, rt_priority=rt_priority,
         )  # fmt: skip
         old = install_signal_handlers(sup)
         try:
@@ -185,11 +189,19 @@ def register(cli: click.Group) -> None:
     @click.option("--journal", type=click.Path(dir_okay=False), default=None,
                   help="Write this node's journal (MCAP) here.")  # fmt: skip
     @click.option("--speed", type=click.FloatRange(0.05, 20.0), default=1.0, show_default=True)
+    @click.option(
+        "--rt-priority",
+        type=click.IntRange(0, 99),
+        default=0,
+        show_default=True,
+        help="SCHED_FIFO priority of this node (needs CAP_SYS_NICE); 0 = normal.",
+    )
     def node(
         role: str, scenario: str, sets: tuple[str, ...], seed: int | None, index: int,
         transport: str, can_interface: str, can_channel: str | None, can_bitrate: int | None,
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         bus_json: str | None, prefix: str | None, journal: str | None, speed: float,
+        rt_priority: int,
     ) -> None:  # fmt: skip
         """Run one node of a bus run (``nvsc run`` starts these itself).
 
@@ -220,6 +232,20 @@ def register(cli: click.Group) -> None:
                            zenoh_connect, zenoh_listen, zenoh_mode)  # fmt: skip
             if prefix:
                 bus = replace(bus, prefix=prefix)
+        if rt_priority:
+            import os
+
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            except PermissionError:
+                click.echo(
+                    f"nvsc node {role}: warning: SCHED_FIFO needs CAP_SYS_NICE (or root); "
+                    "running with normal scheduling",
+                    err=True,
+                )
+        # The proxy and logger pump one thread per side: a thread woken by a frame must get
+        # the GIL back within a fraction of a period, not CPython's default 5 ms.
+        sys.setswitchinterval(1e-4)
         stop = threading.Event()
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())

@@ -58,6 +58,10 @@ class CanTransport(Transport):
                 f"cannot open CAN interface {interface!r} channel {channel!r}: {exc}"
             ) from exc
         self.interface = interface
+        # Software filtering of udp_multicast/virtual happens in python-can after the
+        # unpacking; a set lookup here is as cheap and covers interfaces that ignore filters.
+        filters = config.get("can_filters")
+        self._filters = None if not filters else {f["can_id"] for f in filters}
         # udp_multicast loops every frame back to its sender (python-can does not implement
         # receive_own_messages=False there); the packed message carries its channel field,
         # so each endpoint tags what it sends and drops its own echoes.
@@ -77,7 +81,9 @@ class CanTransport(Transport):
             msg = self.bus.recv(left)
             if msg is None:
                 return None
-            if self._tag is None or msg.channel != self._tag:
+            if (self._tag is None or msg.channel != self._tag) and (
+                self._filters is None or msg.arbitration_id in self._filters
+            ):
                 return RawFrame(msg.arbitration_id, bytes(msg.data), self.now_ns())
             if deadline is not None and time.monotonic() >= deadline:
                 return None

@@ -82,6 +82,9 @@ class ZenohTransport(Transport):
     session
         A session shared with other endpoints (from :func:`open_session`); by default the
         endpoint opens its own.
+    only
+        Receive only these identifiers (one subscription per key); ``None``: everything
+        under the prefix.
     """
 
     name = "zenoh"
@@ -93,6 +96,7 @@ class ZenohTransport(Transport):
         connect: list[str] | None = None,
         mode: str = "peer",
         session: SharedSession | None = None,
+        only: set[int] | None = None,
         **unknown: Any,
     ) -> None:
         super().__init__()
@@ -105,9 +109,13 @@ class ZenohTransport(Transport):
         self._shared = session or open_session(listen or [], connect or [], mode)
         self.session = self._shared.acquire()
         self._pubs: dict[int, Any] = {}
-        self._sub = self.session.declare_subscriber(
-            f"{self.prefix}/**", self._on_sample, allowed_origin=zenoh.Locality.REMOTE
-        )
+        keys = [f"{self.prefix}/**"] if only is None else [self._ids[i] for i in sorted(only)]
+        self._subs = [
+            self.session.declare_subscriber(
+                k, self._on_sample, allowed_origin=zenoh.Locality.REMOTE
+            )
+            for k in keys
+        ]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         can_id = self._keys.get(str(sample.key_expr))
@@ -133,7 +141,8 @@ class ZenohTransport(Transport):
             return None
 
     def _close(self) -> None:
-        self._sub.undeclare()
+        for sub in self._subs:
+            sub.undeclare()
         for p in self._pubs.values():
             p.undeclare()
         self._shared.release()

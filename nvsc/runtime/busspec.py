@@ -111,13 +111,28 @@ class BusSpec:
         cfg.update(self.can_options)
         return cfg
 
-    def open_sides(self, sides: tuple[str, ...]) -> dict[str, Transport]:
-        """Endpoints on ``sides``; on zenoh they share one session."""
+    def open_sides(
+        self, sides: tuple[str, ...], interest: dict[str, set[int] | None] | None = None
+    ) -> dict[str, Transport]:
+        """Endpoints on ``sides``; on zenoh they share one session.
+
+        ``interest`` names, per side, the only identifiers the endpoint wants (``None``:
+        all). zenoh then subscribes to those keys alone, so the router does not send the
+        rest; on CAN they become python-can ``can_filters`` (in the kernel on SocketCAN).
+        """
+        interest = interest or {}
         if self.transport == "can":
             out: dict[str, Transport] = {}
             try:
                 for side in sides:
-                    out[side] = open_transport("can", **self.can_config(side))
+                    cfg = self.can_config(side)
+                    want = interest.get(side)
+                    if want is not None:
+                        cfg["can_filters"] = [
+                            {"can_id": i, "can_mask": 0x7FF, "extended": False}
+                            for i in sorted(want)
+                        ]
+                    out[side] = open_transport("can", **cfg)
             except BaseException:
                 for t in out.values():
                     t.close()
@@ -127,5 +142,8 @@ class BusSpec:
 
         session = open_session(list(self.zenoh_listen), list(self.zenoh_connect), self.zenoh_mode)
         return {
-            side: ZenohTransport(prefix=f"{self.prefix}/{side}", session=session) for side in sides
+            side: ZenohTransport(
+                prefix=f"{self.prefix}/{side}", session=session, only=interest.get(side)
+            )
+            for side in sides
         }

@@ -217,6 +217,11 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
             if d["link"] == "command"
         },
         "frames_dropped": len(drops),
+        "cpu_s": {
+            name: round(float(jd.get("/end")[0][1].get("cpu_run_s", 0.0)), 3)
+            for name, jd in sorted(journals.items())
+            if jd.get("/end")
+        },
         "bus_load": load,
     }
     return Merged(result, has_ctrl[cut], metrics, bus, journals)

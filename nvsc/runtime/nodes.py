@@ -25,6 +25,7 @@ Each node writes a journal (:mod:`nvsc.runtime.journal`); the supervisor merges 
 from __future__ import annotations
 
 import os
+import resource
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -107,7 +108,7 @@ class Node(ABC):
     def run(self, stop: threading.Event) -> None:
         """Open, announce, wait for the start, run every tick, close (even on errors)."""
         try:
-            self.ports = self.bus.open_sides(self.sides)
+            self.ports = self.bus.open_sides(self.sides, self.interest())
             if self.journal_path is not None:
                 self.journal = Journal(
                     self.journal_path,
@@ -115,16 +116,24 @@ class Node(ABC):
                 )
             self.prepare()
             self.clock = self.await_start(stop)
+            ru = resource.getrusage(getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF))
+            self._cpu0 = ru.ru_utime + ru.ru_stime
             self.log("/start", {"t0_unix_ns": self.clock.t0_unix_ns,
                                 "t0_mono_ns": self.clock.t0_mono_ns, "speed": self.clock.speed})  # fmt: skip
             self.main(self.clock, stop)
-            self.log("/end", {"stopped": stop.is_set()})
+            ru = resource.getrusage(getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF))
+            self.log("/end", {"stopped": stop.is_set(), "cpu_s": ru.ru_utime + ru.ru_stime,
+                              "cpu_run_s": ru.ru_utime + ru.ru_stime - self._cpu0})  # fmt: skip
             self.hello(FINISHED)
         finally:
             if self.journal is not None:
                 self.journal.close()
             for t in self.ports.values():
                 t.close()
+
+    def interest(self) -> dict[str, set[int] | None]:
+        """Identifiers this node receives, per side (``None``: all)."""
+        return {side: {ids.RUN_START.can_id()} for side in self.sides}
 
     def prepare(self) -> None:
         """Hook: work to do before saying hello (load the jitted code, so tick 0 is on time)."""
@@ -217,6 +226,9 @@ class PlantNode(Node):
     role = "plant"
     sides = ("plant",)
 
+    def interest(self) -> dict[str, set[int] | None]:
+        return {"plant": {ids.RUN_START.can_id(), ids.COMMAND.can_id(self.index)}}
+
     def prepare(self) -> None:
         s = self.setup
         i = self.index
@@ -307,6 +319,13 @@ class ControllerNode(Node):
 
     role = "controller"
     sides = ("ctrl",)
+
+    def interest(self) -> dict[str, set[int] | None]:
+        alpha = self.setup.topology.alpha[self.index]
+        nbrs = {self.index} | {j for j in range(1, self.setup.n + 1) if alpha[j] > 0}
+        want = {ids.RUN_START.can_id(), ids.LEADER_STATE.can_id(), ids.LEADER_REF.can_id()}
+        want |= {k.can_id(j) for k in (ids.VEHICLE_STATE, ids.PLANT_STATUS) for j in nbrs}
+        return {"ctrl": want}
 
     def prepare(self) -> None:
         warm_up(self.setup)
@@ -433,6 +452,11 @@ class ProxyNode(Node):
     role = "proxy"
     sides = ("ctrl", "plant")
 
+    def interest(self) -> dict[str, set[int] | None]:
+        start = ids.RUN_START.can_id()
+        ctrl = {k.can_id(v) for k in ids.TO_PLANT for v in _vehicles(self.setup)}
+        return {"ctrl": ctrl | {start}, "plant": _to_controller_ids(self.setup) | {start}}
+
     def main(self, clock: RunClock, stop: threading.Event) -> None:
         s = self.setup
         windows: dict[tuple[str, int], np.ndarray] = {}
@@ -513,6 +537,9 @@ class LoggerNode(Node):
     role = "logger"
     sides = ("ctrl", "plant")
     start_side = "plant"  # the controller side has its own recorder thread
+
+    def interest(self) -> dict[str, set[int] | None]:
+        return {"ctrl": None, "plant": None}
 
     def on_start_frame(self, f: RawFrame) -> None:
         self._raw_locked("plant", f)

@@ -194,6 +194,8 @@ class Supervisor:
         Where journals, the scenario file and node stderr go (default: a temporary dir).
     progress
         Called with the run time (s) about ten times a second.
+    rt_priority
+        SCHED_FIFO priority of the node processes (0: normal scheduling).
     """
 
     setup: RunSetup
@@ -203,6 +205,7 @@ class Supervisor:
     threads: bool = False
     workdir: Path | None = None
     progress: Callable[[float], None] | None = None
+    rt_priority: int = 10
     children: list[_Child] = field(default_factory=list)
     _interrupt: threading.Event = field(default_factory=threading.Event)
 
@@ -242,7 +245,8 @@ class Supervisor:
         toml = wd / "scenario.toml"
         toml.write_text(self.scenario_toml)
         warm_up(setup)
-        ports = self.bus.open_sides(("ctrl", "plant"))
+        hid = {ids.NODE_HELLO.can_id()}
+        ports = self.bus.open_sides(("ctrl", "plant"), {"ctrl": hid, "plant": hid})
         hellos = _Hellos(ports)
         old_switch = sys.getswitchinterval()
         if self.threads:
@@ -309,6 +313,7 @@ class Supervisor:
             sys.executable, "-m", "nvsc_cli", "node", role, str(toml),
             "--index", str(index), "--bus-json", self.bus.to_json(),
             "--journal", str(journal), "--speed", repr(self.speed),
+            "--rt-priority", str(self.rt_priority),
         ]  # fmt: skip
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
         # A node's zenoh session needs few threads; a dozen sessions with zenoh's default
