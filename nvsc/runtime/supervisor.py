@@ -20,7 +20,7 @@ import tempfile
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -82,6 +82,23 @@ def node_names(setup: RunSetup) -> list[tuple[str, int]]:
 
 def _name(role: str, index: int) -> str:
     return f"{role}-{index}" if index else role
+
+
+@contextlib.contextmanager
+def _realtime(priority: int) -> Iterator[None]:
+    """Run the body (and the threads it starts) SCHED_FIFO at ``priority`` where allowed."""
+    if priority <= 0:
+        yield
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def _pdeathsig() -> None:  # pragma: no cover - runs in the child before exec
@@ -227,7 +244,10 @@ class Supervisor:
                 from transport.zenoh_bus import open_session
 
                 ep = f"tcp/127.0.0.1:{free_port()}"
-                router = open_session([ep], [], "router")
+                # The router's threads inherit the scheduling of the thread that starts
+                # them: give them the nodes' priority, or real-time nodes starve them.
+                with _realtime(self.rt_priority if not self.threads else 0):
+                    router = open_session([ep], [], "router")
                 router.acquire()
                 bus = replace(bus, zenoh_connect=(ep,), zenoh_mode="client")
             self.bus = bus
