@@ -169,6 +169,16 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "nvsc.NodeTiming",
         "Per-tick timing of one node of a bus run.",
     ),
+    "nvsc.PlantEvent": _obj(
+        {
+            "vehicle": {"type": "integer", "description": "follower number"},
+            "k": {"type": "integer", "description": "tick"},
+            "kind": {"type": "string", "description": "timeout, recovered or non-finite"},
+            "t_ns": {"type": "integer", "description": "run time of the event (ns)"},
+        },
+        "nvsc.PlantEvent",
+        "A plant's deadline-monitor event (bus runs only).",
+    ),
     "nvsc.BusMetrics": {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": "nvsc.BusMetrics",

@@ -33,6 +33,8 @@ def bus_options(fn):  # type: ignore[no-untyped-def]
                      help="zenoh endpoint to listen on (repeatable)."),
         click.option("--zenoh-mode", type=click.Choice(["client", "peer"]), default="client",
                      show_default=True, help="zenoh session mode of the nodes."),
+        click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False),
+                     default=None, help="zenoh configuration file (JSON5) for the nodes."),
     ]  # fmt: skip
     for o in reversed(opts):
         fn = o(fn)
@@ -47,6 +49,7 @@ def make_bus(
     zenoh_connect: tuple[str, ...],
     zenoh_listen: tuple[str, ...],
     zenoh_mode: str,
+    zenoh_config: str | None = None,
 ):  # type: ignore[no-untyped-def]
     """The :class:`BusSpec` of the command-line options."""
     from dataclasses import replace
@@ -56,8 +59,9 @@ def make_bus(
     if transport == "zenoh":
         bus = BusSpec.local("zenoh")
         return replace(
-            bus, zenoh_connect=zenoh_connect, zenoh_listen=zenoh_listen, zenoh_mode=zenoh_mode
-        )
+            bus, zenoh_connect=zenoh_connect, zenoh_listen=zenoh_listen, zenoh_mode=zenoh_mode,
+            zenoh_config=zenoh_config or "",
+        )  # fmt: skip
     opts = {"bitrate": can_bitrate} if can_bitrate else {}
     if can_channel is not None:
         parts = tuple(p.strip() for p in can_channel.split(","))
@@ -93,7 +97,7 @@ def register(cli: click.Group) -> None:
         scenario: str, sets: tuple[str, ...], seed: int | None, transport: str,
         can_interface: str, can_channel: str | None, can_bitrate: int | None,
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
-        speed: float, output: str | None, as_json: bool, keep_journals: str | None,
+        zenoh_config: str | None, speed: float, output: str | None, as_json: bool, keep_journals: str | None,
         rt_priority: int,
     ) -> None:  # fmt: skip
         """Run SCENARIO as separate leader, plant, controller, DoS-proxy and logger nodes
@@ -118,7 +122,7 @@ def register(cli: click.Group) -> None:
         sc = load_scenario(scenario, sets, seed)
         setup = build_setup(sc)
         bus = make_bus(transport, can_interface, can_channel, can_bitrate,
-                       zenoh_connect, zenoh_listen, zenoh_mode)  # fmt: skip
+                       zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config)  # fmt: skip
         end_s = setup.n_ticks * setup.period_ns / 1e9
         progress = None
         bar = None
@@ -200,7 +204,7 @@ def register(cli: click.Group) -> None:
         role: str, scenario: str, sets: tuple[str, ...], seed: int | None, index: int,
         transport: str, can_interface: str, can_channel: str | None, can_bitrate: int | None,
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
-        bus_json: str | None, prefix: str | None, journal: str | None, speed: float,
+        zenoh_config: str | None, bus_json: str | None, prefix: str | None, journal: str | None, speed: float,
         rt_priority: int,
     ) -> None:  # fmt: skip
         """Run one node of a bus run (``nvsc run`` starts these itself).
@@ -229,7 +233,7 @@ def register(cli: click.Group) -> None:
             if can_channel is None and transport == "can":
                 raise ConfigError("--can-channel", "", "a node needs the run's CTRL,PLANT channels")
             bus = make_bus(transport, can_interface, can_channel, can_bitrate,
-                           zenoh_connect, zenoh_listen, zenoh_mode)  # fmt: skip
+                           zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config)  # fmt: skip
             if prefix:
                 bus = replace(bus, prefix=prefix)
         if rt_priority:

@@ -18,14 +18,28 @@ from transport import ids
 from transport.base import TRANSPORTS, RawFrame, Transport
 
 
-def peer_config(listen: list[str], connect: list[str], mode: str = "peer") -> zenoh.Config:
-    """A zenoh configuration with scouting disabled and explicit endpoints."""
-    c = zenoh.Config()
+def peer_config(
+    listen: list[str], connect: list[str], mode: str = "peer", path: str | None = None
+) -> zenoh.Config:
+    """A zenoh configuration with explicit endpoints.
+
+    Without ``path`` scouting is disabled. A configuration file (``path``) is taken as it is
+    (its scouting settings included), with ``mode`` and any endpoints given here on top.
+    """
+    if path is None:
+        c = zenoh.Config()
+        c.insert_json5("scouting/multicast/enabled", "false")
+        c.insert_json5("scouting/gossip/enabled", "false")
+    else:
+        try:
+            c = zenoh.Config.from_file(path)
+        except (zenoh.ZError, OSError, ValueError) as exc:
+            raise TransportError(f"{path}: not a readable zenoh configuration: {exc}") from exc
     c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("scouting/gossip/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps(listen))
-    c.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen or path is None:
+        c.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect or path is None:
+        c.insert_json5("connect/endpoints", json.dumps(connect))
     return c
 
 
@@ -51,10 +65,12 @@ class SharedSession:
             self.session.close()
 
 
-def open_session(listen: list[str], connect: list[str], mode: str = "peer") -> SharedSession:
+def open_session(
+    listen: list[str], connect: list[str], mode: str = "peer", path: str | None = None
+) -> SharedSession:
     """Open a session (scouting off, explicit endpoints) that endpoints can share."""
     try:
-        return SharedSession(zenoh.open(peer_config(listen, connect, mode)))
+        return SharedSession(zenoh.open(peer_config(listen, connect, mode, path)))
     except zenoh.ZError as exc:
         raise TransportError(f"cannot open zenoh session ({listen=}, {connect=}): {exc}") from exc
 

@@ -49,6 +49,9 @@ class BusSpec:
         zenoh endpoints of every node.
     zenoh_mode
         ``client`` (through a router, the supervisor's by default) or ``peer``.
+    zenoh_config
+        A zenoh configuration file (JSON5) to start from; the endpoints and mode above
+        override it where given.
     prefix
         zenoh key prefix of the run; the sides are ``<prefix>/ctrl`` and ``<prefix>/plant``.
     """
@@ -61,6 +64,7 @@ class BusSpec:
     zenoh_connect: tuple[str, ...] = ()
     zenoh_listen: tuple[str, ...] = ()
     zenoh_mode: str = "client"
+    zenoh_config: str = ""
     prefix: str = "nvsc/run"
 
     @classmethod
@@ -140,7 +144,10 @@ class BusSpec:
             return out
         from transport.zenoh_bus import ZenohTransport, open_session
 
-        session = open_session(list(self.zenoh_listen), list(self.zenoh_connect), self.zenoh_mode)
+        session = open_session(
+            list(self.zenoh_listen), list(self.zenoh_connect), self.zenoh_mode,
+            self.zenoh_config or None,
+        )  # fmt: skip
         return {
             side: ZenohTransport(
                 prefix=f"{self.prefix}/{side}", session=session, only=interest.get(side)

@@ -252,6 +252,15 @@ def write_run_log(path: Path, merged: Merged, scenario_toml: str, meta: dict[str
             cid = w.channel("/dos/drops", "nvsc.Drop")
             for _, r in proxy.get("/drop"):
                 w.write(cid, max(0, int(r["t_run_ns"])), r)
+        ev = w.channel("/plant/events", "nvsc.PlantEvent")
+        events = sorted(
+            ((r["t_ns"], int(jd.meta.get("index", "0")), r)
+             for jd in j.values() if jd.meta.get("role") == "plant"
+             for _, r in jd.get("/event")),
+            key=lambda e: (e[0], e[1]),
+        )  # fmt: skip
+        for t, v, r in events:
+            w.write(ev, int(t), {"vehicle": v, "k": r["k"], "kind": r["kind"], "t_ns": int(t)})
         for name, jd in sorted(j.items()):
             ticks = jd.get("/tick")
             if not ticks:

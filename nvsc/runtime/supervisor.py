@@ -240,7 +240,7 @@ class Supervisor:
         router = None
         bus = self.bus
         try:
-            if bus.transport == "zenoh" and not bus.zenoh_connect:
+            if bus.transport == "zenoh" and not bus.zenoh_connect and not bus.zenoh_config:
                 from transport.zenoh_bus import open_session
 
                 ep = f"tcp/127.0.0.1:{free_port()}"

@@ -96,23 +96,29 @@ def test_virtual_bus_run_matches_the_simulation(virtual_run: RunOutcome) -> None
 
 
 def test_virtual_bus_run_tracks_the_quantised_simulation(virtual_run: RunOutcome) -> None:
-    """The bus computes what the simulation does with the DBC's rounding; a late command
-    (a deadline miss: the plant holds one more tick), a late sensor frame (the controller
-    uses the previous one) and the proxy judging an attack
-    window's edge by its receive time (one command more or fewer) are the only sources of
-    difference: identical states up to the first of them, centimetres after."""
+    """The bus computes what the simulation does with the DBC's rounding; late frames and
+    the proxy judging a window's edge by its receive time keep the difference to cm."""
     assert virtual_run.merged is not None
     setup = build_setup(load_scenario("paper-dos", (*SHORT, "bus.quantise=true"), env={}))
     ref = simulate(setup)
     res = virtual_run.merged.result
-    first_window = min(s for link in setup.links for s, _ in link.schedule.windows_ns)
-    k = min(_first_miss(virtual_run), first_window // setup.period_ns)
-    assert k > 20, f"stale or missed frames from tick {k} on"
-    assert np.abs(res.x[:k] - ref.x[:k]).max(initial=0.0) < 1e-6
     misses = virtual_run.merged.bus["deadline_misses"]["rate"]
     assert misses < 0.05, misses
     assert np.abs(res.x[:, :, 0] - ref.x[:, :, 0]).max() < 0.05
     assert virtual_run.merged.bus["links"]["command/1"]["dropped"] > 0
+
+
+def test_slow_bus_run_equals_the_quantised_simulation(tmp_path: Path) -> None:
+    """With time to spare (speed 0.1: 100 ms of wall time per period) no frame is late, and
+    a bus run reproduces the quantised simulation's states to float precision."""
+    sets = ("scenario.duration_s=1.5", "metrics.window_s=[0.5,1.5]")
+    out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 0.1, tmp_path)
+    assert out.merged is not None
+    assert _first_miss(out) == len(out.merged.result.t_ns), "a late frame at speed 0.1"
+    ref = simulate(build_setup(load_scenario("paper-nodos", (*sets, "bus.quantise=true"),
+                                             env={})))  # fmt: skip
+    assert np.abs(out.merged.result.x - ref.x).max() < 1e-9
+    assert np.abs(out.merged.result.u_applied - ref.u_applied).max() < 1e-9
 
 
 def _first_miss(out: RunOutcome) -> int:
@@ -209,7 +215,7 @@ def test_run_log_is_a_readable_nvsc_log(udp_run: RunOutcome) -> None:
     meta = read_metadata(udp_run.log_path)
     assert meta["nvsc"]["source"] == "run" and meta["nvsc"]["transport"] == "can"
     topics = {m.topic for m in iter_messages(udp_run.log_path)}
-    for t in ("/leader/state", "/vehicle/1/input", "/bus/raw", "/dos/drops", "/run/bus",
+    for t in ("/leader/state", "/vehicle/1/input", "/bus/raw", "/dos/drops", "/run/bus", "/plant/events",
               "/node/plant-1/timing", "/run/metrics"):  # fmt: skip
         assert t in topics, t
 
