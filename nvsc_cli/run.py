@@ -250,6 +250,10 @@ def register(cli: click.Group) -> None:
         # The proxy and logger pump one thread per side: a thread woken by a frame must get
         # the GIL back within a fraction of a period, not CPython's default 5 ms.
         sys.setswitchinterval(1e-4)
+        import gc
+
+        gc.collect()
+        gc.freeze()  # the setup's objects never need the cyclic collector again
         stop = threading.Event()
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())

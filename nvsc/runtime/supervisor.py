@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
 import os
 import signal
 import subprocess
@@ -265,6 +266,10 @@ class Supervisor:
         toml = wd / "scenario.toml"
         toml.write_text(self.scenario_toml)
         warm_up(setup)
+        # Whatever this process already holds (a test's earlier runs, say) must not make the
+        # cyclic GC pause the node threads for tens of ms: freeze it out of the collector.
+        gc.collect()
+        gc.freeze()
         hid = {ids.NODE_HELLO.can_id()}
         ports = self.bus.open_sides(("ctrl", "plant"), {"ctrl": hid, "plant": hid})
         hellos = _Hellos(ports)
@@ -298,6 +303,7 @@ class Supervisor:
             for p in ports.values():
                 p.close()
             sys.setswitchinterval(old_switch)
+            gc.unfreeze()
         wall = time.monotonic() - wall0
         paths = {c.name: wd / f"{c.name}.mcap" for c in self.children}
         journals = read_journals(paths)

@@ -56,3 +56,40 @@ def test_short_virtual_run_json(tmp_path) -> None:
     assert b["links"]["command/1"]["sent"] == 150
     assert b["links"]["command/1"]["dropped"] == 0 and b["links"]["leader"]["sent"] == 300
     assert b["latency_us"]["n"] > 0 and out.exists()
+
+
+def test_dead_node_is_named_and_the_run_exits_1(tmp_path) -> None:
+    """kill -9 of one controller process: ``nvsc run`` names it, shows its stderr, exits 1,
+    and leaves no node process behind."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    jdir = tmp_path / "journals"
+    cmd = [
+        sys.executable, "-m", "nvsc_cli", "run", "paper-nodos", "--keep-journals", str(jdir),
+        "--set", "scenario.duration_s=3", "--set", "metrics.window_s=[1,3]", "--speed", "0.5",
+        "-o", str(tmp_path / "run.mcap"),
+    ]  # fmt: skip
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    victim = None
+    t_end = time.monotonic() + 120
+    journal = str(jdir / "controller-2.mcap")
+    while victim is None and time.monotonic() < t_end and p.poll() is None:
+        out = subprocess.run(["pgrep", "-f", journal], capture_output=True, text=True).stdout
+        pids = [int(x) for x in out.split()]
+        jp = jdir / "controller-2.mcap"
+        # Its first journal chunk is on disk once it has run some 40 ticks: it is running.
+        if pids and jp.exists() and jp.stat().st_size > 4096:
+            victim = pids[0]
+        time.sleep(0.05)
+    assert victim is not None
+    os.kill(victim, signal.SIGKILL)
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 1, stderr
+    assert "node controller-2 died (exit code -9)" in stderr
+    assert "collisions" in stdout  # the metrics are still reported
+    left = subprocess.run(["pgrep", "-f", str(jdir)], capture_output=True, text=True).stdout
+    assert left.strip() == "", "a node outlived its run"
