@@ -160,6 +160,8 @@ def bus_text(b: dict[str, Any]) -> str:
         f"controller-to-plant latency: p50 {_f(lat['p50'], 0)} us, p99 {_f(lat['p99'], 0)} us, "
         f"max {_f(lat['max'], 0)} us over {lat['n']} commands",
         f"deadline misses (not caused by the attack): {dm['count']} ({100 * dm['rate']:.3f} %)",
+        "controller ticks computed with a stale frame: "
+        + ", ".join(f"{v}: {n}" for v, n in b["stale_controller_ticks"].items()),
     ]
     worst = max(
         ((n, v["p99"]) for n, v in b["lateness_us"].items() if v["p99"] is not None),

@@ -172,9 +172,10 @@ def check(
 
 
 def _register() -> None:
-    from nvsc_cli import run
+    from nvsc_cli import log, run
 
     run.register(cli)
+    log.register(cli)
 
 
 _register()

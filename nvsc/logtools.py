@@ -1,0 +1,311 @@
+"""What ``nvsc log`` does with a run's MCAP log: summarise, export, re-run.
+
+Every function streams the file (through the MCAP index where the file has a summary), so
+memory stays flat whatever the log's length. A missing, non-MCAP, truncated or foreign file is
+a :class:`~nvsc.errors.LogError` naming it.
+"""
+
+from __future__ import annotations
+
+import csv
+import fnmatch
+import json
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, TextIO
+
+from mcap.reader import make_reader
+
+from nvsc.errors import LogError
+from nvsc.mcaplog import _BAD_FILE, iter_messages, read_metadata
+
+NS = 1_000_000_000
+#: Metrics that depend on the machine, not on the run.
+TIMING_KEYS = ("wall_s", "real_time_factor")
+
+
+def _summary(path: Path) -> Any:
+    try:
+        with path.open("rb") as fh:
+            return make_reader(fh).get_summary()
+    except _BAD_FILE as exc:
+        raise LogError(f"{path}: not a readable MCAP file ({exc})") from exc
+
+
+def _last(path: Path, topic: str) -> dict[str, Any] | None:
+    out = None
+    for m in iter_messages(path, [topic]):
+        out = m.data
+    return out
+
+
+def log_info(path: str | Path) -> dict[str, Any]:
+    """Scenario, duration, channels (count, rate), attack windows, events, collisions, metrics."""
+    p = Path(path)
+    meta = read_metadata(p)
+    summ = _summary(p)
+    channels: dict[str, dict[str, Any]] = {}
+    if summ is not None and summ.statistics is not None:
+        st = summ.statistics
+        t0, t1 = st.message_start_time, st.message_end_time
+        by_id = {c.id: c for c in summ.channels.values()}
+        schemas = {s.id: s.name for s in summ.schemas.values()}
+        for cid, n in sorted(st.channel_message_counts.items(), key=lambda kv: by_id[kv[0]].topic):
+            ch = by_id[cid]
+            channels[ch.topic] = {"messages": int(n), "schema": schemas.get(ch.schema_id, "")}
+    else:  # no summary (an interrupted write): count by streaming
+        t0 = t1 = None
+        for m in iter_messages(p):
+            c = channels.setdefault(m.topic, {"messages": 0, "schema": m.schema})
+            c["messages"] += 1
+            t0 = m.log_time_ns if t0 is None else min(t0, m.log_time_ns)
+            t1 = m.log_time_ns if t1 is None else max(t1, m.log_time_ns)
+    duration = ((t1 or 0) - (t0 or 0)) / NS
+    for c in channels.values():
+        c["rate_hz"] = round(c["messages"] / duration, 3) if duration > 0 else None
+    windows = [m.data for m in iter_messages(p, ["/dos/windows"])]
+    events = [m.data for m in iter_messages(p, ["/plant/events"])]
+    metrics = _last(p, "/run/metrics") or {}
+    nv = meta["nvsc"]
+    return {
+        "file": str(p),
+        "source": nv.get("source"),
+        "scenario": nv.get("scenario"),
+        "seed": int(nv["seed"]) if nv.get("seed", "").isdigit() else nv.get("seed"),
+        "transport": nv.get("transport") or None,
+        "dead_nodes": [d for d in nv.get("dead_nodes", "").split(",") if d],
+        "start_s": round((t0 or 0) / NS, 6),
+        "end_s": round((t1 or 0) / NS, 6),
+        "duration_s": round(duration, 6),
+        "summary_present": summ is not None,
+        "channels": channels,
+        "attack_windows": windows,
+        "plant_events": events,
+        "collisions": metrics.get("collisions", []),
+        "metrics": metrics,
+    }
+
+
+# ---------------------------------------------------------------------------------------
+# Export
+
+
+def flatten(obj: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested fields as flat columns: vectors become ``name_0``, dicts ``name.key``."""
+    out: dict[str, Any] = {}
+    for k, v in obj.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        elif isinstance(v, list):
+            for i, item in enumerate(v):
+                if isinstance(item, dict):
+                    out.update(flatten(item, f"{key}_{i}."))
+                else:
+                    out[f"{key}_{i}"] = item
+        else:
+            out[key] = v
+    return out
+
+
+def _file_name(topic: str) -> str:
+    return topic.strip("/").replace("/", ".") or "root"
+
+
+def _selected(path: Path, topics: str | None, start_s: float | None, end_s: float | None
+              ) -> Iterator[Any]:  # fmt: skip
+    lo = None if start_s is None else round(start_s * NS)
+    hi = None if end_s is None else round(end_s * NS)
+    for m in iter_messages(path):
+        if topics is not None and not fnmatch.fnmatchcase(m.topic, topics):
+            continue
+        if lo is not None and m.log_time_ns < lo:
+            continue
+        if hi is not None and m.log_time_ns > hi:
+            continue
+        yield m
+
+
+def export(
+    path: str | Path,
+    fmt: str,
+    out_dir: str | Path,
+    topics: str | None = None,
+    start_s: float | None = None,
+    end_s: float | None = None,
+) -> list[Path]:
+    """One table per channel (``csv``, ``ndjson`` or ``parquet``) in ``out_dir``.
+
+    Columns: ``log_time_ns``, ``t_s`` (log time, s), then the message's fields flattened
+    (their names carry their SI units). The ``/run/metrics`` and ``/run/bus`` objects are
+    exported as one JSON row. Returns the files written.
+    """
+    p = Path(path)
+    read_metadata(p)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise LogError(f"{out}: cannot create: {exc.strerror}") from exc
+    if fmt == "parquet":
+        return _export_parquet(p, out, topics, start_s, end_s)
+    if fmt not in ("csv", "ndjson"):
+        raise LogError(f"unknown export format {fmt!r}; known: csv, ndjson, parquet")
+    files: dict[str, tuple[TextIO, Any]] = {}
+    written: list[Path] = []
+    try:
+        for m in _selected(p, topics, start_s, end_s):
+            row = {"log_time_ns": m.log_time_ns, "t_s": m.log_time_ns / NS}
+            if fmt == "ndjson" or m.schema in ("nvsc.Metrics", "nvsc.BusMetrics"):
+                row["data"] = m.data
+                ext = "ndjson" if fmt == "ndjson" else "json"
+                if fmt == "ndjson":
+                    row = {"log_time_ns": m.log_time_ns, "t_s": m.log_time_ns / NS, **m.data}
+            else:
+                row.update(flatten(m.data))
+                ext = "csv"
+            f = files.get(m.topic)
+            if f is None:
+                fp = out / f"{_file_name(m.topic)}.{ext}"
+                fh = fp.open("w", newline="")
+                writer: Any = None
+                if ext == "csv":
+                    writer = csv.DictWriter(fh, fieldnames=list(row), lineterminator="\n")
+                    writer.writeheader()
+                files[m.topic] = f = (fh, writer)
+                written.append(fp)
+            fh, writer = f
+            if writer is not None:
+                writer.writerow({k: _csv_value(v) for k, v in row.items()})
+            else:
+                fh.write(json.dumps(row, separators=(",", ":")) + "\n")
+    finally:
+        for fh, _ in files.values():
+            fh.close()
+    return written
+
+
+def _csv_value(v: Any) -> Any:
+    if isinstance(v, float):
+        return repr(v)  # shortest round-trip form
+    if v is None:
+        return ""
+    return v
+
+
+def _export_parquet(
+    p: Path, out: Path, topics: str | None, start_s: float | None, end_s: float | None
+) -> list[Path]:
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError as exc:
+        raise LogError("parquet export needs pyarrow: pip install 'nvsc[parquet]'") from exc
+    tables: dict[str, list[dict[str, Any]]] = {}
+    for m in _selected(p, topics, start_s, end_s):
+        data = {"data": json.dumps(m.data)} if m.schema.endswith("Metrics") else flatten(m.data)
+        tables.setdefault(m.topic, []).append(
+            {"log_time_ns": m.log_time_ns, "t_s": m.log_time_ns / NS, **data}
+        )
+    written = []
+    for topic, rows in tables.items():
+        fp = out / f"{_file_name(topic)}.parquet"
+        pq.write_table(pa.Table.from_pylist(rows), fp)
+        written.append(fp)
+    return written
+
+
+CAN_FORMATS = ("asc", "blf", "log", "csv")
+
+
+def export_can(
+    path: str | Path, fmt: str, out_dir: str | Path, start_s: float | None = None,
+    end_s: float | None = None,
+) -> list[Path]:  # fmt: skip
+    """The raw frames of a bus log (``/bus/raw``) through python-can's writers, one file per
+    side of the DoS proxy: ``asc`` (CANoe), ``blf``, ``log`` (candump) or ``csv``.
+
+    Timestamps are the run time (s). The channel is the side (``ctrl``/``plant``).
+    """
+    import can
+
+    p = Path(path)
+    read_metadata(p)
+    if fmt not in CAN_FORMATS:
+        raise LogError(f"unknown CAN log format {fmt!r}; known: {', '.join(CAN_FORMATS)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    writers: dict[str, Any] = {}
+    paths: list[Path] = []
+    try:
+        for m in _selected(p, "/bus/raw", start_s, end_s):
+            side = m.data["side"]
+            w = writers.get(side)
+            if w is None:
+                fp = out / f"bus_raw_{side}.{fmt}"
+                w = writers[side] = can.Logger(str(fp))
+                paths.append(fp)
+            w.on_message_received(
+                can.Message(
+                    timestamp=m.log_time_ns / NS,
+                    arbitration_id=int(m.data["id"]),
+                    data=bytes.fromhex(m.data["data"]),
+                    is_extended_id=False,
+                    channel=side,
+                )
+            )
+    finally:
+        for w in writers.values():
+            w.stop()
+    if not paths:
+        raise LogError(f"{p}: no raw CAN frames (/bus/raw): a simulation log has none")
+    return paths
+
+
+# ---------------------------------------------------------------------------------------
+# Re-run
+
+
+def rerun(path: str | Path) -> dict[str, Any]:
+    """Re-simulate the scenario and seed embedded in a log and compare the metrics.
+
+    Returns ``{"identical": bool, "differences": {key: [recorded, now]}, "recorded": ...,
+    "rerun": ...}``; timing keys (``wall_s``, ``real_time_factor``) are not compared.
+    """
+    from nvsc.metrics import History, compute_metrics
+    from nvsc.setup import build_setup
+    from nvsc.sim import simulate
+    from scenarios import load_scenario
+
+    p = Path(path)
+    meta = read_metadata(p)
+    toml = meta.get("scenario", {}).get("toml")
+    if not toml:
+        raise LogError(f"{p}: no embedded scenario (metadata 'scenario')")
+    recorded = _last(p, "/run/metrics")
+    if recorded is None:
+        raise LogError(f"{p}: no recorded metrics (/run/metrics): an unfinished log?")
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "scenario.toml"
+        f.write_text(toml)
+        sc = load_scenario(f, env={})
+    setup = build_setup(sc)
+    r = simulate(setup)
+    now = compute_metrics(setup, History(r.t_ns, r.x0, r.x, r.u_cmd, r.hold), r.wall_s)
+    now = json.loads(json.dumps(now))  # the same JSON form as the recorded object
+    diffs = {}
+    a, b = flatten(_strip(recorded)), flatten(_strip(now))
+    for k in sorted(set(a) | set(b)):
+        if a.get(k) != b.get(k):
+            diffs[k] = [a.get(k), b.get(k)]
+    return {"identical": not diffs, "differences": diffs, "recorded": recorded, "rerun": now,
+            "source": meta["nvsc"].get("source")}  # fmt: skip
+
+
+def _strip(m: dict[str, Any]) -> dict[str, Any]:
+    drop = (*TIMING_KEYS, "complete", "ticks_logged")
+    return {k: v for k, v in m.items() if k not in drop}
+
+
+__all__ = ["export", "export_can", "flatten", "log_info", "rerun"]

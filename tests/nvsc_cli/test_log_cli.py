@@ -1,0 +1,150 @@
+"""``nvsc log info|export|rerun|plot|compare`` on a simulation log and a bus log."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from mcap.writer import Writer
+
+from nvsc.mcaplog import iter_messages
+from nvsc.plots import FIGURES, log_arrays
+from nvsc_cli.main import cli
+
+SHORT = ("--set", "scenario.duration_s=3", "--set", "metrics.window_s=[1,3]")
+
+
+def invoke(*args: str):
+    return CliRunner().invoke(cli, list(args), env={"NVSC_SEED": None}, catch_exceptions=False)
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    p = tmp_path_factory.mktemp("sim") / "sim.mcap"
+    assert invoke("simulate", "paper-dos", *SHORT, "-o", str(p)).exit_code == 0
+    return p
+
+
+@pytest.fixture(scope="module")
+def bus_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    p = tmp_path_factory.mktemp("bus") / "bus.mcap"
+    r = invoke("run", "paper-dos", "--can-interface", "virtual", "--speed", "0.5", *SHORT,
+               "-o", str(p))  # fmt: skip
+    assert r.exit_code == 0, r.output
+    return p
+
+
+def test_info_json_on_both_logs(sim_log: Path, bus_log: Path) -> None:
+    for p, source in ((sim_log, "simulate"), (bus_log, "run")):
+        r = invoke("log", "info", str(p), "--json")
+        assert r.exit_code == 0
+        i = json.loads(r.output)
+        assert i["source"] == source and i["scenario"] == "paper-dos" and i["seed"] == 0
+        assert i["channels"]["/leader/state"]["messages"] == 300
+        assert abs(i["channels"]["/vehicle/1/state"]["rate_hz"] - 100.0) < 2.0
+        assert i["attack_windows"] and i["metrics"]["collided"] is False
+    info = json.loads(invoke("log", "info", str(bus_log), "--json").output)
+    assert "/bus/raw" in info["channels"] and info["transport"] == "can"
+
+
+def test_info_text_lists_channels_and_metrics(sim_log: Path) -> None:
+    r = invoke("log", "info", str(sim_log))
+    assert r.exit_code == 0
+    assert "/vehicle/5/estimator" in r.output and "min_gap_m" in r.output
+
+
+def test_csv_export_reads_back_equal(sim_log: Path, tmp_path: Path) -> None:
+    r = invoke("log", "export", str(sim_log), "-o", str(tmp_path), "--topics", "/vehicle/2/*")
+    assert r.exit_code == 0
+    with (tmp_path / "vehicle.2.estimator.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    msgs = list(iter_messages(sim_log, ["/vehicle/2/estimator"]))
+    assert len(rows) == len(msgs) == 300
+    for row, m in zip(rows, msgs, strict=True):
+        assert int(row["log_time_ns"]) == m.log_time_ns
+        assert float(row["fhat_mps3"]) == m.data["fhat_mps3"]
+        assert [float(row[f"uhat_{i}"]) for i in range(3)] == m.data["uhat"]
+    assert not (tmp_path / "vehicle.1.state.csv").exists()
+
+
+def test_export_time_window_and_ndjson(sim_log: Path, tmp_path: Path) -> None:
+    r = invoke("log", "export", str(sim_log), "--format", "ndjson", "-o", str(tmp_path),
+               "--topics", "/leader/state", "--start", "1", "--end", "2")  # fmt: skip
+    assert r.exit_code == 0
+    lines = (tmp_path / "leader.state.ndjson").read_text().splitlines()
+    t = [json.loads(ln)["t_s"] for ln in lines]
+    assert len(t) == 101 and t[0] == 1.0 and t[-1] == 2.0
+
+
+@pytest.mark.parametrize("fmt", ["blf", "asc", "log", "csv"])
+def test_raw_can_export_reads_back_with_python_can(bus_log: Path, tmp_path: Path, fmt: str):
+    r = invoke("log", "export", str(bus_log), "-o", str(tmp_path), "--topics", "/bus/raw",
+               "--can-format", fmt)  # fmt: skip
+    assert r.exit_code == 0, r.output
+    raw = [m.data for m in iter_messages(bus_log, ["/bus/raw"]) if m.data["side"] == "plant"]
+    if fmt == "csv":  # python-can's CSV writer has no reader for ids > what it wrote; count
+        lines = (tmp_path / "bus_raw_plant.csv").read_text().splitlines()
+        assert len(lines) == len(raw) + 1
+        return
+    got = list(can.LogReader(str(tmp_path / f"bus_raw_plant.{fmt}")))
+    assert len(got) == len(raw)
+    for msg, r0 in zip(got, raw, strict=True):
+        assert msg.arbitration_id == r0["id"] and bytes(msg.data).hex() == r0["data"]
+
+
+def test_rerun_of_a_simulation_log_is_identical(sim_log: Path) -> None:
+    r = invoke("log", "rerun", str(sim_log))
+    assert r.exit_code == 0 and r.output.startswith("identical")
+
+
+def test_rerun_of_a_bus_log_shows_the_differences(bus_log: Path) -> None:
+    r = invoke("log", "rerun", str(bus_log), "--json")
+    assert r.exit_code == 0
+    out = json.loads(r.output)
+    assert out["source"] == "run" and not out["identical"]
+    assert any(k.startswith("max_abs_spacing_error_m") for k in out["differences"])
+
+
+def test_plot_files_and_arrays(sim_log: Path, bus_log: Path, tmp_path: Path) -> None:
+    r = invoke("log", "plot", str(sim_log), "-o", str(tmp_path / "a"))
+    assert r.exit_code == 0
+    for name in FIGURES:
+        f = tmp_path / "a" / f"{name}.png"
+        assert f.exists() and f.stat().st_size > 10_000, name
+    a = log_arrays(sim_log)
+    assert a["x"].shape == (300, 5, 3) and np.isfinite(a["x"]).all()
+    gap_from_x = a["x0"][:, 0] - 4.0 - a["x"][:, 0, 0]
+    assert np.allclose(a["gap"][:, 0], gap_from_x, atol=1e-9)
+    assert a["hold"][:, 0].any() and not a["hold"][:, 1:].any()
+    r = invoke("log", "compare", str(sim_log), str(bus_log), "-o", str(tmp_path / "b"))
+    assert r.exit_code == 0 and len(list((tmp_path / "b").glob("*.png"))) == len(FIGURES)
+
+
+def _foreign(p: Path) -> None:
+    with p.open("wb") as fh:
+        w = Writer(fh)
+        w.start()
+        w.finish()
+
+
+@pytest.mark.parametrize("cmd", [("info",), ("export", "-o", "OUT"), ("rerun",),
+                                 ("plot", "-o", "OUT")])  # fmt: skip
+@pytest.mark.parametrize("kind", ["missing", "not-mcap", "truncated", "foreign"])
+def test_bad_files_are_one_line_exit_2(sim_log: Path, tmp_path: Path, cmd, kind) -> None:
+    p = tmp_path / f"{kind}.mcap"
+    if kind == "not-mcap":
+        p.write_text("hello")
+    elif kind == "truncated":
+        p.write_bytes(sim_log.read_bytes()[:5000])
+    elif kind == "foreign":
+        _foreign(p)
+    args = [a.replace("OUT", str(tmp_path / "out")) for a in cmd]
+    r = invoke("log", args[0], str(p), *args[1:])
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and p.name in lines[0], r.output
