@@ -15,7 +15,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
+import numpy as np
 from mcap.reader import make_reader
+from numpy.typing import NDArray
 
 from nvsc.errors import LogError
 from nvsc.mcaplog import _BAD_FILE, iter_messages, read_metadata
@@ -309,3 +311,56 @@ def _strip(m: dict[str, Any]) -> dict[str, Any]:
 
 
 __all__ = ["export", "export_can", "flatten", "log_info", "rerun"]
+
+
+# ---------------------------------------------------------------------------------------
+# Replay
+
+
+def replay_frames(
+    path: str | Path, sides: tuple[str, ...] = ("ctrl", "plant"), start_offset_s: float = 0.0
+) -> Iterator[tuple[int, int, bytes]]:
+    """``(t_ns, can_id, data)`` of a log in time order, from ``t = start_offset_s`` on.
+
+    A bus log gives its raw frames (``/bus/raw``) of the chosen proxy sides. A simulation log
+    has none: its leader and vehicle states and its commands are encoded with the DBC, as the
+    nodes would have sent them (states at the tick, commands with their tick as seq).
+    """
+    from transport import frames
+
+    p = Path(path)
+    meta = read_metadata(p)
+    lo = round(start_offset_s * NS)
+    if meta["nvsc"].get("source") == "run":
+        for m in iter_messages(p, ["/bus/raw"]):
+            if m.log_time_ns >= lo and m.data["side"] in sides:
+                yield m.log_time_ns, int(m.data["id"]), bytes.fromhex(m.data["data"])
+        return
+    topics = ["/leader/state"] + [
+        f"/vehicle/{i}/{k}" for i in range(1, 33) for k in ("state", "input")
+    ]
+    from transport import quant
+
+    k = -1
+    for m in iter_messages(p, topics):
+        d = m.data
+        if m.topic == "/leader/state":
+            k += 1  # the leader's tick counter
+        if m.log_time_ns < lo:
+            continue
+        if m.topic == "/leader/state":
+            x = quant.state(np_array([d["p_m"], d["v_mps"], d["a_mps2"]]))
+            yield (m.log_time_ns, *frames.encode(frames.LeaderState(*map(float, x))))
+            yield (m.log_time_ns, *frames.encode(frames.LeaderRef(quant.f0(d["f0_mps3"]), k)))
+        elif m.topic.endswith("/state"):
+            x = quant.state(np_array([d["p_m"], d["v_mps"], d["a_mps2"]]))
+            yield (m.log_time_ns, *frames.encode(frames.VehicleState(d["vehicle"], *map(float, x))))
+        elif "plant" in sides and not d["dropped"] and d["u_cmd_mps2"] is not None:
+            u = float(quant.command(np_array([d["u_cmd_mps2"]]))[0])
+            cmd = frames.Command(d["vehicle"], d["seq"] % 65536, u, d["seq"] % 16)
+            yield (m.log_time_ns, *frames.encode(cmd))
+
+
+def np_array(v: list[float]) -> NDArray[np.float64]:
+    """A float64 vector."""
+    return np.asarray(v, dtype=np.float64)

@@ -159,3 +159,90 @@ def register(cli: click.Group) -> None:
 
         for f in draw([(a, log_arrays(a)), (b, log_arrays(b))], out_dir):
             click.echo(str(f))
+
+    @log.command()
+    @click.argument("path", type=LOG)
+    @click.option("--transport", type=click.Choice(["can", "zenoh"]), default="can",
+                  show_default=True)  # fmt: skip
+    @click.option("--can-interface", default="udp_multicast", show_default=True,
+                  help="python-can interface (udp_multicast stays on this host).")  # fmt: skip
+    @click.option(
+        "--can-channel",
+        default=None,
+        help="Channel (udp_multicast: an ff11:: group; default: a fresh one).",
+    )
+    @click.option("--can-port", type=int, default=43113, show_default=True,
+                  help="udp_multicast port.")  # fmt: skip
+    @click.option("--zenoh-listen", multiple=True, default=("tcp/127.0.0.1:7447",),
+                  show_default=True, help="zenoh endpoint to listen on.")  # fmt: skip
+    @click.option("--zenoh-connect", multiple=True, help="zenoh endpoint to connect to.")
+    @click.option("--prefix", default="nvsc/replay", show_default=True, help="zenoh key prefix.")
+    @click.option("--rate", type=click.FloatRange(0.01, 100.0), default=1.0, show_default=True,
+                  help="Replay speed (2 = twice as fast).")  # fmt: skip
+    @click.option("--loop", "loops", type=click.IntRange(1, 10_000), default=1, show_default=True)
+    @click.option("--start-offset", type=float, default=0.0, help="Skip the first S seconds.")
+    @click.option("--side", type=click.Choice(["both", "ctrl", "plant"]), default="both",
+                  show_default=True, help="Bus log: frames of which proxy side.")  # fmt: skip
+    @click.option("--ignore-timestamps", is_flag=True, help="Send as fast as possible.")
+    @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+    def replay(
+        path: str, transport: str, can_interface: str, can_channel: str | None, can_port: int,
+        zenoh_listen: tuple[str, ...], zenoh_connect: tuple[str, ...], prefix: str,
+        rate: float, loops: int, start_offset: float, side: str, ignore_timestamps: bool,
+        as_json: bool,
+    ) -> None:  # fmt: skip
+        """Put a log's frames back on a bus with their original timing, so a third-party tool
+        (python -m can.viewer, cantools monitor) watches the run as if live.
+
+        A bus log replays its raw frames; a simulation log replays its states and commands
+        encoded with the project's DBC. The timing error of every frame is reported.
+
+        \b
+        Examples:
+          nvsc log replay run.mcap                       # prints the group to watch
+          python -m can.viewer -i udp_multicast -c ff11::... --port 43113
+          nvsc log replay run.mcap --transport zenoh --rate 2 --loop 3
+        """
+        import secrets
+        import signal
+        import threading
+
+        from nvsc.logtools import replay_frames
+        from nvsc.mcaplog import read_metadata
+        from nvsc.replay import replay as do_replay
+        from transport.base import open_transport
+
+        read_metadata(path)
+        sides = ("ctrl", "plant") if side == "both" else (side,)
+        if transport == "can":
+            cfg: dict = {"interface": can_interface}
+            if can_interface == "udp_multicast":
+                ch = can_channel or f"ff11::4e56:{secrets.token_hex(2)}:{secrets.token_hex(2)}:7"
+                cfg.update(channel=ch, port=can_port, hop_limit=0)
+                where = f"udp_multicast group {ch} port {can_port}"
+            else:
+                cfg["channel"] = can_channel or "nvsc-replay"
+                where = f"{can_interface} channel {cfg['channel']}"
+            port = open_transport("can", **cfg)
+        else:
+            port = open_transport("zenoh", prefix=prefix, listen=list(zenoh_listen),
+                                  connect=list(zenoh_connect))  # fmt: skip
+            where = f"zenoh {prefix}/** ({', '.join(zenoh_listen or zenoh_connect)})"
+        stop = threading.Event()
+        old = signal.signal(signal.SIGINT, lambda *_: stop.set())
+        try:
+            if not as_json:
+                click.echo(f"replaying {path} on {where}", err=True)
+            rep = do_replay(port, lambda: replay_frames(path, sides, start_offset), rate, loops,
+                            ignore_timestamps, stop)  # fmt: skip
+        finally:
+            signal.signal(signal.SIGINT, old)
+            port.close()
+        body = {"frames": rep.frames, "loops": rep.loops, "wall_s": round(rep.wall_s, 3),
+                "timing_error_us": rep.error_us, "interrupted": rep.interrupted}  # fmt: skip
+        if as_json:
+            _dump_json(body)
+        else:
+            e = rep.error_us
+            click.echo(f"{rep.frames} frames in {rep.wall_s:.2f} s ({rep.loops} loop(s)); timing "
+                       f"error p50 {e['p50']} us, p99 {e['p99']} us, max {e['max']} us")  # fmt: skip

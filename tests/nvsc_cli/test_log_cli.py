@@ -148,3 +148,47 @@ def test_bad_files_are_one_line_exit_2(sim_log: Path, tmp_path: Path, cmd, kind)
     assert r.exit_code == 2, r.output
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and p.name in lines[0], r.output
+
+
+def test_replay_onto_a_virtual_bus_equals_the_recorded_frames(bus_log: Path) -> None:
+    from nvsc.logtools import replay_frames
+    from nvsc.replay import replay
+    from transport.base import open_transport
+
+    port = open_transport("can", interface="virtual", channel="replay-test")
+    listener = can.Bus(interface="virtual", channel="replay-test")
+    try:
+        rep = replay(port, lambda: replay_frames(bus_log, ("plant",)), rate=4.0)
+        got = []
+        while (m := listener.recv(0.2)) is not None:
+            got.append((m.arbitration_id, bytes(m.data)))
+    finally:
+        port.close()
+        listener.shutdown()
+    want = [(m.data["id"], bytes.fromhex(m.data["data"]))
+            for m in iter_messages(bus_log, ["/bus/raw"]) if m.data["side"] == "plant"]  # fmt: skip
+    assert got == want and rep.frames == len(want)
+    assert rep.error_us["p99"] is not None and rep.error_us["p99"] < 20_000
+
+
+def test_replay_of_a_simulation_log_encodes_its_frames(sim_log: Path) -> None:
+    from nvsc.logtools import replay_frames
+    from transport import frames, ids
+
+    fr = list(replay_frames(sim_log))
+    kinds = {ids.lookup(cid)[0].name for _, cid, _ in fr}
+    assert kinds == {"LeaderState", "LeaderRef", "VehicleState", "Command"}
+    cmds = [frames.decode(cid, d) for _, cid, d in fr if ids.lookup(cid)[0] is ids.COMMAND]
+    inputs = [m.data for m in iter_messages(sim_log, [f"/vehicle/{i}/input" for i in range(1, 6)])]
+    assert len(cmds) == sum(not d["dropped"] for d in inputs)  # a dropped command never existed
+    ts = [t for t, _, _ in fr]
+    assert ts == sorted(ts)
+
+
+def test_replay_cli_reports_timing(bus_log: Path) -> None:
+    r = invoke("log", "replay", str(bus_log), "--can-interface", "virtual", "--rate", "8",
+               "--loop", "2", "--side", "ctrl", "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    body = json.loads(r.output)
+    n_ctrl = sum(1 for m in iter_messages(bus_log, ["/bus/raw"]) if m.data["side"] == "ctrl")
+    assert body["loops"] == 2 and body["frames"] == 2 * n_ctrl
