@@ -246,3 +246,19 @@ def register(cli: click.Group) -> None:
             e = rep.error_us
             click.echo(f"{rep.frames} frames in {rep.wall_s:.2f} s ({rep.loops} loop(s)); timing "
                        f"error p50 {e['p50']} us, p99 {e['p99']} us, max {e['max']} us")  # fmt: skip
+
+    @cli.command()
+    @click.argument("paths", nargs=-1, required=True, type=LOG)
+    @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
+                  help="HTML file to write.")  # fmt: skip
+    def report(paths: tuple[str, ...], output: str) -> None:
+        """One self-contained HTML page for one or more run logs: metrics, verdicts on the
+        paper's claims, the figures (embedded) and the scenario of each.
+
+        \b
+        Example:
+          nvsc report hold.mcap zim.mcap -o report.html
+        """
+        from nvsc.report import write_report
+
+        click.echo(str(write_report(list(paths), output)))

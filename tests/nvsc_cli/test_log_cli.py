@@ -133,7 +133,8 @@ def _foreign(p: Path) -> None:
 
 
 @pytest.mark.parametrize("cmd", [("info",), ("export", "-o", "OUT"), ("rerun",),
-                                 ("plot", "-o", "OUT")])  # fmt: skip
+                                 ("plot", "-o", "OUT"), ("replay", "--can-interface", "virtual"),
+                                 ("report", "-o", "OUT.html")])  # fmt: skip
 @pytest.mark.parametrize("kind", ["missing", "not-mcap", "truncated", "foreign"])
 def test_bad_files_are_one_line_exit_2(sim_log: Path, tmp_path: Path, cmd, kind) -> None:
     p = tmp_path / f"{kind}.mcap"
@@ -144,7 +145,8 @@ def test_bad_files_are_one_line_exit_2(sim_log: Path, tmp_path: Path, cmd, kind)
     elif kind == "foreign":
         _foreign(p)
     args = [a.replace("OUT", str(tmp_path / "out")) for a in cmd]
-    r = invoke("log", args[0], str(p), *args[1:])
+    group = () if args[0] == "report" else ("log",)
+    r = invoke(*group, args[0], str(p), *args[1:])
     assert r.exit_code == 2, r.output
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and p.name in lines[0], r.output
@@ -192,3 +194,25 @@ def test_replay_cli_reports_timing(bus_log: Path) -> None:
     body = json.loads(r.output)
     n_ctrl = sum(1 for m in iter_messages(bus_log, ["/bus/raw"]) if m.data["side"] == "ctrl")
     assert body["loops"] == 2 and body["frames"] == 2 * n_ctrl
+
+
+def test_report_is_one_self_contained_page(sim_log: Path, bus_log: Path, tmp_path: Path) -> None:
+    import re
+
+    out = tmp_path / "report.html"
+    r = invoke("report", str(sim_log), str(bus_log), "-o", str(out))
+    assert r.exit_code == 0, r.output
+    text = out.read_text()
+    assert text.startswith("<!doctype html>") and text.rstrip().endswith("</html>")
+    imgs = re.findall(r"<img alt='(\w+)' src='data:image/png;base64,", text)
+    assert imgs == list(FIGURES) * 2  # every figure of both runs, embedded
+    assert "src='http" not in text and "href='http" not in text  # nothing to fetch
+    assert text.count("<details><summary>scenario</summary>") == 2
+    assert "platoon intact" in text and "class='ok'>holds" in text
+
+
+def test_every_log_command_has_an_example() -> None:
+    for cmd in (("log", "info"), ("log", "export"), ("log", "replay"), ("log", "rerun"),
+                ("log", "plot"), ("log", "compare"), ("report",)):  # fmt: skip
+        r = invoke(*cmd, "--help")
+        assert r.exit_code == 0 and "Example" in r.output, cmd
