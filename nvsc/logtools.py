@@ -66,9 +66,16 @@ def log_info(path: str | Path) -> dict[str, Any]:
     duration = ((t1 or 0) - (t0 or 0)) / NS
     for c in channels.values():
         c["rate_hz"] = round(c["messages"] / duration, 3) if duration > 0 else None
-    windows = [m.data for m in iter_messages(p, ["/dos/windows"])]
-    events = [m.data for m in iter_messages(p, ["/plant/events"])]
-    metrics = _last(p, "/run/metrics") or {}
+    run = meta.get("run")
+    if run is not None:  # finished logs: no need to read the messages
+        windows = json.loads(run["windows"])
+        metrics = json.loads(run["metrics"])
+        ev = meta.get("plant_events")
+        events = json.loads(ev["json"]) if ev else []
+    else:
+        windows = [m.data for m in iter_messages(p, ["/dos/windows"])]
+        events = [m.data for m in iter_messages(p, ["/plant/events"])]
+        metrics = _last(p, "/run/metrics") or {}
     nv = meta["nvsc"]
     return {
         "file": str(p),
@@ -119,7 +126,14 @@ def _selected(path: Path, topics: str | None, start_s: float | None, end_s: floa
               ) -> Iterator[Any]:  # fmt: skip
     lo = None if start_s is None else round(start_s * NS)
     hi = None if end_s is None else round(end_s * NS)
-    for m in iter_messages(path):
+    wanted = None
+    summ = _summary(path) if topics is not None else None
+    if summ is not None:  # let the index skip the chunks of other channels
+        wanted = sorted({c.topic for c in summ.channels.values()
+                         if fnmatch.fnmatchcase(c.topic, topics)})  # fmt: skip
+        if not wanted:
+            return
+    for m in iter_messages(path, wanted):
         if topics is not None and not fnmatch.fnmatchcase(m.topic, topics):
             continue
         if lo is not None and m.log_time_ns < lo:

@@ -251,6 +251,10 @@ class RunLogWriter:
             cid, int(t_ns), json.dumps(msg, separators=(",", ":")).encode(), int(t_ns), seq
         )
 
+    def metadata(self, name: str, values: dict[str, str]) -> None:
+        """Add a metadata record (indexed in the summary: readable without the messages)."""
+        self._w.add_metadata(name, values)
+
     def close(self) -> Path:
         """Finish the file and move it to its final name."""
         self._w.finish()
@@ -390,6 +394,13 @@ def write_simulation(
         if extra is not None:
             extra(w)
         w.write(w.channel("/run/metrics", "nvsc.Metrics"), int(t[-1]) if len(t) else 0, metrics)
+        # The summary's metadata index makes these readable without reading the messages
+        # (``nvsc log info`` on a long log).
+        wins = [
+            {"vehicle": veh, "link": lk, "start_ns": s, "end_ns": en, "duration_s": (en - s) / 1e9}
+            for s, veh, lk, en in events
+        ]
+        w.metadata("run", {"metrics": json.dumps(metrics), "windows": json.dumps(wins)})
     except BaseException:
         w.abort()
         raise

@@ -137,7 +137,8 @@ def plot(runs: list[tuple[str, dict[str, Any]]], out_dir: str | Path) -> list[Pa
     if not links:
         ax[0, 0].text(0.5, 0.5, "no attack", ha="center", transform=ax[0, 0].transAxes)
     ax[-1, 0].set_xlabel("t (s)")
-    ax[0, 0].legend(loc="upper right", fontsize="small")
+    if links:
+        ax[0, 0].legend(loc="upper right", fontsize="small")
     save(fig, "dos")
 
     def per_vehicle(name: str, key: str, comp: int | None, ylabel: str, leader: bool = False,

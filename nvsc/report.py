@@ -112,7 +112,7 @@ def render(paths: list[str | Path], title: str = "nvsc report") -> str:
                     f"{_f(lat['max'], 3)} s</p>"
                 )
             out = Path(d) / str(k)
-            for fp in plot([(str(p), log_arrays(p))], out):
+            for fp in plot([(Path(p).stem, log_arrays(p))], out):
                 b64 = base64.b64encode(fp.read_bytes()).decode()
                 parts.append(f"<img alt='{fp.stem}' src='data:image/png;base64,{b64}'>")
             toml = read_metadata(p).get("scenario", {}).get("toml", "")

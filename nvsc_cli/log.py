@@ -140,7 +140,9 @@ def register(cli: click.Group) -> None:
         from nvsc.plots import log_arrays
         from nvsc.plots import plot as draw
 
-        for f in draw([(path, log_arrays(path))], out_dir):
+        from pathlib import Path
+
+        for f in draw([(Path(path).stem, log_arrays(path))], out_dir):
             click.echo(str(f))
 
     @log.command()
@@ -157,7 +159,10 @@ def register(cli: click.Group) -> None:
         from nvsc.plots import log_arrays
         from nvsc.plots import plot as draw
 
-        for f in draw([(a, log_arrays(a)), (b, log_arrays(b))], out_dir):
+        from pathlib import Path
+
+        runs = [(Path(a).stem, log_arrays(a)), (Path(b).stem, log_arrays(b))]
+        for f in draw(runs, out_dir):
             click.echo(str(f))
 
     @log.command()

@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from nvsc.checks import check
-from nvsc.metrics import History, compute_metrics, gaps
+from nvsc.metrics import History, compute_metrics
 from nvsc.setup import build_setup
 from nvsc.sim import SimResult, simulate
 from scenarios import load_scenario
@@ -88,77 +88,25 @@ def neuron_study(fig_dir: Path) -> tuple[str, dict[str, Any]]:
     return table, data
 
 
-def plot_states(res: SimResult, path: Path, title: str) -> None:
-    t = res.t_ns * 1e-9
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for c, (ax, lab) in enumerate(
-        zip(axes, ("position (m)", "velocity (m/s)", "acceleration (m/s^2)"), strict=True)
-    ):
-        ax.plot(t, res.x0[:, c], "k--", lw=1.5, label="leader")
-        for i in range(res.x.shape[1]):
-            ax.plot(t, res.x[:, i, c], lw=0.9, label=f"veh {i + 1}")
-        ax.set_xlabel("t (s)")
-        ax.set_title(lab)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+def log_figures(logs: Path, fig_dir: Path) -> None:
+    """Write logs with ``nvsc simulate -o`` and draw them with ``nvsc log plot|compare``."""
+    import shutil
+    import subprocess
+    import sys
 
-
-def plot_observer(res: SimResult, path: Path) -> None:
-    t = res.t_ns * 1e-9
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
-    for c, (ax, lab) in enumerate(
-        zip(
-            axes,
-            ("e_o position (m)", "e_o velocity (m/s)", "e_o acceleration (m/s^2)"),
-            strict=True,
-        )
-    ):
-        for i in range(res.eo.shape[1]):
-            ax.plot(t, res.eo[:, i, c], lw=0.8, label=f"veh {i + 1}")
-        ax.set_title(lab)
-        ax.set_xlabel("t (s)")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_dos(hold: SimResult, zim: SimResult, path: Path) -> None:
-    t = hold.t_ns * 1e-9
-    fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True)
-    axes[0].step(t, hold.dropped[:, 0].astype(int), where="post", color="tab:red")
-    axes[0].set_ylabel("DoS on veh 1")
-    axes[0].set_yticks([0, 1])
-    for i in range(hold.x.shape[1]):
-        axes[1].plot(t, hold.e[:, i, 0], lw=0.9, label=f"veh {i + 1}")
-    axes[1].set_ylabel("e_p hold-input (m)")
-    axes[1].legend(fontsize=7, ncol=5)
-    g = gaps(hold.setup, hold.x0, hold.x)
-    gz = gaps(zim.setup, zim.x0, zim.x)
-    for i in range(hold.x.shape[1]):
-        axes[2].plot(t, g[:, i], lw=0.9, label=f"hold veh {i + 1}")
-    axes[2].plot(t, gz[:, 0], "k--", lw=1.2, label="zero-input veh 1")
-    axes[2].plot(t, gz[:, 1], "k:", lw=1.2, label="zero-input veh 2")
-    axes[2].axhline(0, color="r", lw=1)
-    axes[2].set_ylim(-10, 15)
-    axes[2].set_ylabel("gap (m)")
-    axes[2].legend(fontsize=7, ncol=4)
-    axes[3].plot(t, hold.u_applied[:, 0], lw=0.9, label="hold: applied u_1")
-    axes[3].plot(t, zim.u_applied[:, 0], lw=0.9, alpha=0.7, label="zero-input: applied u_1")
-    axes[3].set_ylim(-30, 30)
-    axes[3].set_ylabel("u_1 (m/s^2)")
-    axes[3].set_xlabel("t (s)")
-    axes[3].legend(fontsize=7)
-    for ax in axes:
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    logs.mkdir(parents=True, exist_ok=True)
+    nvsc = [sys.executable, "-m", "nvsc_cli"]
+    for name in ("paper-nodos", "paper-dos", "paper-dos-zim"):
+        subprocess.run([*nvsc, "simulate", name, "-o", str(logs / f"{name}.mcap")], check=True,
+                       stdout=subprocess.DEVNULL)  # fmt: skip
+    subprocess.run([*nvsc, "log", "plot", str(logs / "paper-nodos.mcap"), "-o",
+                    str(fig_dir / "nodos")], check=True, stdout=subprocess.DEVNULL)  # fmt: skip
+    subprocess.run([*nvsc, "log", "plot", str(logs / "paper-dos.mcap"), "-o",
+                    str(fig_dir / "dos")], check=True, stdout=subprocess.DEVNULL)  # fmt: skip
+    subprocess.run([*nvsc, "log", "compare", str(logs / "paper-dos.mcap"),
+                    str(logs / "paper-dos-zim.mcap"), "-o", str(fig_dir / "hold_vs_zim")],
+                   check=True, stdout=subprocess.DEVNULL)  # fmt: skip
+    shutil.rmtree(logs)  # the logs are reproducible from the scenarios; keep the repo small
 
 
 def main() -> None:
@@ -173,20 +121,17 @@ def main() -> None:
     _, m_noest = run("paper-nodos", 0, ("controller.estimator=false",))
     _, m_noobs = run("paper-nodos", 0, ("controller.observer=false",))
     _, m_lin = run("paper-nodos", 0, ("controller.kind=linear",))
-    plot_states(nodos, fig_dir / "repro_fig7_nodos.png", "paper-nodos: no DoS (cf. Fig. 7)")
-    plot_observer(nodos, fig_dir / "repro_fig6_observer.png")
+    # The figures of runs come from the log tools, as a user would make them:
+    # nvsc simulate -o, then nvsc log plot / nvsc log compare.
+    logs = out / "figures" / "logs"
+    log_figures(logs, fig_dir)
     half = nodos.t_ns >= nodos.t_ns[-1] // 2
     eo_max = np.abs(nodos.eo[half]).max(axis=(0, 1))
     eo_early = np.abs(nodos.eo[nodos.t_ns < 2e9]).max(axis=(0, 1))
 
     hold_runs = [run("paper-dos", s) for s in SEEDS]
     zim_runs = [run("paper-dos-zim", s) for s in SEEDS]
-    plot_states(
-        hold_runs[0][0],
-        fig_dir / "repro_fig8_dos.png",
-        "paper-dos seed 0: DoS on vehicle 1, hold-input (cf. Fig. 8)",
-    )
-    plot_dos(hold_runs[0][0], zim_runs[0][0], fig_dir / "repro_fig5_fig9_dos.png")
+
     chk = check(hold_runs[0][0].setup, hold_runs[0][0])
     ablation = []
     for label, name, sets in ABLATIONS:
@@ -322,9 +267,12 @@ disturbance; nvsc's choices for those are in `scenarios/builtin/` and [design.md
 
 ## No DoS (Section 4.3; Figs. 6, 7)
 
-![states](figures/repro_fig7_nodos.png)
+Figures made with `nvsc simulate paper-nodos -o nodos.mcap` and
+`nvsc log plot nodos.mcap -o docs/figures/nodos`:
 
-![observer errors](figures/repro_fig6_observer.png)
+![states](figures/nodos/states.png)
+
+![observer errors](figures/nodos/observer.png)
 
 The neural estimator earns its place: vehicle 1's rms spacing error over [20, 40] s is
 {est_on:.4f} m with it and {est_off:.4f} m without (`--set controller.estimator=false`);
@@ -334,9 +282,19 @@ leader feed-forward only) keeps {lin:.3f} m (max over vehicles {lin_max:.3f} m):
 
 ## DoS on vehicle 1's controller link (Section 4.4; Figs. 5, 8, 9)
 
-![states under DoS](figures/repro_fig8_dos.png)
+Figures made with `nvsc log plot paper-dos.mcap -o docs/figures/dos` and, hold-input (solid)
+against zero-input (dashed), `nvsc log compare paper-dos.mcap paper-dos-zim.mcap -o
+docs/figures/hold_vs_zim` (logs from `nvsc simulate NAME -o NAME.mcap`, seed 0):
 
-![DoS signal, spacing errors, gaps and input](figures/repro_fig5_fig9_dos.png)
+![states under DoS](figures/dos/states.png)
+
+![DoS signal](figures/hold_vs_zim/dos.png)
+
+![spacing errors, hold vs zero input](figures/hold_vs_zim/spacing.png)
+
+![gaps, hold vs zero input](figures/hold_vs_zim/gaps.png)
+
+![applied input, hold periods shaded](figures/dos/input.png)
 
 | seed | windows | attacked | longest (s) | hold: collided | hold: min gap (m) | hold: veh 1 max \\|e_p\\| (m) | zero-input: collided | zero-input: min gap (m) | zero-input: first collision |
 | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |

@@ -9,6 +9,7 @@ every plant logged, and the report says so.
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -277,6 +278,7 @@ def write_run_log(path: Path, merged: Merged, scenario_toml: str, meta: dict[str
                     },
                 )
         w.write(w.channel("/run/bus", "nvsc.BusMetrics"), 0, merged.bus)
+        w.metadata("plant_events", {"json": json.dumps([e[2] | {"vehicle": e[1]} for e in events])})
 
     return write_simulation(
         path, merged.result, merged.metrics, scenario_toml, source="run", extra=extra,

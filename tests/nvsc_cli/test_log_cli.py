@@ -216,3 +216,17 @@ def test_every_log_command_has_an_example() -> None:
                 ("log", "plot"), ("log", "compare"), ("report",)):  # fmt: skip
         r = invoke(*cmd, "--help")
         assert r.exit_code == 0 and "Example" in r.output, cmd
+
+
+def test_parquet_export_needs_pyarrow_or_round_trips(sim_log: Path, tmp_path: Path) -> None:
+    r = invoke("log", "export", str(sim_log), "--format", "parquet", "-o", str(tmp_path),
+               "--topics", "/leader/state")  # fmt: skip
+    try:
+        import pyarrow.parquet as pq
+    except ImportError:
+        assert r.exit_code == 2 and "pyarrow" in r.output
+        return
+    assert r.exit_code == 0
+    t = pq.read_table(tmp_path / "leader.state.parquet").to_pylist()
+    msgs = list(iter_messages(sim_log, ["/leader/state"]))
+    assert [row["p_m"] for row in t] == [m.data["p_m"] for m in msgs]
