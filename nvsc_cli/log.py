@@ -137,10 +137,10 @@ def register(cli: click.Group) -> None:
         Example:
           nvsc log plot run.mcap -o figures/
         """
+        from pathlib import Path
+
         from nvsc.plots import log_arrays
         from nvsc.plots import plot as draw
-
-        from pathlib import Path
 
         for f in draw([(Path(path).stem, log_arrays(path))], out_dir):
             click.echo(str(f))
@@ -156,10 +156,10 @@ def register(cli: click.Group) -> None:
         Example:
           nvsc log compare hold.mcap zim.mcap -o figures/
         """
+        from pathlib import Path
+
         from nvsc.plots import log_arrays
         from nvsc.plots import plot as draw
-
-        from pathlib import Path
 
         runs = [(Path(a).stem, log_arrays(a)), (Path(b).stem, log_arrays(b))]
         for f in draw(runs, out_dir):
