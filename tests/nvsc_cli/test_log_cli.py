@@ -230,3 +230,27 @@ def test_parquet_export_needs_pyarrow_or_round_trips(sim_log: Path, tmp_path: Pa
     t = pq.read_table(tmp_path / "leader.state.parquet").to_pylist()
     msgs = list(iter_messages(sim_log, ["/leader/state"]))
     assert [row["p_m"] for row in t] == [m.data["p_m"] for m in msgs]
+
+
+def test_report_renders_in_headless_chromium(sim_log: Path, tmp_path: Path) -> None:
+    import shutil
+    import subprocess
+
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        pytest.skip("no Chromium on this machine (Debian package 'chromium')")
+    out = tmp_path / "report.html"
+    assert invoke("report", str(sim_log), "-o", str(out)).exit_code == 0
+    shot = tmp_path / "shot.png"
+    subprocess.run(
+        [exe, "--headless=new", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+         "--window-size=1200,1600", f"--screenshot={shot}", out.as_uri()],
+        check=True, capture_output=True, timeout=120,
+    )  # fmt: skip
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(shot)
+    assert img.shape[:2] == (1600, 1200)
+    # Not a blank page: the tables and the first figures put ink on it.
+    ink = (img[:, :, :3].mean(axis=2) < 0.5).mean()
+    assert ink > 0.01, ink
