@@ -254,3 +254,35 @@ def test_report_renders_in_headless_chromium(sim_log: Path, tmp_path: Path) -> N
     # Not a blank page: the tables and the first figures put ink on it.
     ink = (img[:, :, :3].mean(axis=2) < 0.5).mean()
     assert ink > 0.01, ink
+
+
+def test_replay_onto_zenoh_delivers_every_frame_under_its_key(bus_log: Path) -> None:
+    import time
+
+    from nvsc.logtools import replay_frames
+    from nvsc.replay import replay
+    from nvsc.runtime.busspec import free_port
+    from transport.base import open_transport
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    tx = open_transport("zenoh", prefix="nvsc/replaytest", listen=[ep])
+    rx = open_transport("zenoh", prefix="nvsc/replaytest", connect=[ep])
+    try:
+        t_end = time.monotonic() + 10  # wait until the subscriber is connected
+        while time.monotonic() < t_end:
+            tx.send(0x010, bytes(4))
+            if rx.recv(0.1) is not None:
+                break
+        while rx.recv(0.2) is not None:
+            pass
+        rep = replay(tx, lambda: replay_frames(bus_log, ("ctrl",)), rate=4.0)
+        got = []
+        while (f := rx.recv(0.5)) is not None:
+            got.append((f.can_id, f.data))
+    finally:
+        rx.close()
+        tx.close()
+    want = [(m.data["id"], bytes.fromhex(m.data["data"]))
+            for m in iter_messages(bus_log, ["/bus/raw"]) if m.data["side"] == "ctrl"]  # fmt: skip
+    assert rep.frames == len(want)
+    assert got == want
