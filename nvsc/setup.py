@@ -20,7 +20,7 @@ from plants.disturbance import Disturbance
 from plants.leader import PROFILES, LeaderTrajectory, Profile, leader_trajectory
 from plants.vehicle import TABLE1, Platoon, Road, VehicleParams
 from scenarios.loader import resolve_controller
-from scenarios.schema import DosLinkCfg, Scenario
+from scenarios.schema import DosLinkCfg, FaultCfg, Scenario
 
 NS = 1_000_000_000
 
@@ -32,6 +32,16 @@ class AttackedLink:
     vehicle: int  # 1-based follower
     link: str  # "command" or "state"
     schedule: dos.Schedule
+
+
+@dataclass(frozen=True)
+class FaultLink:
+    """A fault other than dropping on vehicle ``vehicle``'s command link (bus runs)."""
+
+    vehicle: int
+    mode: str
+    schedule: dos.Schedule
+    cfg: FaultCfg
 
 
 @dataclass(frozen=True)
@@ -60,6 +70,7 @@ class RunSetup:
     design: NvscDesign
     disturbance: Disturbance | None
     links: tuple[AttackedLink, ...]
+    faults: tuple[FaultLink, ...]
     h_ns: int
     period_ns: int
     n_sub: int
@@ -180,6 +191,14 @@ def build_setup(sc: Scenario) -> RunSetup:
             raise ConfigError(f"scenario {sc.scenario.name}", f"dos.links.{i}", str(exc)) from exc
         links.append(AttackedLink(lc.vehicle, lc.link, sch))
 
+    faults = []
+    for i, fc in enumerate(sc.faults):
+        try:
+            sch = schedule_of(fc, sc.scenario.seed, 1000 + i, sc.scenario.duration_s)
+        except ScheduleError as exc:
+            raise ConfigError(f"scenario {sc.scenario.name}", f"faults.{i}", str(exc)) from exc
+        faults.append(FaultLink(fc.vehicle, fc.mode, sch, fc))
+
     x_init = np.zeros((n, 3))
     x_init[:, 0] = x0[0] + delta[:, 0]
     x_init[:, 1] = x0[1]
@@ -196,6 +215,7 @@ def build_setup(sc: Scenario) -> RunSetup:
         design=des,
         disturbance=dist,
         links=tuple(links),
+        faults=tuple(faults),
         h_ns=h_ns,
         period_ns=period_ns,
         n_sub=n_sub,

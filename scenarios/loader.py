@@ -238,6 +238,14 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
             f"must exceed bus.sensor_wait ({sc.bus.sensor_wait:g}): the controller sends after it",
             "bus.sensor_wait",
         )
+    for i, fault in enumerate(sc.faults):
+        if fault.vehicle > n:
+            raise err(f"faults.{i}.vehicle", f"must be <= {n} (platoon.n_followers)",
+                      "platoon.n_followers")  # fmt: skip
+        if fault.link != "command":
+            raise err(
+                f"faults.{i}.link", "faults apply to command links (the E2E-protected frames)"
+            )
     for i, link in enumerate(sc.dos.links):
         if link.vehicle > n:
             raise err(

@@ -204,6 +204,28 @@ class DosLinkCfg:
     on_max_s: float = fld(1.2, "random: longest attack (s)", lo=0.0)
 
 
+FAULT_MODES = ("delay", "duplicate", "reorder", "corrupt", "replay", "forge", "flood")
+
+
+@dataclass(frozen=True)
+class FaultCfg(DosLinkCfg):
+    """``[[faults]]``: a fault or attack other than dropping, applied by the bus proxy to the
+    commands of one vehicle inside the windows of its schedule (bus runs only; the
+    simulation models drops alone)."""
+
+    mode: str = fld("corrupt", "what the proxy does to each frame in a window",
+                    choices=FAULT_MODES)  # fmt: skip
+    delay_s: float = fld(0.005, "delay: fixed delay (s)", lo=0.0, hi=10.0)
+    jitter_s: float = fld(0.0, "delay: uniform extra delay up to this (s)", lo=0.0, hi=10.0)
+    copies: int = fld(2, "duplicate: copies forwarded", lo=2, hi=100)
+    bit_flips: int = fld(1, "corrupt: bits flipped per frame", lo=1, hi=64)
+    replay_age_s: float = fld(0.5, "replay: age of the re-sent frame (s)", lo=0.0, hi=600.0)
+    forge: str = fld("counter", "forge: a valid CRC with a wrong counter, or a CRC for another "
+                     "vehicle's data ID", choices=("counter", "data_id"))  # fmt: skip
+    flood_frames: int = fld(20, "flood: junk frames (id 0x001) sent per forwarded frame",
+                            lo=1, hi=1000)  # fmt: skip
+
+
 @dataclass(frozen=True)
 class DosCfg:
     """``[dos]``: attacked links and the constants of Assumptions 1-2 and Lemma 1."""
@@ -266,6 +288,7 @@ class Scenario:
     controller: ControllerCfg = fld(ControllerCfg(), "controller")
     plant: PlantCfg = fld(PlantCfg(), "plant")
     dos: DosCfg = fld(DosCfg(), "dos")
+    faults: list[FaultCfg] = fld([], "faults and attacks other than drops (bus runs)")
     bus: BusCfg = fld(BusCfg(), "bus")
     metrics: MetricsCfg = fld(MetricsCfg(), "metrics")
 

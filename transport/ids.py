@@ -95,6 +95,28 @@ def lookup(can_id: int) -> tuple[FrameKind, int]:
     raise KeyError(can_id)
 
 
+#: zenoh key of a frame whose identifier is not an nvsc frame (e.g. injected junk).
+RAW_KEY = "can/{id:03x}"
+
+
+def raw_key(prefix: str, can_id: int) -> str:
+    """The zenoh key that carries an arbitrary 11-bit identifier under ``prefix``."""
+    if not 0 <= can_id <= 0x7FF:
+        raise ValueError(f"not an 11-bit CAN identifier: {can_id:#x}")
+    return f"{prefix}/{RAW_KEY.format(id=can_id)}"
+
+
+def parse_raw_key(prefix: str, key: str) -> int | None:
+    """Inverse of :func:`raw_key`; ``None`` for any other key."""
+    head = f"{prefix}/can/"
+    if not key.startswith(head) or len(key) != len(head) + 3:
+        return None
+    try:
+        return int(key[len(head) :], 16)
+    except ValueError:
+        return None
+
+
 def e2e_data_id(vehicle: int) -> int:
     """The 16-bit E2E data ID of vehicle ``vehicle``'s command (its CAN identifier)."""
     return COMMAND.can_id(vehicle)

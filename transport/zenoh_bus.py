@@ -134,17 +134,22 @@ class ZenohTransport(Transport):
         ]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        can_id = self._keys.get(str(sample.key_expr))
+        key = str(sample.key_expr)
+        can_id = self._keys.get(key)
+        if can_id is None:
+            can_id = ids.parse_raw_key(self.prefix, key)
         if can_id is not None:
             self._q.put(RawFrame(can_id, bytes(sample.payload.to_bytes()), self.now_ns()))
 
     def send(self, can_id: int, data: bytes) -> None:
         pub = self._pubs.get(can_id)
         if pub is None:
-            try:
-                key = self._ids[can_id]
-            except KeyError as exc:
-                raise TransportError(f"no zenoh key for frame id 0x{can_id:03X}") from exc
+            key = self._ids.get(can_id)
+            if key is None:  # not an nvsc frame: carried under can/<id>
+                try:
+                    key = ids.raw_key(self.prefix, can_id)
+                except ValueError as exc:
+                    raise TransportError(f"cannot send frame id {can_id:#x}: {exc}") from exc
             pub = self._pubs[can_id] = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
             )

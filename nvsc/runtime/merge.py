@@ -218,6 +218,7 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
             if d["link"] == "command"
         },
         "frames_dropped": len(drops),
+        "faults": dict(proxy_counts.get("faults", {})),
         "cpu_s": {
             name: round(float(jd.get("/end")[0][1].get("cpu_run_s", 0.0)), 3)
             for name, jd in sorted(journals.items())

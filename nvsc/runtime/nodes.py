@@ -24,6 +24,7 @@ Each node writes a journal (:mod:`nvsc.runtime.journal`); the supervisor merges 
 
 from __future__ import annotations
 
+import heapq
 import os
 import resource
 import threading
@@ -486,14 +487,34 @@ class ProxyNode(Node):
                 return link, v
             return None
 
+        from nvsc.runtime.faults import FaultInjector
+
+        injector = FaultInjector(s, clock.speed) if s.faults else None
+
         def pump(src: str) -> None:
             dst, allowed = route[src]
             rx, tx = self.ports[src], self.ports[dst]
+            heap: list[tuple[int, int, int, bytes]] = []  # delayed emissions
+            n_pushed = 0
+
+            def emit(cid: int, data: bytes) -> None:
+                if data:
+                    tx.send(cid, data)
+                elif injector is not None and (held := injector.release(cid)) is not None:
+                    tx.send(cid, held)
+
             try:
                 while not stop.is_set():
-                    f = rx.recv(0.05)
+                    timeout = 0.05
+                    if heap:
+                        timeout = max(0.0, min(timeout, (heap[0][0] - time.monotonic_ns()) / 1e9))
+                    f = rx.recv(timeout)
+                    now = time.monotonic_ns()
+                    while heap and heap[0][0] <= now:
+                        _, _, cid, data = heapq.heappop(heap)
+                        emit(cid, data)
                     if f is None:
-                        if clock.now_run_ns() > end_ns:
+                        if clock.now_run_ns() > end_ns and not heap:
                             return
                         continue
                     if f.can_id not in allowed:
@@ -509,7 +530,22 @@ class ProxyNode(Node):
                                  "t_run_ns": t_run, "data": f.data.hex()},
                             )  # fmt: skip
                         continue
-                    tx.send(f.can_id, f.data)
+                    if injector is not None and src == "ctrl":
+                        ems = injector.process(f.can_id, f.data, now, t_run)
+                        if any(e.altered for e in ems):
+                            with lock:
+                                self.log("/fault", {"id": f.can_id, "t_run_ns": t_run,
+                                                    "in": f.data.hex(),
+                                                    "out": [[e.can_id, e.data.hex(),
+                                                             e.due_ns - now] for e in ems]})  # fmt: skip
+                        for e in ems:
+                            if e.due_ns <= now:
+                                emit(e.can_id, e.data)
+                            else:
+                                n_pushed += 1
+                                heapq.heappush(heap, (e.due_ns, n_pushed, e.can_id, e.data))
+                    else:
+                        tx.send(f.can_id, f.data)
                     with lock:
                         self.forwarded[f.can_id] = self.forwarded.get(f.can_id, 0) + 1
             except BaseException as exc:  # reported by main, which owns the journal
@@ -524,7 +560,8 @@ class ProxyNode(Node):
         self.log(
             "/counts",
             {"forwarded": {str(k): v for k, v in sorted(self.forwarded.items())},
-             "dropped": {str(k): v for k, v in sorted(self.dropped.items())}},
+             "dropped": {str(k): v for k, v in sorted(self.dropped.items())},
+             "faults": dict(injector.counts) if injector is not None else {}},
         )  # fmt: skip
         if errors:
             raise errors[0]

@@ -119,6 +119,21 @@ def test_both_directions_and_send_frame(pair):
     assert f.t_ns > 0
 
 
+def test_frames_outside_the_dbc_are_carried_too(pair):
+    """A gateway must pass any 11-bit frame (the proxy's flood injects id 0x001)."""
+    a, b = pair
+    sent = [(0x001, bytes(range(8))), (0x7FF, b"\x01"), (0x555, b"")]
+    for cid, data in sent:
+        a.send(cid, data)
+    got = []
+    deadline = time.monotonic() + 5.0
+    while len(got) < len(sent) and time.monotonic() < deadline:
+        f = b.recv(0.5)
+        if f is not None:
+            got.append((f.can_id, f.data))
+    assert got == sent
+
+
 def test_close_is_idempotent():
     a, b = endpoints("can-virtual")
     with a, b:

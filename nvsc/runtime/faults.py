@@ -1,0 +1,132 @@
+"""Faults and attacks other than dropping, as the DoS proxy applies them to command frames.
+
+Pure logic: :meth:`FaultInjector.process` takes one frame and its times and returns what to
+send and when; the proxy does the sending. Every mode acts inside the windows of its
+schedule on one vehicle's command link:
+
+- ``delay``: forward after ``delay_s`` plus a uniform jitter up to ``jitter_s``;
+- ``duplicate``: forward ``copies`` times;
+- ``reorder``: hold a frame and forward it after the next one (or one period later);
+- ``corrupt``: flip ``bit_flips`` random bits of the payload;
+- ``replay``: forward it, and also re-send the frame of about ``replay_age_s`` ago;
+- ``forge``: forward it, and also inject a frame commanding 0 m/s^2 with a valid CRC but a
+  wrong alive counter (``counter``), or with the CRC of another vehicle's data ID (``data_id``);
+- ``flood``: forward it, and also send ``flood_frames`` junk frames with identifier 0x001
+  (which wins arbitration over every nvsc frame).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nvsc.seeding import stream
+from nvsc.setup import FaultLink, RunSetup
+from transport import frames, ids
+from transport.e2e import crc8
+
+FLOOD_ID = 0x001
+STREAM_FAULTS = 7
+
+
+@dataclass
+class Emission:
+    """A frame to send at monotonic time ``due_ns``; ``altered`` if the fault made it."""
+
+    due_ns: int
+    can_id: int
+    data: bytes
+    altered: bool
+
+
+@dataclass
+class FaultInjector:
+    """The faults of a run, applied to the frames the proxy forwards to the plants."""
+
+    setup: RunSetup
+    speed: float = 1.0
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._by_vehicle: dict[int, list[tuple[FaultLink, np.ndarray, np.random.Generator]]] = {}
+        for i, fl in enumerate(self.setup.faults):
+            w = np.asarray(fl.schedule.windows_ns, np.int64).reshape(-1, 2)
+            rng = stream(self.setup.scenario.scenario.seed, STREAM_FAULTS, i)
+            self._by_vehicle.setdefault(fl.vehicle, []).append((fl, w, rng))
+        self._history: dict[int, deque[tuple[int, bytes]]] = {}
+        self._held: dict[int, bytes] = {}
+        self.period_ns = self.setup.period_ns
+
+    def active(self, vehicle: int, t_run: int) -> tuple[FaultLink, np.random.Generator] | None:
+        """The first fault of ``vehicle``'s command link active at run time ``t_run``."""
+        for fl, w, rng in self._by_vehicle.get(vehicle, ()):
+            if len(w) and np.any((w[:, 0] <= t_run) & (t_run < w[:, 1])):
+                return fl, rng
+        return None
+
+    def process(self, can_id: int, data: bytes, now_ns: int, t_run: int) -> list[Emission]:
+        """What to send for a command frame received at ``now_ns`` (run time ``t_run``)."""
+        out = [Emission(now_ns, can_id, data, False)]
+        try:
+            kind, v = ids.lookup(can_id)
+        except KeyError:
+            return out
+        if kind is not ids.COMMAND:
+            return out
+        hist = self._history.setdefault(can_id, deque(maxlen=4096))
+        hist.append((t_run, data))
+        held = self._held.pop(can_id, None)
+        hit = self.active(v, t_run)
+        if hit is None:
+            if held is not None:  # a reordered frame still waiting: release it after this one
+                out.append(Emission(now_ns, can_id, held, True))
+            return out
+        fl, rng = hit
+        c = fl.cfg
+        self.counts[fl.mode] = self.counts.get(fl.mode, 0) + 1
+        wall = self.period_ns / self.speed
+        if fl.mode == "delay":
+            extra = c.delay_s + (rng.uniform(0.0, c.jitter_s) if c.jitter_s > 0 else 0.0)
+            return [Emission(now_ns + round(extra * 1e9 / self.speed), can_id, data, True)]
+        if fl.mode == "duplicate":
+            return out + [Emission(now_ns, can_id, data, True) for _ in range(c.copies - 1)]
+        if fl.mode == "reorder":
+            if held is None:
+                self._held[can_id] = data
+                # Released after the next frame, or one period on if none comes.
+                return [Emission(now_ns + round(wall), can_id, b"", True)]
+            return [*out, Emission(now_ns, can_id, held, True)]
+        if fl.mode == "corrupt":
+            b = bytearray(data)
+            for bit in rng.choice(len(b) * 8, size=min(c.bit_flips, len(b) * 8), replace=False):
+                b[bit // 8] ^= 1 << (bit % 8)
+            return [Emission(now_ns, can_id, bytes(b), True)]
+        if fl.mode == "replay":
+            age = round(c.replay_age_s * 1e9)
+            old = next((d for t, d in hist if t >= t_run - age), None)
+            if old is not None and old != data:
+                out.append(Emission(now_ns, can_id, old, True))
+            return out
+        if fl.mode == "forge":
+            cmd = frames.decode(can_id, data)
+            assert isinstance(cmd, frames.Command)
+            if c.forge == "counter":
+                fake = frames.Command(v, cmd.seq, 0.0, (cmd.alive + 7) % 16)
+                _, fd = frames.encode(fake)
+            else:
+                other = v % ids.MAX_FOLLOWERS + 1
+                _, fd = frames.encode(frames.Command(v, cmd.seq, 0.0, (cmd.alive + 1) % 16))
+                b = bytearray(fd)
+                b[0] = crc8(ids.e2e_data_id(other), bytes(b[1:]))
+                fd = bytes(b)
+            return [*out, Emission(now_ns, can_id, fd, True)]
+        if fl.mode == "flood":
+            junk = [Emission(now_ns, FLOOD_ID, rng.bytes(8), True) for _ in range(c.flood_frames)]
+            return junk + out
+        raise ValueError(f"unknown fault mode {fl.mode!r}")
+
+    def release(self, can_id: int) -> bytes | None:
+        """A held (reordered) frame whose release time came with no frame after it."""
+        return self._held.pop(can_id, None)
