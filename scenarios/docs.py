@@ -44,7 +44,11 @@ def render_markdown() -> str:
     hints = typing.get_type_hints(Scenario)
     for f in dataclasses.fields(Scenario):
         cls = hints[f.name]
-        out += ["", f"## `[{f.name}]`", "", (cls.__doc__ or "").strip(), ""]
+        title = f"[{f.name}]"
+        if typing.get_origin(cls) is list:  # an array of tables, e.g. [[faults]]
+            cls = typing.get_args(cls)[0]
+            title = f"[[{f.name}]]"
+        out += ["", f"## `{title}`", "", (cls.__doc__ or "").strip(), ""]
         out += ["| key | type | default | meaning |", "| --- | --- | --- | --- |"]
         sub = typing.get_type_hints(cls)
         for key, default, meta in iter_fields(cls):
