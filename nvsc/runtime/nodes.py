@@ -272,10 +272,7 @@ class PlantNode(Node):
             rx_ns = -1
             give_up = clock.mono_of(t_k + wait_ns)
             while cmd is None:
-                left = (give_up - time.monotonic_ns()) / 1e9
-                if left <= 0:
-                    break
-                f = port.recv(left)
+                f = recv_until(port, give_up)
                 if f is None:
                     break
                 cmd = rx.on_frame(f, expect_seq=k)
@@ -370,10 +367,7 @@ class ControllerNode(Node):
                 leader_tick == k
                 and all(st is not None and st.tick == k16 for st in status.values())
             ):
-                left = (give_up - time.monotonic_ns()) / 1e9
-                if left <= 0:
-                    break
-                f = port.recv(left)
+                f = recv_until(port, give_up)
                 if f is None:
                     break
                 cid = f.can_id
@@ -616,6 +610,12 @@ class LoggerNode(Node):
     def _raw_locked(self, side: str, f: RawFrame) -> None:
         with self._lock:
             self._raw(side, f)
+
+
+def recv_until(port: Transport, give_up_mono_ns: int) -> RawFrame | None:
+    """The next frame on ``port``, or ``None`` once monotonic time ``give_up_mono_ns`` passed."""
+    left = (give_up_mono_ns - time.monotonic_ns()) / 1e9
+    return port.recv(left) if left > 0 else None
 
 
 def warm_up(setup: RunSetup) -> None:

@@ -85,17 +85,23 @@ def pair(request) -> Iterator[tuple[Transport, Transport]]:
         b.close()
 
 
+def collect(t: Transport, n: int, timeout_s: float = 5.0) -> list[tuple[int, bytes]]:
+    """Up to ``n`` frames received on ``t`` within ``timeout_s``."""
+    got = []
+    deadline = time.monotonic() + timeout_s
+    while len(got) < n and time.monotonic() < deadline:
+        f = t.recv(0.5)
+        if f is not None:
+            got.append((f.can_id, f.data))
+    return got
+
+
 def test_frames_arrive_in_order_with_their_payload(pair):
     a, b = pair
     sent = [frames.encode(frames.Command(3, k, 0.01 * k, k % 16)) for k in range(60)]
     for cid, data in sent:
         a.send(cid, data)
-    got = []
-    deadline = time.monotonic() + 5.0
-    while len(got) < len(sent) and time.monotonic() < deadline:
-        f = b.recv(0.5)
-        if f is not None:
-            got.append((f.can_id, f.data))
+    got = collect(b, len(sent))
     assert got == sent
     assert frames.decode(*got[-1]) == frames.decode(*sent[-1])
 
@@ -125,13 +131,7 @@ def test_frames_outside_the_dbc_are_carried_too(pair):
     sent = [(0x001, bytes(range(8))), (0x7FF, b"\x01"), (0x555, b"")]
     for cid, data in sent:
         a.send(cid, data)
-    got = []
-    deadline = time.monotonic() + 5.0
-    while len(got) < len(sent) and time.monotonic() < deadline:
-        f = b.recv(0.5)
-        if f is not None:
-            got.append((f.can_id, f.data))
-    assert got == sent
+    assert collect(b, len(sent)) == sent
 
 
 def test_close_is_idempotent():
