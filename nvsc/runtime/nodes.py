@@ -629,6 +629,13 @@ def warm_up(setup: RunSetup) -> None:
     setup.platoon.select([0]).advance(x, np.zeros(1), np.zeros((setup.n_sub, 1)), 1e-3)
     if setup.disturbance is not None:
         setup.disturbance.select([0])(np.zeros(2))
+    # cantools builds each message's codec on first use: do it now, not in tick 0.
+    for v in range(1, setup.n + 1):
+        for f in (frames.VehicleState(v, 0.0, 0.0, 0.0), frames.PlantStatus(v, False, 0, 0.0, 0),
+                  frames.Command(v, 0, 0.0, 0)):  # fmt: skip
+            frames.decode(*frames.encode(f))
+    for f in (frames.LeaderState(0.0, 0.0, 0.0), frames.LeaderRef(0.0, 0)):
+        frames.decode(*frames.encode(f))
 
 
 def _vehicles(s: RunSetup) -> range:
