@@ -5,17 +5,22 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from nvsc.errors import ConfigError
 
+if TYPE_CHECKING:
+    from nvsc.runtime.busspec import BusSpec
+
 EXIT_NODE_DIED = 1
 EXIT_INTERRUPTED = 130
 
 
-def bus_options(fn):  # type: ignore[no-untyped-def]
+def bus_options(fn: Callable[..., Any]) -> Callable[..., Any]:
     """Options that say where the nodes meet."""
     opts = [
         click.option("--transport", type=click.Choice(["can", "zenoh"]), default="can",
@@ -50,7 +55,7 @@ def make_bus(
     zenoh_listen: tuple[str, ...],
     zenoh_mode: str,
     zenoh_config: str | None = None,
-):  # type: ignore[no-untyped-def]
+) -> BusSpec:
     """The :class:`BusSpec` of the command-line options."""
     from dataclasses import replace
 
@@ -71,7 +76,7 @@ def make_bus(
             raise ConfigError(
                 "--can-channel", "", "udp_multicast picks its own ff11:: groups; omit it"
             )
-        return BusSpec("can", can_interface, parts, can_options=opts)  # type: ignore[arg-type]
+        return BusSpec("can", can_interface, (parts[0], parts[1]), can_options=opts)
     bus = BusSpec.local("can", can_interface)
     return replace(bus, can_options=opts)
 
