@@ -172,12 +172,13 @@ def export(
     written: list[Path] = []
     try:
         for m in _selected(p, topics, start_s, end_s):
-            row = {"log_time_ns": m.log_time_ns, "t_s": m.log_time_ns / NS}
-            if fmt == "ndjson" or m.schema in ("nvsc.Metrics", "nvsc.BusMetrics"):
+            row: dict[str, Any] = {"log_time_ns": m.log_time_ns, "t_s": m.log_time_ns / NS}
+            if fmt == "ndjson":
+                row.update(m.data)
+                ext = "ndjson"
+            elif m.schema in ("nvsc.Metrics", "nvsc.BusMetrics"):  # nested objects: one JSON row
                 row["data"] = m.data
-                ext = "ndjson" if fmt == "ndjson" else "json"
-                if fmt == "ndjson":
-                    row = {"log_time_ns": m.log_time_ns, "t_s": m.log_time_ns / NS, **m.data}
+                ext = "json"
             else:
                 row.update(flatten(m.data))
                 ext = "csv"

@@ -164,29 +164,26 @@ def plot(runs: list[tuple[str, dict[str, Any]]], out_dir: str | Path) -> list[Pa
         save(fig, name)
 
     # Fig. 6: observer errors (one panel per component).
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    for r, (label, a) in enumerate(runs):
-        for comp, unit in enumerate(("m", "m/s", "m/s^2")):
-            for c, v in enumerate(a["vehicles"]):
-                ax[comp].plot(a["t"], a["eo"][:, c, comp], ls=styles[r % 4], lw=0.9,
-                              color=colours[c % len(colours)], label=f"{label} {v}")  # fmt: skip
-            ax[comp].set_ylabel(f"X - Xhat [{comp}] ({unit})")
-    ax[-1].set_xlabel("t (s)")
-    ax[0].legend(fontsize="x-small", ncol=3)
-    save(fig, "observer")
+    def three_panels(name: str, key: str, ylabels: tuple[str, ...], leader: bool) -> None:
+        fig, ax = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+        for r, (label, a) in enumerate(runs):
+            for comp, ylabel in enumerate(ylabels):
+                for c, v in enumerate(a["vehicles"]):
+                    ax[comp].plot(a["t"], a[key][:, c, comp], ls=styles[r % 4], lw=0.9,
+                                  color=colours[c % len(colours)], label=f"{label} {v}")  # fmt: skip
+                if leader:
+                    ax[comp].plot(a["t"], a["x0"][:, comp], ls="--", color="k", lw=1.0,
+                                  label="leader")  # fmt: skip
+                ax[comp].set_ylabel(ylabel)
+        ax[-1].set_xlabel("t (s)")
+        ax[0].legend(fontsize="x-small", ncol=3)
+        save(fig, name)
 
+    three_panels("observer", "eo", ("X - Xhat [0] (m)", "X - Xhat [1] (m/s)",
+                                    "X - Xhat [2] (m/s^2)"), leader=False)  # fmt: skip
     # Figs. 7-8: states with the leader dashed.
-    fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
-    for r, (label, a) in enumerate(runs):
-        for comp, name in enumerate(("position (m)", "velocity (m/s)", "acceleration (m/s^2)")):
-            for c, v in enumerate(a["vehicles"]):
-                ax[comp].plot(a["t"], a["x"][:, c, comp], ls=styles[r % 4], lw=0.9,
-                              color=colours[c % len(colours)], label=f"{label} {v}")  # fmt: skip
-            ax[comp].plot(a["t"], a["x0"][:, comp], ls="--", color="k", lw=1.0, label="leader")
-            ax[comp].set_ylabel(name)
-    ax[-1].set_xlabel("t (s)")
-    ax[0].legend(fontsize="x-small", ncol=3)
-    save(fig, "states")
+    three_panels("states", "x", ("position (m)", "velocity (m/s)", "acceleration (m/s^2)"),
+                 leader=True)  # fmt: skip
 
     per_vehicle("spacing", "e", 0, "spacing error e_1i (m)")
     per_vehicle("gaps", "gap", None, "gap to predecessor (m)", zero_line=True)

@@ -118,18 +118,20 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
     wall0 = time.perf_counter()
     for k in range(k_ticks):
         x0 = lx_seen[k]
-        heard = ~blocked[k] if any_blocked else slice(None)
-        x_seen[heard] = quant.state(x[heard]) if quantise else x[heard]
-        hold_seen[heard] = monitor.timed_out[heard]
-        seq_seen[heard] = monitor.last_seq[heard]
-        u_prev_seen[heard] = quant.applied(u_prev[heard]) if quantise else u_prev[heard]
-        e_all[1:] = x_seen - x0 - delta
+        if any_blocked or quantise:
+            heard = ~blocked[k] if any_blocked else slice(None)
+            x_seen[heard] = quant.state(x[heard]) if quantise else x[heard]
+            hold_seen[heard] = monitor.timed_out[heard]
+            seq_seen[heard] = monitor.last_seq[heard]
+            u_prev_seen[heard] = quant.applied(u_prev[heard]) if quantise else u_prev[heard]
+            inp = (x_seen, hold_seen, seq_seen, u_prev_seen)
+        else:  # the controllers hear exactly the plants: no copies in the common case
+            inp = (x, monitor.timed_out, monitor.last_seq, u_prev)
+        e_all[1:] = inp[0] - x0 - delta
         nbr_e, nbr_ebar = neighbour_sums(alpha_rows, e_all, varrho)
         out = ctrl.step(
             state,
-            TickInputs(
-                x_seen, x0, lf0_seen[k], nbr_e, nbr_ebar, hold_seen, seq_seen, u_prev_seen, k
-            ),
+            TickInputs(inp[0], x0, lf0_seen[k], nbr_e, nbr_ebar, inp[1], inp[2], inp[3], k),
         )
         u_sent = quant.command(out.u) if quantise else out.u
         applied = monitor.update(int(t_ns[k]), ~attacked[k], u_sent, k)

@@ -79,7 +79,8 @@ LAYOUTS: dict[str, tuple[Sig, ...]] = {
 }
 
 
-def _limits(s: Sig) -> tuple[float, float]:
+def limits(s: Sig) -> tuple[float, float]:
+    """Physical range of a signal (its raw integer range times its scale)."""
     if s.signed:
         lo, hi = -(2 ** (s.length - 1)), 2 ** (s.length - 1) - 1
     else:
@@ -95,7 +96,7 @@ def _message(kind: FrameKind, vehicle: int) -> list[str]:
     name = kind.message_name(vehicle)
     out = [f"BO_ {kind.can_id(vehicle)} {name}: {kind.dlc} {kind.sender}"]
     for s in LAYOUTS[kind.name]:
-        lo, hi = _limits(s)
+        lo, hi = limits(s)
         sign = "-" if s.signed else "+"
         out.append(
             f" SG_ {s.name} : {s.start}|{s.length}@1{sign} ({_fmt(s.scale)},0) "

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from transport.dbcgen import LAYOUTS, STATE, Sig
+from transport.dbcgen import LAYOUTS, STATE, Sig, limits
 from transport.ids import COMMAND, LEADER_REF, PLANT_STATUS
 
 
@@ -17,21 +17,15 @@ def _sig(layout: tuple[Sig, ...], name: str) -> Sig:
     return next(s for s in layout if s.name == name)
 
 
-def _limits(s: Sig) -> tuple[float, float]:
-    if s.signed:
-        return -(2 ** (s.length - 1)) * s.scale, (2 ** (s.length - 1) - 1) * s.scale
-    return 0.0, (2**s.length - 1) * s.scale
-
-
 STATE_STEP = np.array([s.scale for s in STATE])
-STATE_LO = np.array([_limits(s)[0] for s in STATE])
-STATE_HI = np.array([_limits(s)[1] for s in STATE])
+STATE_LO = np.array([limits(s)[0] for s in STATE])
+STATE_HI = np.array([limits(s)[1] for s in STATE])
 _F0 = _sig(LAYOUTS[LEADER_REF.name], "f0_mps3")
 _CMD = _sig(LAYOUTS[COMMAND.name], "u_mps2")
 _APPLIED = _sig(LAYOUTS[PLANT_STATUS.name], "u_applied_mps2")
 #: Range of a command frame (m/s^2); a controller saturates its command to it.
-COMMAND_LIMITS = _limits(_CMD)
-APPLIED_LIMITS = _limits(_APPLIED)
+COMMAND_LIMITS = limits(_CMD)
+APPLIED_LIMITS = limits(_APPLIED)
 
 
 def state(x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -42,7 +36,7 @@ def state(x: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def f0(v: float) -> float:
     """``f_0`` (m/s^3) as a ``LeaderRef`` frame carries it."""
-    lo, hi = _limits(_F0)
+    lo, hi = limits(_F0)
     return float(np.round(np.clip(v, lo, hi) / _F0.scale) * _F0.scale)
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from nvsc.errors import FrameError
 from plants.deadline import DeadlineMonitor
-from transport import frames, ids
+from transport import frames, ids, quant
 from transport.base import RawFrame
 from transport.e2e import CounterCheck, CounterStatus
 
@@ -127,7 +127,7 @@ class CommandReceiver:
             self.vehicle,
             bool(self.monitor.timed_out[0]),
             seq % 65536 if seq >= 0 else 0,
-            float(np.clip(u, -327.68, 327.67)),
+            float(np.clip(u, *quant.APPLIED_LIMITS)),
             self.counts.invalid % 256,
             tick=tick % 65536,
             valid=seq >= 0,

@@ -136,9 +136,8 @@ class Node(ABC):
         """Identifiers this node receives, per side (``None``: all)."""
         return {side: {ids.RUN_START.can_id()} for side in self.sides}
 
-    def prepare(self) -> None:
+    def prepare(self) -> None:  # noqa: B027 - an optional hook
         """Hook: work to do before saying hello (load the jitted code, so tick 0 is on time)."""
-        self.prepared = True
 
     def hello(self, state: int) -> None:
         """Announce this node on each of its sides."""
@@ -172,13 +171,11 @@ class Node(ABC):
                 self.on_early_frame(f)
         raise RunAborted(f"{self.name}: stopped before the start")
 
-    def on_start_frame(self, f: RawFrame) -> None:
+    def on_start_frame(self, f: RawFrame) -> None:  # noqa: B027 - an optional hook
         """Hook: the start frame itself (the logger records it)."""
-        del f
 
-    def on_early_frame(self, f: RawFrame) -> None:
+    def on_early_frame(self, f: RawFrame) -> None:  # noqa: B027 - an optional hook
         """Hook: a frame received while waiting for the start."""
-        del f
 
     @abstractmethod
     def main(self, clock: RunClock, stop: threading.Event) -> None:
