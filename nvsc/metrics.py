@@ -53,14 +53,21 @@ def collisions(
 
 
 def window_mask(setup: RunSetup, t_ns: NDArray[np.int64]) -> NDArray[np.bool_]:
-    """Samples inside the evaluation window (default: the second half of the run)."""
+    """Samples inside the evaluation window (default: the second half of the run).
+
+    A run cut short (a bus run whose plant died) that ends before the window starts is
+    evaluated over the second half of what it logged (``evaluation_window_s`` says so).
+    """
     w = setup.scenario.metrics.window_s
     dur = setup.n_ticks * setup.period_ns
     if w:
         t0, t1 = round(w[0] * NS), round(w[1] * NS)
     else:
         t0, t1 = dur // 2, dur
-    return (t_ns >= t0) & (t_ns <= t1)
+    mask = (t_ns >= t0) & (t_ns <= t1)
+    if not mask.any() and len(t_ns):
+        mask = t_ns >= t_ns[len(t_ns) // 2]
+    return mask
 
 
 def chattering_index(u: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from controllers.nvsc import CONTROLLERS, NvscDesign, cav_matrices, design
 from nvsc import dos
 from nvsc.errors import ConfigError, ScheduleError, TopologyError
-from nvsc.seeding import STREAM_DISTURBANCE, STREAM_DOS, stream
+from nvsc.seeding import STREAM_DISTURBANCE, STREAM_DOS, STREAM_KILLS, stream
 from nvsc.topology import Topology, make_topology
 from plants.disturbance import Disturbance
 from plants.leader import PROFILES, LeaderTrajectory, Profile, leader_trajectory
@@ -36,12 +36,25 @@ class AttackedLink:
 
 @dataclass(frozen=True)
 class FaultLink:
-    """A fault other than dropping on vehicle ``vehicle``'s command link (bus runs)."""
+    """A fault other than dropping on vehicle ``vehicle``'s ``link`` (bus runs)."""
 
     vehicle: int
     mode: str
     schedule: dos.Schedule
     cfg: FaultCfg
+
+    @property
+    def link(self) -> str:
+        """``command`` or ``state``."""
+        return self.cfg.link
+
+
+@dataclass(frozen=True)
+class Kill:
+    """A process fault: node ``node`` is killed (SIGKILL) at run time ``t_ns``."""
+
+    node: str
+    t_ns: int
 
 
 @dataclass(frozen=True)
@@ -71,6 +84,7 @@ class RunSetup:
     disturbance: Disturbance | None
     links: tuple[AttackedLink, ...]
     faults: tuple[FaultLink, ...]
+    kills: tuple[Kill, ...]
     h_ns: int
     period_ns: int
     n_sub: int
@@ -198,6 +212,12 @@ def build_setup(sc: Scenario) -> RunSetup:
         except ScheduleError as exc:
             raise ConfigError(f"scenario {sc.scenario.name}", f"faults.{i}", str(exc)) from exc
         faults.append(FaultLink(fc.vehicle, fc.mode, sch, fc))
+    kills = []
+    for i, kc in enumerate(sc.kills):
+        t = kc.at_s
+        if kc.between_s:
+            t = float(stream(sc.scenario.seed, STREAM_KILLS, i).uniform(*kc.between_s))
+        kills.append(Kill(kc.node, round(t * NS)))
 
     x_init = np.zeros((n, 3))
     x_init[:, 0] = x0[0] + delta[:, 0]
@@ -216,6 +236,7 @@ def build_setup(sc: Scenario) -> RunSetup:
         disturbance=dist,
         links=tuple(links),
         faults=tuple(faults),
+        kills=tuple(kills),
         h_ns=h_ns,
         period_ns=period_ns,
         n_sub=n_sub,

@@ -99,6 +99,53 @@ def register(cli: click.Group) -> None:
             click.echo(str(f))
 
     @log.command()
+    @click.argument("path", type=click.Path())
+    @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+                  help="Finished file (default: RUN.mcap for RUN.mcap.journals or "
+                  "RUN.mcap.part, else NAME.recovered.mcap).")  # fmt: skip
+    @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+    def recover(path: str, output: str | None, as_json: bool) -> None:
+        """Finish a log whose writer was killed: an MCAP file cut short (a node journal,
+        a RUN.mcap.part) or a run directory of node journals (RUN.mcap.journals, left when
+        the supervisor died), merged into the run log. A killed node loses at most its last
+        bus.flush_interval_s of messages.
+
+        \b
+        Examples:
+          nvsc log recover run.mcap.journals          # -> run.mcap
+          nvsc log recover logger.mcap -o logger-fixed.mcap
+        """
+        from nvsc.recover import recover as do_recover
+
+        r = do_recover(path, output)
+        if as_json:
+            _dump_json(
+                {
+                    "output": str(r.output),
+                    "complete": r.complete,
+                    "messages": r.messages,
+                    "last_log_time_ns": r.last_log_time_ns,
+                    "bytes_read": r.bytes_read,
+                    "bytes_total": r.bytes_total,
+                    "journals": r.journals,
+                }
+            )
+            return
+        n = sum(r.messages.values())
+        if r.journals:
+            cut = sum(not j["complete"] for j in r.journals.values())
+            state = f"{len(r.journals)} journals ({cut} cut short) merged"
+        else:
+            state = "was complete" if r.complete else "was cut short"
+        click.echo(f"{path}: {state}: {n} messages recovered into {r.output}")
+        if r.last_log_time_ns is not None and not r.journals:
+            click.echo(f"last message at log time {r.last_log_time_ns / 1e9:.3f} s; "
+                       f"{r.bytes_read} of {r.bytes_total} bytes readable")  # fmt: skip
+        for name, j in sorted(r.journals.items()):
+            if not j["complete"]:
+                click.echo(f"  journal {name} was cut short ({j['messages']} messages kept)")
+
+    @log.command()
     @click.argument("path", type=LOG)
     @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
     def rerun(path: str, as_json: bool) -> None:

@@ -98,12 +98,15 @@ def register(cli: click.Group) -> None:
     @click.option("--rt-priority", type=click.IntRange(0, 99), default=10, show_default=True,
                   help="Run the node processes SCHED_FIFO at this priority where allowed "
                   "(CAP_SYS_NICE or root; otherwise normal scheduling); 0 = never.")  # fmt: skip
+    @click.option("--restart", is_flag=True,
+                  help="Keep a warm standby controller; a controller that dies is replaced "
+                  "by it at the next tick (separate processes only).")  # fmt: skip
     def run(
         scenario: str, sets: tuple[str, ...], seed: int | None, transport: str,
         can_interface: str, can_channel: str | None, can_bitrate: int | None,
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, speed: float, output: str | None, as_json: bool, keep_journals: str | None,
-        rt_priority: int,
+        rt_priority: int, restart: bool,
     ) -> None:  # fmt: skip
         """Run SCENARIO as separate leader, plant, controller, DoS-proxy and logger nodes
         that talk only over a bus, and print its metrics and bus figures.
@@ -143,7 +146,7 @@ def register(cli: click.Group) -> None:
         sup = Supervisor(
             setup, dump_toml(sc), bus, speed=speed, threads=can_interface == "virtual"
             and transport == "can", workdir=Path(keep_journals) if keep_journals else None,
-            progress=progress, rt_priority=rt_priority,
+            progress=progress, rt_priority=rt_priority, restart=restart,
         )  # fmt: skip
         old = install_signal_handlers(sup)
         try:
@@ -164,6 +167,8 @@ def register(cli: click.Group) -> None:
                 "speed": speed,
                 "interrupted": out.interrupted,
                 "dead_nodes": dead,
+                "kills": [vars(k) for k in out.kills],
+                "restarts": [vars(r) for r in out.restarts],
                 "wall_s": round(out.wall_s, 3),
             }
             if out.merged is not None:
@@ -177,6 +182,13 @@ def register(cli: click.Group) -> None:
                 click.echo(bus_text(out.merged.bus))
             if out.log_path is not None:
                 click.echo(f"log written to {out.log_path}")
+            for kr in out.kills:
+                click.echo(f"process fault: {kr.node} killed (SIGKILL) at {kr.run_s:.3f} s")
+            for r in out.restarts:
+                click.echo(
+                    f"node {r.name} died (exit code {r.returncode}) at {r.died_run_s:.3f} s; "
+                    f"the standby took over at {r.resumed_run_s:.3f} s ({r.journal})"
+                )
             for d in out.dead:
                 click.echo(f"node {d.name} died (exit code {d.returncode})", err=True)
                 for line in d.stderr_tail:
@@ -205,12 +217,15 @@ def register(cli: click.Group) -> None:
         show_default=True,
         help="SCHED_FIFO priority of this node (needs CAP_SYS_NICE); 0 = normal.",
     )
+    @click.option("--standby", type=click.Path(dir_okay=False), default=None, hidden=True,
+                  help="Warm standby controller: touch this file when ready, then read "
+                  '{"index", "t0_ns", "journal"} from stdin and join the run.')  # fmt: skip
     def node(
         role: str, scenario: str, sets: tuple[str, ...], seed: int | None, index: int,
         transport: str, can_interface: str, can_channel: str | None, can_bitrate: int | None,
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, bus_json: str | None, prefix: str | None, journal: str | None, speed: float,
-        rt_priority: int,
+        rt_priority: int, standby: str | None,
     ) -> None:  # fmt: skip
         """Run one node of a bus run (``nvsc run`` starts these itself).
 
@@ -230,7 +245,10 @@ def register(cli: click.Group) -> None:
         from scenarios import load_scenario
 
         setup = build_setup(load_scenario(scenario, sets, seed))
-        if role in ("plant", "controller") and not 1 <= index <= setup.n:
+        if standby is not None:
+            if role != "controller":
+                raise ConfigError("--standby", "", "only a controller can stand by")
+        elif role in ("plant", "controller") and not 1 <= index <= setup.n:
             raise ConfigError("--index", "", f"{role} needs 1 <= --index <= {setup.n}")
         if bus_json is not None:
             bus = BusSpec.from_json(bus_json)
@@ -262,5 +280,25 @@ def register(cli: click.Group) -> None:
         stop = threading.Event()
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
+        if standby is not None:
+            _stand_by(setup, bus, speed, standby, stop)
+            return
         NODES[role](setup, bus, index if role in ("plant", "controller") else 0, journal,
                     speed).run(stop)  # fmt: skip
+
+
+def _stand_by(setup: Any, bus: BusSpec, speed: float, ready: str, stop: threading.Event) -> None:
+    """Warm up, say so, wait for the supervisor's order on stdin, then run as that controller."""
+    import json
+
+    from nvsc.runtime.nodes import ControllerNode, warm_up
+
+    warm_up(setup)
+    Path(ready).touch()
+    line = sys.stdin.readline()
+    if not line or stop.is_set():
+        return  # the run ended without needing this standby
+    order = json.loads(line)
+    node = ControllerNode(setup, bus, int(order["index"]), order["journal"], speed)
+    node.resume_t0_ns = int(order["t0_ns"])
+    node.run(stop)

@@ -143,7 +143,33 @@ def load_scenario(
         sources["scenario.seed"] = "--seed"
     sc = build(Scenario, data, sources, default_src=src)
     _cross_checks(sc, sources, src)
+    sc = _resolve_key_file(sc, path, sources, src)
     return dataclasses.replace(sc, controller=_resolved_controller_cfg(sc.controller, sources, src))
+
+
+#: Shortest MAC key accepted (bytes): 128 bits, as AES-CMAC's key in SecOC.
+MIN_KEY_BYTES = 16
+
+
+def _resolve_key_file(sc: Scenario, path: Path | None, sources: Sources, src: str) -> Scenario:
+    """Check ``e2e.mac_key_file`` and make it absolute (nodes load the scenario elsewhere)."""
+    e = sc.e2e
+    key = "e2e.mac_key_file"
+    where = sources.get(key, src)
+    if e.mac and not e.mac_key_file:
+        raise ConfigError(sources.get("e2e.mac", src), "e2e.mac", f"needs {key}")
+    if not e.mac_key_file:
+        return sc
+    f = Path(e.mac_key_file).expanduser()
+    if not f.is_absolute() and key not in sources and path is not None:
+        f = path.parent / f
+    try:
+        n = len(f.read_bytes())
+    except OSError as exc:
+        raise ConfigError(where, key, f"cannot read {f}: {exc.strerror}") from exc
+    if n < MIN_KEY_BYTES:
+        raise ConfigError(where, key, f"{f} holds {n} bytes; a key needs >= {MIN_KEY_BYTES}")
+    return dataclasses.replace(sc, e2e=dataclasses.replace(e, mac_key_file=str(f.resolve())))
 
 
 def _resolved_controller_cfg(c: ControllerCfg, sources: Sources, src: str) -> ControllerCfg:
@@ -242,10 +268,36 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
         if fault.vehicle > n:
             raise err(f"faults.{i}.vehicle", f"must be <= {n} (platoon.n_followers)",
                       "platoon.n_followers")  # fmt: skip
-        if fault.link != "command":
-            raise err(
-                f"faults.{i}.link", "faults apply to command links (the E2E-protected frames)"
-            )
+        if fault.link == "state" and fault.mode == "forge" and fault.forge == "valid":
+            raise err(f"faults.{i}.forge", "'valid' forgeries need a MAC: only commands carry one",
+                      f"faults.{i}.link")  # fmt: skip
+        if fault.duty_min > fault.duty_max:
+            raise err(f"faults.{i}.duty_min", "must be <= duty_max", f"faults.{i}.duty_max")
+        if fault.on_min_s > fault.on_max_s:
+            raise err(f"faults.{i}.on_min_s", "must be <= on_max_s", f"faults.{i}.on_max_s")
+        for j, w in enumerate(fault.windows):
+            if len(w) != 2 or not w[0] < w[1]:
+                raise err(f"faults.{i}.windows.{j}", "expected [start_s, end_s], start < end")
+    for i, kill in enumerate(sc.kills):
+        role, _, idx = kill.node.partition("-")
+        ok = role in ("leader", "proxy", "logger") and not idx
+        if role in ("plant", "controller"):
+            ok = idx.isdigit() and 1 <= int(idx) <= n
+        if not ok:
+            raise err(f"kills.{i}.node", f"expected leader, proxy, logger, plant-I or "
+                      f"controller-I with 1 <= I <= {n}; got {kill.node!r}")  # fmt: skip
+        b = kill.between_s
+        if b and (len(b) != 2 or not 0 <= b[0] < b[1]):
+            raise err(f"kills.{i}.between_s", "expected [earliest_s, latest_s], earliest < latest")
+        last = b[1] if b else kill.at_s
+        if last >= sc.scenario.duration_s:
+            raise err(f"kills.{i}", f"after the run's end (scenario.duration_s = "
+                      f"{sc.scenario.duration_s:g})")  # fmt: skip
+    e = sc.e2e
+    for st in ("init", "valid", "invalid"):
+        if getattr(e, f"min_ok_{st}") > e.window_size:
+            raise err(f"e2e.min_ok_{st}", f"must be <= e2e.window_size ({e.window_size})",
+                      "e2e.window_size")  # fmt: skip
     for i, link in enumerate(sc.dos.links):
         if link.vehicle > n:
             raise err(

@@ -209,9 +209,9 @@ FAULT_MODES = ("delay", "duplicate", "reorder", "corrupt", "replay", "forge", "f
 
 @dataclass(frozen=True)
 class FaultCfg(DosLinkCfg):
-    """``[[faults]]``: a fault or attack other than dropping, applied by the bus proxy to the
-    commands of one vehicle inside the windows of its schedule (bus runs only; the
-    simulation models drops alone)."""
+    """``[[faults]]``: a fault or attack other than dropping, applied by the bus proxy to one
+    vehicle's command frames, or to its state and status frames (``link = "state"``), inside
+    the windows of its schedule (bus runs only; the simulation models drops alone)."""
 
     mode: str = fld("corrupt", "what the proxy does to each frame in a window",
                     choices=FAULT_MODES)  # fmt: skip
@@ -220,10 +220,51 @@ class FaultCfg(DosLinkCfg):
     copies: int = fld(2, "duplicate: copies forwarded", lo=2, hi=100)
     bit_flips: int = fld(1, "corrupt: bits flipped per frame", lo=1, hi=64)
     replay_age_s: float = fld(0.5, "replay: age of the re-sent frame (s)", lo=0.0, hi=600.0)
-    forge: str = fld("counter", "forge: a valid CRC with a wrong counter, or a CRC for another "
-                     "vehicle's data ID", choices=("counter", "data_id"))  # fmt: skip
+    forge: str = fld("counter", "forge: a valid CRC with a wrong counter, a CRC for another "
+                     "vehicle's data ID, or a frame valid for E2E (CRC, counter, sequence) sent "
+                     "ahead of the genuine one, which only the MAC can reject",
+                     choices=("counter", "data_id", "valid"))  # fmt: skip
     flood_frames: int = fld(20, "flood: junk frames (id 0x001) sent per forwarded frame",
                             lo=1, hi=1000)  # fmt: skip
+
+
+KILL_ROLES = ("leader", "plant", "controller", "proxy", "logger")
+
+
+@dataclass(frozen=True)
+class KillCfg:
+    """``[[kills]]``: a process fault: the supervisor kills one node with SIGKILL (bus runs
+    with separate processes only)."""
+
+    node: str = fld("controller-1", "node to kill: leader, plant-I, controller-I, proxy, logger")
+    at_s: float = fld(10.0, "run time of the kill (s)", lo=0.0)
+    between_s: list[float] = fld(
+        [], "[earliest_s, latest_s]: a random time in it (seeded) instead of at_s"
+    )
+
+
+@dataclass(frozen=True)
+class E2eCfg:
+    """``[e2e]``: the receivers' E2E state machine (AUTOSAR E2E_SM) and the command MAC.
+
+    Every command receiver (a plant) and every state receiver (a controller, per source)
+    keeps the statuses of its last ``window_size`` checks (one per frame, or "no new data"
+    for a period without one). A frame is used only if its own check passes and the machine
+    is VALID after it. A state moves on when the window holds at most ``max_error_*`` errors
+    (CRC, length, wrong sequence, MAC) and at least ``min_ok_*`` good frames.
+    """
+
+    window_size: int = fld(3, "statuses the state machine remembers", lo=1, hi=64)
+    min_ok_init: int = fld(1, "INIT -> VALID: good frames needed", lo=1, hi=64)
+    max_error_init: int = fld(0, "INIT -> VALID: errors allowed (more: INVALID)", lo=0, hi=64)
+    min_ok_valid: int = fld(1, "stay VALID: good frames needed", lo=1, hi=64)
+    max_error_valid: int = fld(1, "stay VALID: errors allowed", lo=0, hi=64)
+    min_ok_invalid: int = fld(1, "INVALID -> VALID: good frames needed", lo=1, hi=64)
+    max_error_invalid: int = fld(0, "INVALID -> VALID: errors allowed", lo=0, hi=64)
+    mac: bool = fld(False, "authenticate commands with a truncated HMAC-SHA256 (16 bits)")
+    mac_key_file: str = fld(
+        "", "file holding the MAC key (>= 16 bytes; never logged); relative to the scenario"
+    )
 
 
 @dataclass(frozen=True)
@@ -266,6 +307,10 @@ class BusCfg:
     max_delta_counter: int = fld(
         0, "E2E MaxDeltaCounter; 0 = min(plant.deadline_periods, 14)", lo=0, hi=14
     )
+    flush_interval_s: float = fld(
+        0.1, "node journals are flushed at least this often: the most a killed node loses (s)",
+        lo=0.0, lo_open=True, hi=10.0,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -289,6 +334,8 @@ class Scenario:
     plant: PlantCfg = fld(PlantCfg(), "plant")
     dos: DosCfg = fld(DosCfg(), "dos")
     faults: list[FaultCfg] = fld([], "faults and attacks other than drops (bus runs)")
+    kills: list[KillCfg] = fld([], "process faults: nodes killed during a bus run")
+    e2e: E2eCfg = fld(E2eCfg(), "e2e")
     bus: BusCfg = fld(BusCfg(), "bus")
     metrics: MetricsCfg = fld(MetricsCfg(), "metrics")
 

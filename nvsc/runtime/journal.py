@@ -1,9 +1,11 @@
 """Per-node journals: MCAP files written as the node runs, readable after a crash.
 
-Each node writes its own journal (JSON messages, uncompressed chunks of
-:data:`CHUNK_BYTES`, an unbuffered file), so a node that dies costs only its own last
-chunk and never the others' data. :func:`read_journal` recovers every complete chunk of a
-journal whose writer was killed.
+Each node writes its own journal (JSON messages, uncompressed chunks, an unbuffered file).
+A chunk is closed and handed to the OS when it reaches :data:`CHUNK_BYTES` or when a message
+comes ``flush_interval`` after the chunk's first one, whichever is first; so a node that is
+killed loses only messages written within one flush interval of its death (``bus.
+flush_interval_s``), and never the others' data. :func:`read_journal` recovers every
+complete chunk of a journal whose writer was killed.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import io
 import json
 import struct
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,8 +26,10 @@ from mcap.writer import CompressionType, Writer
 from nvsc import __version__
 from nvsc.errors import LogError
 
-#: Chunk size of a journal: the most a killed node can lose (about 0.3 s of a plant's data).
+#: Largest chunk of a journal (bytes).
 CHUNK_BYTES = 16 * 1024
+#: Default flush interval (ns).
+FLUSH_INTERVAL_NS = 100_000_000
 _GENERIC = json.dumps({"type": "object"}).encode()
 
 
@@ -63,10 +68,16 @@ class Journal:
         File to write (created or truncated).
     meta
         Metadata ``node`` (role, index, pid, ...), written first.
+    flush_interval_ns
+        Longest time a written message stays in the writer before it reaches the file (ns).
     """
 
-    def __init__(self, path: str | Path, meta: dict[str, str]) -> None:
+    def __init__(
+        self, path: str | Path, meta: dict[str, str], flush_interval_ns: int = FLUSH_INTERVAL_NS
+    ) -> None:
         self.path = Path(path)
+        self.flush_interval_ns = int(flush_interval_ns)
+        self._first_unflushed: int | None = None
         try:
             self._fh = _Unbuffered(self.path.open("wb", buffering=0))  # type: ignore[arg-type]
         except OSError as exc:
@@ -76,6 +87,7 @@ class Journal:
         self._schema = self._w.register_schema("nvsc.Journal", "jsonschema", _GENERIC)
         self._channels: dict[str, int] = {}
         self._w.add_metadata("node", {k: str(v) for k, v in meta.items()})
+        self._w.flush()
         self._closed = False
 
     def write(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
@@ -85,6 +97,23 @@ class Journal:
             cid = self._channels[topic] = self._w.register_channel(topic, "json", self._schema)
         data = json.dumps(obj, separators=(",", ":")).encode()
         self._w.add_message(cid, max(0, int(t_ns)), data, max(0, int(t_ns)))
+        now = time.monotonic_ns()
+        if self._first_unflushed is None:
+            self._first_unflushed = now
+        elif now - self._first_unflushed >= self.flush_interval_ns:
+            self.flush()
+
+    def maybe_flush(self) -> None:
+        """Flush if the oldest unflushed message is one flush interval old (for idle writers)."""
+        first = self._first_unflushed
+        if first is not None and time.monotonic_ns() - first >= self.flush_interval_ns:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand it to the OS."""
+        if not self._closed:
+            self._w.flush()
+            self._first_unflushed = None
 
     def close(self) -> None:
         """Finish the file (idempotent)."""

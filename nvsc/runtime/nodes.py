@@ -114,6 +114,7 @@ class Node(ABC):
                 self.journal = Journal(
                     self.journal_path,
                     {"role": self.role, "index": self.index, "pid": os.getpid(), "name": self.name},
+                    round(self.setup.scenario.bus.flush_interval_s * 1e9),
                 )
             self.prepare()
             self.clock = self.await_start(stop)
@@ -322,14 +323,29 @@ class ControllerNode(Node):
         want |= {k.can_id(j) for k in (ids.VEHICLE_STATE, ids.PLANT_STATUS) for j in nbrs}
         return {"ctrl": want}
 
+    #: Run time zero (Unix ns) of a run this controller joins late (a restart), else None.
+    resume_t0_ns: int | None = None
+
     def prepare(self) -> None:
-        warm_up(self.setup)
+        if self.resume_t0_ns is None:  # a standby warmed up before it was called
+            warm_up(self.setup)
+
+    def await_start(self, stop: threading.Event) -> RunClock:
+        if self.resume_t0_ns is None:
+            return super().await_start(stop)
+        self.hello(RUNNING)
+        return RunClock.start(self.resume_t0_ns, self.speed)
 
     def main(self, clock: RunClock, stop: threading.Event) -> None:
         s = self.setup
         i = self.index
         n = s.n
         port = self.ports["ctrl"]
+        # A restarted controller starts at the next tick, from what it hears then.
+        k0 = 0
+        if self.resume_t0_ns is not None:
+            k0 = min(s.n_ticks, max(0, -(-clock.now_run_ns() // self.period_ns)))
+            self.log("/resume", {"k": k0})
         ctrl = NvscController(
             s.design.select([i - 1]), s.period_ns * 1e-9, ring=s.scenario.plant.deadline_periods + 8
         )
@@ -349,10 +365,10 @@ class ControllerNode(Node):
         x0_pending = x0
         f0 = 0.0
         leader_tick = -1
-        state = ctrl.initial_state(x_of[i][None, :])
+        state = ctrl.initial_state(x_of[i][None, :]) if k0 == 0 else None
         e_all = np.zeros((n + 1, 3))
         lo, hi = quant.COMMAND_LIMITS
-        for k in range(self.n_ticks):
+        for k in range(k0, self.n_ticks):
             if stop.is_set():
                 break
             t_k = self.tick_ns(k)
@@ -391,6 +407,11 @@ class ControllerNode(Node):
             stale = [] if leader_tick == k else [0]
             stale += [j for j, st in status.items() if st is None or st.tick != k16]
             own = status[i]
+            if state is None:
+                if own is None or leader_tick < 0:
+                    continue  # nothing heard yet: no command rather than one from stale data
+                # Restart state: the observer starts at the heard state, the weights at 0.
+                state = ctrl.initial_state(x_of[i][None, :])
             for j in nbrs:
                 e_all[j] = x_of[j] - x0 - delta[j - 1]
             nbr_e, nbr_ebar = neighbour_sums(alpha, e_all, varrho)
@@ -505,6 +526,9 @@ class ProxyNode(Node):
                         _, _, cid, data = heapq.heappop(heap)
                         emit(cid, data)
                     if f is None:
+                        with lock:
+                            if self.journal is not None:
+                                self.journal.maybe_flush()
                         if clock.now_run_ns() > end_ns and not heap:
                             return
                         continue

@@ -13,7 +13,9 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import gc
+import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -58,6 +60,38 @@ class DeadNode:
     stderr_tail: list[str]
 
 
+@dataclass(frozen=True)
+class Restart:
+    """A controller that died and was replaced by the warm standby.
+
+    Attributes
+    ----------
+    name
+        The node that died (``controller-I``).
+    returncode
+        Its exit status (``-9``: killed).
+    died_run_s, resumed_run_s
+        Run time at which the supervisor saw it die, and at which the standby took over (s).
+    journal
+        The replacement's journal name (``controller-I.r1``).
+    """
+
+    name: str
+    returncode: int | None
+    died_run_s: float
+    resumed_run_s: float
+    journal: str
+
+
+@dataclass(frozen=True)
+class KillRecord:
+    """A process fault the supervisor injected: ``node`` got SIGKILL at ``run_s``."""
+
+    node: str
+    planned_run_s: float
+    run_s: float
+
+
 @dataclass
 class RunOutcome:
     """What ``nvsc run`` reports."""
@@ -68,6 +102,8 @@ class RunOutcome:
     wall_s: float
     log_path: Path | None = None
     bus: BusSpec | None = None
+    restarts: list[Restart] = field(default_factory=list)
+    kills: list[KillRecord] = field(default_factory=list)
 
 
 def node_names(setup: RunSetup) -> list[tuple[str, int]]:
@@ -161,6 +197,10 @@ class _Child:
         self.stderr_path: Path | None = None
         self.error: str | None = None
         self.stop = threading.Event()
+        #: A controller whose standby took over: not reported as dead.
+        self.replaced = False
+        #: A standby's "I am ready" file.
+        self.ready_path: Path | None = None
 
     def alive(self) -> bool:
         if self.proc is not None:
@@ -181,6 +221,9 @@ class _Child:
         return []
 
     def terminate(self) -> None:
+        if self.proc is not None and self.proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()  # a standby waiting for its order reads EOF
         if self.proc is not None and self.proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 self.proc.send_signal(signal.SIGTERM)
@@ -214,6 +257,12 @@ class Supervisor:
         Called with the run time (s) about ten times a second.
     rt_priority
         SCHED_FIFO priority of the node processes (0: normal scheduling).
+    restart
+        Keep a warm standby controller process; when a controller dies it takes over at
+        the next tick (``nvsc run --restart``).
+    keep_journals
+        Keep the journals after a run log was written from them (they are always kept if
+        the log could not be written: ``nvsc log recover`` merges them).
     """
 
     setup: RunSetup
@@ -224,8 +273,16 @@ class Supervisor:
     workdir: Path | None = None
     progress: Callable[[float], None] | None = None
     rt_priority: int = 10
+    restart: bool = False
+    keep_journals: bool = True
     children: list[_Child] = field(default_factory=list)
     _interrupt: threading.Event = field(default_factory=threading.Event)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+    _standby: _Child | None = None
+    _restarts: list[Restart] = field(default_factory=list)
+    _kills: list[KillRecord] = field(default_factory=list)
+    _shutting_down: bool = False
+    _t0_ns: int = 0
 
     def interrupt(self) -> None:
         """Ask the run to stop (Ctrl-C, SIGTERM)."""
@@ -234,10 +291,22 @@ class Supervisor:
     def run(self, log_path: Path | None = None) -> RunOutcome:
         """Run the scenario; returns the merged result (``None`` if nothing was logged)."""
         tmp = None
+        if (self.setup.kills or self.restart) and self.threads:
+            raise RunError(
+                "process faults ([[kills]], --restart) need separate node processes: "
+                "use --can-interface udp_multicast or --transport zenoh, not virtual"
+            )
+        if self.workdir is None and log_path is not None:
+            # Next to the log, so that a run whose supervisor is killed can be recovered.
+            self.workdir = log_path.with_name(log_path.name + ".journals")
+            self.keep_journals = False
         if self.workdir is None:
             tmp = tempfile.TemporaryDirectory(prefix="nvsc-run-")
             self.workdir = Path(tmp.name)
-        self.workdir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.workdir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RunError(f"{self.workdir}: cannot create: {exc.strerror}") from exc
         router = None
         bus = self.bus
         try:
@@ -265,6 +334,7 @@ class Supervisor:
         wd = self.workdir
         toml = wd / "scenario.toml"
         toml.write_text(self.scenario_toml)
+        (wd / "run.json").write_text(json.dumps(self._run_meta()))
         warm_up(setup)
         # Whatever this process already holds (a test's earlier runs, say) must not make the
         # cyclic GC pause the node threads for tens of ms: freeze it out of the collector.
@@ -284,8 +354,15 @@ class Supervisor:
         try:
             for role, index in node_names(setup):
                 self.children.append(self._spawn(role, index, toml))
+            if self.restart:
+                self._standby = self._spawn_standby(toml)
             self._await_hellos(hellos)
             t0 = time.time_ns() + round(START_LEAD_S * 1e9)
+            self._t0_ns = t0
+            if self.restart:
+                for c in list(self.children):
+                    if c.role == "controller" and c.proc is not None:
+                        threading.Thread(target=self._reaper, args=(c, toml), daemon=True).start()
             for _ in range(3):
                 for p in ports.values():
                     p.send_frame(frames.RunStart(t0))
@@ -305,18 +382,111 @@ class Supervisor:
             sys.setswitchinterval(old_switch)
             gc.unfreeze()
         wall = time.monotonic() - wall0
-        paths = {c.name: wd / f"{c.name}.mcap" for c in self.children}
-        journals = read_journals(paths)
+        (wd / "run.json").write_text(json.dumps(self._run_meta(dead, wall)))
+        journals = read_journals(journal_paths(wd))
         merged = None
         out_path = None
         if started and any(j.get("/tick") for j in journals.values()):
             merged = merge_run(setup, journals, wall)
+            merged.bus["process_faults"] = {
+                "kills": [vars(k) for k in self._kills],
+                "restarts": [vars(r) for r in self._restarts],
+            }
             if log_path is not None:
-                meta = {"transport": self.bus.transport, "speed": str(self.speed),
-                        "interface": self.bus.can_interface if self.bus.transport == "can" else "",
-                        "dead_nodes": ",".join(d.name for d in dead)}  # fmt: skip
-                out_path = write_run_log(log_path, merged, self.scenario_toml, meta)
-        return RunOutcome(merged, dead, self._interrupt.is_set(), wall, out_path, self.bus)
+                out_path = write_run_log(
+                    log_path, merged, self.scenario_toml, run_log_meta(self._run_meta(dead, wall))
+                )
+                if not self.keep_journals:
+                    shutil.rmtree(wd, ignore_errors=True)
+        return RunOutcome(merged, dead, self._interrupt.is_set(), wall, out_path, self.bus,
+                          list(self._restarts), list(self._kills))  # fmt: skip
+
+    def _run_meta(self, dead: list[DeadNode] | None = None, wall_s: float = 0.0) -> dict[str, Any]:
+        return {
+            "transport": self.bus.transport,
+            "interface": self.bus.can_interface if self.bus.transport == "can" else "",
+            "speed": self.speed,
+            "dead_nodes": [d.name for d in dead or []],
+            "wall_s": wall_s,
+            "finished": dead is not None,
+            "kills": [vars(k) for k in self._kills],
+            "restarts": [vars(r) for r in self._restarts],
+        }
+
+    # -- process faults ---------------------------------------------------------------
+
+    def _spawn_standby(self, toml: Path) -> _Child:
+        """A controller process that loads everything and waits for its index on stdin."""
+        assert self.workdir is not None
+        n = sum(c.role == "standby" for c in self.children) + 1
+        c = _Child("standby", n)
+        c.stderr_path = self.workdir / f"standby-{n}.stderr"
+        ready = self.workdir / f"standby-{n}.ready"
+        cmd = [
+            sys.executable, "-m", "nvsc_cli", "node", "controller", str(toml), "--standby",
+            str(ready), "--bus-json", self.bus.to_json(), "--speed", repr(self.speed),
+            "--rt-priority", str(self.rt_priority),
+        ]  # fmt: skip
+        with c.stderr_path.open("wb") as err:
+            c.proc = subprocess.Popen(
+                cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=err,
+                env=self._node_env(), start_new_session=True, preexec_fn=_pdeathsig,
+            )  # fmt: skip
+        c.ready_path = ready
+        return c
+
+    def _reaper(self, c: _Child, toml: Path) -> None:
+        """Wait for controller ``c`` to end; if it died during the run, hand over to the standby."""
+        assert c.proc is not None
+        rc = c.proc.wait()
+        died = self._run_s()
+        end_s = self.setup.n_ticks * self.setup.period_ns / 1e9
+        with self._lock:
+            sb = self._standby
+            if rc == 0 or self._shutting_down or sb is None or died >= end_s or not sb.alive():
+                return
+            journal = f"{c.name}.r{sum(r.name == c.name for r in self._restarts) + 1}"
+            order = {"index": c.index, "t0_ns": self._t0_ns,
+                     "journal": str(self.workdir / f"{journal}.mcap")}  # fmt: skip
+            assert sb.proc is not None and sb.proc.stdin is not None
+            try:
+                sb.proc.stdin.write((json.dumps(order) + "\n").encode())
+                sb.proc.stdin.flush()
+            except OSError:
+                return
+            c.replaced = True
+            sb.role, sb.index, sb.name = "controller", c.index, journal
+            self._restarts.append(Restart(c.name, rc, died, self._run_s(), journal))
+            self._standby = None
+        # The next standby loads while the replacement runs (a second death needs it).
+        nxt = self._spawn_standby(toml)
+        with self._lock:
+            self.children.append(sb)
+            if self._shutting_down:
+                nxt.terminate()
+            self._standby = nxt
+        threading.Thread(target=self._reaper, args=(sb, toml), daemon=True).start()
+
+    def _run_s(self) -> float:
+        return (time.time_ns() - self._t0_ns) / 1e9 * self.speed
+
+    def _kill_due(self, run_s: float, pending: list[tuple[float, str]]) -> None:
+        while pending and pending[0][0] <= run_s:
+            planned, name = pending.pop(0)
+            with self._lock:
+                target = next((c for c in self.children if c.name == name and c.alive()), None)
+            if target is not None and target.proc is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    target.proc.send_signal(signal.SIGKILL)
+                self._kills.append(KillRecord(name, planned, round(self._run_s(), 4)))
+
+    def _node_env(self) -> dict[str, str]:
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+        # A node's zenoh session needs few threads; a dozen sessions with zenoh's default
+        # pools (sized for the whole machine) thrash two cores.
+        env.setdefault("ZENOH_RUNTIME", ZENOH_NODE_RUNTIME)
+        # The scenario file is already resolved; the environment must not override it twice.
+        return {k: v for k, v in env.items() if not k.startswith("NVSC_")}
 
     def _spawn(self, role: str, index: int, toml: Path) -> _Child:
         assert self.workdir is not None
@@ -341,12 +511,7 @@ class Supervisor:
             "--journal", str(journal), "--speed", repr(self.speed),
             "--rt-priority", str(self.rt_priority),
         ]  # fmt: skip
-        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
-        # A node's zenoh session needs few threads; a dozen sessions with zenoh's default
-        # pools (sized for the whole machine) thrash two cores.
-        env.setdefault("ZENOH_RUNTIME", ZENOH_NODE_RUNTIME)
-        # The scenario file is already resolved; the environment must not override it twice.
-        env = {k: v for k, v in env.items() if not k.startswith("NVSC_")}
+        env = self._node_env()
         with c.stderr_path.open("wb") as err:
             c.proc = subprocess.Popen(
                 cmd,
@@ -364,6 +529,12 @@ class Supervisor:
         give_up = time.monotonic() + HELLO_TIMEOUT_S
         while True:
             missing = want - hellos.heard()
+            sb = self._standby
+            if sb is not None and sb.ready_path is not None and not sb.ready_path.exists():
+                missing = missing | {("standby", 1)}
+                if not sb.alive():
+                    tail = "\n  ".join(sb.stderr_tail()) or "(no stderr)"
+                    raise RunError(f"the standby controller exited before the start:\n  {tail}")
             if not missing:
                 return
             for c in self.children:
@@ -383,26 +554,40 @@ class Supervisor:
         end_s = self.setup.n_ticks * self.setup.period_ns / 1e9
         grace_s = 10.0 + 2.0 * self.setup.period_ns / 1e9
         reported: set[str] = set()
+        pending = sorted((k.t_ns / 1e9, k.node) for k in self.setup.kills)
+        last_progress = 0.0
         while True:
             run_s = (time.time_ns() - t0_unix_ns) / 1e9 * self.speed
-            if self.progress is not None:
+            self._kill_due(run_s, pending)
+            if self.progress is not None and time.monotonic() - last_progress >= 0.1:
+                last_progress = time.monotonic()
                 self.progress(min(max(run_s, 0.0), end_s))
-            for c in self.children:
-                if c.name in reported or c.alive():
+            with self._lock:
+                children = [c for c in self.children if c.role != "standby"]
+            if self.restart:
+                time.sleep(0.02)  # the reaper may be handing over right now
+            for c in children:
+                if c.name in reported or c.alive() or c.replaced:
                     continue
                 rc = c.returncode()
                 if rc != 0:
                     dead.append(DeadNode(c.name, rc, c.stderr_tail()))
                 reported.add(c.name)
-            if all(not c.alive() for c in self.children):
+            if all(not c.alive() for c in children):
                 return
             if self._interrupt.is_set():
                 return
             if run_s > end_s + grace_s * self.speed:
                 return
-            time.sleep(0.1)
+            nxt = (pending[0][0] - run_s) / self.speed if pending else 0.1
+            time.sleep(min(0.1, max(0.001, nxt)))
 
     def _shutdown(self, dead: list[DeadNode], started: bool) -> None:
+        with self._lock:
+            self._shutting_down = True
+            if self._standby is not None:
+                self.children.append(self._standby)
+                self._standby = None
         for c in self.children:
             c.terminate()
         give_up = time.monotonic() + 10.0
@@ -420,8 +605,27 @@ class Supervisor:
         named = {d.name for d in dead}
         for c in self.children:
             rc = c.returncode()
+            if c.role == "standby" or c.replaced:
+                continue
             if c.name not in named and rc not in (0, None) and not self._interrupt.is_set():
                 dead.append(DeadNode(c.name, rc, c.stderr_tail()))
+
+
+def journal_paths(workdir: Path) -> dict[str, Path]:
+    """Every node journal of a run directory, by node name (``controller-2.r1``: a restart)."""
+    return {p.stem: p for p in sorted(workdir.glob("*.mcap"))}
+
+
+def run_log_meta(run: dict[str, Any]) -> dict[str, str]:
+    """The run log's ``run`` metadata from a run directory's ``run.json``."""
+    return {
+        "transport": str(run.get("transport", "")),
+        "speed": str(run.get("speed", "")),
+        "interface": str(run.get("interface", "")),
+        "dead_nodes": ",".join(run.get("dead_nodes", [])),
+        "kills": json.dumps(run.get("kills", [])),
+        "restarts": json.dumps(run.get("restarts", [])),
+    }
 
 
 def install_signal_handlers(sup: Supervisor) -> dict[int, Any]:
@@ -438,4 +642,12 @@ def restore_signal_handlers(old: dict[int, Any]) -> None:
         signal.signal(sig, h)
 
 
-__all__ = ["DeadNode", "RunError", "RunOutcome", "Supervisor", "node_names"]
+__all__ = [
+    "DeadNode",
+    "KillRecord",
+    "Restart",
+    "RunError",
+    "RunOutcome",
+    "Supervisor",
+    "node_names",
+]
