@@ -1,8 +1,9 @@
 """What ``nvsc log`` does with a run's MCAP log: summarise, export, re-run.
 
 Every function streams the file (through the MCAP index where the file has a summary), so
-memory stays flat whatever the log's length. A missing, non-MCAP, truncated or foreign file is
-a :class:`~nvsc.errors.LogError` naming it.
+memory stays flat whatever the log's length. A missing, non-MCAP, truncated, corrupt or foreign
+file is a :class:`~nvsc.errors.LogError` naming it; only :func:`log_info` reads an unfinished
+(truncated) file, up to its cut.
 """
 
 from __future__ import annotations
@@ -10,72 +11,85 @@ from __future__ import annotations
 import csv
 import fnmatch
 import json
+import re
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
-from mcap.reader import make_reader
 from numpy.typing import NDArray
 
-from nvsc.errors import LogError
-from nvsc.mcaplog import _BAD_FILE, iter_messages, read_metadata
+from nvsc.errors import ConfigError, FrameError, LogError, NvscError
+from nvsc.mcaplog import (
+    LogMessage,
+    is_finished,
+    iter_messages,
+    metadata_json,
+    read_metadata,
+    read_summary,
+)
 
 NS = 1_000_000_000
 #: Metrics that depend on the machine, not on the run.
 TIMING_KEYS = ("wall_s", "real_time_factor")
 
 
-def _summary(path: Path) -> Any:
-    try:
-        with path.open("rb") as fh:
-            return make_reader(fh).get_summary()
-    except _BAD_FILE as exc:
-        raise LogError(f"{path}: not a readable MCAP file ({exc})") from exc
-
-
-def _last(path: Path, topic: str) -> dict[str, Any] | None:
+def _last(path: Path, topic: str, truncated_ok: bool = False) -> dict[str, Any] | None:
     out = None
-    for m in iter_messages(path, [topic]):
+    for m in iter_messages(path, [topic], truncated_ok):
         out = m.data
     return out
 
 
 def log_info(path: str | Path) -> dict[str, Any]:
-    """Scenario, duration, channels (count, rate), attack windows, events, collisions, metrics."""
+    """Scenario, duration, channels (count, rate), attack windows, events, collisions, metrics.
+
+    An unfinished file (no footer: an interrupted write) is read through up to its cut; one
+    cut before its first complete chunk is a :class:`LogError`.
+    """
     p = Path(path)
-    meta = read_metadata(p)
-    summ = _summary(p)
+    meta = read_metadata(p, truncated_ok=True)
+    finished = is_finished(p)
+    summ = read_summary(p) if finished else None
     channels: dict[str, dict[str, Any]] = {}
     if summ is not None and summ.statistics is not None:
         st = summ.statistics
         t0, t1 = st.message_start_time, st.message_end_time
         by_id = {c.id: c for c in summ.channels.values()}
         schemas = {s.id: s.name for s in summ.schemas.values()}
+        lost = sorted(set(st.channel_message_counts) - set(by_id))
+        if lost:
+            raise LogError(f"{p}: not a readable MCAP file: corrupt (its statistics count "
+                           f"channel {lost[0]}, which its summary lacks)")  # fmt: skip
         for cid, n in sorted(st.channel_message_counts.items(), key=lambda kv: by_id[kv[0]].topic):
             ch = by_id[cid]
             channels[ch.topic] = {"messages": int(n), "schema": schemas.get(ch.schema_id, "")}
     else:  # no summary (an interrupted write): count by streaming
         t0 = t1 = None
-        for m in iter_messages(p):
+        for m in iter_messages(p, truncated_ok=True):
             c = channels.setdefault(m.topic, {"messages": 0, "schema": m.schema})
             c["messages"] += 1
             t0 = m.log_time_ns if t0 is None else min(t0, m.log_time_ns)
             t1 = m.log_time_ns if t1 is None else max(t1, m.log_time_ns)
+        if not finished and not channels:
+            raise LogError(f"{p}: not a readable MCAP file: truncated before its first complete "
+                           "chunk (no MCAP footer: an interrupted write?)")  # fmt: skip
     duration = ((t1 or 0) - (t0 or 0)) / NS
     for c in channels.values():
         c["rate_hz"] = round(c["messages"] / duration, 3) if duration > 0 else None
-    run = meta.get("run")
-    if run is not None:  # finished logs: no need to read the messages
-        windows = json.loads(run["windows"])
-        metrics = json.loads(run["metrics"])
-        ev = meta.get("plant_events")
-        events = json.loads(ev["json"]) if ev else []
+    if "run" in meta:  # finished logs: no need to read the messages
+        windows = metadata_json(p, meta, "run", "windows", "nvsc.AttackWindow", many=True)
+        metrics = metadata_json(p, meta, "run", "metrics", "nvsc.Metrics")
+        events = (
+            metadata_json(p, meta, "plant_events", "json", "nvsc.PlantEvent", many=True)
+            if "plant_events" in meta
+            else []
+        )
     else:
-        windows = [m.data for m in iter_messages(p, ["/dos/windows"])]
-        events = [m.data for m in iter_messages(p, ["/plant/events"])]
-        metrics = _last(p, "/run/metrics") or {}
+        windows = [m.data for m in iter_messages(p, ["/dos/windows"], truncated_ok=True)]
+        events = [m.data for m in iter_messages(p, ["/plant/events"], truncated_ok=True)]
+        metrics = _last(p, "/run/metrics", truncated_ok=True) or {}
     nv = meta["nvsc"]
     return {
         "file": str(p),
@@ -119,7 +133,8 @@ def flatten(obj: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def _file_name(topic: str) -> str:
-    return topic.strip("/").replace("/", ".") or "root"
+    # A topic comes from the file: it must never name a path outside the output directory.
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", topic.strip("/").replace("/", ".")) or "root"
 
 
 def _selected(path: Path, topics: str | None, start_s: float | None, end_s: float | None
@@ -127,7 +142,7 @@ def _selected(path: Path, topics: str | None, start_s: float | None, end_s: floa
     lo = None if start_s is None else round(start_s * NS)
     hi = None if end_s is None else round(end_s * NS)
     wanted = None
-    summ = _summary(path) if topics is not None else None
+    summ = read_summary(path) if topics is not None else None
     if summ is not None:  # let the index skip the chunks of other channels
         wanted = sorted({c.topic for c in summ.channels.values()
                          if fnmatch.fnmatchcase(c.topic, topics)})  # fmt: skip
@@ -160,15 +175,12 @@ def export(
     p = Path(path)
     read_metadata(p)
     out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise LogError(f"{out}: cannot create: {exc.strerror}") from exc
+    _mkdir(out)
     if fmt == "parquet":
         return _export_parquet(p, out, topics, start_s, end_s)
     if fmt not in ("csv", "ndjson"):
         raise LogError(f"unknown export format {fmt!r}; known: csv, ndjson, parquet")
-    files: dict[str, tuple[TextIO, Any]] = {}
+    files: dict[str, tuple[TextIO, Any, Any]] = {}
     written: list[Path] = []
     try:
         for m in _selected(p, topics, start_s, end_s):
@@ -185,22 +197,60 @@ def export(
             f = files.get(m.topic)
             if f is None:
                 fp = out / f"{_file_name(m.topic)}.{ext}"
-                fh = fp.open("w", newline="")
+                fh = _create(fp)
                 writer: Any = None
                 if ext == "csv":
                     writer = csv.DictWriter(fh, fieldnames=list(row), lineterminator="\n")
-                    writer.writeheader()
-                files[m.topic] = f = (fh, writer)
+                files[m.topic] = f = (fh, writer, row.keys())
                 written.append(fp)
-            fh, writer = f
-            if writer is not None:
-                writer.writerow({k: _csv_value(v) for k, v in row.items()})
-            else:
-                fh.write(json.dumps(row, separators=(",", ":")) + "\n")
+            fh, writer, columns = f
+            try:
+                if writer is not None:
+                    if row.keys() != columns:
+                        raise LogError(f"{p}: {m.topic} at {m.log_time_ns} ns: other fields than "
+                                       "the channel's first message (one CSV table per channel)")  # fmt: skip
+                    if fh.tell() == 0:
+                        writer.writeheader()
+                    writer.writerow({k: _csv_value(v) for k, v in row.items()})
+                else:
+                    fh.write(json.dumps(row, separators=(",", ":")) + "\n")
+            except OSError as exc:
+                raise LogError(f"{fh.name}: cannot write: {exc.strerror or exc}") from exc
     finally:
-        for fh, _ in files.values():
+        for fh, _, _ in files.values():
             fh.close()
     return written
+
+
+def _create(fp: Path) -> TextIO:
+    try:
+        return fp.open("w", newline="")
+    except OSError as exc:
+        raise LogError(f"{fp}: cannot write: {exc.strerror or exc}") from exc
+
+
+def _mkdir(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise LogError(f"{out}: cannot create: {exc.strerror or exc}") from exc
+
+
+def raw_frame(path: Path, m: LogMessage) -> tuple[str, int, bytes]:
+    """``(side, can_id, data)`` of a ``/bus/raw`` message, checked (11-bit id, <= 8 bytes)."""
+    d = m.data
+    where = f"{path}: {m.topic} at {m.log_time_ns} ns"
+    if d["side"] not in ("ctrl", "plant"):
+        raise LogError(f"{where}: side {d['side']!r} is neither ctrl nor plant")
+    if not 0 <= d["id"] <= 0x7FF:
+        raise LogError(f"{where}: id {d['id']} is not an 11-bit CAN identifier")
+    try:
+        data = bytes.fromhex(d["data"])
+    except ValueError as exc:
+        raise LogError(f"{where}: data {d['data']!r} is not hex") from exc
+    if len(data) > 8:
+        raise LogError(f"{where}: {len(data)} data bytes; a classic CAN frame has at most 8")
+    return d["side"], d["id"], data
 
 
 def _csv_value(v: Any) -> Any:
@@ -252,26 +302,24 @@ def export_can(
     if fmt not in CAN_FORMATS:
         raise LogError(f"unknown CAN log format {fmt!r}; known: {', '.join(CAN_FORMATS)}")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    _mkdir(out)
     writers: dict[str, Any] = {}
     paths: list[Path] = []
     try:
         for m in _selected(p, "/bus/raw", start_s, end_s):
-            side = m.data["side"]
-            w = writers.get(side)
-            if w is None:
-                fp = out / f"bus_raw_{side}.{fmt}"
-                w = writers[side] = can.Logger(str(fp))
-                paths.append(fp)
-            w.on_message_received(
-                can.Message(
-                    timestamp=m.log_time_ns / NS,
-                    arbitration_id=int(m.data["id"]),
-                    data=bytes.fromhex(m.data["data"]),
-                    is_extended_id=False,
-                    channel=side,
-                )
-            )
+            side, can_id, data = raw_frame(p, m)
+            fp = out / f"bus_raw_{side}.{fmt}"
+            try:
+                w = writers.get(side)
+                if w is None:
+                    w = writers[side] = can.Logger(str(fp))
+                    paths.append(fp)
+                w.on_message_received(
+                    can.Message(timestamp=m.log_time_ns / NS, arbitration_id=can_id, data=data,
+                                is_extended_id=False, channel=side)
+                )  # fmt: skip
+            except OSError as exc:
+                raise LogError(f"{fp}: cannot write: {exc.strerror or exc}") from exc
     finally:
         for w in writers.values():
             w.stop()
@@ -303,12 +351,20 @@ def rerun(path: str | Path) -> dict[str, Any]:
     recorded = _last(p, "/run/metrics")
     if recorded is None:
         raise LogError(f"{p}: no recorded metrics (/run/metrics): an unfinished log?")
-    with tempfile.TemporaryDirectory() as d:
-        f = Path(d) / "scenario.toml"
-        f.write_text(toml)
-        sc = load_scenario(f, env={})
-    setup = build_setup(sc)
-    r = simulate(setup)
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            f = Path(d) / "scenario.toml"
+            f.write_text(toml)
+            sc = load_scenario(f, env={})
+        setup = build_setup(sc)
+        r = simulate(setup)
+    except ConfigError as exc:  # it names the temporary file: name the log instead
+        where = f"{exc.key}: " if exc.key else ""
+        raise LogError(f"{p}: embedded scenario: {where}{exc.message}") from exc
+    except NvscError as exc:
+        if isinstance(exc, LogError):
+            raise
+        raise LogError(f"{p}: embedded scenario: {exc}") from exc
     now = compute_metrics(setup, History(r.t_ns, r.x0, r.x, r.u_cmd, r.hold), r.wall_s)
     now = json.loads(json.dumps(now))  # the same JSON form as the recorded object
     diffs = {}
@@ -341,39 +397,50 @@ def replay_frames(
     has none: its leader and vehicle states and its commands are encoded with the DBC, as the
     nodes would have sent them (states at the tick, commands with their tick as seq).
     """
-    from transport import frames
-
     p = Path(path)
     meta = read_metadata(p)
     lo = round(start_offset_s * NS)
     if meta["nvsc"].get("source") == "run":
         for m in iter_messages(p, ["/bus/raw"]):
-            if m.log_time_ns >= lo and m.data["side"] in sides:
-                yield m.log_time_ns, int(m.data["id"]), bytes.fromhex(m.data["data"])
+            side, can_id, data = raw_frame(p, m)
+            if m.log_time_ns >= lo and side in sides:
+                yield m.log_time_ns, can_id, data
         return
     topics = ["/leader/state"] + [
         f"/vehicle/{i}/{k}" for i in range(1, 33) for k in ("state", "input")
     ]
-    from transport import quant
-
     k = -1
     for m in iter_messages(p, topics):
-        d = m.data
         if m.topic == "/leader/state":
             k += 1  # the leader's tick counter
         if m.log_time_ns < lo:
             continue
-        if m.topic == "/leader/state":
-            x = quant.state(np_array([d["p_m"], d["v_mps"], d["a_mps2"]]))
-            yield (m.log_time_ns, *frames.encode(frames.LeaderState(*map(float, x))))
-            yield (m.log_time_ns, *frames.encode(frames.LeaderRef(quant.f0(d["f0_mps3"]), k)))
-        elif m.topic.endswith("/state"):
-            x = quant.state(np_array([d["p_m"], d["v_mps"], d["a_mps2"]]))
-            yield (m.log_time_ns, *frames.encode(frames.VehicleState(d["vehicle"], *map(float, x))))
-        elif "plant" in sides and not d["dropped"] and d["u_cmd_mps2"] is not None:
-            u = float(quant.command(np_array([d["u_cmd_mps2"]]))[0])
-            cmd = frames.Command(d["vehicle"], d["seq"] % 65536, u, d["seq"] % 16)
-            yield (m.log_time_ns, *frames.encode(cmd))
+        try:
+            yield from _sim_frames(m, k, sides)
+        except FrameError as exc:
+            raise LogError(f"{p}: {m.topic} at {m.log_time_ns} ns: {exc}") from exc
+
+
+def _sim_frames(m: LogMessage, k: int, sides: tuple[str, ...]) -> Iterator[tuple[int, int, bytes]]:
+    """The frames the nodes would have sent for one message of a simulation log."""
+    from transport import frames, quant
+
+    d = m.data
+    if m.topic == "/leader/state":
+        x = quant.state(np_array([d["p_m"], d["v_mps"], d["a_mps2"]]))
+        pair = frames.encode_pair(
+            frames.LeaderState(*map(float, x)),
+            frames.LeaderRef(quant.f0(d["f0_mps3"]), k % 65536, alive=k % 16),
+        )
+        for can_id, data in pair:
+            yield m.log_time_ns, can_id, data
+    elif m.topic.endswith("/state"):
+        x = quant.state(np_array([d["p_m"], d["v_mps"], d["a_mps2"]]))
+        yield (m.log_time_ns, *frames.encode(frames.VehicleState(d["vehicle"], *map(float, x))))
+    elif "plant" in sides and not d["dropped"] and d["u_cmd_mps2"] is not None:
+        u = float(quant.command(np_array([d["u_cmd_mps2"]]))[0])
+        cmd = frames.Command(d["vehicle"], d["seq"] % 65536, u, d["seq"] % 16)
+        yield (m.log_time_ns, *frames.encode(cmd))
 
 
 def np_array(v: list[float]) -> NDArray[np.float64]:

@@ -1,7 +1,8 @@
-"""Regenerate docs/reliability.md: each fault type on each transport, what was injected,
-detected and applied while invalid (must be 0), and the outcome.
+"""Regenerate docs/reliability.md: every fault type on command and state links over CAN
+(udp_multicast) and zenoh, the message authentication, process faults, and the soak runs.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/reliability.py [--seconds 6]
+        [--soak-minutes 10] [--only faults|kills|soak]
 
 Every number in the report is measured by this script in the run that writes it.
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -20,130 +22,328 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 
 from nvsc.runtime.busspec import BusSpec
-from nvsc.runtime.supervisor import Supervisor
-from nvsc.setup import build_setup
+from nvsc.runtime.journal import JournalData
+from nvsc.runtime.supervisor import RunOutcome, Supervisor
+from nvsc.setup import RunSetup, build_setup
 from scenarios import dump_toml, load_scenario
 from transport import quant
 
 VEHICLE = 2
 WINDOW = (2.0, 4.0)
-FAULTS: list[tuple[str, str]] = [
-    ("drop (DoS)", f'dos.links=[{{vehicle={VEHICLE}, schedule="windows", windows=[[{WINDOW[0]},{WINDOW[1]}]]}}]'),
-    ("delay 5 ms + jitter 5 ms", '{mode="delay", delay_s=0.005, jitter_s=0.005}'),
-    ("duplicate x2", '{mode="duplicate", copies=2}'),
-    ("reorder", '{mode="reorder"}'),
-    ("corrupt 1 bit", '{mode="corrupt", bit_flips=1}'),
-    ("corrupt 8 bits", '{mode="corrupt", bit_flips=8}'),
-    ("replay 0.5 s old", '{mode="replay", replay_age_s=0.5}'),
-    ("forged counter", '{mode="forge", forge="counter"}'),
-    ("forged data ID", '{mode="forge", forge="data_id"}'),
-    ("flood 20 frames each", '{mode="flood", flood_frames=20}'),
+KILL_AT_S = 3.0
+#: (label, fault spec or "dos", needs the MAC)
+COMMAND_FAULTS: list[tuple[str, str, bool]] = [
+    ("drop (DoS)", "dos", False),
+    ("delay 5 ms + jitter 5 ms", '{mode="delay", delay_s=0.005, jitter_s=0.005}', False),
+    ("duplicate x2", '{mode="duplicate", copies=2}', False),
+    ("reorder", '{mode="reorder"}', False),
+    ("corrupt 1 bit", '{mode="corrupt", bit_flips=1}', False),
+    ("corrupt 8 bits", '{mode="corrupt", bit_flips=8}', False),
+    ("replay 0.5 s old", '{mode="replay", replay_age_s=0.5}', False),
+    ("forged counter", '{mode="forge", forge="counter"}', False),
+    ("forged data ID", '{mode="forge", forge="data_id"}', False),
+    ("forged, valid for E2E (MAC on)", '{mode="forge", forge="valid"}', True),
+    ("flood 20 frames each", '{mode="flood", flood_frames=20}', False),
+    ("flood 60 frames each (over 100 % of 500 kbit/s)", '{mode="flood", flood_frames=60}', False),
 ]  # fmt: skip
-TRANSPORTS = [("CAN virtual (threads)", "can", "virtual", 0.25),
-              ("CAN udp_multicast", "can", "udp_multicast", 0.5),
+STATE_FAULTS: list[tuple[str, str, bool]] = [
+    (label, spec, mac) for label, spec, mac in COMMAND_FAULTS
+    if "valid for E2E" not in label and "60 frames" not in label
+]  # fmt: skip
+TRANSPORTS = [("CAN udp_multicast", "can", "udp_multicast", 0.5),
               ("zenoh", "zenoh", "", 0.25)]  # fmt: skip
+KILLS = [("controller-2", False), ("controller-2", True), ("plant-3", False),
+         ("proxy", False), ("logger", False), ("leader", False)]  # fmt: skip
 
 
-def sets_for(fault: str, seconds: float) -> list[str]:
-    base = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]",
-            "dos.links=[]"]  # fmt: skip
-    if fault.startswith("dos.links"):
-        return [*base[:2], fault]
-    spec = fault[:-1] + (f', vehicle={VEHICLE}, schedule="windows", '
-                         f"windows=[[{WINDOW[0]},{WINDOW[1]}]]}}")  # fmt: skip
-    return [*base, f"faults=[{spec}]"]
+def sets_for(spec: str, link: str, seconds: float, key_file: str | None) -> list[str]:
+    base = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]"]
+    where = (f'vehicle={VEHICLE}, link="{link}", schedule="windows", '
+             f"windows=[[{WINDOW[0]},{WINDOW[1]}]]")  # fmt: skip
+    if spec == "dos":
+        return [*base, f"dos.links=[{{{where}}}]"]
+    out = [*base, "dos.links=[]", f"faults=[{spec[:-1]}, {where}}}]"]
+    if key_file is not None:
+        out += ["e2e.mac=true", f'e2e.mac_key_file="{key_file}"']
+    return out
 
 
-def applied_while_invalid(journals: dict[str, Any]) -> int:
-    """Ticks where plant i applied a command other than the one controller i sent for it."""
-    sent = {r["k"]: r["u"] for _, r in journals[f"controller-{VEHICLE}"].get("/tick")}
+def controller_ticks(journals: dict[str, JournalData], v: int) -> dict[int, dict[str, Any]]:
+    """Controller ``v``'s ticks, over its journal and those of its restarts."""
+    out = {}
+    for jd in journals.values():
+        if jd.meta.get("role") == "controller" and jd.meta.get("index") == str(v):
+            out |= {r["k"]: r for _, r in jd.get("/tick")}
+    return out
+
+
+def applied_while_invalid_command(journals: dict[str, JournalData], v: int) -> int:
+    """Ticks where plant ``v`` applied a command other than the one its controller sent for it."""
+    sent = {k: r["u"] for k, r in controller_ticks(journals, v).items()}
     bad = 0
-    for _, r in journals[f"plant-{VEHICLE}"].get("/tick"):
-        if r["rx"] and r["k"] in sent:
-            want = float(quant.command(np.array([sent[r["k"]]]))[0])
-            if abs(r["u_rx"] - want) > 0.006:
+    for _, r in journals[f"plant-{v}"].get("/tick"):
+        if r["rx"]:
+            want = sent.get(r["k"])
+            if want is None or abs(r["u_rx"] - float(quant.command(np.array([want]))[0])) > 0.006:
                 bad += 1
     return bad
 
 
-def run_one(transport: str, iface: str, speed: float, sets: list[str]) -> dict[str, Any]:
+def applied_while_invalid_state(journals: dict[str, JournalData], setup: RunSetup) -> int:
+    """Controller ticks that used a state (any source) other than the one the source sent for
+    the tick it was taken as."""
+    sent: dict[int, dict[int, np.ndarray]] = {0: {}}
+    lead = setup.leader.x[:: setup.n_sub]
+    for jd in journals.values():
+        if jd.meta.get("role") == "plant":
+            i = int(jd.meta["index"])
+            sent[i] = {r["k"]: quant.state(np.array(r["x"])) for _, r in jd.get("/tick")}
+    bad = 0
+    for jd in journals.values():
+        if jd.meta.get("role") != "controller":
+            continue
+        for _, r in jd.get("/tick"):
+            for j, tick, *x in r["heard"]:
+                if tick < 0:
+                    continue  # the scenario's initial state, before anything was heard
+                want = quant.state(lead[tick]) if j == 0 else sent.get(j, {}).get(tick)
+                if want is not None and not np.allclose(x, want, rtol=0, atol=1e-9):
+                    bad += 1
+    return bad
+
+
+def run(transport: str, iface: str, speed: float, sets: list[str],
+        restart: bool = False) -> tuple[RunOutcome, RunSetup]:  # fmt: skip
     sc = load_scenario("paper-dos", sets, env={})
+    setup = build_setup(sc)
     bus = BusSpec.local(transport, iface or "udp_multicast")
     with tempfile.TemporaryDirectory() as d:
-        sup = Supervisor(build_setup(sc), dump_toml(sc), bus, speed=speed,
-                         threads=iface == "virtual", workdir=Path(d))  # fmt: skip
+        sup = Supervisor(setup, dump_toml(sc), bus, speed=speed, threads=iface == "virtual",
+                         workdir=Path(d), restart=restart)  # fmt: skip
         out = sup.run()
     assert out.merged is not None, out.dead
+    return out, setup
+
+
+def fault_row(out: RunOutcome, setup: RunSetup, link: str) -> dict[str, Any]:
+    assert out.merged is not None
     m, b = out.merged.metrics, out.merged.bus
-    link = b["links"][f"command/{VEHICLE}"]
-    injected = sum(b["faults"].values()) if b["faults"] else link["dropped"]
-    detected = link["invalid"] + link["stale"]
+    lk = b["links"][f"{link}/{VEHICLE}"]
+    injected = sum(b["faults"].values()) if b["faults"] else lk["dropped"]
+    j = out.merged.journals
+    bad = (applied_while_invalid_command(j, VEHICLE) if link == "command"
+           else applied_while_invalid_state(j, setup))  # fmt: skip
+    reasons = lk.get("invalid_by_reason", {}) | {"stale": lk.get("stale", 0),
+                                                 "sm_rejected": lk.get("sm_rejected", 0)}  # fmt: skip
+    load = b.get("bus_load", {}).get("plant" if link == "command" else "ctrl", {})
     return {
         "injected": injected,
-        "detected": detected,
-        "by_reason": link["invalid_by_reason"] | {"stale": link["stale"]},
-        "applied_invalid": applied_while_invalid(out.merged.journals),
-        "misses": b["deadline_misses"]["per_vehicle"][str(VEHICLE)],
+        "detected": lk.get("invalid", 0) + lk.get("stale", 0),
+        "by_reason": reasons,
+        "applied_invalid": bad,
+        "hold_ticks": int(out.merged.result.hold[:, VEHICLE - 1].sum()),
+        "stale_ticks": sum(b["stale_controller_ticks"].values()),
         "collided": m["collided"],
         "min_gap": min(m["min_gap_m"].values()),
-        "hold_ticks": int(out.merged.result.hold[:, VEHICLE - 1].sum()),
+        "load": load.get("share_of_500kbit"),
         "dead": [d.name for d in out.dead],
     }
+
+
+def kill_row(out: RunOutcome, setup: RunSetup, node: str) -> dict[str, Any]:
+    """What a kill cost: the node's journal loss, the run's verdict, the plants' hold time."""
+    assert out.merged is not None
+    j = out.merged.journals
+    jd = j.get(node)
+    kill = next(k for k in out.kills if k.node == node)
+    last_run_s = None
+    if jd is not None and jd.get("/start"):
+        st = jd.get("/start")[0][1]
+        last = max(t for recs in jd.topics.values() for t, _ in recs)
+        last_run_s = (last - st["t0_mono_ns"]) * st["speed"] / 1e9
+    r = out.merged.result
+    v = int(node.split("-")[1]) if node.startswith(("controller", "plant")) else None
+    gap = None
+    if node.startswith("controller") and out.restarts:
+        rx = np.array([rec["rx"] for _, rec in sorted((rec["k"], rec) for _, rec in
+                                                      j[f"plant-{v}"].get("/tick"))])  # fmt: skip
+        k_kill = int(kill.run_s / (setup.period_ns / 1e9))
+        after = np.nonzero(rx[k_kill:])[0]
+        gap = int(after[0]) if len(after) else None
+    return {
+        "kill_s": kill.run_s,
+        "last_s": last_run_s,
+        "lost_wall_s": None if last_run_s is None else (kill.run_s - last_run_s) / out_speed(out),
+        "dead": [f"{d.name} ({d.returncode})" for d in out.dead],
+        "restarts": out.restarts,
+        "cmd_gap_ticks": gap,
+        "hold_ticks": int(r.hold.sum()),
+        "collided": out.merged.metrics["collided"],
+        "min_gap": min(out.merged.metrics["min_gap_m"].values()),
+        "ticks": out.merged.metrics["ticks_logged"],
+        "v": v,
+    }
+
+
+def out_speed(out: RunOutcome) -> float:
+    st = next(jd.get("/start") for jd in out.merged.journals.values() if jd.get("/start"))  # type: ignore[union-attr]
+    return float(st[0][1]["speed"])
+
+
+def faults_section(seconds: float, key_file: str) -> tuple[str, bool, list[str], list[str]]:
+    sections, collided, no_mac = [], [], []
+    all_zero = True
+    for tname, transport, iface, speed in TRANSPORTS:
+        for link, table in (("command", COMMAND_FAULTS), ("state", STATE_FAULTS)):
+            rows = []
+            for label, spec, mac in table:
+                out, setup = run(transport, iface, speed,
+                                 sets_for(spec, link, seconds, key_file if mac else None))  # fmt: skip
+                r = fault_row(out, setup, link)
+                all_zero &= r["applied_invalid"] == 0
+                if r["collided"]:
+                    collided.append(f"{tname}, {link} link: {label}")
+                reasons = ", ".join(f"{k} {v}" for k, v in r["by_reason"].items() if v)
+                load = "-" if r["load"] is None else f"{100 * r['load']:.0f} %"
+                rows.append(f"| {label} | {r['injected']} | {r['detected']} ({reasons or '-'}) | "
+                            f"**{r['applied_invalid']}** | {r['hold_ticks']} | {r['stale_ticks']} "
+                            f"| {load} | {'yes' if r['collided'] else 'no'} | {r['min_gap']:.3f} |")  # fmt: skip
+                print(tname, link, label, r, flush=True)
+            who = ("the plant" if link == "command"
+                   else f"the controllers that listen to vehicle {VEHICLE}")  # fmt: skip
+            sections.append(
+                f"### {tname} (speed {speed}): {link} link of vehicle {VEHICLE}\n\n"
+                f"| fault | frames injected | rejected by {who} (by reason) | applied while "
+                "invalid | plant hold ticks | controller ticks with a stale source | bus load "
+                "| collision | min gap (m) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
+                + "\n".join(rows)
+            )  # fmt: skip
+        # What E2E alone lets through: the same forgery without the MAC.
+        out, setup = run(transport, iface, speed,
+                         sets_for('{mode="forge", forge="valid"}', "command", seconds, None))  # fmt: skip
+        r = fault_row(out, setup, "command")
+        no_mac.append(f"| {tname} | {r['injected']} | {r['applied_invalid']} | "
+                      f"{'yes' if r['collided'] else 'no'} | {r['min_gap']:.3f} |")  # fmt: skip
+        print(tname, "forge valid without MAC", r, flush=True)
+    return "\n\n".join(sections), all_zero, collided, no_mac
+
+
+def kills_section(seconds: float) -> str:
+    rows = []
+    for node, restart in KILLS:
+        sets = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]",
+                f'kills=[{{node="{node}", at_s={KILL_AT_S}}}]']  # fmt: skip
+        out, setup = run("can", "udp_multicast", 0.5, sets, restart=restart)
+        r = kill_row(out, setup, node)
+        print("kill", node, restart, r, flush=True)
+        lost = "-" if r["lost_wall_s"] is None else f"{1e3 * r['lost_wall_s']:.0f} ms"
+        if r["restarts"]:
+            rs = r["restarts"][0]
+            verdict = (f"restarted at {rs.resumed_run_s:.3f} s; first command applied "
+                       f"{r['cmd_gap_ticks']} ticks after the kill; exit 0")  # fmt: skip
+        else:
+            verdict = f"run reports {', '.join(r['dead']) or 'nothing'}; exit 1"
+        rows.append(f"| {node}{' with --restart' if restart else ''} | {r['kill_s']:.3f} | "
+                    f"{r['last_s']:.3f} | {lost} | {verdict} | {r['ticks']} | {r['hold_ticks']} | "
+                    f"{'yes' if r['collided'] else 'no'} | {r['min_gap']:.3f} |")  # fmt: skip
+    return ("| node killed (SIGKILL) | at run time (s) | its journal's last record (run time, s) "
+            "| lost (wall time) | verdict | ticks in the run log | plant hold ticks (all) | "
+            "collision | min gap (m) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
+            + "\n".join(rows))  # fmt: skip
+
+
+def soak_section(minutes: float) -> str:
+    sys.path.insert(0, str(Path(__file__).parent))
+    from soak import soak, to_markdown  # type: ignore[import-not-found]
+
+    parts = []
+    for transport in ("can", "zenoh"):
+        res = soak(minutes, transport, 0)
+        print("soak", transport, flush=True)
+        parts.append(to_markdown(res))
+    return "\n\n".join(parts)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=6.0)
+    ap.add_argument("--soak-minutes", type=float, default=10.0)
+    ap.add_argument("--only", choices=["faults", "kills", "soak"], default=None)
     ap.add_argument("--out", default="docs/reliability.md")
     a = ap.parse_args()
     t0 = time.time()
-    sections = []
-    all_zero = True
-    collided = []
-    for tname, transport, iface, speed in TRANSPORTS:
-        rows = []
-        for fname, fault in FAULTS:
-            r = run_one(transport, iface, speed, sets_for(fault, a.seconds))
-            all_zero &= r["applied_invalid"] == 0
-            if r["collided"]:
-                collided.append(f"{tname}: {fname}")
-            reasons = ", ".join(f"{k} {v}" for k, v in r["by_reason"].items() if v)
-            rows.append(f"| {fname} | {r['injected']} | {r['detected']} ({reasons or '-'}) | "
-                        f"**{r['applied_invalid']}** | {r['hold_ticks']} | "
-                        f"{'yes' if r['collided'] else 'no'} | {r['min_gap']:.3f} |")  # fmt: skip
-            print(tname, fname, r, flush=True)
-        sections.append(f"## {tname} (speed {speed})\n\n| fault | frames injected | rejected by the "
-                        "plant (by reason) | applied while invalid | plant hold ticks | collision "
-                        "| min gap (m) |\n| --- | --- | --- | --- | --- | --- | --- |\n"
-                        + "\n".join(rows))  # fmt: skip
-    text = f"""# Reliability: faults and attacks on a command link
+    old = Path(a.out).read_text() if Path(a.out).exists() else ""
+
+    def keep(title: str) -> str:  # a section this run does not regenerate
+        i = old.find(f"\n## {title}")
+        if i < 0:
+            return "(not generated yet)"
+        j = old.find("\n## ", i + 4)
+        return old[i + len(title) + 5 : j if j > 0 else None].strip()
+
+    with tempfile.TemporaryDirectory() as kd:
+        key_file = Path(kd) / "mac.key"
+        key_file.write_bytes(os.urandom(32))  # a fresh key per campaign, never logged
+        if a.only in (None, "faults"):
+            tables, all_zero, collided, no_mac = faults_section(a.seconds, str(key_file))
+            verdict = ("Every \"applied while invalid\" cell is "
+                       f"{'0' if all_zero else 'NOT 0: see the rows in bold'}. "
+                       + ("No run collided." if not collided
+                          else "Runs that collided: " + "; ".join(collided) + "."))  # fmt: skip
+            faults = f"{verdict}\n\n{tables}\n\n### What E2E alone lets through\n\n" + (
+                "The same E2E-valid forgery with `e2e.mac = false`: the plant cannot tell it "
+                "from its controller's command, so it applies it (3 m/s^2 above the genuine "
+                "input) in every period of the window.\n\n| transport | forged frames | "
+                "applied | collision | min gap (m) |\n| --- | --- | --- | --- | --- |\n"
+                + "\n".join(no_mac)
+            )  # fmt: skip
+        else:
+            faults = keep("Faults and attacks")
+        kills = kills_section(a.seconds) if a.only in (None, "kills") else keep("Process faults")
+        soaks = soak_section(a.soak_minutes) if a.only in (None, "soak") else keep("Soak")
+    text = f"""# Reliability: faults, attacks, process faults, soak
 
 Regenerate with `OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/reliability.py` (this run:
-{time.time() - t0:.0f} s, {time.strftime("%Y-%m-%d")}). Each row is one bus run of paper-dos
-shortened to {a.seconds:g} s (seed 0, default preset, hold input), with the fault applied by the
-proxy to every command for vehicle {VEHICLE} between {WINDOW[0]:g} s and {WINDOW[1]:g} s (about
-{(WINDOW[1] - WINDOW[0]) / 0.01:.0f} commands). The DoS schedule of paper-dos is off, except in
-the drop row.
+{time.time() - t0:.0f} s, {time.strftime("%Y-%m-%d")}; `--only faults|kills|soak` redoes one
+section). Each fault row is one bus run of paper-dos shortened to {a.seconds:g} s (seed 0, default
+preset, hold input, default `[e2e]` thresholds), with the fault applied by the proxy to every
+frame of vehicle {VEHICLE}'s link between {WINDOW[0]:g} s and {WINDOW[1]:g} s (about
+{(WINDOW[1] - WINDOW[0]) / 0.01:.0f} periods): its commands (command link), or its
+`VehicleState`/`PlantStatus` pairs (state link). The DoS schedule of paper-dos is off, except in
+the drop rows.
 
-- *frames injected*: commands the proxy dropped, delayed, duplicated, held back, corrupted,
-  or next to which it sent a replayed, forged or junk frame.
-- *rejected by the plant*: frames its E2E check refused: `crc`, `length`, `repeated`,
-  `wrong_sequence` (alive counter), and `stale` (a valid command for another tick: late,
-  replayed or duplicated). A late or dropped command also shows as hold ticks.
-- *applied while invalid*: ticks at which the plant applied a command that differs from the
-  one its controller sent for that tick (from the journals). It must be 0.
+- *frames injected*: frames the proxy dropped, delayed, duplicated, held back, corrupted, or
+  next to which it sent a replayed, forged or junk frame (a state pair is two frames).
+- *rejected by ...*: frames the E2E checks refused: `crc`, `length`, `repeated`,
+  `wrong_sequence` (alive counter), `mac`, and `stale` (a valid frame for another tick: late,
+  replayed or duplicated); `sm_rejected`: good frames not used because the receiver's E2E state
+  machine was not VALID. For a state link the counts are summed over the controllers that
+  listen to that vehicle. A lost command also shows as plant hold ticks, a lost state as
+  controller ticks with a stale source.
+- *applied while invalid*: for a command link, ticks at which the plant applied a command
+  other than the one its controller sent for that tick; for a state link, controller ticks
+  that used a state (of any source) other than the one that source sent for the tick it was
+  taken as. Both from the nodes' journals. They must be 0.
+- *bus load*: the side the fault is injected on, as a share of 500 kbit/s (udp_multicast and
+  zenoh have no bitrate: a real CAN bus would saturate above 100 %).
 
-Every "applied while invalid" cell is {"0" if all_zero else "NOT 0: see the rows in bold"}.
-{"No run collided." if not collided else "Runs that collided: " + "; ".join(collided) + "."}
+## Faults and attacks
 
-{chr(10).join(chr(10) + s for s in sections)}
+{faults}
 
-## What is not covered yet (issue 5)
+## Process faults
 
-E2E protection of the state and status frames (only commands carry a CRC and counter), the E2E
-state machine with configurable thresholds, message authentication, process faults with
-`--restart`, the soak run, and flooding up to bus saturation (the flood here is bounded to 20
-junk frames per command).
+CAN udp_multicast, speed 0.5, paper-dos shortened to {a.seconds:g} s with its DoS; the supervisor
+sends SIGKILL at {KILL_AT_S:g} s run time. Journals are flushed every `bus.flush_interval_s` (0.1 s
+wall time): *lost* is the wall time between the node's last journal record and its kill, which
+must stay under one flush interval plus one period. A killed node's arrays stop; the run log keeps
+everything the other nodes wrote.
+
+{kills}
+
+## Soak
+
+{soaks}
 """
     Path(a.out).write_text(text)
     print(f"wrote {a.out}")

@@ -67,6 +67,15 @@ class Transport(ABC):
         """Encode ``frame`` with the DBC and send it."""
         self.send(*frames.encode(frame))
 
+    def send_pair(
+        self,
+        state: frames.LeaderState | frames.VehicleState,
+        status: frames.LeaderRef | frames.PlantStatus,
+    ) -> None:
+        """Send a state frame and the frame that E2E-protects it, in that order."""
+        for cid, data in frames.encode_pair(state, status):
+            self.send(cid, data)
+
     def __enter__(self) -> Transport:
         return self
 

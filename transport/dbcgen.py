@@ -10,6 +10,12 @@ Quantisation (little-endian, signed where marked):
   acceleration: int16, 1 mm/s^2 (+-32.7 m/s^2);
 - ``f0``: int32, 1e-4 m/s^3; commands and applied inputs: int16, 0.01 m/s^2 (+-327 m/s^2);
 - counters: a 4-bit alive counter and a 16-bit sequence number (the command's tick).
+
+E2E: commands carry a CRC-8 over their data ID and bytes 1..7 (which include the 16-bit
+MAC, zero unless ``e2e.mac``). A state frame fills its 8 bytes, so the frame sent right after
+it (``LeaderRef`` after ``LeaderState``, ``PlantStatus_i`` after ``VehicleState_i``) carries
+the CRC and alive counter of the pair: its CRC covers its data ID, the state frame's 8 bytes
+and its own bytes but the CRC byte.
 """
 
 from __future__ import annotations
@@ -52,15 +58,18 @@ LAYOUTS: dict[str, tuple[Sig, ...]] = {
     LEADER_STATE.name: STATE,
     LEADER_REF.name: (
         Sig("f0_mps3", 0, 32, True, 1e-4, "m/s^3", "leader f_0 of (4)"),
-        Sig("tick", 32, 32, False, 1, "", "leader tick counter (liveness)"),
+        Sig("tick", 32, 16, False, 1, "", "leader tick (mod 65536): freshness of the pair"),
+        Sig("alive", 48, 4, False, 1, "", "E2E alive counter of the LeaderState/LeaderRef pair"),
+        Sig("crc", 56, 8, False, 1, "", "CRC-8 SAE J1850 over data ID, LeaderState, bytes 0..6"),
     ),
     VEHICLE_STATE.name: STATE,
     PLANT_STATUS.name: (
         Sig("hold", 0, 1, False, 1, "", "deadline timeout active"),
         Sig("valid", 1, 1, False, 1, "", "a command has been accepted (last_seq is meaningful)"),
-        Sig("last_seq", 8, 16, False, 1, "", "seq of the last accepted command"),
-        Sig("u_applied_mps2", 24, 16, True, 0.01, "m/s^2", "input applied over the last period"),
-        Sig("invalid_count", 40, 8, False, 1, "", "invalid command frames seen (mod 256)"),
+        Sig("alive", 4, 4, False, 1, "", "E2E alive counter of the VehicleState/PlantStatus pair"),
+        Sig("crc", 8, 8, False, 1, "", "CRC-8 SAE J1850 over data ID, VehicleState, bytes 0, 2..7"),
+        Sig("last_seq", 16, 16, False, 1, "", "seq of the last accepted command"),
+        Sig("u_applied_mps2", 32, 16, True, 0.01, "m/s^2", "input applied over the last period"),
         Sig("tick", 48, 16, False, 1, "", "plant tick of the state sent with it (mod 65536)"),
     ),
     NODE_HELLO.name: (
@@ -71,10 +80,11 @@ LAYOUTS: dict[str, tuple[Sig, ...]] = {
     ),
     RUN_START.name: (Sig("t0_ns", 0, 64, False, 1, "ns", "run time zero, Unix time (ns)"),),
     COMMAND.name: (
-        Sig("crc", 0, 8, False, 1, "", "CRC-8 SAE J1850 over data ID and bytes 1..5"),
+        Sig("crc", 0, 8, False, 1, "", "CRC-8 SAE J1850 over data ID and bytes 1..7"),
         Sig("alive", 8, 4, False, 1, "", "E2E alive counter"),
         Sig("seq", 16, 16, False, 1, "", "command sequence number (controller tick mod 65536)"),
         Sig("u_mps2", 32, 16, True, 0.01, "m/s^2", "commanded acceleration"),
+        Sig("mac", 48, 16, False, 1, "", "truncated HMAC-SHA256 (e2e.mac), else 0"),
     ),
 }
 

@@ -1,15 +1,23 @@
-"""AUTOSAR-E2E-style protection of commands: CRC-8 SAE J1850 and a 4-bit alive counter.
+"""AUTOSAR-E2E-style protection: CRC-8 SAE J1850, a 4-bit alive counter, the state machine.
 
-The CRC covers the 16-bit data ID (little-endian, not transmitted) and the payload after the
-CRC byte, so a frame that is valid for one vehicle is invalid for another. The counter check
-follows E2E Profile 1's states: a repeated counter, one too far ahead, or the first frame
-after a loss of communication (re-synchronisation).
+The CRC covers the 16-bit data ID (little-endian, not transmitted) and the protected bytes
+but the CRC byte, so a frame that is valid for one vehicle is invalid for another. The
+counter check follows E2E Profile 1: a repeated counter, one too far ahead, or the first
+frame after a loss of communication (re-synchronisation); every period without a new frame
+widens the accepted increment by one, as Profile 1's MaxDeltaCounter does, and after 14 of
+them the next frame re-synchronises (a 4-bit counter cannot tell more apart).
+
+:class:`StateMachine` is E2E_SM (AUTOSAR E2E protocol specification, E2E_SMCheck): NODATA,
+INIT, VALID, INVALID, driven by a window of the last check results, with one reading taken
+here: the first good frame in NODATA enters INIT *and* is counted there, so that with
+``min_ok_init = 1`` it is usable at once, as the simulation's first command is.
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 
 from crccheck.crc import Crc8SaeJ1850
 
@@ -48,22 +56,106 @@ class CounterCheck:
 
     max_delta: int = 3
     last: int | None = None
+    missed: int = 0
 
     def check(self, counter: int) -> CounterStatus:
         """Check ``counter`` (0..15) and, if accepted, remember it."""
         if not 0 <= counter < COUNTER_MOD:
             raise ValueError(f"alive counter must be 0..15, got {counter}")
         if self.last is None:
-            self.last = counter
+            self.last, self.missed = counter, 0
             return CounterStatus.INITIAL
         delta = (counter - self.last) % COUNTER_MOD
         if delta == 0:
             return CounterStatus.REPEATED
-        if delta > self.max_delta:
+        if delta > min(self.max_delta + self.missed, COUNTER_MOD - 2):
+            # Profile 1 re-synchronises on the received counter: the next frame in sequence
+            # after it is good again (the state machine decides when to trust the link).
+            self.last, self.missed = counter, 0
             return CounterStatus.WRONG_SEQUENCE
-        self.last = counter
+        self.last, self.missed = counter, 0
         return CounterStatus.OK if delta == 1 else CounterStatus.OK_SOME_LOST
+
+    def no_new_data(self) -> None:
+        """A period passed without a frame in sequence: accept one more lost frame next time."""
+        if self.last is not None:
+            self.missed += 1
+            if self.max_delta + self.missed >= COUNTER_MOD - 1:
+                self.resync()
 
     def resync(self) -> None:
         """Forget the last counter (after a deadline timeout the next valid frame re-initialises)."""
-        self.last = None
+        self.last, self.missed = None, 0
+
+
+class CheckStatus(enum.Enum):
+    """One check's result as the state machine counts it."""
+
+    OK = "ok"  # CRC, counter (and MAC) good
+    ERROR = "error"  # CRC, length, wrong sequence or MAC: counts against the link
+    REPEATED = "repeated"  # neither (a duplicate)
+    NO_NEW_DATA = "no_new_data"  # neither (a period without a frame, or only stale ones)
+
+
+class SmState(enum.Enum):
+    """E2E_SM states."""
+
+    NODATA = "nodata"
+    INIT = "init"
+    VALID = "valid"
+    INVALID = "invalid"
+
+
+@dataclass(frozen=True)
+class SmConfig:
+    """Thresholds of :class:`StateMachine` (the ``[e2e]`` keys of a scenario)."""
+
+    window_size: int = 3
+    min_ok_init: int = 1
+    max_error_init: int = 0
+    min_ok_valid: int = 1
+    max_error_valid: int = 1
+    min_ok_invalid: int = 1
+    max_error_invalid: int = 0
+
+
+@dataclass
+class StateMachine:
+    """E2E_SM of one receiver: data may be used only while :attr:`state` is VALID."""
+
+    cfg: SmConfig = field(default_factory=SmConfig)
+    state: SmState = SmState.NODATA
+    transitions: int = 0
+    _window: deque[CheckStatus] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self._window = deque(maxlen=self.cfg.window_size)
+
+    def update(self, status: CheckStatus) -> SmState:
+        """Add one check result; returns the new state."""
+        c = self.cfg
+        before = self.state
+        if self.state is SmState.NODATA:
+            if status in (CheckStatus.ERROR, CheckStatus.NO_NEW_DATA):
+                return self.state
+            self.state = SmState.INIT
+        self._window.append(status)
+        ok = sum(s is CheckStatus.OK for s in self._window)
+        err = sum(s is CheckStatus.ERROR for s in self._window)
+        if self.state is SmState.INIT:
+            if err <= c.max_error_init and ok >= c.min_ok_init:
+                self.state = SmState.VALID
+            elif err > c.max_error_init:
+                self.state = SmState.INVALID
+        elif self.state is SmState.VALID:
+            if not (err <= c.max_error_valid and ok >= c.min_ok_valid):
+                self.state = SmState.INVALID
+        elif err <= c.max_error_invalid and ok >= c.min_ok_invalid:
+            self.state = SmState.VALID
+        self.transitions += self.state is not before
+        return self.state
+
+    @property
+    def valid(self) -> bool:
+        """Whether the data may be used."""
+        return self.state is SmState.VALID

@@ -1,9 +1,14 @@
 """Frozen dataclasses of the bus frames, encoded and decoded strictly from the DBC.
 
 ``encode(frame) -> (can_id, payload)`` and ``decode(can_id, payload) -> frame``. Values out
-of a signal's range, unknown identifiers, wrong lengths and (for commands) a CRC that does
-not match raise :class:`~nvsc.errors.FrameError` naming the message and signal. zenoh
-carries the same payload bytes under the keys of :mod:`transport.ids`.
+of a signal's range, unknown identifiers, wrong lengths and a CRC that does not match raise
+:class:`~nvsc.errors.FrameError` naming the message and signal. zenoh carries the same
+payload bytes under the keys of :mod:`transport.ids`.
+
+E2E: a command's CRC covers its own bytes. ``LeaderRef`` and ``PlantStatus`` protect the
+pair they form with the state frame sent just before them (:data:`transport.ids.PAIRS`):
+:func:`encode` and :func:`decode` take that frame's payload as ``companion``; without it a
+pair frame is decoded unchecked (for tools that only look), never by a receiver.
 """
 
 from __future__ import annotations
@@ -44,10 +49,11 @@ class LeaderState:
 
 @dataclass(frozen=True)
 class LeaderRef:
-    """Leader ``f_0`` (m/s^3) and its tick counter."""
+    """Leader ``f_0`` (m/s^3), the tick (mod 65536) and the pair's alive counter."""
 
     f0_mps3: float
     tick: int
+    alive: int = 0
 
 
 @dataclass(frozen=True)
@@ -64,25 +70,26 @@ class VehicleState:
 class PlantStatus:
     """A plant's report, sent right after its state: hold flag, echo of the last accepted
     command (``valid`` is false before the first one), the input applied over the last
-    period (m/s^2), invalid frames seen, and the tick of the state it follows."""
+    period (m/s^2), the tick of the state it follows and the pair's alive counter."""
 
     vehicle: int
     hold: bool
     last_seq: int
     u_applied_mps2: float
-    invalid_count: int
     tick: int = 0
     valid: bool = True
+    alive: int = 0
 
 
 @dataclass(frozen=True)
 class Command:
-    """A command to a plant (m/s^2) with its sequence number and alive counter."""
+    """A command to a plant (m/s^2) with its sequence number, alive counter and MAC (0: none)."""
 
     vehicle: int
     seq: int
     u_mps2: float
     alive: int
+    mac: int = 0
 
 
 @dataclass(frozen=True)
@@ -129,26 +136,52 @@ def _signals(frame: Frame) -> dict[str, Any]:
     return d
 
 
-def encode(frame: Frame) -> tuple[int, bytes]:
-    """The CAN identifier and payload of ``frame``."""
+def _crc_of(kind: ids.FrameKind, vehicle: int, data: bytes, companion: bytes) -> int:
+    i = ids.CRC_BYTE[kind.name]
+    return crc8(ids.e2e_data_id(vehicle, kind), companion + data[:i] + data[i + 1 :])
+
+
+def encode(frame: Frame, companion: bytes | None = None) -> tuple[int, bytes]:
+    """The CAN identifier and payload of ``frame``.
+
+    ``companion`` is the payload of the state frame a ``LeaderRef`` or ``PlantStatus``
+    protects (required for those).
+    """
     kind = _KIND[type(frame)]
     vehicle = getattr(frame, "vehicle", 0)
+    name = kind.message_name(vehicle)
     try:
         can_id = kind.can_id(vehicle)
         msg = database().get_message_by_frame_id(can_id)
         sig = _signals(frame)
-        if isinstance(frame, Command):
+        if kind.name in ids.CRC_BYTE:
             sig["crc"] = 0
         data = bytearray(msg.encode(sig, strict=True, scaling=True))
     except (ValueError, KeyError, cantools.database.errors.EncodeError) as exc:
-        raise FrameError(f"cannot encode {kind.message_name(vehicle)}: {exc}") from exc
-    if isinstance(frame, Command):
-        data[0] = crc8(ids.e2e_data_id(vehicle), bytes(data[1:]))
+        raise FrameError(f"cannot encode {name}: {exc}") from exc
+    if kind.name in ids.CRC_BYTE:
+        if kind in ids.PAIRS and (companion is None or len(companion) != ids.PAIRS[kind].dlc):
+            raise FrameError(
+                f"cannot encode {name}: needs the payload of the state frame it protects"
+            )
+        data[ids.CRC_BYTE[kind.name]] = _crc_of(kind, vehicle, bytes(data), companion or b"")
     return can_id, bytes(data)
 
 
-def decode(can_id: int, data: bytes) -> Frame:
-    """Decode a payload received with identifier ``can_id``."""
+def encode_pair(state: LeaderState | VehicleState, status: LeaderRef | PlantStatus) -> tuple[
+    tuple[int, bytes], tuple[int, bytes]
+]:  # fmt: skip
+    """A state frame and the frame that protects it, in sending order."""
+    sid, sdata = encode(state)
+    return (sid, sdata), encode(status, companion=sdata)
+
+
+def decode(can_id: int, data: bytes, companion: bytes | None = None) -> Frame:
+    """Decode a payload received with identifier ``can_id``.
+
+    A command's CRC is always checked; a ``LeaderRef``'s or ``PlantStatus``'s when the
+    payload of the state frame it protects is given as ``companion``.
+    """
     try:
         kind, vehicle = ids.lookup(can_id)
     except KeyError as exc:
@@ -156,10 +189,14 @@ def decode(can_id: int, data: bytes) -> Frame:
     name = kind.message_name(vehicle)
     if len(data) != kind.dlc:
         raise FrameError(f"{name} (0x{can_id:03X}): length {len(data)}, expected {kind.dlc}")
-    if kind is ids.COMMAND:
-        want = crc8(ids.e2e_data_id(vehicle), bytes(data[1:]))
-        if data[0] != want:
-            raise CrcError(f"{name} (0x{can_id:03X}): CRC 0x{data[0]:02X}, expected 0x{want:02X}")
+    if kind.name in ids.CRC_BYTE and (kind not in ids.PAIRS or companion is not None):
+        i = ids.CRC_BYTE[kind.name]
+        if kind in ids.PAIRS and len(companion or b"") != ids.PAIRS[kind].dlc:
+            raise CrcError(f"{name} (0x{can_id:03X}): the state frame it protects has "
+                           f"{len(companion or b'')} bytes")  # fmt: skip
+        want = _crc_of(kind, vehicle, bytes(data), companion or b"")
+        if data[i] != want:
+            raise CrcError(f"{name} (0x{can_id:03X}): CRC 0x{data[i]:02X}, expected 0x{want:02X}")
     msg = database().get_message_by_frame_id(can_id)
     try:
         sig = msg.decode(bytes(data), decode_choices=False, scaling=True)
@@ -170,7 +207,7 @@ def decode(can_id: int, data: bytes) -> Frame:
     if cls is PlantStatus:
         sig["hold"] = bool(sig["hold"])
         sig["valid"] = bool(sig["valid"])
-    for k in ("tick", "last_seq", "invalid_count", "seq", "alive", "role", "index", "state"):
+    for k in ("tick", "last_seq", "seq", "alive", "role", "index", "state", "mac"):
         if k in sig:
             sig[k] = int(sig[k])
     for k in ("pid", "t0_ns"):

@@ -62,7 +62,7 @@ LEADER_STATE = FrameKind("LeaderState", 0x100, False, 8, 10, "Leader", "leader/s
 LEADER_REF = FrameKind("LeaderRef", 0x101, False, 8, 10, "Leader", "leader/ref")
 VEHICLE_STATE = FrameKind("VehicleState", 0x200, True, 8, 10, "Plant", "vehicle/{i}/state")
 PLANT_STATUS = FrameKind("PlantStatus", 0x280, True, 8, 10, "Plant", "vehicle/{i}/status")
-COMMAND = FrameKind("Command", 0x300, True, 6, 10, "Controller", "vehicle/{i}/command")
+COMMAND = FrameKind("Command", 0x300, True, 8, 10, "Controller", "vehicle/{i}/command")
 
 # Run control: low identifiers win CAN arbitration. Not forwarded by the DoS proxy.
 NODE_HELLO = FrameKind("NodeHello", 0x010, False, 4, 100, "Node", "control/hello")
@@ -117,6 +117,13 @@ def parse_raw_key(prefix: str, key: str) -> int | None:
         return None
 
 
-def e2e_data_id(vehicle: int) -> int:
-    """The 16-bit E2E data ID of vehicle ``vehicle``'s command (its CAN identifier)."""
-    return COMMAND.can_id(vehicle)
+def e2e_data_id(vehicle: int, kind: FrameKind = COMMAND) -> int:
+    """The 16-bit E2E data ID of a protected frame: its CAN identifier."""
+    return kind.can_id(vehicle)
+
+
+#: E2E-protected frames that also protect the state frame sent just before them (the state
+#: fills its 8 bytes): protected kind -> companion kind.
+PAIRS: dict[FrameKind, FrameKind] = {LEADER_REF: LEADER_STATE, PLANT_STATUS: VEHICLE_STATE}
+#: Byte that carries the CRC, per protected kind.
+CRC_BYTE: dict[str, int] = {COMMAND.name: 0, LEADER_REF.name: 7, PLANT_STATUS.name: 1}

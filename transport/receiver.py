@@ -1,9 +1,13 @@
-"""The plant side of a command link: E2E check, counting of invalid frames, deadline monitor.
+"""Receivers with E2E protection: a plant's commands, a controller's state frames.
 
-Every received frame for this vehicle's command identifier is checked in order: length,
-CRC over the data ID (:class:`~transport.frames.CrcError`), then the alive counter. Only a
-frame that passes all three can be applied; every other one is counted by reason and dropped.
-At each plant period :meth:`CommandReceiver.tick` feeds the newest accepted command to the
+Every frame is checked in order: length, CRC over the data ID (and for a state, over the
+pair it forms with the frame before it), freshness (the tick it is for), the MAC if there
+is one, the alive counter; then the E2E state machine (:class:`~transport.e2e.StateMachine`)
+decides whether a good frame may be used: only while it is VALID. Every other frame is
+counted by reason and dropped; a frame for an earlier tick is ``stale`` (late or replayed)
+and treated as lost.
+
+At each plant period :meth:`CommandReceiver.tick` feeds the newest usable command to the
 :class:`~plants.deadline.DeadlineMonitor` (the same logic as the simulation's) and returns
 the input to apply. After a deadline timeout the counter check re-synchronises on the next
 valid frame, as E2E does after a loss of communication.
@@ -17,30 +21,78 @@ import numpy as np
 
 from nvsc.errors import FrameError
 from plants.deadline import DeadlineMonitor
-from transport import frames, ids, quant
+from transport import frames, ids, quant, secoc
 from transport.base import RawFrame
-from transport.e2e import CounterCheck, CounterStatus
+from transport.e2e import (
+    CheckStatus,
+    CounterCheck,
+    CounterStatus,
+    SmConfig,
+    SmState,
+    StateMachine,
+)
 
 
 @dataclass
 class ReceiverCounts:
-    """Frames seen by one command receiver, by outcome."""
+    """Frames seen by one receiver, by outcome."""
 
     accepted: int = 0
     crc: int = 0
     length: int = 0
     repeated: int = 0
     wrong_sequence: int = 0
+    mac: int = 0
     stale: int = 0
+    #: Good frames not used because the state machine was not VALID.
+    sm_rejected: int = 0
 
     @property
     def invalid(self) -> int:
-        """Frames rejected as corrupted, truncated, repeated or out of sequence.
+        """Frames rejected as corrupted, truncated, repeated, out of sequence or forged.
 
-        ``stale`` frames (a valid command for another tick: late, or replayed) are counted
-        apart: they are never applied, but a late one is a loss, not an attack.
+        ``stale`` frames (a valid frame for another tick: late, or replayed) are counted
+        apart: they are never used, but a late one is a loss, not an attack; so are
+        ``sm_rejected`` ones, which are good but came while the link was not trusted.
         """
-        return self.crc + self.length + self.repeated + self.wrong_sequence
+        return self.crc + self.length + self.repeated + self.wrong_sequence + self.mac
+
+
+@dataclass
+class _Link:
+    """The E2E state of one protected source."""
+
+    counter: CounterCheck
+    sm: StateMachine
+    counts: ReceiverCounts = field(default_factory=ReceiverCounts)
+    checked: bool = False  # a check result this period (else: no new data)
+    in_sequence: bool = False  # a frame passed the counter check this period
+
+    def result(self, status: CheckStatus) -> bool:
+        """Record one check; whether the frame may be used."""
+        self.checked = True
+        usable = self.sm.update(status) is SmState.VALID and status is CheckStatus.OK
+        if status is CheckStatus.OK and not usable:
+            self.counts.sm_rejected += 1
+        return usable
+
+    def end_period(self) -> None:
+        if not self.checked:
+            self.sm.update(CheckStatus.NO_NEW_DATA)
+        if not self.in_sequence:  # this period's frame was lost (or damaged)
+            self.counter.no_new_data()
+        self.checked = self.in_sequence = False
+
+    def counter_status(self, alive: int) -> CheckStatus:
+        st = self.counter.check(alive)
+        self.in_sequence = self.in_sequence or st.accepted
+        if st is CounterStatus.REPEATED:
+            self.counts.repeated += 1
+            return CheckStatus.REPEATED
+        if st is CounterStatus.WRONG_SEQUENCE:
+            self.counts.wrong_sequence += 1
+            return CheckStatus.ERROR
+        return CheckStatus.OK
 
 
 @dataclass
@@ -55,50 +107,69 @@ class CommandReceiver:
         A one-plant deadline monitor (``DeadlineMonitor.start(1, ...)``).
     max_delta
         Largest accepted alive-counter increment.
+    sm
+        Thresholds of the E2E state machine.
+    mac_key
+        Key of the commands' MAC (``None``: commands carry none and it is not checked).
     """
 
     vehicle: int
     monitor: DeadlineMonitor
     max_delta: int = 3
-    counts: ReceiverCounts = field(default_factory=ReceiverCounts)
-    _counter: CounterCheck = field(init=False)
+    sm: SmConfig = field(default_factory=SmConfig)
+    mac_key: bytes | None = None
+    _link: _Link = field(init=False)
     _pending: frames.Command | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
-        self._counter = CounterCheck(self.max_delta)
+        self._link = _Link(CounterCheck(self.max_delta), StateMachine(self.sm))
         self.can_id = ids.COMMAND.can_id(self.vehicle)
+
+    @property
+    def counts(self) -> ReceiverCounts:
+        """Frames seen, by outcome."""
+        return self._link.counts
+
+    @property
+    def state(self) -> str:
+        """The E2E state machine's state (``nodata``, ``init``, ``valid``, ``invalid``)."""
+        return self._link.sm.state.value
 
     def on_frame(self, raw: RawFrame, expect_seq: int | None = None) -> frames.Command | None:
         """Check one received frame; returns the command if it may be applied.
 
-        ``expect_seq`` (the plant's current tick mod 65536) makes a valid command for an
-        earlier tick count as ``stale``: it arrived past its deadline (or was replayed) and
-        is treated as lost.
+        ``expect_seq`` is the plant's current tick: a valid command for another tick counts
+        as ``stale`` (it arrived past its deadline, or was replayed) and is treated as lost;
+        it is also the MAC's freshness value.
         """
         if raw.can_id != self.can_id:
             return None
+        link = self._link
         try:
             cmd = frames.decode(raw.can_id, raw.data)
         except frames.CrcError:
-            self.counts.crc += 1
+            link.counts.crc += 1
+            link.result(CheckStatus.ERROR)
             return None
         except FrameError:
-            self.counts.length += 1
+            link.counts.length += 1
+            link.result(CheckStatus.ERROR)
             return None
         assert isinstance(cmd, frames.Command)
         # Freshness before the counter: a replayed or late frame must not move the counter,
         # or it could make the next genuine frame look out of sequence.
         if expect_seq is not None and cmd.seq != expect_seq % 65536:
-            self.counts.stale += 1
+            link.counts.stale += 1
             return None
-        status = self._counter.check(cmd.alive)
-        if status is CounterStatus.REPEATED:
-            self.counts.repeated += 1
+        if self.mac_key is not None and not secoc.verify(
+            cmd, raw.data, self.mac_key, cmd.seq if expect_seq is None else expect_seq
+        ):
+            link.counts.mac += 1
+            link.result(CheckStatus.ERROR)
             return None
-        if status is CounterStatus.WRONG_SEQUENCE:
-            self.counts.wrong_sequence += 1
+        if not link.result(link.counter_status(cmd.alive)):
             return None
-        self.counts.accepted += 1
+        link.counts.accepted += 1
         self._pending = cmd
         return cmd
 
@@ -106,17 +177,18 @@ class CommandReceiver:
         """Apply the newest accepted command (if any) at ``t_ns``; returns the input (m/s^2)."""
         cmd = self._pending
         self._pending = None
+        self._link.end_period()
         was_timed_out = bool(self.monitor.timed_out[0])
         if cmd is None:
             out = self.monitor.update(t_ns, np.zeros(1, np.bool_), np.zeros(1), 0)
         else:
             out = self.monitor.update(t_ns, np.ones(1, np.bool_), np.array([cmd.u_mps2]), cmd.seq)
         if self.monitor.timed_out[0] and not was_timed_out:
-            self._counter.resync()
+            self._link.counter.resync()
         return float(out[0])
 
     def status(self, tick: int = 0, u_applied: float | None = None) -> frames.PlantStatus:
-        """The plant's status frame for the state of ``tick``.
+        """The plant's status frame for the state of ``tick`` (its alive counter: ``tick``).
 
         ``u_applied`` is the input applied over the period that ended at ``tick`` (m/s^2);
         by default the value the monitor applies now.
@@ -128,7 +200,101 @@ class CommandReceiver:
             bool(self.monitor.timed_out[0]),
             seq % 65536 if seq >= 0 else 0,
             float(np.clip(u, *quant.APPLIED_LIMITS)),
-            self.counts.invalid % 256,
             tick=tick % 65536,
             valid=seq >= 0,
+            alive=tick % 16,
         )
+
+
+@dataclass(frozen=True)
+class Heard:
+    """A state a controller may use: source ``0`` (leader) or a follower, its tick (mod
+    65536), the state (m, m/s, m/s^2) and the frame that protected it."""
+
+    source: int
+    tick: int
+    x: tuple[float, float, float]
+    status: frames.LeaderRef | frames.PlantStatus
+
+
+@dataclass
+class StateReceiver:
+    """A controller's receiver of the leader's and some followers' state pairs.
+
+    Each source sends its state frame, then the frame that protects the pair (``LeaderRef``,
+    ``PlantStatus``); :meth:`on_frame` returns a :class:`Heard` when such a pair passes
+    every check and the source's state machine is VALID.
+
+    Parameters
+    ----------
+    sources
+        Followers listened to (the leader, source 0, always is).
+    max_delta
+        Largest accepted alive-counter increment.
+    sm
+        Thresholds of the E2E state machines (one per source).
+    """
+
+    sources: tuple[int, ...]
+    max_delta: int = 3
+    sm: SmConfig = field(default_factory=SmConfig)
+    links: dict[int, _Link] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.links = {j: _Link(CounterCheck(self.max_delta), StateMachine(self.sm))
+                      for j in (0, *self.sources)}  # fmt: skip
+        self._state_ids = {ids.LEADER_STATE.can_id(): 0}
+        self._state_ids |= {ids.VEHICLE_STATE.can_id(j): j for j in self.sources}
+        self._status_ids = {ids.LEADER_REF.can_id(): 0}
+        self._status_ids |= {ids.PLANT_STATUS.can_id(j): j for j in self.sources}
+        self._pending: dict[int, bytes] = {}
+
+    def counts(self) -> dict[str, dict[str, int]]:
+        """Frames seen per source (``"0"``: the leader), by outcome."""
+        return {str(j): vars(link.counts) | {"invalid": link.counts.invalid}
+                for j, link in self.links.items()}  # fmt: skip
+
+    def states(self) -> dict[int, str]:
+        """Each source's state-machine state."""
+        return {j: link.sm.state.value for j, link in self.links.items()}
+
+    def on_frame(self, raw: RawFrame, expect_tick: int) -> Heard | None:
+        """Check one received frame; a :class:`Heard` when it completes a usable pair."""
+        j = self._state_ids.get(raw.can_id)
+        if j is not None:
+            self._pending[j] = raw.data
+            return None
+        j = self._status_ids.get(raw.can_id)
+        if j is None:
+            return None
+        link = self.links[j]
+        state = self._pending.get(j)  # kept: a repeated status pairs with it again
+        kind = ids.LEADER_STATE if j == 0 else ids.VEHICLE_STATE
+        try:
+            if state is None or len(state) != kind.dlc:
+                # The frame it protects never came (or came cut short): the pair is broken.
+                raise frames.CrcError(f"0x{raw.can_id:03X}: no state frame before it")
+            st = frames.decode(raw.can_id, raw.data, companion=state)
+            xs = frames.decode(kind.can_id(j), state)
+        except frames.CrcError:
+            link.counts.crc += 1
+            link.result(CheckStatus.ERROR)
+            return None
+        except FrameError:
+            link.counts.length += 1
+            link.result(CheckStatus.ERROR)
+            return None
+        assert isinstance(st, frames.LeaderRef | frames.PlantStatus)
+        assert isinstance(xs, frames.LeaderState | frames.VehicleState)
+        if st.tick != expect_tick % 65536:
+            link.counts.stale += 1
+            return None
+        if not link.result(link.counter_status(st.alive)):
+            return None
+        link.counts.accepted += 1
+        return Heard(j, st.tick, (xs.p_m, xs.v_mps, xs.a_mps2), st)
+
+    def end_period(self) -> None:
+        """Close a control period: a source without a checked pair had no new data."""
+        for link in self.links.values():
+            link.end_period()

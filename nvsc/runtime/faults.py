@@ -1,16 +1,20 @@
-"""Faults and attacks other than dropping, as the DoS proxy applies them to command frames.
+"""Faults and attacks other than dropping, as the DoS proxy applies them.
 
 Pure logic: :meth:`FaultInjector.process` takes one frame and its times and returns what to
 send and when; the proxy does the sending. Every mode acts inside the windows of its
-schedule on one vehicle's command link:
+schedule on one vehicle's command link (its commands), or state link (its ``VehicleState``
+and ``PlantStatus`` frames, which form one E2E-protected pair):
 
 - ``delay``: forward after ``delay_s`` plus a uniform jitter up to ``jitter_s``;
 - ``duplicate``: forward ``copies`` times;
 - ``reorder``: hold a frame and forward it after the next one (or one period later);
 - ``corrupt``: flip ``bit_flips`` random bits of the payload;
 - ``replay``: forward it, and also re-send the frame of about ``replay_age_s`` ago;
-- ``forge``: forward it, and also inject a frame commanding 0 m/s^2 with a valid CRC but a
-  wrong alive counter (``counter``), or with the CRC of another vehicle's data ID (``data_id``);
+- ``forge``: forward it, and also inject a forged frame (a command of 0 m/s^2; on a state
+  link a state 50 m ahead of the true one, with its status) with a valid CRC but a wrong
+  alive counter (``counter``), or with the CRC of another vehicle's data ID (``data_id``);
+  or (``valid``, commands only) send *ahead of* the genuine command one valid for E2E (CRC,
+  counter, sequence) commanding 3 m/s^2 more, whose MAC (if any) the forger cannot know;
 - ``flood``: forward it, and also send ``flood_frames`` junk frames with identifier 0x001
   (which wins arbitration over every nvsc frame).
 """
@@ -18,17 +22,19 @@ schedule on one vehicle's command link:
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from nvsc.seeding import stream
 from nvsc.setup import FaultLink, RunSetup
-from transport import frames, ids
+from transport import frames, ids, quant
 from transport.e2e import crc8
 
 FLOOD_ID = 0x001
 STREAM_FAULTS = 7
+#: How far ahead of the true position a forged state puts its vehicle (m).
+FORGED_OFFSET_M = 50.0
 
 
 @dataclass
@@ -57,28 +63,37 @@ class FaultInjector:
             self._by_vehicle.setdefault(fl.vehicle, []).append((fl, w, rng))
         self._history: dict[int, deque[tuple[int, bytes]]] = {}
         self._held: dict[int, bytes] = {}
+        self._last_state: dict[int, bytes] = {}
         self.period_ns = self.setup.period_ns
 
-    def active(self, vehicle: int, t_run: int) -> tuple[FaultLink, np.random.Generator] | None:
-        """The first fault of ``vehicle``'s command link active at run time ``t_run``."""
+    def active(
+        self, vehicle: int, t_run: int, link: str = "command"
+    ) -> tuple[FaultLink, np.random.Generator] | None:
+        """The first fault of ``vehicle``'s ``link`` active at run time ``t_run``."""
         for fl, w, rng in self._by_vehicle.get(vehicle, ()):
-            if len(w) and np.any((w[:, 0] <= t_run) & (t_run < w[:, 1])):
+            if fl.link == link and len(w) and np.any((w[:, 0] <= t_run) & (t_run < w[:, 1])):
                 return fl, rng
         return None
 
     def process(self, can_id: int, data: bytes, now_ns: int, t_run: int) -> list[Emission]:
-        """What to send for a command frame received at ``now_ns`` (run time ``t_run``)."""
+        """What to send for a frame received at ``now_ns`` (run time ``t_run``)."""
         out = [Emission(now_ns, can_id, data, False)]
         try:
             kind, v = ids.lookup(can_id)
         except KeyError:
             return out
-        if kind is not ids.COMMAND:
+        if kind is ids.COMMAND:
+            link = "command"
+        elif kind in (ids.VEHICLE_STATE, ids.PLANT_STATUS):
+            link = "state"
+        else:
             return out
         hist = self._history.setdefault(can_id, deque(maxlen=4096))
         hist.append((t_run, data))
+        if kind is ids.VEHICLE_STATE:
+            self._last_state[v] = data
         held = self._held.pop(can_id, None)
-        hit = self.active(v, t_run)
+        hit = self.active(v, t_run, link)
         if hit is None:
             if held is not None:  # a reordered frame still waiting: release it after this one
                 out.append(Emission(now_ns, can_id, held, True))
@@ -110,22 +125,56 @@ class FaultInjector:
                 out.append(Emission(now_ns, can_id, old, True))
             return out
         if fl.mode == "forge":
-            cmd = frames.decode(can_id, data)
-            assert isinstance(cmd, frames.Command)
-            if c.forge == "counter":
-                fake = frames.Command(v, cmd.seq, 0.0, (cmd.alive + 7) % 16)
-                _, fd = frames.encode(fake)
-            else:
-                other = v % ids.MAX_FOLLOWERS + 1
-                _, fd = frames.encode(frames.Command(v, cmd.seq, 0.0, (cmd.alive + 1) % 16))
-                b = bytearray(fd)
-                b[0] = crc8(ids.e2e_data_id(other), bytes(b[1:]))
-                fd = bytes(b)
-            return [*out, Emission(now_ns, can_id, fd, True)]
+            if kind is ids.COMMAND:
+                return self._forge_command(v, can_id, data, c.forge, rng, now_ns, out)
+            if kind is ids.PLANT_STATUS:
+                return out + self._forge_state(v, data, c.forge, now_ns)
+            return out  # the state frame: its forged twin goes with the status
         if fl.mode == "flood":
             junk = [Emission(now_ns, FLOOD_ID, rng.bytes(8), True) for _ in range(c.flood_frames)]
             return junk + out
         raise ValueError(f"unknown fault mode {fl.mode!r}")
+
+    def _forge_command(
+        self, v: int, can_id: int, data: bytes, how: str, rng: np.random.Generator,
+        now_ns: int, out: list[Emission],
+    ) -> list[Emission]:  # fmt: skip
+        cmd = frames.decode(can_id, data)
+        assert isinstance(cmd, frames.Command)
+        if how == "valid":
+            lo, hi = quant.COMMAND_LIMITS
+            u = float(np.clip(round(cmd.u_mps2 + 3.0, 2), lo, hi))
+            fake = frames.Command(v, cmd.seq, u, cmd.alive, int(rng.integers(0, 2**16)))
+            # Ahead of the genuine frame, which then comes second (and is stale or repeated).
+            return [Emission(now_ns, can_id, frames.encode(fake)[1], True), *out]
+        if how == "counter":
+            _, fd = frames.encode(frames.Command(v, cmd.seq, 0.0, (cmd.alive + 7) % 16))
+        else:
+            other = v % ids.MAX_FOLLOWERS + 1
+            _, fd = frames.encode(frames.Command(v, cmd.seq, 0.0, (cmd.alive + 1) % 16))
+            b = bytearray(fd)
+            b[0] = crc8(ids.e2e_data_id(other), bytes(b[1:]))
+            fd = bytes(b)
+        return [*out, Emission(now_ns, can_id, fd, True)]
+
+    def _forge_state(self, v: int, data: bytes, how: str, now_ns: int) -> list[Emission]:
+        state = self._last_state.get(v)
+        if state is None:
+            return []
+        sid, tid = ids.VEHICLE_STATE.can_id(v), ids.PLANT_STATUS.can_id(v)
+        xs = frames.decode(sid, state)
+        st = frames.decode(tid, data)
+        assert isinstance(xs, frames.VehicleState) and isinstance(st, frames.PlantStatus)
+        fake_x = frames.VehicleState(v, xs.p_m + FORGED_OFFSET_M, xs.v_mps, xs.a_mps2)
+        alive = (st.alive + 7) % 16 if how == "counter" else (st.alive + 1) % 16
+        (_, fs), (_, ft) = frames.encode_pair(fake_x, replace(st, alive=alive))
+        if how == "data_id":
+            b = bytearray(ft)
+            other = v % ids.MAX_FOLLOWERS + 1
+            i = ids.CRC_BYTE[ids.PLANT_STATUS.name]
+            b[i] = crc8(ids.e2e_data_id(other, ids.PLANT_STATUS), fs + bytes(b[:i] + b[i + 1 :]))
+            ft = bytes(b)
+        return [Emission(now_ns, sid, fs, True), Emission(now_ns, tid, ft, True)]
 
     def release(self, can_id: int) -> bytes | None:
         """A held (reordered) frame whose release time came with no frame after it."""

@@ -49,6 +49,24 @@ def _pct(values: list[float] | NDArray[np.float64], scale: float = 1.0) -> dict[
     }
 
 
+#: Reasons a receiver rejects a frame (``ReceiverCounts``), as the bus figures list them.
+REASONS = ("crc", "length", "repeated", "wrong_sequence", "mac")
+
+
+def _rx_counts(c: dict[str, int] | None) -> dict[str, Any]:
+    """A state link's receive figures, summed over the controllers that listen to it
+    (pairs: one per state and status frame)."""
+    if c is None:
+        return {}
+    return {
+        "accepted": c.get("accepted", 0),
+        "invalid": c.get("invalid", 0),
+        "stale": c.get("stale", 0),
+        "sm_rejected": c.get("sm_rejected", 0),
+        "invalid_by_reason": {r: c.get(r, 0) for r in REASONS},
+    }
+
+
 def can_frame_bits(dlc: int) -> int:
     """Bits of a standard-ID CAN 2.0A data frame with worst-case bit stuffing."""
     return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
@@ -88,6 +106,7 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
     stale_ticks = np.zeros(n, np.int64)
     lateness: dict[str, list[int]] = {}
     counts: dict[str, dict[str, int]] = {}
+    state_counts: dict[int, dict[str, int]] = {}  # per source, summed over the controllers
     proxy_counts: dict[str, dict[str, int]] = {"forwarded": {}, "dropped": {}}
     drops: list[dict[str, Any]] = []
 
@@ -106,7 +125,7 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
                     rx[k, i - 1] = r["rx"]
                     rx_mono[k, i - 1] = r["rx_mono_ns"]
             for _, r in j.get("/counts"):
-                counts[f"command/{i}"] = {k: int(v) for k, v in r.items()}
+                counts[f"command/{i}"] = {k: int(v) for k, v in r.items() if k != "sm"}
         elif role == "controller" and 1 <= i <= n:
             for _, r in ticks:
                 k = r["k"]
@@ -118,6 +137,11 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
                     fhat[k, c], eta[k, c], frozen[k, c] = r["fhat"], r["eta_norm"], r["frozen"]
                     send_mono[k, c] = r["send_mono_ns"]
                     stale_ticks[c] += bool(r["stale"])
+            for _, r in j.get("/counts"):
+                for src, cs in r.get("state", {}).items():
+                    tot = state_counts.setdefault(int(src), {})
+                    for key, val in cs.items():
+                        tot[key] = tot.get(key, 0) + int(val)
         elif role == "proxy":
             for _, r in j.get("/drop"):
                 drops.append(r)
@@ -174,21 +198,22 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
             "accepted": c.get("accepted", 0),
             "invalid": c.get("invalid", 0),
             "stale": c.get("stale", 0),
-            "invalid_by_reason": {
-                r: c.get(r, 0) for r in ("crc", "length", "repeated", "wrong_sequence")
-            },
+            "sm_rejected": c.get("sm_rejected", 0),
+            "invalid_by_reason": {r: c.get(r, 0) for r in REASONS},
         }
         sid, tid = ids.VEHICLE_STATE.can_id(v), ids.PLANT_STATUS.can_id(v)
         links[f"state/{v}"] = {
             "sent": 2 * int(np.isfinite(x[:, v - 1, 0]).sum()),
             "forwarded": fwd.get(sid, 0) + fwd.get(tid, 0),
             "dropped": drp.get(sid, 0) + drp.get(tid, 0),
+            **_rx_counts(state_counts.get(v)),
         }
     lead = journals.get("leader")
     links["leader"] = {
         "sent": 2 * len(lead.get("/tick")) if lead else 0,
         "forwarded": fwd.get(ids.LEADER_STATE.can_id(), 0) + fwd.get(ids.LEADER_REF.can_id(), 0),
         "dropped": 0,
+        **_rx_counts(state_counts.get(0)),
     }
     raw = journals.get("logger")
     load: dict[str, Any] = {}

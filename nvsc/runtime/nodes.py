@@ -35,18 +35,21 @@ from typing import Any, ClassVar
 import numpy as np
 
 from controllers.nvsc import NvscController, TickInputs, neighbour_sums
-from nvsc.errors import FrameError, NvscError, TransportError
+from nvsc.errors import NvscError, TransportError
 from nvsc.registry import Registry
 from nvsc.runtime.busspec import BusSpec
 from nvsc.runtime.clock import RunClock
 from nvsc.runtime.journal import Journal
 from nvsc.setup import RunSetup
 from plants.deadline import DeadlineMonitor
-from transport import frames, ids, quant
+from transport import frames, ids, quant, secoc
 from transport.base import RawFrame, Transport
-from transport.receiver import CommandReceiver
+from transport.e2e import SmConfig
+from transport.receiver import CommandReceiver, StateReceiver
 
 HELLO_PERIOD_S = 0.1
+#: The proxy's journal heartbeat (ns).
+HEARTBEAT_NS = 50_000_000
 #: How long a node waits for ``RunStart`` before giving up (s).
 START_TIMEOUT_S = 180.0
 READY, RUNNING, FINISHED = 0, 1, 2
@@ -213,8 +216,10 @@ class LeaderNode(Node):
             late = clock.sleep_until(self.tick_ns(k))
             t_send = time.monotonic_ns()
             p, v, a = (float(c) for c in np.clip(x0[k], quant.STATE_LO, quant.STATE_HI))
-            port.send_frame(frames.LeaderState(p, v, a))
-            port.send_frame(frames.LeaderRef(quant.f0(float(f0[k])), k % 2**32))
+            port.send_pair(
+                frames.LeaderState(p, v, a),
+                frames.LeaderRef(quant.f0(float(f0[k])), k % 65536, alive=k % 16),
+            )
             self.log("/tick", {"k": k, "late_ns": late, "busy_ns": time.monotonic_ns() - t_send})
 
 
@@ -250,8 +255,9 @@ class PlantNode(Node):
         monitor = DeadlineMonitor.start(
             1, 0, pc.deadline_periods * s.period_ns, pc.timeout_action, pc.substitute_value_mps2
         )
-        max_delta = s.scenario.bus.max_delta_counter or min(pc.deadline_periods, 14)
-        rx = CommandReceiver(i, monitor, max_delta=max_delta)
+        e2e = s.scenario.e2e
+        key = secoc.load_key(e2e.mac_key_file) if e2e.mac else None
+        rx = CommandReceiver(i, monitor, max_delta_of(s), sm_config(s), key)
         self.receiver = rx
         wait_ns = round(s.scenario.bus.command_wait * s.period_ns)
         x = s.x_init[i - 1 : i].copy()
@@ -263,8 +269,7 @@ class PlantNode(Node):
             late = clock.sleep_until(t_k)
             t_wake = time.monotonic_ns()
             p, v, a = (float(c) for c in quant.state(x[0]))
-            port.send_frame(frames.VehicleState(i, p, v, a))
-            port.send_frame(rx.status(tick=k, u_applied=u_prev))
+            port.send_pair(frames.VehicleState(i, p, v, a), rx.status(tick=k, u_applied=u_prev))
             t_sent = time.monotonic_ns()
             cmd = None
             rx_ns = -1
@@ -278,7 +283,10 @@ class PlantNode(Node):
                     rx_ns = f.t_ns
             t_busy = time.monotonic_ns()
             was = bool(monitor.timed_out[0])
+            sm_was = rx.state
             u = rx.tick(t_k)
+            if rx.state != sm_was:
+                self.log("/e2e", {"k": k, "source": i, "state": rx.state})
             now_out = bool(monitor.timed_out[0])
             if now_out and not was:
                 self.log("/event", {"k": k, "kind": "timeout", "t_ns": t_k})
@@ -306,7 +314,7 @@ class PlantNode(Node):
             if k % 100 == 0 and not np.all(np.isfinite(x)):
                 self.log("/event", {"k": k, "kind": "non-finite", "t_ns": t_k})
                 break
-        self.log("/counts", vars(rx.counts) | {"invalid": rx.counts.invalid})
+        self.log("/counts", vars(rx.counts) | {"invalid": rx.counts.invalid, "sm": rx.state})
 
 
 @NODES.register("controller")
@@ -354,20 +362,21 @@ class ControllerNode(Node):
         varrho = s.design.config.varrho
         delta = s.delta
         wait_ns = round(s.scenario.bus.sensor_wait * s.period_ns)
-        id_ls, id_lr = ids.LEADER_STATE.can_id(), ids.LEADER_REF.can_id()
-        state_ids = {ids.VEHICLE_STATE.can_id(j): j for j in nbrs}
-        status_ids = {ids.PLANT_STATUS.can_id(j): j for j in nbrs}
-        # Last frames heard; the plants' initial states are known from the scenario.
+        e2e = s.scenario.e2e
+        key = secoc.load_key(e2e.mac_key_file) if e2e.mac else None
+        rxs = StateReceiver(tuple(nbrs), max_delta_of(s), sm_config(s))
+        # Last states heard; the plants' initial states are known from the scenario.
         x_of = {j: quant.state(s.x_init[j - 1]) for j in nbrs}
-        pending = dict(x_of)
+        heard_k = dict.fromkeys([0, *nbrs], -1)
         status: dict[int, frames.PlantStatus | None] = {j: None for j in nbrs}
         x0 = quant.state(s.leader.x[0])
-        x0_pending = x0
         f0 = 0.0
         leader_tick = -1
+        sm_prev = rxs.states()
         state = ctrl.initial_state(x_of[i][None, :]) if k0 == 0 else None
         e_all = np.zeros((n + 1, 3))
         lo, hi = quant.COMMAND_LIMITS
+        want = 1 + len(nbrs)
         for k in range(k0, self.n_ticks):
             if stop.is_set():
                 break
@@ -375,37 +384,31 @@ class ControllerNode(Node):
             late = clock.sleep_until(t_k)
             give_up = clock.mono_of(t_k + wait_ns)
             k16 = k % 65536
-
-            while not (
-                leader_tick == k
-                and all(st is not None and st.tick == k16 for st in status.values())
-            ):
+            fresh: set[int] = set()
+            while len(fresh) < want:
                 f = recv_until(port, give_up)
                 if f is None:
                     break
-                cid = f.can_id
-                try:
-                    if cid in state_ids:
-                        vs = frames.decode(cid, f.data)
-                        pending[state_ids[cid]] = np.array([vs.p_m, vs.v_mps, vs.a_mps2])
-                    elif cid in status_ids:
-                        j = status_ids[cid]
-                        st = frames.decode(cid, f.data)
-                        assert isinstance(st, frames.PlantStatus)
-                        status[j] = st
-                        x_of[j] = pending[j]  # the state sent just before this status
-                    elif cid == id_ls:
-                        ls = frames.decode(cid, f.data)
-                        x0_pending = np.array([ls.p_m, ls.v_mps, ls.a_mps2])
-                    elif cid == id_lr:
-                        lr = frames.decode(cid, f.data)
-                        assert isinstance(lr, frames.LeaderRef)
-                        leader_tick, f0, x0 = lr.tick, lr.f0_mps3, x0_pending
-                except FrameError as exc:
-                    self.log("/invalid", {"k": k, "id": cid, "error": str(exc)})
+                h = rxs.on_frame(f, k)
+                if h is None:
+                    continue
+                fresh.add(h.source)
+                heard_k[h.source] = k
+                if h.source == 0:
+                    assert isinstance(h.status, frames.LeaderRef)
+                    leader_tick, f0, x0 = k, h.status.f0_mps3, np.array(h.x)
+                else:
+                    assert isinstance(h.status, frames.PlantStatus)
+                    status[h.source], x_of[h.source] = h.status, np.array(h.x)
+            rxs.end_period()
+            sm_now = rxs.states()
+            if sm_now != sm_prev:
+                for j, st_j in sm_now.items():
+                    if st_j != sm_prev[j]:
+                        self.log("/e2e", {"k": k, "source": j, "state": st_j})
+                sm_prev = sm_now
             t_c = time.monotonic_ns()
-            stale = [] if leader_tick == k else [0]
-            stale += [j for j, st in status.items() if st is None or st.tick != k16]
+            stale = [j for j in (0, *nbrs) if j not in fresh]
             own = status[i]
             if state is None:
                 if own is None or leader_tick < 0:
@@ -429,7 +432,8 @@ class ControllerNode(Node):
                 ),
             )  # fmt: skip
             u = float(np.clip(out.u[0], lo, hi))
-            port.send_frame(frames.Command(i, k16, u, k % 16))
+            cmd = frames.Command(i, k16, u, k % 16)
+            port.send_frame(secoc.authenticate(cmd, key, k) if key is not None else cmd)
             t_sent = time.monotonic_ns()
             self.log(
                 "/tick",
@@ -445,12 +449,17 @@ class ControllerNode(Node):
                     "frozen": bool(out.frozen[0]),
                     "eta_norm": float(np.sqrt(np.sum(state.eta * state.eta))),
                     "stale": stale,
+                    # What was used: source, the tick it is of, the state (for the campaign's
+                    # "applied while invalid" check against what the source really sent).
+                    "heard": [[0, heard_k[0], *map(float, x0)]]
+                    + [[j, heard_k[j], *map(float, x_of[j])] for j in nbrs],
                     "send_mono_ns": t_sent,
                     "late_ns": late,
                     "wait_ns": t_c - clock.mono_of(t_k),
                     "busy_ns": t_sent - t_c,
                 },
             )
+        self.log("/counts", {"state": rxs.counts()})
 
 
 @NODES.register("proxy")
@@ -512,9 +521,13 @@ class ProxyNode(Node):
             def emit(cid: int, data: bytes) -> None:
                 if data:
                     tx.send(cid, data)
-                elif injector is not None and (held := injector.release(cid)) is not None:
-                    tx.send(cid, held)
+                elif injector is not None:
+                    with lock:
+                        held = injector.release(cid)
+                    if held is not None:
+                        tx.send(cid, held)
 
+            next_beat = 0
             try:
                 while not stop.is_set():
                     timeout = 0.05
@@ -525,10 +538,15 @@ class ProxyNode(Node):
                     while heap and heap[0][0] <= now:
                         _, _, cid, data = heapq.heappop(heap)
                         emit(cid, data)
-                    if f is None:
+                    if now >= next_beat:
+                        # A heartbeat, so that the journal shows how far the proxy got even
+                        # between drops, and what was written reaches the file in time.
+                        next_beat = now + HEARTBEAT_NS
                         with lock:
+                            self.log("/alive", {"side": src, "t_run_ns": clock.run_of(now)})
                             if self.journal is not None:
                                 self.journal.maybe_flush()
+                    if f is None:
                         if clock.now_run_ns() > end_ns and not heap:
                             return
                         continue
@@ -545,8 +563,9 @@ class ProxyNode(Node):
                                  "t_run_ns": t_run, "data": f.data.hex()},
                             )  # fmt: skip
                         continue
-                    if injector is not None and src == "ctrl":
-                        ems = injector.process(f.can_id, f.data, now, t_run)
+                    if injector is not None:
+                        with lock:  # both sides' threads use the one injector
+                            ems = injector.process(f.can_id, f.data, now, t_run)
                         if any(e.altered for e in ems):
                             with lock:
                                 self.log("/fault", {"id": f.can_id, "t_run_ns": t_run,
@@ -651,12 +670,29 @@ def warm_up(setup: RunSetup) -> None:
     if setup.disturbance is not None:
         setup.disturbance.select([0])(np.zeros(2))
     # cantools builds each message's codec on first use: do it now, not in tick 0.
+    pairs: list[tuple[frames.LeaderState | frames.VehicleState,
+                      frames.LeaderRef | frames.PlantStatus]] = [
+        (frames.LeaderState(0.0, 0.0, 0.0), frames.LeaderRef(0.0, 0))
+    ]  # fmt: skip
     for v in range(1, setup.n + 1):
-        for f in (frames.VehicleState(v, 0.0, 0.0, 0.0), frames.PlantStatus(v, False, 0, 0.0, 0),
-                  frames.Command(v, 0, 0.0, 0)):  # fmt: skip
-            frames.decode(*frames.encode(f))
-    for f in (frames.LeaderState(0.0, 0.0, 0.0), frames.LeaderRef(0.0, 0)):
-        frames.decode(*frames.encode(f))
+        frames.decode(*frames.encode(frames.Command(v, 0, 0.0, 0)))
+        pairs.append((frames.VehicleState(v, 0.0, 0.0, 0.0), frames.PlantStatus(v, False, 0, 0.0)))
+    for a, b in pairs:
+        (ia, da), (ib, db) = frames.encode_pair(a, b)
+        frames.decode(ia, da)
+        frames.decode(ib, db, companion=da)
+
+
+def max_delta_of(s: RunSetup) -> int:
+    """E2E MaxDeltaCounter of the run's receivers."""
+    return s.scenario.bus.max_delta_counter or min(s.scenario.plant.deadline_periods, 14)
+
+
+def sm_config(s: RunSetup) -> SmConfig:
+    """The E2E state machine thresholds of the run (``[e2e]``)."""
+    e = s.scenario.e2e
+    return SmConfig(e.window_size, e.min_ok_init, e.max_error_init, e.min_ok_valid,
+                    e.max_error_valid, e.min_ok_invalid, e.max_error_invalid)  # fmt: skip
 
 
 def _vehicles(s: RunSetup) -> range:

@@ -283,6 +283,7 @@ class Supervisor:
     _kills: list[KillRecord] = field(default_factory=list)
     _shutting_down: bool = False
     _t0_ns: int = 0
+    _toml: Path | None = None
 
     def interrupt(self) -> None:
         """Ask the run to stop (Ctrl-C, SIGTERM)."""
@@ -359,6 +360,7 @@ class Supervisor:
             self._await_hellos(hellos)
             t0 = time.time_ns() + round(START_LEAD_S * 1e9)
             self._t0_ns = t0
+            self._toml = toml
             if self.restart:
                 for c in list(self.children):
                     if c.role == "controller" and c.proc is not None:
@@ -439,11 +441,16 @@ class Supervisor:
         """Wait for controller ``c`` to end; if it died during the run, hand over to the standby."""
         assert c.proc is not None
         rc = c.proc.wait()
+        if rc != 0:
+            self._take_over(c, rc, toml)
+
+    def _take_over(self, c: _Child, rc: int | None, toml: Path) -> None:
+        """Order the standby to run as controller ``c`` from the next tick, spawn a new one."""
         died = self._run_s()
         end_s = self.setup.n_ticks * self.setup.period_ns / 1e9
         with self._lock:
             sb = self._standby
-            if rc == 0 or self._shutting_down or sb is None or died >= end_s or not sb.alive():
+            if c.replaced or self._shutting_down or sb is None or died >= end_s or not sb.alive():
                 return
             journal = f"{c.name}.r{sum(r.name == c.name for r in self._restarts) + 1}"
             order = {"index": c.index, "t0_ns": self._t0_ns,
@@ -458,6 +465,7 @@ class Supervisor:
             sb.role, sb.index, sb.name = "controller", c.index, journal
             self._restarts.append(Restart(c.name, rc, died, self._run_s(), journal))
             self._standby = None
+            self._toml = toml
         # The next standby loads while the replacement runs (a second death needs it).
         nxt = self._spawn_standby(toml)
         with self._lock:
@@ -479,6 +487,10 @@ class Supervisor:
                 with contextlib.suppress(ProcessLookupError):
                     target.proc.send_signal(signal.SIGKILL)
                 self._kills.append(KillRecord(name, planned, round(self._run_s(), 4)))
+                # A killed process runs no more code: the standby need not wait for the
+                # kernel to finish tearing it down (tens of ms) before it takes over.
+                if self.restart and target.role == "controller" and self._toml is not None:
+                    self._take_over(target, -signal.SIGKILL, self._toml)
 
     def _node_env(self) -> dict[str, str]:
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}

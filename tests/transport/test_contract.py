@@ -117,12 +117,13 @@ def test_no_echo_of_own_frames_and_timeout(pair):
 
 def test_both_directions_and_send_frame(pair):
     a, b = pair
-    b.send_frame(frames.PlantStatus(2, True, 17, 1.5, 0))
-    f = a.recv(2.0)
-    assert f is not None and frames.decode(f.can_id, f.data) == frames.PlantStatus(
-        2, True, 17, 1.5, 0
-    )
-    assert f.t_ns > 0
+    state, status = frames.VehicleState(2, 12.5, 3.0, -0.5), frames.PlantStatus(2, True, 17, 1.5)
+    b.send_pair(state, status)
+    fs, ft = a.recv(2.0), a.recv(2.0)
+    assert fs is not None and ft is not None
+    assert frames.decode(ft.can_id, ft.data, companion=fs.data) == status
+    assert frames.decode(fs.can_id, fs.data) == state
+    assert fs.t_ns > 0
 
 
 def test_frames_outside_the_dbc_are_carried_too(pair):

@@ -24,6 +24,7 @@ from transport.frames import (
     database,
     decode,
     encode,
+    encode_pair,
 )
 
 vehicles = st.integers(1, ids.MAX_FOLLOWERS)
@@ -37,7 +38,7 @@ def test_dbc_is_current_and_readable_by_cantools():
     assert DBC_PATH.read_text() == render(), "run: python -m transport.dbcgen > transport/nvsc.dbc"
     db = cantools.database.load_file(str(DBC_PATH))
     m = db.get_message_by_name("Command_5")
-    assert m.frame_id == ids.COMMAND.can_id(5) and m.length == 6 and m.cycle_time == 10
+    assert m.frame_id == ids.COMMAND.can_id(5) and m.length == 8 and m.cycle_time == 10
     assert len(db.messages) == 4 + 3 * ids.MAX_FOLLOWERS
 
 
@@ -72,7 +73,7 @@ def test_command_round_trip(v, seq, u, alive):
 
 @settings(max_examples=300, deadline=None)
 @given(
-    v=vehicles, seq=st.integers(0, 65535), u=cmd, alive=st.integers(0, 15), bit=st.integers(0, 47)
+    v=vehicles, seq=st.integers(0, 65535), u=cmd, alive=st.integers(0, 15), bit=st.integers(0, 63)
 )
 def test_every_single_bit_flip_of_a_command_is_caught(v, seq, u, alive, bit):
     cid, data = encode(Command(v, seq, u, alive))
@@ -89,15 +90,47 @@ def test_command_for_another_vehicle_fails_its_crc():
 
 
 def test_status_and_ref_round_trip():
-    s = PlantStatus(7, True, 1234, -12.34, 255, tick=65535, valid=False)
-    assert decode(*encode(s)) == s
+    x = VehicleState(7, 1.0, 2.0, 3.0)
+    s = PlantStatus(7, True, 1234, -12.34, tick=65535, valid=False, alive=9)
+    (_, xd), (sid, sd) = encode_pair(x, s)
+    assert decode(sid, sd, companion=xd) == s
     for hello in (NodeHello(3, 32, 2, 255), NodeHello(5, 0, 0, 0)):
         assert decode(*encode(hello)) == hello
     start = RunStart(1_797_134_884_745_203_651)  # 64-bit exact, no float rounding
     assert decode(*encode(start)) == start
-    r = LeaderRef(-51.2345, 4_000_000_000)
-    out = decode(*encode(r))
-    assert out.tick == r.tick and abs(out.f0_mps3 - r.f0_mps3) < 5e-5
+    r = LeaderRef(-51.2345, 65535, alive=15)
+    (_, ld), (rid, rd) = encode_pair(LeaderState(1.0, 2.0, 3.0), r)
+    out = decode(rid, rd, companion=ld)
+    assert (out.tick, out.alive) == (65535, 15) and abs(out.f0_mps3 - r.f0_mps3) < 5e-5
+
+
+def test_a_pair_frame_needs_the_state_it_protects():
+    with pytest.raises(FrameError, match="PlantStatus_2: needs the payload"):
+        encode(PlantStatus(2, False, 0, 0.0))
+
+
+@settings(max_examples=300, deadline=None)
+@given(v=vehicles, tick=st.integers(0, 65535), alive=st.integers(0, 15), bit=st.integers(0, 127),
+       p=pos, u=cmd)  # fmt: skip
+def test_every_single_bit_flip_of_a_state_pair_is_caught(v, tick, alive, bit, p, u):
+    (_, xd), (sid, sd) = encode_pair(VehicleState(v, p, 1.0, -0.5),
+                                     PlantStatus(v, False, 3, u, tick, True, alive))  # fmt: skip
+    pair = bytearray(xd + sd)
+    pair[bit // 8] ^= 1 << (bit % 8)
+    with pytest.raises(CrcError):
+        decode(sid, bytes(pair[8:]), companion=bytes(pair[:8]))
+
+
+def test_a_status_with_another_vehicles_or_ticks_state_fails_its_crc():
+    (_, x2), (sid, sd) = encode_pair(VehicleState(2, 10.0, 1.0, 0.0), PlantStatus(2, False, 0, 0.0))
+    (_, x3), _ = encode_pair(VehicleState(3, 10.0, 1.0, 0.0), PlantStatus(3, False, 0, 0.0))
+    (_, x2b), _ = encode_pair(VehicleState(2, 10.001, 1.0, 0.0), PlantStatus(2, False, 0, 0.0))
+    assert x2 == x3  # the state frames alone are identical: the status tells them apart
+    decode(sid, sd, companion=x2)
+    with pytest.raises(CrcError):
+        decode(ids.PLANT_STATUS.can_id(3), sd, companion=x2)
+    with pytest.raises(CrcError):
+        decode(sid, sd, companion=x2b)
 
 
 def test_strict_errors_name_the_frame():
@@ -119,7 +152,7 @@ def test_alive_counter_states():
     assert c.check(15) is CounterStatus.REPEATED
     assert c.check(1) is CounterStatus.OK_SOME_LOST  # wraps: 15 -> 1 is +2
     assert c.check(6) is CounterStatus.WRONG_SEQUENCE
-    assert c.last == 1
+    assert c.last == 6  # Profile 1 re-synchronises on the counter it received
     c.resync()
     assert c.check(6) is CounterStatus.INITIAL
     assert all(

@@ -24,7 +24,8 @@ def test_valid_stream_is_applied_and_echoed():
         assert r.on_frame(raw(frames.Command(2, k, 1.0 + k, k % 16))) is not None
         assert r.tick(k * P) == 1.0 + k
     st = r.status()
-    assert st.last_seq == 4 and not st.hold and st.u_applied_mps2 == 5.0 and st.invalid_count == 0
+    assert st.last_seq == 4 and not st.hold and st.u_applied_mps2 == 5.0 and r.counts.invalid == 0
+    assert r.state == "valid"
 
 
 def test_corrupted_truncated_replayed_and_forged_frames_are_counted_and_ignored():
@@ -44,7 +45,7 @@ def test_corrupted_truncated_replayed_and_forged_frames_are_counted_and_ignored(
     assert r.tick(P) == 2.0  # nothing invalid was applied
     c = r.counts
     assert (c.crc, c.length, c.repeated, c.wrong_sequence, c.accepted) == (2, 1, 1, 1, 1)
-    assert r.status().invalid_count == 5
+    assert c.invalid == 5 and r.state == "invalid"  # two errors within the window of 3
 
 
 def test_timeout_then_resync_on_the_next_valid_frame():

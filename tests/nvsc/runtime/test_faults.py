@@ -70,16 +70,78 @@ def test_replay_and_forgeries_are_rejected_by_the_receiver() -> None:
             for e in inj.process(cid, d, 0, k * 10_000_000):
                 c = rx.on_frame(RawFrame(e.can_id, e.data, 0), expect_seq=k)
                 if c is not None:
-                    applied.append((k, c.u_mps2))
+                    applied.append((k, round(c.u_mps2, 2)))
             rx.tick(k * 10_000_000)
-        want = [(k, float(quant.command(np.array([1.0 + k / 1000]))[0])) for k in range(100, 180)]
-        assert [(k, round(u, 2)) for k, u in applied] == [(k, round(u, 2)) for k, u in want], spec
-        assert rx.counts.invalid + rx.counts.stale > 0, spec
+        want = [(k, round(float(quant.command(np.array([1.0 + k / 1000]))[0]), 2))
+                for k in range(100, 180)]  # fmt: skip
+        assert set(applied) <= set(want), spec  # only genuine commands, each for its tick
+        if "replay" in spec:  # stale frames are not errors: every genuine command is used
+            assert applied == want and rx.counts.stale > 0, spec
+        elif "data_id" in spec:  # a CRC error every period: INVALID after two, the plant holds
+            assert applied == want[:2] and rx.counts.sm_rejected == 78, spec
+            assert rx.counts.crc == 80 and rx.state == "invalid", spec
+        else:  # the counter re-synchronises on each forgery: the genuine frames fall out of
+            # sequence too, and the link is INVALID from the second period on
+            assert applied == want[:1] and rx.counts.wrong_sequence == 158, spec
+            assert rx.state == "invalid", spec
 
 
-def test_faults_on_state_links_are_refused() -> None:
-    with pytest.raises(ConfigError, match=r"faults\.0\.link"):
-        load_scenario("paper-dos", ['faults=[{mode="corrupt", link="state"}]'], env={})
+STATE_MODES = ('mode="delay", delay_s=0.004, jitter_s=0.004', 'mode="duplicate", copies=3',
+               'mode="reorder"', 'mode="corrupt", bit_flips=2', 'mode="replay", replay_age_s=0.2',
+               'mode="forge", forge="counter"', 'mode="forge", forge="data_id"',
+               'mode="flood", flood_frames=5')  # fmt: skip
+
+
+@pytest.mark.parametrize("spec", STATE_MODES)
+def test_state_link_faults_never_reach_a_controller(spec: str) -> None:
+    """Every fault mode on vehicle 1's state pairs: what a controller's receiver uses is
+    always the true state of the tick it claims, and each altered pair is counted."""
+    import heapq
+
+    from transport.receiver import StateReceiver
+
+    sets = ["dos.links=[]", f'faults=[{{{spec}, vehicle=1, link="state", schedule="windows", '
+            "windows=[[1,2]]}]"]  # fmt: skip
+    inj = FaultInjector(build_setup(load_scenario("paper-dos", sets, env={})))
+    rx = StateReceiver((1,))
+    period = 10_000_000
+    true_x: dict[int, tuple[float, float, float]] = {}
+    due: list[tuple[int, int, int, bytes]] = []
+    used: list[int] = []
+    n = 0
+    for k in range(90, 220):
+        t = k * period
+        x = (100.0 + 0.2 * k, 20.0 + 0.001 * k, 0.01 * (k % 7))
+        true_x[k % 65536] = tuple(float(v) for v in quant.state(np.array(x)))
+        pair = frames.encode_pair(frames.VehicleState(1, *true_x[k % 65536]),
+                                  frames.PlantStatus(1, False, k, 0.5, k, True, k % 16))  # fmt: skip
+        for cid, data in pair:
+            for e in inj.process(cid, data, t, t):
+                data_e = e.data or inj.release(cid) or b""
+                n += 1
+                heapq.heappush(due, (e.due_ns, n, e.can_id, data_e))
+        while due and due[0][0] < t + period // 2:  # what arrives within the sensor wait
+            _, _, cid, data = heapq.heappop(due)
+            if data:
+                h = rx.on_frame(RawFrame(cid, data, 0), k)
+                if h is not None:
+                    assert h.tick == k % 65536 and h.x == true_x[h.tick], (spec, k)
+                    used.append(k)
+        rx.end_period()
+    c = rx.counts()["1"]
+    assert inj.counts, spec
+    outside = [k for k in range(90, 220) if not 100 <= k < 200]
+    assert set(outside) - {200, 201, 202} <= set(used), (spec, c)  # untouched outside
+    if "flood" in spec or "duplicate" in spec:  # copies are repeated, not errors
+        assert c["crc"] + c["wrong_sequence"] + c["length"] == 0 and len(used) == 130, (spec, c)
+    elif "delay" not in spec:
+        assert c["invalid"] + c["stale"] > 0, (spec, c)
+
+
+def test_valid_forgeries_need_a_mac() -> None:
+    with pytest.raises(ConfigError, match=r"faults\.0\.forge"):
+        load_scenario("paper-dos", ['faults=[{mode="forge", forge="valid", link="state"}]'],
+                      env={})  # fmt: skip
 
 
 def test_corrupted_and_forged_commands_over_a_bus_are_never_applied(tmp_path: Path) -> None:
