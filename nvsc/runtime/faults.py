@@ -66,6 +66,12 @@ class FaultInjector:
         self._last_state: dict[int, bytes] = {}
         self.period_ns = self.setup.period_ns
 
+    def _history_len(self, vehicle: int, link: str) -> int:
+        """Frames to remember per identifier: as far back as a replay on this link reaches."""
+        ages = [fl.cfg.replay_age_s for fl, _, _ in self._by_vehicle.get(vehicle, ())
+                if fl.link == link and fl.mode == "replay"]  # fmt: skip
+        return int(max(ages) * 1e9 / self.period_ns) + 4 if ages else 1
+
     def active(
         self, vehicle: int, t_run: int, link: str = "command"
     ) -> tuple[FaultLink, np.random.Generator] | None:
@@ -88,7 +94,9 @@ class FaultInjector:
             link = "state"
         else:
             return out
-        hist = self._history.setdefault(can_id, deque(maxlen=4096))
+        hist = self._history.get(can_id)
+        if hist is None:
+            hist = self._history[can_id] = deque(maxlen=self._history_len(v, link))
         hist.append((t_run, data))
         if kind is ids.VEHICLE_STATE:
             self._last_state[v] = data

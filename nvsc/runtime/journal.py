@@ -1,11 +1,11 @@
 """Per-node journals: MCAP files written as the node runs, readable after a crash.
 
-Each node writes its own journal (JSON messages, uncompressed chunks, an unbuffered file).
-A chunk is closed and handed to the OS when it reaches :data:`CHUNK_BYTES` or when a message
-comes ``flush_interval`` after the chunk's first one, whichever is first; so a node that is
-killed loses only messages written within one flush interval of its death (``bus.
-flush_interval_s``), and never the others' data. :func:`read_journal` recovers every
-complete chunk of a journal whose writer was killed.
+Each node writes its own journal (JSON messages, unchunked, an unbuffered file). What is
+written is handed to the OS when a message comes ``flush_interval`` after the oldest one not
+yet flushed, or when the buffer reaches :data:`CHUNK_BYTES`; so a node that is killed loses
+only messages written within one flush interval of its death (``bus.flush_interval_s``), and
+never the others' data. :func:`read_journal` recovers every complete record of a journal
+whose writer was killed.
 """
 
 from __future__ import annotations
@@ -21,13 +21,13 @@ from typing import Any
 from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from nvsc import __version__
 from nvsc.errors import LogError
 
-#: Largest chunk of a journal (bytes).
-CHUNK_BYTES = 16 * 1024
+#: Most a journal buffers before it flushes (bytes).
+CHUNK_BYTES = 64 * 1024
 #: Default flush interval (ns).
 FLUSH_INTERVAL_NS = 100_000_000
 _GENERIC = json.dumps({"type": "object"}).encode()
@@ -78,11 +78,16 @@ class Journal:
         self.path = Path(path)
         self.flush_interval_ns = int(flush_interval_ns)
         self._first_unflushed: int | None = None
+        self._buffered = 0
         try:
             self._fh = _Unbuffered(self.path.open("wb", buffering=0))  # type: ignore[arg-type]
         except OSError as exc:
             raise LogError(f"{self.path}: cannot write: {exc.strerror}") from exc
-        self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.NONE)
+        # No chunks: a chunk index per chunk would stay in memory for the summary, and with
+        # a flush every 0.1 s that grows by a quarter of a MiB a minute. A journal is read
+        # from the start anyway; what is buffered reaches the file at every flush.
+        self._w = Writer(self._fh, compression=CompressionType.NONE, use_chunking=False,
+                         index_types=IndexType.NONE, use_summary_offsets=False)  # fmt: skip
         self._w.start(profile="", library=f"nvsc {__version__}")
         self._schema = self._w.register_schema("nvsc.Journal", "jsonschema", _GENERIC)
         self._channels: dict[str, int] = {}
@@ -97,10 +102,11 @@ class Journal:
             cid = self._channels[topic] = self._w.register_channel(topic, "json", self._schema)
         data = json.dumps(obj, separators=(",", ":")).encode()
         self._w.add_message(cid, max(0, int(t_ns)), data, max(0, int(t_ns)))
+        self._buffered += len(data) + 31  # the message record's header
         now = time.monotonic_ns()
         if self._first_unflushed is None:
             self._first_unflushed = now
-        elif now - self._first_unflushed >= self.flush_interval_ns:
+        elif now - self._first_unflushed >= self.flush_interval_ns or self._buffered > CHUNK_BYTES:
             self.flush()
 
     def maybe_flush(self) -> None:
@@ -114,6 +120,7 @@ class Journal:
         if not self._closed:
             self._w.flush()
             self._first_unflushed = None
+            self._buffered = 0
 
     def close(self) -> None:
         """Finish the file (idempotent)."""

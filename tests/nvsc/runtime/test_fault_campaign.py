@@ -1,0 +1,127 @@
+"""Every fault type over a bus: on the in-process bus (virtual CAN, node threads) and in a
+shortened multi-process run (udp_multicast). Nothing altered is ever used: each plant applies
+only its controller's commands for that tick, each controller only states its sources sent
+for the tick it takes them as; every altered frame is counted."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+from nvsc.runtime.busspec import BusSpec
+from nvsc.runtime.supervisor import RunOutcome, Supervisor
+from nvsc.setup import RunSetup, build_setup
+from scenarios import dump_toml, load_scenario
+
+_spec = importlib.util.spec_from_file_location(
+    "reliability", Path(__file__).parents[3] / "scripts" / "reliability.py"
+)
+assert _spec is not None and _spec.loader is not None
+rel = importlib.util.module_from_spec(_spec)
+sys.modules["reliability"] = rel
+_spec.loader.exec_module(rel)
+
+WIN = 'schedule="windows", windows=[[0.5,1.5]]'
+
+
+def faults(link: str, modes: list[str]) -> str:
+    items = [f'{{{m}, vehicle={v}, link="{link}", {WIN}}}' for v, m in enumerate(modes, 1)]
+    return "faults=[" + ", ".join(items) + "]"
+
+
+def run(tmp: Path, sets: list[str], iface: str = "virtual", speed: float = 0.25,
+        seconds: float = 2.0) -> tuple[RunOutcome, RunSetup]:  # fmt: skip
+    base = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]",
+            "dos.links=[]"]  # fmt: skip
+    sc = load_scenario("paper-dos", [*base, *sets], env={})
+    setup = build_setup(sc)
+    sup = Supervisor(setup, dump_toml(sc), BusSpec.local("can", iface), speed=speed,
+                     threads=iface == "virtual", workdir=tmp)  # fmt: skip
+    out = sup.run()
+    assert out.merged is not None and not out.dead, out.dead
+    return out, setup
+
+
+def check_nothing_invalid_used(out: RunOutcome, setup: RunSetup) -> None:
+    assert out.merged is not None
+    j = out.merged.journals
+    for v in range(1, setup.n + 1):
+        assert rel.applied_while_invalid_command(j, v) == 0, v
+    assert rel.applied_while_invalid_state(j, setup) == 0
+    assert not out.merged.metrics["collided"]
+
+
+CMD_A = ['mode="delay", delay_s=0.004, jitter_s=0.004', 'mode="duplicate", copies=3',
+         'mode="reorder"', 'mode="replay", replay_age_s=0.3', 'mode="flood", flood_frames=10']  # fmt: skip
+CMD_B = ['mode="corrupt", bit_flips=1', 'mode="corrupt", bit_flips=8',
+         'mode="forge", forge="counter"', 'mode="forge", forge="data_id"',
+         'mode="forge", forge="valid"']  # fmt: skip
+STATE_A = ['mode="delay", delay_s=0.004, jitter_s=0.004', 'mode="duplicate", copies=3',
+           'mode="reorder"', 'mode="corrupt", bit_flips=2', 'mode="replay", replay_age_s=0.3']  # fmt: skip
+STATE_B = ['mode="forge", forge="counter"', 'mode="forge", forge="data_id"',
+           'mode="flood", flood_frames=10']  # fmt: skip
+
+
+@pytest.fixture
+def key_file(tmp_path: Path) -> str:
+    f = tmp_path / "mac.key"
+    f.write_bytes(os.urandom(32))
+    return str(f)
+
+
+def test_command_faults_a_on_the_in_process_bus(tmp_path: Path) -> None:
+    out, setup = run(tmp_path, [faults("command", CMD_A)])
+    check_nothing_invalid_used(out, setup)
+    b = out.merged.bus
+    assert set(b["faults"]) == {"delay", "duplicate", "reorder", "replay", "flood"}
+    lk = b["links"]
+    assert lk["command/2"]["invalid_by_reason"]["repeated"] + lk["command/2"]["stale"] >= 90
+    assert lk["command/4"]["stale"] >= 90  # every replayed frame is for another tick
+
+
+def test_command_faults_b_with_the_mac_on_the_in_process_bus(tmp_path: Path, key_file: str) -> None:
+    out, setup = run(tmp_path, [faults("command", CMD_B), "e2e.mac=true",
+                                f'e2e.mac_key_file="{key_file}"'])  # fmt: skip
+    check_nothing_invalid_used(out, setup)
+    lk = out.merged.bus["links"]
+    for v in (1, 2):
+        assert lk[f"command/{v}"]["invalid_by_reason"]["crc"] >= 90, v
+    assert lk["command/3"]["invalid_by_reason"]["wrong_sequence"] >= 90
+    assert lk["command/4"]["invalid_by_reason"]["crc"] >= 90
+    assert lk["command/5"]["invalid_by_reason"]["mac"] >= 90  # valid CRC, counter, sequence
+    # The receivers distrust the attacked links: good frames are not used there either.
+    assert all(lk[f"command/{v}"]["sm_rejected"] > 0 for v in (1, 2, 3, 4, 5))
+
+
+def test_state_faults_on_the_in_process_bus(tmp_path: Path) -> None:
+    out, setup = run(tmp_path, [faults("state", STATE_A)])
+    check_nothing_invalid_used(out, setup)
+    lk = out.merged.bus["links"]
+    assert lk["state/3"]["invalid_by_reason"]["crc"] > 0  # a held state breaks its pair
+    assert lk["state/4"]["invalid_by_reason"]["crc"] >= 90
+    assert lk["state/5"]["invalid_by_reason"]["crc"] + lk["state/5"]["stale"] >= 90
+    out, setup = run(tmp_path / "b", [faults("state", STATE_B)])
+    check_nothing_invalid_used(out, setup)
+    lk = out.merged.bus["links"]
+    assert lk["state/1"]["invalid_by_reason"]["wrong_sequence"] >= 90
+    assert lk["state/2"]["invalid_by_reason"]["crc"] >= 90
+
+
+def test_faults_of_every_kind_in_a_multi_process_run(tmp_path: Path, key_file: str) -> None:
+    """udp_multicast, separate processes: a mix of command and state faults with the MAC."""
+    sets = ['faults=[{mode="corrupt", vehicle=1, ' + WIN + '}, {mode="forge", forge="valid", '
+            f"vehicle=2, {WIN}}}, {{mode=\"replay\", vehicle=3, link=\"state\", {WIN}}}, "
+            f'{{mode="forge", forge="counter", vehicle=4, link="state", {WIN}}}, '
+            f'{{mode="flood", flood_frames=10, vehicle=5, {WIN}}}]',
+            "e2e.mac=true", f'e2e.mac_key_file="{key_file}"']  # fmt: skip
+    out, setup = run(tmp_path, sets, iface="udp_multicast", speed=0.5, seconds=3.0)
+    check_nothing_invalid_used(out, setup)
+    lk = out.merged.bus["links"]
+    assert lk["command/1"]["invalid_by_reason"]["crc"] >= 90
+    assert lk["command/2"]["invalid_by_reason"]["mac"] >= 90
+    assert lk["state/3"]["invalid"] + lk["state/3"]["stale"] >= 90
+    assert lk["state/4"]["invalid_by_reason"]["wrong_sequence"] >= 90
