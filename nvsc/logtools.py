@@ -196,30 +196,38 @@ def export(
                 ext = "csv"
             f = files.get(m.topic)
             if f is None:
-                fp = out / f"{_file_name(m.topic)}.{ext}"
+                fp = _unused(out, _file_name(m.topic), ext, written)
                 fh = _create(fp)
                 writer: Any = None
                 if ext == "csv":
                     writer = csv.DictWriter(fh, fieldnames=list(row), lineterminator="\n")
+                    writer.writeheader()
                 files[m.topic] = f = (fh, writer, row.keys())
                 written.append(fp)
             fh, writer, columns = f
-            try:
-                if writer is not None:
-                    if row.keys() != columns:
-                        raise LogError(f"{p}: {m.topic} at {m.log_time_ns} ns: other fields than "
-                                       "the channel's first message (one CSV table per channel)")  # fmt: skip
-                    if fh.tell() == 0:
-                        writer.writeheader()
-                    writer.writerow({k: _csv_value(v) for k, v in row.items()})
-                else:
-                    fh.write(json.dumps(row, separators=(",", ":")) + "\n")
-            except OSError as exc:
-                raise LogError(f"{fh.name}: cannot write: {exc.strerror or exc}") from exc
+            if writer is not None:
+                if row.keys() != columns:
+                    raise LogError(f"{p}: {m.topic} at {m.log_time_ns} ns: other fields "
+                                   "than its channel's first message (a CSV table each)")  # fmt: skip
+                writer.writerow({k: _csv_value(v) for k, v in row.items()})
+            else:
+                fh.write(json.dumps(row, separators=(",", ":")) + "\n")
+    except OSError as exc:  # reading errors are LogErrors already: this is a write
+        raise LogError(f"{out}: cannot write: {exc.strerror or exc}") from exc
     finally:
         for fh, _, _ in files.values():
             fh.close()
     return written
+
+
+def _unused(out: Path, name: str, ext: str, taken: list[Path]) -> Path:
+    """``out/name.ext``, or ``out/name~2.ext`` ... if another channel's name made it taken."""
+    fp = out / f"{name}.{ext}"
+    n = 1
+    while fp in taken:
+        n += 1
+        fp = out / f"{name}~{n}.{ext}"
+    return fp
 
 
 def _create(fp: Path) -> TextIO:

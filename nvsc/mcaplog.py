@@ -7,17 +7,26 @@ requested name.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import re
+import stat
 import struct
-from collections.abc import Callable, Iterator
+import zlib
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any, BinaryIO, cast
 
 import numpy as np
-from mcap.exceptions import McapError
+import zstandard
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, McapRecord, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 
 from nvsc import __version__
@@ -27,8 +36,13 @@ if TYPE_CHECKING:
     from nvsc.sim import SimResult
 
 SCHEMA_VERSION = "1"
-#: What the mcap reader raises on a file that is not (or no longer) valid MCAP.
-_BAD_FILE = (McapError, ValueError, EOFError, struct.error)
+#: What the mcap reader raises on a file that is not (or no longer) valid MCAP: its own errors,
+#: short reads, bad UTF-8, out-of-range offsets, ids its own index lacks, corrupt zstd data
+#: and (lz4 says so with a RuntimeError) corrupt lz4 data.
+_BAD_FILE = (
+    McapError, ValueError, EOFError, struct.error, OverflowError, KeyError,
+    zstandard.ZstdError, RuntimeError,
+)  # fmt: skip
 
 
 def _obj(props: dict[str, Any], title: str, desc: str) -> dict[str, Any]:
@@ -407,6 +421,359 @@ def write_simulation(
     return w.close()
 
 
+# ---------------------------------------------------------------------------------------
+# Reading
+#
+# A log is checked before the mcap reader trusts it: the magic at both ends, the footer and
+# the summary's CRC (the reader seeks by the summary's offsets); chunks are read with their
+# CRCs checked and every message is checked against the schema of its topic. So a corrupt,
+# truncated or foreign file is a LogError naming it, never an exception from deep inside.
+
+_MAGIC = b"\x89MCAP0\r\n"
+#: The footer record: opcode, record length, summary start, summary-offset start, summary CRC.
+_FOOTER = struct.Struct("<BQQQI")
+_FOOTER_OPCODE = 0x02
+_TRUNCATED = "truncated (no MCAP footer: an interrupted write?)"
+
+
+class _Bounded:
+    """A read-only view of an open file whose reads never ask for more than the file holds.
+
+    The mcap reader asks for as many bytes as a record's length field says; a corrupt length
+    thus becomes a short read (the reader's ``EndOfFile``), not an allocation of up to 2**64
+    bytes.
+    """
+
+    def __init__(self, fh: BinaryIO, size: int) -> None:
+        self._fh = fh
+        self._size = size
+
+    def read(self, n: int = -1) -> bytes:
+        """Up to ``n`` bytes (all that is left if ``n < 0``)."""
+        if n < 0:
+            return self._fh.read()
+        return self._fh.read(max(0, min(n, self._size - self._fh.tell())))
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        """Move to ``offset`` (as :meth:`io.IOBase.seek`)."""
+        return self._fh.seek(offset, whence)
+
+    def tell(self) -> int:
+        """The current position."""
+        return self._fh.tell()
+
+    def seekable(self) -> bool:
+        """Always true: the mcap reader then uses the summary's index."""
+        return True
+
+
+def _why(exc: BaseException) -> str:
+    if isinstance(exc, EndOfFile):
+        return "a record runs past the end of the file"
+    if isinstance(exc, KeyError):
+        return f"a record names id {exc} that the file does not define"
+    return str(exc) or type(exc).__name__
+
+
+@contextmanager
+def _reading(path: Path) -> Iterator[None]:
+    """Report what the mcap reader raises on a corrupt file as a :class:`LogError` naming it.
+
+    Wrap only calls into the reader: anything else raised inside would be mislabelled.
+    """
+    try:
+        yield
+    except (OSError, *_BAD_FILE) as exc:
+        raise _unreadable(path, exc) from exc
+
+
+def _unreadable(path: Path, exc: Exception) -> LogError:
+    if isinstance(exc, OSError):
+        return LogError(f"{path}: cannot read: {exc.strerror or exc}")
+    return LogError(f"{path}: not a readable MCAP file: corrupt ({_why(exc)})")
+
+
+def _check_frame(fh: BinaryIO, size: int, path: Path) -> bool:
+    """Check the magic, the footer and the summary's CRC; False if there is no footer."""
+    bad = f"{path}: not a readable MCAP file"
+    if size == 0:
+        raise LogError(f"{bad}: the file is empty")
+    if fh.read(len(_MAGIC)) != _MAGIC:
+        raise LogError(f"{bad}: no MCAP magic at its start")
+    end = size - len(_MAGIC) - _FOOTER.size  # where the footer record starts
+    if end < len(_MAGIC):
+        return False
+    fh.seek(end)
+    tail = fh.read(_FOOTER.size + len(_MAGIC))
+    if tail[_FOOTER.size :] != _MAGIC:
+        return False
+    opcode, length, summary_start, _, crc = _FOOTER.unpack(tail[: _FOOTER.size])
+    if opcode != _FOOTER_OPCODE or length != _FOOTER.size - 9:
+        raise LogError(f"{bad}: corrupt (no valid footer record before the closing magic)")
+    if summary_start != 0 and not len(_MAGIC) <= summary_start <= end:
+        raise LogError(f"{bad}: corrupt (the footer's summary offset is outside the file)")
+    if crc != 0:
+        # The CRC covers the summary and the footer up to the CRC field.
+        fh.seek(summary_start or end)
+        data = fh.read(end + _FOOTER.size - 4 - (summary_start or end))
+        if zlib.crc32(data) != crc:
+            raise LogError(f"{bad}: corrupt (summary CRC mismatch)")
+    return True
+
+
+@contextmanager
+def _open(path: Path, truncated_ok: bool) -> Iterator[tuple[IO[bytes], bool]]:
+    """The log, its frame checked, and whether it is finished (has a footer).
+
+    An unfinished file is refused unless ``truncated_ok``.
+    """
+    try:
+        st = path.stat()
+        if stat.S_ISDIR(st.st_mode):
+            raise LogError(f"{path}: is a directory, not an MCAP file")
+        if not stat.S_ISREG(st.st_mode):
+            raise LogError(f"{path}: not a regular file")
+        fh = path.open("rb")
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    with fh:
+        try:
+            finished = _check_frame(fh, st.st_size, path)
+        except OSError as exc:
+            raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+        if not finished and not truncated_ok:
+            raise LogError(f"{path}: not a readable MCAP file: {_TRUNCATED}")
+        fh.seek(0)
+        yield cast(IO[bytes], _Bounded(fh, st.st_size)), finished
+
+
+def _salvage(fh: IO[bytes]) -> Iterator[McapRecord]:
+    """The records of an unfinished file up to the cut (a chunk cut short is lost)."""
+    try:
+        yield from StreamReader(fh, skip_magic=False, validate_crcs=True).records
+    except _BAD_FILE:
+        return  # the cut: keep what came before it, as read_journal does
+
+
+def _salvaged_messages(
+    fh: IO[bytes], topics: list[str] | None
+) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    for rec in _salvage(fh):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif isinstance(rec, Message):
+            ch = channels.get(rec.channel_id)
+            if ch is not None and (topics is None or ch.topic in topics):
+                yield schemas.get(ch.schema_id), ch, rec
+
+
+#: Python types of the JSON types, exactly as :func:`json.loads` makes them (``type(True)`` is
+#: ``bool``, never ``int``: an exact type test keeps the two apart).
+_JSON_TYPES: dict[str, tuple[type, ...]] = {
+    "number": (int, float),
+    "integer": (int,),
+    "string": (str,),
+    "boolean": (bool,),
+    "null": (type(None),),
+    "object": (dict,),
+    "array": (list,),
+}
+_ABSENT = object()
+Check = Callable[[Any], str | None]
+
+
+_KINDS = {bool: "boolean", int: "integer", float: "number", str: "string",
+          type(None): "null", dict: "object", list: "array"}  # fmt: skip
+
+
+def _kind(v: Any) -> str:
+    return _KINDS.get(type(v), type(v).__name__)
+
+
+def _compile(spec: dict[str, Any]) -> tuple[frozenset[type] | None, str, Check | None]:
+    """The type test and the checker of the rest of a JSON Schema (the subset nvsc uses).
+
+    Returns the exact Python types ``spec`` allows (None: any), their JSON names, and a
+    checker of the value's content (None: nothing to check) covering ``required``,
+    ``properties``, ``additionalProperties`` (a schema), ``minProperties``, ``items``,
+    ``minItems`` and ``maxItems``. A checker returns what is wrong after the path of the
+    field (``.a.0: expected number, got string``), or None. Scalars are tested inline by
+    the enclosing object's checker: a message costs a few set look-ups, not a call per field.
+    """
+    t = spec.get("type")
+    names = [t] if isinstance(t, str) else list(t or ())
+    allowed = frozenset(x for n in names for x in _JSON_TYPES[n]) if names else None
+    want = " or ".join(names)
+    props = spec.get("properties", {})
+    required = set(spec.get("required", ()))
+    fields = tuple((k, k in required, *_compile(s)) for k, s in props.items())
+    unlisted = tuple(k for k in spec.get("required", ()) if k not in props)
+    extra = spec.get("additionalProperties")
+    other = _compile(extra) if isinstance(extra, dict) else None
+    min_props = spec.get("minProperties", 0)
+    items = _compile(spec["items"]) if "items" in spec else None
+    lo, hi = spec.get("minItems", 0), spec.get("maxItems")
+    if not (fields or unlisted or other or min_props or items or lo or hi is not None):
+        return allowed, want, None
+
+    def one(path: str, x: Any, c: tuple[frozenset[type] | None, str, Check | None]) -> str | None:
+        ok, w, sub = c
+        if ok is not None and type(x) not in ok:
+            return f"{path}: expected {w}, got {_kind(x)}"
+        if sub is not None and (p := sub(x)) is not None:
+            return f"{path}{p}"
+        return None
+
+    def check(v: Any) -> str | None:
+        if type(v) is dict:
+            for k, req, ok, w, sub in fields:
+                x = v.get(k, _ABSENT)
+                if x is _ABSENT:
+                    if req:
+                        return f".{k}: missing"
+                elif ok is not None and type(x) not in ok:
+                    return f".{k}: expected {w}, got {_kind(x)}"
+                elif sub is not None and (p := sub(x)) is not None:
+                    return f".{k}{p}"
+            for k in unlisted:
+                if k not in v:
+                    return f".{k}: missing"
+            if len(v) < min_props:
+                return f": expected at least {min_props} entries, got {len(v)}"
+            if other is not None:
+                for k, x in v.items():
+                    if k not in props and (p := one(f".{k}", x, other)) is not None:
+                        return p
+        elif type(v) is list:
+            if len(v) < lo or (hi is not None and len(v) > hi):
+                return f": expected {lo}..{'' if hi is None else hi} items, got {len(v)}"
+            if items is not None:
+                for i, x in enumerate(v):
+                    if (p := one(f".{i}", x, items)) is not None:
+                        return p
+        return None
+
+    return allowed, want, check
+
+
+def _checker(spec: dict[str, Any]) -> Check:
+    """A checker of a whole value against ``spec`` (see :func:`_compile`)."""
+    allowed, want, sub = _compile(spec)
+
+    def check(v: Any) -> str | None:
+        if allowed is not None and type(v) not in allowed:
+            return f": expected {want}, got {_kind(v)}"
+        return None if sub is None else sub(v)
+
+    return check
+
+
+_NUMBER = {"type": "number"}
+_INT = {"type": "integer"}
+_STR = {"type": "string"}
+_BOOL = {"type": "boolean"}
+_NUM_OR_NULL = {"type": ["number", "null"]}
+_PER_VEHICLE = (
+    "min_gap_m",
+    "rms_spacing_error_m",
+    "max_abs_spacing_error_m",
+    "max_abs_velocity_error_mps",
+    "max_abs_accel_error_mps2",
+    "chattering_index",
+)
+_DOS_ENTRY = {
+    "type": "object",
+    "properties": {
+        "vehicle": _INT, "link": _STR, "attacked_fraction": _NUMBER, "n_windows": _INT,
+        "longest_window_s": _NUMBER, "assumption1_holds": _BOOL,
+        "assumption1_n0_required": _NUMBER, "assumption2_holds": _BOOL,
+        "assumption2_kappa_required_s": _NUMBER, "lemma1_bound_s": _NUMBER,
+        "lemma1_violations": _INT,
+        "detection_latency_s": {
+            "type": "object",
+            "properties": {"max": _NUM_OR_NULL, "mean": _NUM_OR_NULL, "detected": _INT,
+                           "undetected": _INT},
+        },
+    },
+}  # fmt: skip
+_DOS_ENTRY["required"] = list(_DOS_ENTRY["properties"])
+_DOS_ENTRY["properties"]["detection_latency_s"]["required"] = ["max", "undetected"]
+#: What reading a log needs of its metrics (``/run/metrics``, metadata ``run``): the keys the
+#: text, the report and the re-run use (docs/metrics.md); the written schema says only "object".
+METRICS_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "properties": {
+        "scenario": _STR, "seed": _INT, "controller": _STR, "timeout_action": _STR,
+        "collided": _BOOL,
+        "collisions": {"type": "array", "items": {"type": "object", "required": ["t", "i", "j"],
+                       "properties": {"t": _NUMBER, "i": _INT, "j": _INT}}},
+        **{k: {"type": "object", "minProperties": 1, "additionalProperties": _NUMBER}
+           for k in _PER_VEHICLE},
+        "evaluation_window_s": {"type": "array", "items": _NUMBER, "minItems": 2, "maxItems": 2},
+        "dos": {"type": "array", "items": _DOS_ENTRY},
+        "sim_s": _NUMBER, "wall_s": _NUMBER, "real_time_factor": _NUM_OR_NULL,
+    },
+}  # fmt: skip
+METRICS_SCHEMA["required"] = [k for k in METRICS_SCHEMA["properties"]
+                              if k not in ("sim_s", "wall_s", "real_time_factor")]  # fmt: skip
+
+#: The schema of each fixed topic of an nvsc log (the per-vehicle and per-node ones by pattern).
+_TOPIC_SCHEMAS = {
+    **{t: s for t, s in TOPICS.items() if "{i}" not in t},
+    "/bus/raw": "nvsc.RawFrame",
+    "/dos/drops": "nvsc.Drop",
+    "/plant/events": "nvsc.PlantEvent",
+    "/run/bus": "nvsc.BusMetrics",
+}
+_VEHICLE_TOPIC = re.compile(r"/vehicle/[0-9]+/(state|input|error|estimator)")
+_NODE_TOPIC = re.compile(r"/node/[^/]+/timing")
+
+
+def _topic_schema(topic: str) -> str | None:
+    if (m := _VEHICLE_TOPIC.fullmatch(topic)) is not None:
+        return TOPICS[f"/vehicle/{{i}}/{m.group(1)}"]
+    if _NODE_TOPIC.fullmatch(topic):
+        return "nvsc.NodeTiming"
+    return _TOPIC_SCHEMAS.get(topic)
+
+
+@functools.lru_cache(maxsize=256)  # schema names come from the files read
+def schema_checker(schema: str) -> Check:
+    """The checker of the JSON objects of ``schema`` (see :func:`_compile`); a schema nvsc does
+    not know must be a JSON object."""
+    if schema == "nvsc.Metrics":
+        base = _checker(METRICS_SCHEMA)
+
+        def metrics(v: Any) -> str | None:
+            p = base(v)
+            if p is None:
+                for k in _PER_VEHICLE[1:]:
+                    if v[k].keys() != v["min_gap_m"].keys():
+                        return f".{k}: not the vehicles of min_gap_m"
+            return p
+
+        return metrics
+    return _checker(SCHEMAS.get(schema, {"type": "object"}))
+
+
+@functools.lru_cache(maxsize=4096)
+def _message_checker(topic: str, schema: str) -> Check:
+    want = _topic_schema(topic)
+    if want is not None and schema != want:
+        msg = f": schema {schema!r}, expected {want!r}"
+        return lambda _v: msg
+    return schema_checker(want or schema)
+
+
+def _problem(p: str) -> str:
+    """A checker's result as text: ``a.0: expected ...`` or ``expected ...``."""
+    return p[2:] if p.startswith(": ") else p[1:]
+
+
 @dataclass(frozen=True)
 class LogMessage:
     """One decoded message of a log."""
@@ -417,39 +784,107 @@ class LogMessage:
     data: dict[str, Any]
 
 
-def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
-    """Metadata records of an nvsc log; raises :class:`LogError` for foreign or bad files."""
+def _message(path: Path, schema: str, topic: str, message: Message) -> LogMessage:
+    where = f"{path}: {topic} at {message.log_time} ns"
     try:
-        with Path(path).open("rb") as fh:
-            reader = make_reader(fh)
-            meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    except OSError as exc:
-        raise LogError(f"{path}: cannot read: {exc.strerror}") from exc
-    except _BAD_FILE as exc:
-        raise LogError(f"{path}: not a readable MCAP file ({exc})") from exc
+        data = json.loads(message.data)
+    except (ValueError, RecursionError) as exc:  # JSON, UTF-8, nesting
+        raise LogError(f"{where}: not a JSON message ({exc})") from exc
+    p = _message_checker(topic, schema)(data)
+    if p is not None:
+        raise LogError(f"{where}: {_problem(p)}")
+    return LogMessage(topic, schema, message.log_time, data)
+
+
+def read_metadata(path: str | Path, truncated_ok: bool = False) -> dict[str, dict[str, str]]:
+    """Metadata records of an nvsc log; raises :class:`LogError` for foreign or bad files.
+
+    ``truncated_ok`` reads an unfinished file (no footer) up to its cut.
+    """
+    p = Path(path)
+    with _open(p, truncated_ok) as (fh, finished), _reading(p):
+        if finished:
+            records: Iterable[Any] = make_reader(fh).iter_metadata()
+        else:
+            records = (r for r in _salvage(fh) if isinstance(r, Metadata))
+        meta = {m.name: dict(m.metadata) for m in records}
     if "nvsc" not in meta:
-        raise LogError(f"{path}: an MCAP file, but not an nvsc log (no 'nvsc' metadata)")
+        if not finished:
+            raise LogError(f"{p}: not a readable MCAP file: truncated before its 'nvsc' "
+                           "metadata (no MCAP footer: an interrupted write?)")  # fmt: skip
+        raise LogError(f"{p}: an MCAP file, but not an nvsc log (no 'nvsc' metadata)")
     return meta
 
 
-def iter_messages(path: str | Path, topics: list[str] | None = None) -> Iterator[LogMessage]:
-    """Decoded messages in log-time order."""
+def metadata_json(
+    path: str | Path, meta: dict[str, dict[str, str]], name: str, key: str, schema: str,
+    many: bool = False,
+) -> Any:  # fmt: skip
+    """The JSON value under ``key`` of metadata record ``name``, checked against ``schema``
+    (a list of such objects if ``many``)."""
+    where = f"{path}: metadata {name}.{key}"
+    raw = meta.get(name, {}).get(key)
+    if raw is None:
+        raise LogError(f"{where}: missing")
     try:
-        with Path(path).open("rb") as fh:
-            reader = make_reader(fh)
-            for schema, channel, message in reader.iter_messages(
-                topics=topics, log_time_order=True
-            ):
-                yield LogMessage(
-                    channel.topic,
-                    schema.name if schema else "",
-                    message.log_time,
-                    json.loads(message.data),
-                )
-    except OSError as exc:
-        raise LogError(f"{path}: cannot read: {exc.strerror}") from exc
-    except _BAD_FILE as exc:
-        raise LogError(f"{path}: not a readable MCAP file ({exc})") from exc
+        v = json.loads(raw)
+    except (ValueError, RecursionError) as exc:
+        raise LogError(f"{where}: not JSON ({exc})") from exc
+    check = schema_checker(schema)
+    if many:
+        if not isinstance(v, list):
+            raise LogError(f"{where}: expected array, got {_kind(v)}")
+        p = next((f".{i}{q}" for i, x in enumerate(v) if (q := check(x)) is not None), None)
+    else:
+        p = check(v)
+    if p is not None:
+        raise LogError(f"{where}: {_problem(p)}")
+    return v
+
+
+def is_finished(path: str | Path) -> bool:
+    """Whether a log has its footer (an interrupted write has none); LogError if no MCAP."""
+    p = Path(path)
+    with _open(p, truncated_ok=True) as (_, finished):
+        return finished
+
+
+def read_summary(path: str | Path, truncated_ok: bool = False) -> Summary | None:
+    """The summary section of a log (``None`` if it has none or, with ``truncated_ok``, if
+    the file is unfinished)."""
+    p = Path(path)
+    with _open(p, truncated_ok) as (fh, finished):
+        if not finished:
+            return None
+        with _reading(p):
+            return make_reader(fh).get_summary()
+
+
+def iter_messages(
+    path: str | Path, topics: list[str] | None = None, truncated_ok: bool = False
+) -> Iterator[LogMessage]:
+    """Decoded messages in log-time order, each checked against its topic's schema.
+
+    ``truncated_ok`` reads an unfinished file up to its cut, in file order.
+    """
+    p = Path(path)
+    with _open(p, truncated_ok) as (fh, finished):
+        items: Iterator[tuple[Schema | None, Channel, Message]]
+        if finished:
+            with _reading(p):
+                reader = make_reader(fh, validate_crcs=True)
+            items = iter(reader.iter_messages(topics=topics, log_time_order=True))
+        else:
+            items = _salvaged_messages(fh, topics)
+        while True:
+            try:  # not `with _reading(p)`: a context manager per message costs a microsecond
+                item = next(items, None)
+            except (OSError, *_BAD_FILE) as exc:
+                raise _unreadable(p, exc) from exc
+            if item is None:
+                return
+            schema, channel, message = item
+            yield _message(p, schema.name if schema else "", channel.topic, message)
 
 
 def as_arrays(path: str | Path, topic: str, fields: list[str]) -> dict[str, np.ndarray]:

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from nvsc.errors import LogError
-from nvsc.mcaplog import iter_messages, read_metadata
+from nvsc.mcaplog import iter_messages, read_metadata, read_summary
 
 NS = 1_000_000_000
 FIGURES = ("dos", "observer", "states", "spacing", "gaps", "input")
@@ -47,16 +48,15 @@ def log_arrays(path: str | Path) -> dict[str, Any]:
     eo = np.full((k_n, n, 3), np.nan)
     u = np.full((k_n, n), np.nan)
     hold = np.zeros((k_n, n), np.bool_)
-    col = {v: c for c, v in enumerate(vehicles)}
-    topics = [f"/vehicle/{v}/{kind}" for v in vehicles for kind in ("state", "error", "input",
-                                                                    "estimator")]  # fmt: skip
-    for m in iter_messages(p, topics):
+    # The column comes from the topic: a message's own vehicle field may disagree with it.
+    col = {f"/vehicle/{v}/{kind}": (c, kind) for c, v in enumerate(vehicles)
+           for kind in ("state", "error", "input", "estimator")}  # fmt: skip
+    for m in iter_messages(p, list(col)):
         k = index.get(m.log_time_ns)
         if k is None:
             continue
-        c = col[m.data["vehicle"]]
+        c, kind = col[m.topic]
         d = m.data
-        kind = m.topic.rsplit("/", 1)[1]
         if kind == "state":
             x[k, c] = (d["p_m"], d["v_mps"], d["a_mps2"])
         elif kind == "error":
@@ -83,17 +83,16 @@ def log_arrays(path: str | Path) -> dict[str, Any]:
     }
 
 
-def _vehicles(p: Path) -> list[int]:
-    from mcap.reader import make_reader
+_STATE_TOPIC = re.compile(r"/vehicle/([0-9]+)/state")
 
-    with p.open("rb") as fh:
-        summ = make_reader(fh).get_summary()
+
+def _vehicles(p: Path) -> list[int]:
+    summ = read_summary(p)
     if summ is not None:
-        topics = [c.topic for c in summ.channels.values()]
+        topics = {c.topic for c in summ.channels.values()}
     else:
-        topics = sorted({m.topic for m in iter_messages(p)})
-    return sorted({int(tp.split("/")[2]) for tp in topics if tp.endswith("/state")
-                   and tp.startswith("/vehicle/")})  # fmt: skip
+        topics = {m.topic for m in iter_messages(p)}
+    return sorted({int(m.group(1)) for tp in topics if (m := _STATE_TOPIC.fullmatch(tp))})
 
 
 def _dos_signal(t: NDArray[np.float64], windows: list[dict[str, Any]], vehicle: int,
@@ -113,7 +112,10 @@ def plot(runs: list[tuple[str, dict[str, Any]]], out_dir: str | Path) -> list[Pa
     import matplotlib.pyplot as plt
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise LogError(f"{out}: cannot create: {exc.strerror or exc}") from exc
     styles = ["-", "--", ":", "-."]
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     written = []
@@ -121,8 +123,12 @@ def plot(runs: list[tuple[str, dict[str, Any]]], out_dir: str | Path) -> list[Pa
     def save(fig: Any, name: str) -> None:
         fig.tight_layout()
         fp = out / f"{name}.png"
-        fig.savefig(fp, dpi=110)
-        plt.close(fig)
+        try:
+            fig.savefig(fp, dpi=110)
+        except OSError as exc:
+            raise LogError(f"{fp}: cannot write: {exc.strerror or exc}") from exc
+        finally:
+            plt.close(fig)
         written.append(fp)
 
     # Fig. 5: DoS signal.

@@ -67,6 +67,8 @@ def render(paths: list[str | Path], title: str = "nvsc report") -> str:
     """The HTML page for the logs ``paths``."""
     if not paths:
         raise LogError("no log given")
+    for p in paths:
+        read_metadata(p)  # strict: log_info alone would read an unfinished file through
     infos = [log_info(p) for p in paths]
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
              f"</title><style>{CSS}</style></head><body><h1>{html.escape(title)}</h1>"]  # fmt: skip
@@ -91,6 +93,8 @@ def render(paths: list[str | Path], title: str = "nvsc report") -> str:
                          "max |e_p| (m)", "chattering"] + [n for n, _, _ in CLAIMS], rows))  # fmt: skip
     parts.append("<ul>" + "".join(f"<li><b>{html.escape(n)}</b>: {html.escape(d)}</li>"
                                   for n, d, _ in CLAIMS) + "</ul>")  # fmt: skip
+    # Every log read in full before the first figure is drawn: a damaged one fails at once.
+    arrays = [log_arrays(p) for p in paths]
     with tempfile.TemporaryDirectory() as d:
         for k, (p, i) in enumerate(zip(paths, infos, strict=True)):
             m = i["metrics"]
@@ -112,7 +116,7 @@ def render(paths: list[str | Path], title: str = "nvsc report") -> str:
                     f"{_f(lat['max'], 3)} s</p>"
                 )
             out = Path(d) / str(k)
-            for fp in plot([(Path(p).stem, log_arrays(p))], out):
+            for fp in plot([(Path(p).stem, arrays[k])], out):
                 b64 = base64.b64encode(fp.read_bytes()).decode()
                 parts.append(f"<img alt='{fp.stem}' src='data:image/png;base64,{b64}'>")
             toml = read_metadata(p).get("scenario", {}).get("toml", "")

@@ -41,7 +41,9 @@ def _info_text(i: dict) -> str:
 
 def register(cli: click.Group) -> None:
     """Add the ``log`` group to ``nvsc``."""
-    from nvsc_cli.main import _dump_json
+    from nvsc_cli.main import FiniteFloat, _dump_json
+
+    log_time = FiniteFloat(min=0.0, max=(2**63 - 1) / 1e9)  # s: what int64 ns can hold
 
     @cli.group()
     def log() -> None:
@@ -72,8 +74,8 @@ def register(cli: click.Group) -> None:
     @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), required=True,
                   help="Directory for the tables.")  # fmt: skip
     @click.option("--topics", default=None, metavar="GLOB", help="Only channels matching GLOB.")
-    @click.option("--start", type=float, default=None, help="From this log time (s).")
-    @click.option("--end", type=float, default=None, help="Up to this log time (s).")
+    @click.option("--start", type=log_time, default=None, help="From this log time (s).")
+    @click.option("--end", type=log_time, default=None, help="Up to this log time (s).")
     @click.option("--can-format", type=click.Choice(["asc", "blf", "log", "csv"]), default=None,
                   help="Also write the raw CAN frames of a bus log with python-can "
                   "(asc: CANoe, blf, log: candump, csv).")  # fmt: skip
@@ -89,12 +91,20 @@ def register(cli: click.Group) -> None:
           nvsc log export run.mcap --format ndjson --topics '/vehicle/1/*' -o out/
           nvsc log export bus.mcap -o out/ --can-format blf   # then: cantools decode
         """
+        from nvsc.errors import ConfigError, LogError
         from nvsc.logtools import export as run_export
         from nvsc.logtools import export_can
 
+        if start is not None and end is not None and start > end:
+            raise ConfigError("--start", "", f"{start:g} s is after --end {end:g} s")
         files = run_export(path, fmt, out_dir, topics, start, end)
         if can_format:
             files += export_can(path, can_format, out_dir, start, end)
+        if not files:
+            sel = [f"{o} {v!r}" for o, v in (("--topics", topics), ("--start", start),
+                                             ("--end", end)) if v is not None]  # fmt: skip
+            raise LogError(f"{path}: no message matches {' '.join(sel)}" if sel
+                           else f"{path}: holds no message")  # fmt: skip
         for f in files:
             click.echo(str(f))
 
@@ -223,16 +233,16 @@ def register(cli: click.Group) -> None:
         default=None,
         help="Channel (udp_multicast: an ff11:: group; default: a fresh one).",
     )
-    @click.option("--can-port", type=int, default=43113, show_default=True,
+    @click.option("--can-port", type=click.IntRange(1, 65535), default=43113, show_default=True,
                   help="udp_multicast port.")  # fmt: skip
     @click.option("--zenoh-listen", multiple=True, default=("tcp/127.0.0.1:7447",),
                   show_default=True, help="zenoh endpoint to listen on.")  # fmt: skip
     @click.option("--zenoh-connect", multiple=True, help="zenoh endpoint to connect to.")
     @click.option("--prefix", default="nvsc/replay", show_default=True, help="zenoh key prefix.")
-    @click.option("--rate", type=click.FloatRange(0.01, 100.0), default=1.0, show_default=True,
+    @click.option("--rate", type=FiniteFloat(0.01, 100.0), default=1.0, show_default=True,
                   help="Replay speed (2 = twice as fast).")  # fmt: skip
     @click.option("--loop", "loops", type=click.IntRange(1, 10_000), default=1, show_default=True)
-    @click.option("--start-offset", type=float, default=0.0, help="Skip the first S seconds.")
+    @click.option("--start-offset", type=log_time, default=0.0, help="Skip the first S seconds.")
     @click.option("--side", type=click.Choice(["both", "ctrl", "plant"]), default="both",
                   show_default=True, help="Bus log: frames of which proxy side.")  # fmt: skip
     @click.option("--ignore-timestamps", is_flag=True, help="Send as fast as possible.")
@@ -255,17 +265,30 @@ def register(cli: click.Group) -> None:
           python -m can.viewer -i udp_multicast -c ff11::... --port 43113
           nvsc log replay run.mcap --transport zenoh --rate 2 --loop 3
         """
+        import re
         import secrets
         import signal
         import threading
 
+        from nvsc.errors import ConfigError, LogError
         from nvsc.logtools import replay_frames
         from nvsc.mcaplog import read_metadata
         from nvsc.replay import replay as do_replay
+        from nvsc_cli.main import check_zenoh_endpoints
         from transport.base import open_transport
 
+        if transport == "zenoh":
+            check_zenoh_endpoints(zenoh_connect, zenoh_listen)
+            if not re.fullmatch(r"[^/*$?#]+(/[^/*$?#]+)*", prefix):
+                raise ConfigError("--prefix", "", f"{prefix!r} is not a zenoh key prefix "
+                                  "(non-empty chunks between '/', no wildcards)")  # fmt: skip
         read_metadata(path)
         sides = ("ctrl", "plant") if side == "both" else (side,)
+        # Read (and encode) every frame once before sending any: a damaged log is one line
+        # now, not an error half-way through a replay someone is watching.
+        if sum(1 for _ in replay_frames(path, sides, start_offset)) == 0:
+            raise LogError(f"{path}: no frame to replay (--side {side}, --start-offset "
+                           f"{start_offset:g})")  # fmt: skip
         if transport == "can":
             cfg: dict = {"interface": can_interface}
             if can_interface == "udp_multicast":
@@ -312,5 +335,7 @@ def register(cli: click.Group) -> None:
           nvsc report hold.mcap zim.mcap -o report.html
         """
         from nvsc.report import write_report
+        from nvsc_cli.main import check_output_file
 
+        check_output_file("--output", output)  # before the figures are drawn
         click.echo(str(write_report(list(paths), output)))

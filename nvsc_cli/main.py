@@ -8,21 +8,49 @@ import os
 # numpy is imported anywhere.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import ipaddress
 import json
+import math
+import re
 import sys
-from collections.abc import Callable
-from typing import Any
+import tempfile
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import click
 
 from nvsc import __version__
-from nvsc.errors import NvscError
+from nvsc.errors import ConfigError, NvscError
+
+if TYPE_CHECKING:
+    from nvsc.runtime.busspec import BusSpec
 
 EXIT_USER_ERROR = 2
 
 
+def _usage_error(exc: click.UsageError) -> NoReturn:
+    """A click usage error as one line, like every other user mistake."""
+    hint = f"; see '{exc.ctx.command_path} --help'" if exc.ctx is not None else ""
+    msg = " ".join(exc.format_message().split()).rstrip(".")
+    click.echo(f"nvsc: error: {msg}{hint}", err=True)
+    raise click.exceptions.Exit(exc.exit_code)
+
+
 class NvscGroup(click.Group):
-    """A click group that turns every :class:`NvscError` into one line and exit code 2."""
+    """A click group that turns every :class:`NvscError` and every click usage error into
+    one line on stderr and exit code 2."""
+
+    def make_context(
+        self, info_name: str | None, args: list[str], parent: click.Context | None = None,
+        **extra: Any,
+    ) -> click.Context:  # fmt: skip
+        try:
+            return super().make_context(info_name, args, parent, **extra)
+        except click.exceptions.NoArgsIsHelpError:
+            raise
+        except click.UsageError as exc:
+            _usage_error(exc)
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
@@ -30,6 +58,143 @@ class NvscGroup(click.Group):
         except NvscError as exc:
             click.echo(f"nvsc: error: {exc}", err=True)
             ctx.exit(EXIT_USER_ERROR)
+        except click.exceptions.NoArgsIsHelpError:
+            raise
+        except click.UsageError as exc:
+            _usage_error(exc)
+
+
+class FiniteFloat(click.FloatRange):
+    """A :class:`click.FloatRange` that also refuses NaN (which passes any bound, as every
+    comparison with it is false) and infinities."""
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        rv = super().convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{rv} is not a finite number", param, ctx)
+        return rv
+
+
+# ---------------------------------------------------------------------------------------
+# Checks of options that would otherwise fail late: after the work, or in node processes.
+
+
+def check_output_file(option: str, path: str | None) -> None:
+    """Refuse an output file whose directory cannot be written (checked by creating and
+    removing a temporary file there)."""
+    if path is None:
+        return
+    if not path:
+        raise ConfigError(option, "", "an empty path")
+    _check_writable(option, Path(path).parent)
+
+
+def check_output_dir(option: str, path: str | None) -> None:
+    """Create an output directory (as the command would) and check it can be written."""
+    if path is None:
+        return
+    if not path:
+        raise ConfigError(option, "", "an empty path")
+    d = Path(path)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(option, "", f"cannot create {d}: {exc.strerror or exc}") from exc
+    _check_writable(option, d)
+
+
+def _check_writable(option: str, d: Path) -> None:
+    try:
+        with tempfile.TemporaryFile(dir=d):
+            pass
+    except OSError as exc:
+        raise ConfigError(option, "", f"cannot write in {d}: {exc.strerror or exc}") from exc
+
+
+#: zenoh protocols whose address is HOST:PORT.
+_HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+
+
+def check_zenoh_endpoint(option: str, endpoint: str, listen: bool = False) -> None:
+    """Refuse a malformed zenoh endpoint, or one that is not on this host.
+
+    Accepted: ``PROTOCOL/HOST:PORT`` (tcp, udp, tls, quic, ws) with a loopback host
+    (``127.0.0.0/8``, ``[::1]``, ``localhost``), optionally with zenoh's ``?metadata`` and
+    ``#config`` parts, and ``unixsock-stream/PATH``. Port 0 (any free port) only to listen on.
+    """
+    proto, sep, rest = endpoint.partition("/")
+    address = re.split(r"[?#]", rest, maxsplit=1)[0]
+    if not sep or not proto or not address:
+        raise ConfigError(option, "", f"{endpoint!r} is not a zenoh endpoint "
+                          "(PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447)")  # fmt: skip
+    if proto == "unixsock-stream":
+        return
+    if proto not in _HOST_PORT_PROTOCOLS:
+        raise ConfigError(option, "", f"{endpoint!r}: protocol {proto!r} is none of "
+                          f"{', '.join(_HOST_PORT_PROTOCOLS)}, unixsock-stream")  # fmt: skip
+    host, colon, port = address.rpartition(":")
+    lowest = 0 if listen else 1
+    if not colon or not (port.isascii() and port.isdigit()) or not lowest <= int(port) <= 65535:
+        raise ConfigError(option, "", f"{endpoint!r}: expected HOST:PORT, the port in "
+                          f"{lowest}..65535")  # fmt: skip
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    if host == "localhost":
+        return
+    try:
+        ip = ipaddress.ip_address(host)
+    except ValueError as exc:
+        raise ConfigError(option, "", f"{endpoint!r}: {host!r} is not an IP address "
+                          "or localhost") from exc  # fmt: skip
+    if not ip.is_loopback:
+        raise ConfigError(option, "", f"{endpoint!r} is not on this host: endpoints must be "
+                          "loopback (127.0.0.1, [::1], localhost)")  # fmt: skip
+
+
+def check_zenoh_endpoints(
+    connect: Iterable[str], listen: Iterable[str], config: str | None = None, mode: str = "peer"
+) -> None:
+    """Check ``--zenoh-connect``/``--zenoh-listen`` and, if given, the ``--zenoh-config``
+    file: readable, with loopback endpoints wherever the options do not replace them, and
+    multicast scouting off (so that the sessions stay on this host)."""
+    connect, listen = list(connect), list(listen)
+    for ep in connect:
+        check_zenoh_endpoint("--zenoh-connect", ep)
+    for ep in listen:
+        check_zenoh_endpoint("--zenoh-listen", ep, listen=True)
+    if config is None:
+        return
+    import zenoh
+
+    try:
+        c = zenoh.Config.from_file(config)
+    except (zenoh.ZError, OSError, ValueError) as exc:
+        raise ConfigError(config, "", "not a readable zenoh configuration: "
+                          + " ".join(str(exc).split())) from exc  # fmt: skip
+    for key, given, is_listen in (("connect/endpoints", connect, False),
+                                  ("listen/endpoints", listen, True)):  # fmt: skip
+        if given:
+            continue  # the options replace the file's endpoints
+        eps = json.loads(c.get_json(key))
+        if isinstance(eps, dict):  # per mode; the default listens on every interface
+            eps = eps.get(mode, [])
+        for ep in eps or []:
+            check_zenoh_endpoint(f"--zenoh-config {config}: {key}", str(ep), listen=is_listen)
+    if json.loads(c.get_json("scouting/multicast/enabled")) is not False:
+        raise ConfigError(config, "scouting/multicast/enabled", "must be false: multicast "
+                          "scouting would leave this host")  # fmt: skip
+
+
+def check_can_bus(bus: BusSpec) -> None:
+    """Open and close each side's endpoint of a CAN bus given by name, so that an unknown
+    interface or a missing channel is one line now, not dead nodes later."""
+    if bus.transport != "can" or bus.can_interface in ("udp_multicast", "virtual"):
+        return  # fresh groups or buses of this run
+    from nvsc.runtime.busspec import SIDES
+    from transport.base import open_transport
+
+    for side in SIDES:
+        open_transport("can", **bus.can_config(side)).close()
 
 
 def _json_default(o: Any) -> Any:
@@ -125,6 +290,7 @@ def simulate(
     from nvsc_cli.format import metrics_text
     from scenarios import dump_toml, load_scenario
 
+    check_output_file("--output", output)
     sc = load_scenario(scenario, sets, seed)
     setup = build_setup(sc)
     res = run(setup)

@@ -31,7 +31,8 @@ def bus_options(fn: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--can-channel", default=None, metavar="CTRL,PLANT",
                      help="Channels of the controller and plant sides (e.g. vcan0,vcan1); "
                      "default: fresh ones for udp_multicast and virtual."),
-        click.option("--can-bitrate", type=int, default=None, help="Bitrate for real buses."),
+        click.option("--can-bitrate", type=click.IntRange(min=1), default=None,
+                     help="Bitrate for real buses."),
         click.option("--zenoh-connect", multiple=True, metavar="ENDPOINT",
                      help="zenoh endpoint to connect to (repeatable); default: this run's router."),
         click.option("--zenoh-listen", multiple=True, metavar="ENDPOINT",
@@ -72,6 +73,10 @@ def make_bus(
         parts = tuple(p.strip() for p in can_channel.split(","))
         if len(parts) != 2 or not all(parts):
             raise ConfigError("--can-channel", "", f"expected CTRL,PLANT, got {can_channel!r}")
+        if parts[0] == parts[1]:
+            raise ConfigError(
+                "--can-channel", "", f"the two sides need two channels, got {can_channel!r}"
+            )
         if can_interface in ("udp_multicast",):
             raise ConfigError(
                 "--can-channel", "", "udp_multicast picks its own ff11:: groups; omit it"
@@ -83,12 +88,12 @@ def make_bus(
 
 def register(cli: click.Group) -> None:
     """Add ``run`` and ``node`` to the ``nvsc`` group."""
-    from nvsc_cli.main import _dump_json, scenario_options
+    from nvsc_cli.main import FiniteFloat, _dump_json, scenario_options
 
     @cli.command()
     @scenario_options
     @bus_options
-    @click.option("--speed", type=click.FloatRange(0.05, 20.0), default=1.0, show_default=True,
+    @click.option("--speed", type=FiniteFloat(0.05, 20.0), default=1.0, show_default=True,
                   help="Run time per wall time (0.25 = four times slower).")  # fmt: skip
     @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
                   help="Write the run's MCAP log.")  # fmt: skip
@@ -125,12 +130,23 @@ def register(cli: click.Group) -> None:
         )
         from nvsc.setup import build_setup
         from nvsc_cli.format import bus_text, metrics_text
+        from nvsc_cli.main import (
+            check_can_bus,
+            check_output_dir,
+            check_output_file,
+            check_zenoh_endpoints,
+        )
         from scenarios import dump_toml, load_scenario
 
         sc = load_scenario(scenario, sets, seed)
         setup = build_setup(sc)
         bus = make_bus(transport, can_interface, can_channel, can_bitrate,
                        zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config)  # fmt: skip
+        # Before any node starts: these would otherwise fail in the nodes or after the run.
+        check_output_file("--output", output)
+        check_zenoh_endpoints(zenoh_connect, zenoh_listen, zenoh_config, zenoh_mode)
+        check_can_bus(bus)
+        check_output_dir("--keep-journals", keep_journals)  # last: it creates the directory
         end_s = setup.n_ticks * setup.period_ns / 1e9
         progress = None
         bar = None
@@ -209,7 +225,7 @@ def register(cli: click.Group) -> None:
     @click.option("--prefix", default=None, help="zenoh key prefix shared by the run's nodes.")
     @click.option("--journal", type=click.Path(dir_okay=False), default=None,
                   help="Write this node's journal (MCAP) here.")  # fmt: skip
-    @click.option("--speed", type=click.FloatRange(0.05, 20.0), default=1.0, show_default=True)
+    @click.option("--speed", type=FiniteFloat(0.05, 20.0), default=1.0, show_default=True)
     @click.option(
         "--rt-priority",
         type=click.IntRange(0, 99),
