@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -31,7 +32,9 @@ from mcap.writer import CompressionType, Writer
 from nvsc import __version__
 from nvsc.errors import ConfigError, LogError
 
-_CUT = (McapError, ValueError, EOFError, struct.error, KeyError)
+#: What reading a cut or damaged MCAP raises (lz4 raises RuntimeError on a bad frame).
+_CUT = (McapError, ValueError, EOFError, struct.error, KeyError, zstandard.ZstdError,
+        RuntimeError)  # fmt: skip
 
 
 @dataclass
@@ -95,7 +98,9 @@ def recover_file(path: Path, output: Path) -> Recovered:
     if not raw.startswith(b"\x89MCAP"):
         raise LogError(f"{path}: not an MCAP file (no magic)")
     stream = io.BytesIO(raw)
-    reader = StreamReader(stream, skip_magic=False, emit_chunks=False)
+    # CRCs checked: a damaged chunk ends the copy there, as a cut does.
+    reader = StreamReader(stream, skip_magic=False, emit_chunks=False, validate_crcs=True,
+                          record_size_limit=len(raw))  # fmt: skip
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     records: list[Any] = []

@@ -643,14 +643,10 @@ def test_bad_options_are_one_line_exit_2(
     assert_one_line_error(r, needle.format(**fmt))
 
 
-@pytest.mark.xfail(strict=True, reason="scenarios/loader.py: _read_toml lets the "
-                   "UnicodeDecodeError of a binary file escape (not in this change)")  # fmt: skip
 def test_binary_scenario_file_is_one_line(files: dict[str, Path]) -> None:
     assert_one_line_error(invoke("simulate", str(files["log"])), files["log"].name)
 
 
-@pytest.mark.xfail(strict=True, reason="nvsc/recover.py: _CUT lacks zstandard.ZstdError, so a "
-                   "damaged chunk is a traceback (not in this change)")  # fmt: skip
 def test_recover_of_a_damaged_chunk_is_clean(logs: dict[str, Any], tmp_path: Path) -> None:
     p = _make_bad("flip-zstd-frame", logs["sim"], tmp_path)
     assert_clean(invoke("log", "recover", str(p), "-o", str(tmp_path / "r.mcap")), p.name)
