@@ -275,7 +275,7 @@ def register(cli: click.Group) -> None:
                            zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config)  # fmt: skip
             if prefix:
                 bus = replace(bus, prefix=prefix)
-        if rt_priority:
+        if rt_priority and standby is None:  # a standby loads at normal priority
             import os
 
             try:
@@ -297,15 +297,20 @@ def register(cli: click.Group) -> None:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
         if standby is not None:
-            _stand_by(setup, bus, speed, standby, stop)
+            _stand_by(setup, bus, speed, standby, stop, rt_priority)
             return
         NODES[role](setup, bus, index if role in ("plant", "controller") else 0, journal,
                     speed).run(stop)  # fmt: skip
 
 
-def _stand_by(setup: Any, bus: BusSpec, speed: float, ready: str, stop: threading.Event) -> None:
-    """Warm up, say so, wait for the supervisor's order on stdin, then run as that controller."""
+def _stand_by(
+    setup: Any, bus: BusSpec, speed: float, ready: str, stop: threading.Event, rt_priority: int
+) -> None:
+    """Warm up, say so, wait for the supervisor's order on stdin, then run as that controller
+    (at ``rt_priority`` from then on: its warm-up must not take a core from the running nodes)."""
+    import contextlib
     import json
+    import os
 
     from nvsc.runtime.nodes import ControllerNode, warm_up
 
@@ -315,6 +320,10 @@ def _stand_by(setup: Any, bus: BusSpec, speed: float, ready: str, stop: threadin
     if not line or stop.is_set():
         return  # the run ended without needing this standby
     order = json.loads(line)
+    if rt_priority:
+        # Without CAP_SYS_NICE: normal scheduling, as the run's other nodes then have too.
+        with contextlib.suppress(PermissionError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
     node = ControllerNode(setup, bus, int(order["index"]), order["journal"], speed)
     node.resume_t0_ns = int(order["t0_ns"])
     node.run(stop)

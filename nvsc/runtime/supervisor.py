@@ -284,6 +284,7 @@ class Supervisor:
     _shutting_down: bool = False
     _t0_ns: int = 0
     _toml: Path | None = None
+    _n_standby: int = 0
 
     def interrupt(self) -> None:
         """Ask the run to stop (Ctrl-C, SIGTERM)."""
@@ -361,10 +362,6 @@ class Supervisor:
             t0 = time.time_ns() + round(START_LEAD_S * 1e9)
             self._t0_ns = t0
             self._toml = toml
-            if self.restart:
-                for c in list(self.children):
-                    if c.role == "controller" and c.proc is not None:
-                        threading.Thread(target=self._reaper, args=(c, toml), daemon=True).start()
             for _ in range(3):
                 for p in ports.values():
                     p.send_frame(frames.RunStart(t0))
@@ -375,7 +372,15 @@ class Supervisor:
             hellos.close()
             for p in ports.values():
                 p.close()
-            self._watch(t0, dead)
+            # Kills and hand-overs are on the nodes' time scale: at the nodes' priority, or
+            # real-time nodes would delay them by tens of ms on a busy machine.
+            with _realtime(self.rt_priority if (self.restart or setup.kills) else 0):
+                if self.restart:
+                    for c in list(self.children):
+                        if c.role == "controller" and c.proc is not None:
+                            threading.Thread(target=self._reaper, args=(c, toml),
+                                             daemon=True).start()  # fmt: skip
+                self._watch(t0, dead)
         finally:
             self._shutdown(dead, started)
             hellos.close()
@@ -420,7 +425,8 @@ class Supervisor:
     def _spawn_standby(self, toml: Path) -> _Child:
         """A controller process that loads everything and waits for its index on stdin."""
         assert self.workdir is not None
-        n = sum(c.role == "standby" for c in self.children) + 1
+        self._n_standby += 1
+        n = self._n_standby
         c = _Child("standby", n)
         c.stderr_path = self.workdir / f"standby-{n}.stderr"
         ready = self.workdir / f"standby-{n}.ready"

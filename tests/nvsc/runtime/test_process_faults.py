@@ -72,7 +72,7 @@ def test_restart_replaces_a_killed_controller_at_the_next_tick(tmp_path: Path) -
     assert out.merged is not None and not out.dead, out.dead
     (r,) = out.restarts
     assert r.name == "controller-2" and r.returncode == -signal.SIGKILL
-    assert r.resumed_run_s - out.kills[0].run_s < 0.01
+    assert r.resumed_run_s - out.kills[0].run_s < 0.03  # the order, within one deadline
     j = out.merged.journals
     assert "controller-2.r1" in j
     plant = sorted((rec["k"], rec["rx"]) for _, rec in j["plant-2"].get("/tick"))
