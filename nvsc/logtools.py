@@ -437,7 +437,7 @@ def _sim_frames(m: LogMessage, k: int, sides: tuple[str, ...]) -> Iterator[tuple
     if m.topic == "/leader/state":
         x = quant.state(np_array([d["p_m"], d["v_mps"], d["a_mps2"]]))
         pair = frames.encode_pair(
-            frames.LeaderState(*map(float, x)),
+            frames.LeaderState(*map(float, x), tag=k % 4),
             frames.LeaderRef(quant.f0(d["f0_mps3"]), k % 65536, alive=k % 16),
         )
         for can_id, data in pair:

@@ -40,11 +40,12 @@ class CrcError(FrameError):
 
 @dataclass(frozen=True)
 class LeaderState:
-    """Leader state ``X_0`` (m, m/s, m/s^2)."""
+    """Leader state ``X_0`` (m, m/s, m/s^2) and its pair tag (the tick mod 4)."""
 
     p_m: float
     v_mps: float
     a_mps2: float
+    tag: int = 0
 
 
 @dataclass(frozen=True)
@@ -58,12 +59,13 @@ class LeaderRef:
 
 @dataclass(frozen=True)
 class VehicleState:
-    """A follower's state (m, m/s, m/s^2)."""
+    """A follower's state (m, m/s, m/s^2) and its pair tag (the tick mod 4)."""
 
     vehicle: int
     p_m: float
     v_mps: float
     a_mps2: float
+    tag: int = 0
 
 
 @dataclass(frozen=True)
@@ -207,7 +209,7 @@ def decode(can_id: int, data: bytes, companion: bytes | None = None) -> Frame:
     if cls is PlantStatus:
         sig["hold"] = bool(sig["hold"])
         sig["valid"] = bool(sig["valid"])
-    for k in ("tick", "last_seq", "seq", "alive", "role", "index", "state", "mac"):
+    for k in ("tick", "last_seq", "seq", "alive", "role", "index", "state", "mac", "tag"):
         if k in sig:
             sig[k] = int(sig[k])
     for k in ("pid", "t0_ns"):

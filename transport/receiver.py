@@ -46,6 +46,8 @@ class ReceiverCounts:
     stale: int = 0
     #: Good frames not used because the state machine was not VALID.
     sm_rejected: int = 0
+    #: Of ``accepted``: state pairs used although a tick or more late (newer than the last).
+    late: int = 0
 
     @property
     def invalid(self) -> int:
@@ -208,8 +210,9 @@ class CommandReceiver:
 
 @dataclass(frozen=True)
 class Heard:
-    """A state a controller may use: source ``0`` (leader) or a follower, its tick (mod
-    65536), the state (m, m/s, m/s^2) and the frame that protected it."""
+    """A state a controller may use: source ``0`` (leader) or a follower, the tick it is of
+    (the receiver's count, not mod 65536), the state (m, m/s, m/s^2) and the frame that
+    protected it."""
 
     source: int
     tick: int
@@ -238,6 +241,11 @@ class StateReceiver:
     sources: tuple[int, ...]
     max_delta: int = 3
     sm: SmConfig = field(default_factory=SmConfig)
+    #: Oldest state frame (by receive time, ns) a status may pair with; ``None``: any.
+    max_age_ns: int | None = None
+    #: A pair up to this many ticks old is still used if it is newer than the last one (it
+    #: came late: the controller computes with the newest genuine state it has).
+    max_late: int = 3
     links: dict[int, _Link] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -247,7 +255,9 @@ class StateReceiver:
         self._state_ids |= {ids.VEHICLE_STATE.can_id(j): j for j in self.sources}
         self._status_ids = {ids.LEADER_REF.can_id(): 0}
         self._status_ids |= {ids.PLANT_STATUS.can_id(j): j for j in self.sources}
-        self._pending: dict[int, bytes] = {}
+        # Per source, the last state frame of each pair tag (tick mod 4), with its time.
+        self._pending: dict[int, dict[int, tuple[int, bytes]]] = {j: {} for j in self.links}
+        self._last: dict[int, int] = dict.fromkeys(self.links, -1)  # tick last used
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Frames seen per source (``"0"``: the leader), by outcome."""
@@ -259,23 +269,31 @@ class StateReceiver:
         return {j: link.sm.state.value for j, link in self.links.items()}
 
     def on_frame(self, raw: RawFrame, expect_tick: int) -> Heard | None:
-        """Check one received frame; a :class:`Heard` when it completes a usable pair."""
+        """Check one received frame; a :class:`Heard` when it completes a usable pair.
+
+        A status pairs with the state frame of its tick's tag; if there is none (it was
+        lost, or comes later), or that one is older than ``max_age_ns``, the pair is broken:
+        an error, never a state of another tick.
+        """
         j = self._state_ids.get(raw.can_id)
         if j is not None:
-            self._pending[j] = raw.data
+            tag = raw.data[7] >> 6 if len(raw.data) == 8 else -1
+            self._pending[j][tag] = (raw.t_ns, raw.data)
             return None
         j = self._status_ids.get(raw.can_id)
         if j is None:
             return None
         link = self.links[j]
-        state = self._pending.get(j)  # kept: a repeated status pairs with it again
         kind = ids.LEADER_STATE if j == 0 else ids.VEHICLE_STATE
         try:
-            if state is None or len(state) != kind.dlc:
-                # The frame it protects never came (or came cut short): the pair is broken.
-                raise frames.CrcError(f"0x{raw.can_id:03X}: no state frame before it")
-            st = frames.decode(raw.can_id, raw.data, companion=state)
-            xs = frames.decode(kind.can_id(j), state)
+            head = frames.decode(raw.can_id, raw.data)  # unchecked: which tick it claims
+            assert isinstance(head, frames.LeaderRef | frames.PlantStatus)
+            cand = self._pending[j].get(head.tick % 4)
+            if cand is None or (self.max_age_ns is not None
+                                and raw.t_ns - cand[0] > self.max_age_ns):  # fmt: skip
+                raise frames.CrcError(f"0x{raw.can_id:03X}: no state frame of its tick")
+            st = frames.decode(raw.can_id, raw.data, companion=cand[1])
+            xs = frames.decode(kind.can_id(j), cand[1])
         except frames.CrcError:
             link.counts.crc += 1
             link.result(CheckStatus.ERROR)
@@ -286,13 +304,20 @@ class StateReceiver:
             return None
         assert isinstance(st, frames.LeaderRef | frames.PlantStatus)
         assert isinstance(xs, frames.LeaderState | frames.VehicleState)
-        if st.tick != expect_tick % 65536:
+        age = (expect_tick - st.tick) % 65536
+        tick = expect_tick - age
+        # Fresh, or late but newer than what was used: genuine and the newest there is. A
+        # replayed or older pair is stale: never used, and it does not move the counter.
+        if age > self.max_late or tick <= self._last[j]:
             link.counts.stale += 1
             return None
         if not link.result(link.counter_status(st.alive)):
             return None
         link.counts.accepted += 1
-        return Heard(j, st.tick, (xs.p_m, xs.v_mps, xs.a_mps2), st)
+        if age:
+            link.counts.late += 1
+        self._last[j] = tick
+        return Heard(j, tick, (xs.p_m, xs.v_mps, xs.a_mps2), st)
 
     def end_period(self) -> None:
         """Close a control period: a source without a checked pair had no new data."""

@@ -173,7 +173,7 @@ class FaultInjector:
         xs = frames.decode(sid, state)
         st = frames.decode(tid, data)
         assert isinstance(xs, frames.VehicleState) and isinstance(st, frames.PlantStatus)
-        fake_x = frames.VehicleState(v, xs.p_m + FORGED_OFFSET_M, xs.v_mps, xs.a_mps2)
+        fake_x = frames.VehicleState(v, xs.p_m + FORGED_OFFSET_M, xs.v_mps, xs.a_mps2, xs.tag)
         alive = (st.alive + 7) % 16 if how == "counter" else (st.alive + 1) % 16
         (_, fs), (_, ft) = frames.encode_pair(fake_x, replace(st, alive=alive))
         if how == "data_id":

@@ -217,7 +217,7 @@ class LeaderNode(Node):
             t_send = time.monotonic_ns()
             p, v, a = (float(c) for c in np.clip(x0[k], quant.STATE_LO, quant.STATE_HI))
             port.send_pair(
-                frames.LeaderState(p, v, a),
+                frames.LeaderState(p, v, a, tag=k % 4),
                 frames.LeaderRef(quant.f0(float(f0[k])), k % 65536, alive=k % 16),
             )
             self.log("/tick", {"k": k, "late_ns": late, "busy_ns": time.monotonic_ns() - t_send})
@@ -269,7 +269,8 @@ class PlantNode(Node):
             late = clock.sleep_until(t_k)
             t_wake = time.monotonic_ns()
             p, v, a = (float(c) for c in quant.state(x[0]))
-            port.send_pair(frames.VehicleState(i, p, v, a), rx.status(tick=k, u_applied=u_prev))
+            port.send_pair(frames.VehicleState(i, p, v, a, tag=k % 4),
+                           rx.status(tick=k, u_applied=u_prev))  # fmt: skip
             t_sent = time.monotonic_ns()
             cmd = None
             rx_ns = -1
@@ -364,7 +365,10 @@ class ControllerNode(Node):
         wait_ns = round(s.scenario.bus.sensor_wait * s.period_ns)
         e2e = s.scenario.e2e
         key = secoc.load_key(e2e.mac_key_file) if e2e.mac else None
-        rxs = StateReceiver(tuple(nbrs), max_delta_of(s), sm_config(s))
+        # A state frame pairs with its status only if they came within a period (wall time).
+        rxs = StateReceiver(tuple(nbrs), max_delta_of(s), sm_config(s),
+                            max_age_ns=round(self.period_ns / clock.speed),
+                            max_late=max_delta_of(s))  # fmt: skip
         # Last states heard; the plants' initial states are known from the scenario.
         x_of = {j: quant.state(s.x_init[j - 1]) for j in nbrs}
         heard_k = dict.fromkeys([0, *nbrs], -1)
@@ -377,9 +381,17 @@ class ControllerNode(Node):
         e_all = np.zeros((n + 1, 3))
         lo, hi = quant.COMMAND_LIMITS
         want = 1 + len(nbrs)
-        for k in range(k0, self.n_ticks):
+        k = k0 - 1
+        while k + 1 < self.n_ticks:
+            k += 1
             if stop.is_set():
                 break
+            # A controller a whole period late (a restart, a stall) would read each tick's
+            # frames as stale for the one before, for ever: it skips to the current tick.
+            now_k = clock.now_run_ns() // self.period_ns
+            if now_k > k and now_k < self.n_ticks:
+                self.log("/skip", {"from": k, "to": int(now_k)})
+                k = int(now_k)
             t_k = self.tick_ns(k)
             late = clock.sleep_until(t_k)
             give_up = clock.mono_of(t_k + wait_ns)
@@ -392,11 +404,12 @@ class ControllerNode(Node):
                 h = rxs.on_frame(f, k)
                 if h is None:
                     continue
-                fresh.add(h.source)
-                heard_k[h.source] = k
+                if h.tick == k:
+                    fresh.add(h.source)
+                heard_k[h.source] = h.tick
                 if h.source == 0:
                     assert isinstance(h.status, frames.LeaderRef)
-                    leader_tick, f0, x0 = k, h.status.f0_mps3, np.array(h.x)
+                    leader_tick, f0, x0 = h.tick, h.status.f0_mps3, np.array(h.x)
                 else:
                     assert isinstance(h.status, frames.PlantStatus)
                     status[h.source], x_of[h.source] = h.status, np.array(h.x)

@@ -93,10 +93,10 @@ def test_counter_accepts_frames_lost_while_no_data_came():
 def pair(j: int, tick: int, p: float = 10.0, alive: int | None = None) -> list[RawFrame]:
     a = tick % 16 if alive is None else alive
     if j == 0:
-        x: frames.LeaderState | frames.VehicleState = frames.LeaderState(p, 20.0, 0.0)
+        x: frames.LeaderState | frames.VehicleState = frames.LeaderState(p, 20.0, 0.0, tick % 4)
         s: frames.LeaderRef | frames.PlantStatus = frames.LeaderRef(0.1, tick, a)
     else:
-        x = frames.VehicleState(j, p, 20.0, 0.0)
+        x = frames.VehicleState(j, p, 20.0, 0.0, tick % 4)
         s = frames.PlantStatus(j, False, tick, 0.5, tick, True, a)
     return [RawFrame(cid, data, 0) for cid, data in frames.encode_pair(x, s)]
 
@@ -122,6 +122,23 @@ def test_state_receiver_accepts_good_pairs_and_counts_bad_ones():
     c = rx.counts()
     assert (c["1"]["crc"], c["2"]["crc"], c["0"]["stale"], c["0"]["wrong_sequence"]) == (1, 1, 1, 1)
     assert all(c[s]["accepted"] == 3 for s in "012")
+
+
+def test_a_status_pairs_only_with_its_own_ticks_state():
+    """Out of order (status first), lost, or too old: never the state of another tick."""
+    rx = StateReceiver((1,), max_age_ns=10)
+    s0, t0 = pair(1, 0)
+    _, t4 = pair(1, 4, p=14.0)
+    assert feed(rx, [s0, t0], 0)  # t_ns 0 for both: fresh
+    rx.end_period()
+    # Tick 4's status comes before its state: tick 0's state has the same tag, but is old.
+    late = RawFrame(t4.can_id, t4.data, 20)
+    assert rx.on_frame(late, 4) is None and rx.counts()["1"]["crc"] == 1
+    s1, t1 = pair(1, 1, p=11.0)
+    assert feed(rx, [t1], 1) == []  # no state of tag 1 at all
+    assert rx.counts()["1"]["crc"] == 2
+    # The pair is good now, but two errors in the window: the link is not trusted yet.
+    assert feed(rx, [s1, t1], 1) == [] and rx.counts()["1"]["sm_rejected"] == 1
 
 
 def test_state_receiver_distrusts_a_source_after_errors_and_recovers():

@@ -30,7 +30,7 @@ from transport.frames import (
 vehicles = st.integers(1, ids.MAX_FOLLOWERS)
 pos = st.floats(-2_000_000, 2_000_000)
 vel = st.floats(-65, 65)
-acc = st.floats(-32, 32)
+acc = st.floats(-16.38, 16.38)
 cmd = st.floats(-327, 327)
 
 
@@ -52,13 +52,13 @@ def test_crc8_sae_j1850_check_value():
 
 
 @settings(max_examples=200, deadline=None)
-@given(v=vehicles, p=pos, vv=vel, a=acc)
-def test_state_round_trip_within_half_lsb(v, p, vv, a):
-    out = decode(*encode(VehicleState(v, p, vv, a)))
-    assert out.vehicle == v
+@given(v=vehicles, p=pos, vv=vel, a=acc, tag=st.integers(0, 3))
+def test_state_round_trip_within_half_lsb(v, p, vv, a, tag):
+    out = decode(*encode(VehicleState(v, p, vv, a, tag)))
+    assert out.vehicle == v and out.tag == tag
     assert abs(out.p_m - p) <= 0.0005 + 1e-9
     assert abs(out.v_mps - vv) <= 0.001 + 1e-9
-    assert abs(out.a_mps2 - a) <= 0.0005 + 1e-9
+    assert abs(out.a_mps2 - a) <= 0.001 + 1e-9
     lead = decode(*encode(LeaderState(p, vv, a)))
     assert isinstance(lead, LeaderState) and abs(lead.p_m - p) <= 0.0005 + 1e-9
 

@@ -113,19 +113,20 @@ def test_state_link_faults_never_reach_a_controller(spec: str) -> None:
         t = k * period
         x = (100.0 + 0.2 * k, 20.0 + 0.001 * k, 0.01 * (k % 7))
         true_x[k % 65536] = tuple(float(v) for v in quant.state(np.array(x)))
-        pair = frames.encode_pair(frames.VehicleState(1, *true_x[k % 65536]),
+        pair = frames.encode_pair(frames.VehicleState(1, *true_x[k % 65536], k % 4),
                                   frames.PlantStatus(1, False, k, 0.5, k, True, k % 16))  # fmt: skip
         for cid, data in pair:
             for e in inj.process(cid, data, t, t):
-                data_e = e.data or inj.release(cid) or b""
-                n += 1
-                heapq.heappush(due, (e.due_ns, n, e.can_id, data_e))
+                n += 1  # an empty emission is the release timer of a held frame, as in the proxy
+                heapq.heappush(due, (e.due_ns, n, e.can_id, e.data))
         while due and due[0][0] < t + period // 2:  # what arrives within the sensor wait
             _, _, cid, data = heapq.heappop(due)
+            data = data or inj.release(cid) or b""
             if data:
                 h = rx.on_frame(RawFrame(cid, data, 0), k)
                 if h is not None:
-                    assert h.tick == k % 65536 and h.x == true_x[h.tick], (spec, k)
+                    # The newest genuine state there is: this tick's, or a late one.
+                    assert h.tick <= k and h.x == true_x[h.tick % 65536], (spec, k)
                     used.append(k)
         rx.end_period()
     c = rx.counts()["1"]
@@ -155,8 +156,10 @@ def test_corrupted_and_forged_commands_over_a_bus_are_never_applied(tmp_path: Pa
     out = sup.run()
     assert out.merged is not None and not out.dead
     b = out.merged.bus
-    assert b["faults"] == {"corrupt": 100, "forge": 100}
-    assert b["links"]["command/2"]["invalid_by_reason"]["crc"] == 100
+    # The proxy judges each frame by its receive time: a window's edge may move by a frame.
+    assert set(b["faults"]) == {"corrupt", "forge"}
+    assert all(98 <= n <= 102 for n in b["faults"].values()), b["faults"]
+    assert b["links"]["command/2"]["invalid_by_reason"]["crc"] == b["faults"]["corrupt"]
     j = out.merged.journals
     for v in (2, 3):
         sent = {r["k"]: r["u"] for _, r in j[f"controller-{v}"].get("/tick")}
