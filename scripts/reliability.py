@@ -252,13 +252,13 @@ def kills_section(seconds: float) -> str:
             + "\n".join(rows))  # fmt: skip
 
 
-def soak_section(minutes: float) -> str:
+def soak_section(minutes: float, zenoh_minutes: float) -> str:
     sys.path.insert(0, str(Path(__file__).parent))
     from soak import soak, to_markdown  # type: ignore[import-not-found]
 
     parts = []
-    for transport in ("can", "zenoh"):
-        res = soak(minutes, transport, 0)
+    for transport, m in (("can", minutes), ("zenoh", zenoh_minutes)):
+        res = soak(m, transport, 0)
         print("soak", transport, flush=True)
         parts.append(to_markdown(res))
     return "\n\n".join(parts)
@@ -267,7 +267,8 @@ def soak_section(minutes: float) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=6.0)
-    ap.add_argument("--soak-minutes", type=float, default=10.0)
+    ap.add_argument("--soak-minutes", type=float, default=10.0, help="CAN soak (run time)")
+    ap.add_argument("--soak-minutes-zenoh", type=float, default=10.0, help="zenoh soak")
     ap.add_argument("--only", choices=["faults", "kills", "soak"], default=None)
     ap.add_argument("--out", default="docs/reliability.md")
     a = ap.parse_args()
@@ -300,7 +301,8 @@ def main() -> None:
         else:
             faults = keep("Faults and attacks")
         kills = kills_section(a.seconds) if a.only in (None, "kills") else keep("Process faults")
-        soaks = soak_section(a.soak_minutes) if a.only in (None, "soak") else keep("Soak")
+        soaks = (soak_section(a.soak_minutes, a.soak_minutes_zenoh) if a.only in (None, "soak")
+                 else keep("Soak"))  # fmt: skip
     text = f"""# Reliability: faults, attacks, process faults, soak
 
 Regenerate with `OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/reliability.py` (this run:

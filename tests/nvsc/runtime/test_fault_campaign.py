@@ -113,7 +113,8 @@ def test_state_faults_on_the_in_process_bus(tmp_path: Path) -> None:
     out, setup = run(tmp_path / "b", [faults("state", STATE_B)])
     check_nothing_invalid_used(out, setup, collision_free=False)
     lk = out.merged.bus["links"]
-    assert lk["state/1"]["invalid_by_reason"]["wrong_sequence"] >= 90
+    # The forged pair follows the genuine one: not newer than what was used, so stale.
+    assert lk["state/1"]["stale"] + lk["state/1"]["invalid_by_reason"]["wrong_sequence"] >= 90
     assert lk["state/2"]["invalid_by_reason"]["crc"] >= 90
 
 
@@ -130,4 +131,4 @@ def test_faults_of_every_kind_in_a_multi_process_run(tmp_path: Path, key_file: s
     assert lk["command/1"]["invalid_by_reason"]["crc"] >= 90
     assert lk["command/2"]["invalid_by_reason"]["mac"] >= 90
     assert lk["state/3"]["invalid"] + lk["state/3"]["stale"] >= 90
-    assert lk["state/4"]["invalid_by_reason"]["wrong_sequence"] >= 90
+    assert lk["state/4"]["stale"] + lk["state/4"]["invalid_by_reason"]["wrong_sequence"] >= 90
