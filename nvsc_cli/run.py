@@ -315,6 +315,14 @@ def _stand_by(
     from nvsc.runtime.nodes import ControllerNode, warm_up
 
     warm_up(setup)
+    # Load the transport's code now (python-can's interface modules, zenoh's session), not
+    # when the run needs this controller; and keep what warm-up made out of the collector.
+    for t in bus.open_sides(ControllerNode.sides).values():
+        t.close()
+    import gc
+
+    gc.collect()
+    gc.freeze()
     Path(ready).touch()
     line = sys.stdin.readline()
     if not line or stop.is_set():
