@@ -6,7 +6,7 @@ import dataclasses
 import itertools
 import os
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +15,7 @@ import tomli_w
 from controllers.nvsc import NvscConfig
 from controllers.presets import PRESETS
 from nvsc.errors import ConfigError
-from scenarios.schema import ControllerCfg, Scenario, Sources, build, to_dict
+from scenarios.schema import ControllerCfg, DosLinkCfg, Scenario, Sources, build, to_dict
 
 BUILTIN_DIR = Path(__file__).parent / "builtin"
 
@@ -273,13 +273,7 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
         if fault.link == "state" and fault.mode == "forge" and fault.forge == "valid":
             raise err(f"faults.{i}.forge", "'valid' forgeries need a MAC: only commands carry one",
                       f"faults.{i}.link")  # fmt: skip
-        if fault.duty_min > fault.duty_max:
-            raise err(f"faults.{i}.duty_min", "must be <= duty_max", f"faults.{i}.duty_max")
-        if fault.on_min_s > fault.on_max_s:
-            raise err(f"faults.{i}.on_min_s", "must be <= on_max_s", f"faults.{i}.on_max_s")
-        for j, w in enumerate(fault.windows):
-            if len(w) != 2 or not w[0] < w[1]:
-                raise err(f"faults.{i}.windows.{j}", "expected [start_s, end_s], start < end")
+        _check_schedule(fault, f"faults.{i}", err)
     for i, kill in enumerate(sc.kills):
         role, _, idx = kill.node.partition("-")
         ok = role in ("leader", "proxy", "logger") and not idx
@@ -307,13 +301,7 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
                 f"must be <= {n} (platoon.n_followers)",
                 "platoon.n_followers",
             )
-        if link.duty_min > link.duty_max:
-            raise err(f"dos.links.{i}.duty_min", "must be <= duty_max", f"dos.links.{i}.duty_max")
-        if link.on_min_s > link.on_max_s:
-            raise err(f"dos.links.{i}.on_min_s", "must be <= on_max_s", f"dos.links.{i}.on_max_s")
-        for j, w in enumerate(link.windows):
-            if len(w) != 2 or not w[0] < w[1]:
-                raise err(f"dos.links.{i}.windows.{j}", "expected [start_s, end_s], start < end")
+        _check_schedule(link, f"dos.links.{i}", err)
     w = sc.metrics.window_s
     if w and (len(w) != 2 or not 0 <= w[0] < w[1]):
         raise err("metrics.window_s", "expected [start_s, end_s] with 0 <= start < end")
@@ -324,6 +312,17 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
         )
     if sc.topology.kind == "explicit" and not sc.topology.matrix:
         raise err("topology.matrix", "is required when topology.kind = 'explicit'")
+
+
+def _check_schedule(link: DosLinkCfg, key: str, err: Callable[..., ConfigError]) -> None:
+    """The relations between a DoS link's or a fault's schedule keys."""
+    if link.duty_min > link.duty_max:
+        raise err(f"{key}.duty_min", "must be <= duty_max", f"{key}.duty_max")
+    if link.on_min_s > link.on_max_s:
+        raise err(f"{key}.on_min_s", "must be <= on_max_s", f"{key}.on_max_s")
+    for j, w in enumerate(link.windows):
+        if len(w) != 2 or not w[0] < w[1]:
+            raise err(f"{key}.windows.{j}", "expected [start_s, end_s], start < end")
 
 
 def dump_toml(sc: Scenario) -> str:

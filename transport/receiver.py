@@ -16,6 +16,7 @@ valid frame, as E2E does after a loss of communication.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -77,6 +78,21 @@ class _Link:
         if status is CheckStatus.OK and not usable:
             self.counts.sm_rejected += 1
         return usable
+
+    def error(self, reason: str) -> None:
+        """Count a frame rejected for ``reason`` (a :class:`ReceiverCounts` field): an error."""
+        setattr(self.counts, reason, getattr(self.counts, reason) + 1)
+        self.result(CheckStatus.ERROR)
+
+    def decode(self, can_id: int, data: bytes, companion: bytes | None = None) -> Any:
+        """The decoded frame, or ``None`` with the error counted (CRC, or length/range)."""
+        try:
+            return frames.decode(can_id, data, companion)
+        except frames.CrcError:
+            self.error("crc")
+        except FrameError:
+            self.error("length")
+        return None
 
     def end_period(self) -> None:
         if not self.checked:
@@ -147,15 +163,8 @@ class CommandReceiver:
         if raw.can_id != self.can_id:
             return None
         link = self._link
-        try:
-            cmd = frames.decode(raw.can_id, raw.data)
-        except frames.CrcError:
-            link.counts.crc += 1
-            link.result(CheckStatus.ERROR)
-            return None
-        except FrameError:
-            link.counts.length += 1
-            link.result(CheckStatus.ERROR)
+        cmd = link.decode(raw.can_id, raw.data)
+        if cmd is None:
             return None
         assert isinstance(cmd, frames.Command)
         # Freshness before the counter: a replayed or late frame must not move the counter,
@@ -166,8 +175,7 @@ class CommandReceiver:
         if self.mac_key is not None and not secoc.verify(
             cmd, raw.data, self.mac_key, cmd.seq if expect_seq is None else expect_seq
         ):
-            link.counts.mac += 1
-            link.result(CheckStatus.ERROR)
+            link.error("mac")
             return None
         if not link.result(link.counter_status(cmd.alive)):
             return None
@@ -285,22 +293,17 @@ class StateReceiver:
             return None
         link = self.links[j]
         kind = ids.LEADER_STATE if j == 0 else ids.VEHICLE_STATE
-        try:
-            head = frames.decode(raw.can_id, raw.data)  # unchecked: which tick it claims
-            assert isinstance(head, frames.LeaderRef | frames.PlantStatus)
-            cand = self._pending[j].get(head.tick % 4)
-            if cand is None or (self.max_age_ns is not None
-                                and raw.t_ns - cand[0] > self.max_age_ns):  # fmt: skip
-                raise frames.CrcError(f"0x{raw.can_id:03X}: no state frame of its tick")
-            st = frames.decode(raw.can_id, raw.data, companion=cand[1])
-            xs = frames.decode(kind.can_id(j), cand[1])
-        except frames.CrcError:
-            link.counts.crc += 1
-            link.result(CheckStatus.ERROR)
+        head = link.decode(raw.can_id, raw.data)  # unchecked: which tick it claims
+        if head is None:
             return None
-        except FrameError:
-            link.counts.length += 1
-            link.result(CheckStatus.ERROR)
+        cand = self._pending[j].get(head.tick % 4)
+        if cand is None or (self.max_age_ns is not None
+                            and raw.t_ns - cand[0] > self.max_age_ns):  # fmt: skip
+            link.error("crc")  # its state frame never came (or is another tick's): broken
+            return None
+        st = link.decode(raw.can_id, raw.data, cand[1])
+        xs = link.decode(kind.can_id(j), cand[1]) if st is not None else None
+        if xs is None:
             return None
         assert isinstance(st, frames.LeaderRef | frames.PlantStatus)
         assert isinstance(xs, frames.LeaderState | frames.VehicleState)
