@@ -301,9 +301,14 @@ def main() -> None:
         else:
             faults = keep("Faults and attacks")
         kills = kills_section(a.seconds) if a.only in (None, "kills") else keep("Process faults")
-        soaks = (soak_section(a.soak_minutes, a.soak_minutes_zenoh) if a.only in (None, "soak")
-                 else keep("Soak"))  # fmt: skip
-    text = f"""# Reliability: faults, attacks, process faults, soak
+    # Written before the soak too, so that a long soak that fails loses nothing else.
+    for stage in ("before the soak", "final"):
+        if stage == "final":
+            soaks = (soak_section(a.soak_minutes, a.soak_minutes_zenoh)
+                     if a.only in (None, "soak") else keep("Soak"))  # fmt: skip
+        else:
+            soaks = keep("Soak") if a.only not in (None, "soak") else "(the soak is running)"
+        text = f"""# Reliability: faults, attacks, process faults, soak
 
 Regenerate with `OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/reliability.py` (this run:
 {time.time() - t0:.0f} s, {time.strftime("%Y-%m-%d")}; `--only faults|kills|soak` redoes one
@@ -347,8 +352,8 @@ everything the other nodes wrote.
 
 {soaks}
 """
-    Path(a.out).write_text(text)
-    print(f"wrote {a.out}")
+        Path(a.out).write_text(text)
+        print(f"wrote {a.out} ({stage})", flush=True)
 
 
 if __name__ == "__main__":
