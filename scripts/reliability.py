@@ -56,6 +56,19 @@ KILLS = [("controller-2", False), ("controller-2", True), ("plant-3", False),
          ("proxy", False), ("logger", False), ("leader", False)]  # fmt: skip
 
 
+WHY = """Why state-link faults can collide: a fault that denies the controllers vehicle 2's
+state for the whole 2 s window (dropped; corrupted, so that every pair fails its CRC; delayed
+with jitter, so that state and status arrive apart and cannot be paired; forged with another
+data ID, a CRC error every period that keeps the link INVALID and the genuine pairs distrusted)
+leaves controllers 2 and 3 computing with a state up to 2 s old. The NVSC has no rule for
+stale measurements (the paper attacks only the controller-to-plant link; docs/design.md), so a
+follower runs into its predecessor. Nothing invalid is used in those runs: the collisions are
+the control law's answer to missing data, not to forged data. Where the genuine pair stays the
+newest one (duplicates, reordering, replays, counter forgeries), nothing collides. A fallback
+for stale neighbours (say, braking to a safe gap) would be the remedy; it is not in the paper
+and is left open."""
+
+
 def sets_for(spec: str, link: str, seconds: float, key_file: str | None) -> list[str]:
     base = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]"]
     where = (f'vehicle={VEHICLE}, link="{link}", schedule="windows", '
@@ -291,7 +304,7 @@ def main() -> None:
                        f"{'0' if all_zero else 'NOT 0: see the rows in bold'}. "
                        + ("No run collided." if not collided
                           else "Runs that collided: " + "; ".join(collided) + "."))  # fmt: skip
-            faults = f"{verdict}\n\n{tables}\n\n### What E2E alone lets through\n\n" + (
+            faults = f"{verdict}\n\n{WHY}\n\n{tables}\n\n### What E2E alone lets through\n\n" + (
                 "The same E2E-valid forgery with `e2e.mac = false`: the plant cannot tell it "
                 "from its controller's command, so it applies it (3 m/s^2 above the genuine "
                 "input) in every period of the window.\n\n| transport | forged frames | "
