@@ -56,17 +56,18 @@ KILLS = [("controller-2", False), ("controller-2", True), ("plant-3", False),
          ("proxy", False), ("logger", False), ("leader", False)]  # fmt: skip
 
 
-WHY = """Why state-link faults can collide: a fault that denies the controllers vehicle 2's
-state for the whole 2 s window (dropped; corrupted, so that every pair fails its CRC; delayed
-with jitter, so that state and status arrive apart and cannot be paired; forged with another
-data ID, a CRC error every period that keeps the link INVALID and the genuine pairs distrusted)
-leaves controllers 2 and 3 computing with a state up to 2 s old. The NVSC has no rule for
-stale measurements (the paper attacks only the controller-to-plant link; docs/design.md), so a
-follower runs into its predecessor. Nothing invalid is used in those runs: the collisions are
-the control law's answer to missing data, not to forged data. Where the genuine pair stays the
-newest one (duplicates, reordering, replays, counter forgeries), nothing collides. A fallback
-for stale neighbours (say, braking to a safe gap) would be the remedy; it is not in the paper
-and is left open."""
+WHY = """Why a state-link fault can collide (the runs that did are listed above): a fault that
+denies the controllers a vehicle's state for the whole window (a drop; corruption of every
+pair, each failing its CRC; jitter that separates state and status so that they cannot be
+paired; a forgery that fails the CRC every period, keeping the link INVALID so that even the
+genuine pairs are distrusted) leaves the controllers of that vehicle and of its follower
+computing with a state up to 2 s old. The NVSC has no rule for stale measurements (the paper
+attacks only the controller-to-plant link; docs/design.md), so a follower can run into its
+predecessor. Nothing invalid is used in those runs: a collision there is the control law's
+answer to missing data, not to forged data. Faults that leave the genuine pair the newest one
+(duplicates, reordering, replays, counter forgeries) cost nothing. A fallback for stale
+neighbours (braking to a safe gap, say) would be the remedy; it is not in the paper and is
+left open."""
 
 
 def sets_for(spec: str, link: str, seconds: float, key_file: str | None) -> list[str]:
