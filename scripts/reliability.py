@@ -204,19 +204,46 @@ def out_speed(out: RunOutcome) -> float:
     return float(st[0][1]["speed"])
 
 
-def faults_section(seconds: float, key_file: str) -> tuple[str, bool, list[str], list[str]]:
-    sections, collided, no_mac = [], [], []
-    all_zero = True
+def kept_tables(old: str, tname: str) -> tuple[list[str], list[str]]:
+    """A transport's fault tables and its no-MAC row from an earlier report."""
+    blocks, rows = [], []
+    for part in old.split("\n### ")[1:]:
+        if part.startswith(f"{tname} ("):
+            blocks.append("### " + part.split("\n## ")[0].strip())
+    rows = [ln for ln in old.splitlines() if ln.startswith(f"| {tname} |")]
+    return blocks, rows
+
+
+def verdict_of(tables: str) -> tuple[bool, list[str]]:
+    """Whether every "applied while invalid" cell is 0, and the rows that collided."""
+    zero, collided, title = True, [], ""
+    for ln in tables.splitlines():
+        if ln.startswith("### "):
+            title = ln[4:].split(" (speed")[0] + ", " + ln.split(": ")[-1].split(" link")[0]
+        cells = [c.strip() for c in ln.strip("|").split("|")]
+        if len(cells) == 9 and cells[3].startswith("**"):
+            zero &= cells[3] == "**0**"
+            if cells[7] == "yes":
+                collided.append(f"{title} link: {cells[0]}")
+    return zero, collided
+
+
+def faults_section(
+    seconds: float, key_file: str, only: set[str] | None = None, old: str = ""
+) -> tuple[str, bool, list[str], list[str]]:
+    sections, no_mac = [], []
     for tname, transport, iface, speed in TRANSPORTS:
+        if only is not None and transport not in only:
+            blocks, rows = kept_tables(old, tname)
+            sections += blocks
+            no_mac += rows
+            continue
         for link, table in (("command", COMMAND_FAULTS), ("state", STATE_FAULTS)):
             rows = []
             for label, spec, mac in table:
                 out, setup = run(transport, iface, speed,
                                  sets_for(spec, link, seconds, key_file if mac else None))  # fmt: skip
                 r = fault_row(out, setup, link)
-                all_zero &= r["applied_invalid"] == 0
-                if r["collided"]:
-                    collided.append(f"{tname}, {link} link: {label}")
                 reasons = ", ".join(f"{k} {v}" for k, v in r["by_reason"].items() if v)
                 load = "-" if r["load"] is None else f"{100 * r['load']:.0f} %"
                 rows.append(f"| {label} | {r['injected']} | {r['detected']} ({reasons or '-'}) | "
@@ -239,7 +266,9 @@ def faults_section(seconds: float, key_file: str) -> tuple[str, bool, list[str],
         no_mac.append(f"| {tname} | {r['injected']} | {r['applied_invalid']} | "
                       f"{'yes' if r['collided'] else 'no'} | {r['min_gap']:.3f} |")  # fmt: skip
         print(tname, "forge valid without MAC", r, flush=True)
-    return "\n\n".join(sections), all_zero, collided, no_mac
+    tables = "\n\n".join(sections)
+    all_zero, collided = verdict_of(tables)
+    return tables, all_zero, collided, no_mac
 
 
 def kills_section(seconds: float) -> str:
@@ -285,6 +314,12 @@ def main() -> None:
     ap.add_argument("--soak-minutes-zenoh", type=float, default=10.0, help="zenoh soak")
     ap.add_argument("--only", choices=["faults", "kills", "soak"], default=None)
     ap.add_argument("--out", default="docs/reliability.md")
+    ap.add_argument(
+        "--transports",
+        default=None,
+        metavar="can,zenoh",
+        help="Redo the fault tables of these transports only (keep the others).",
+    )
     a = ap.parse_args()
     t0 = time.time()
     old = Path(a.out).read_text() if Path(a.out).exists() else ""
@@ -300,7 +335,9 @@ def main() -> None:
         key_file = Path(kd) / "mac.key"
         key_file.write_bytes(os.urandom(32))  # a fresh key per campaign, never logged
         if a.only in (None, "faults"):
-            tables, all_zero, collided, no_mac = faults_section(a.seconds, str(key_file))
+            only = set(a.transports.split(",")) if a.transports else None
+            tables, all_zero, collided, no_mac = faults_section(a.seconds, str(key_file), only,
+                                                                old)  # fmt: skip
             verdict = ("Every \"applied while invalid\" cell is "
                        f"{'0' if all_zero else 'NOT 0: see the rows in bold'}. "
                        + ("No run collided." if not collided

@@ -266,6 +266,7 @@ class StateReceiver:
         # Per source, the last state frame of each pair tag (tick mod 4), with its time.
         self._pending: dict[int, dict[int, tuple[int, bytes]]] = {j: {} for j in self.links}
         self._last: dict[int, int] = dict.fromkeys(self.links, -1)  # tick last used
+        self._waiting: dict[int, dict[int, RawFrame]] = {j: {} for j in self.links}
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Frames seen per source (``"0"``: the leader), by outcome."""
@@ -279,30 +280,40 @@ class StateReceiver:
     def on_frame(self, raw: RawFrame, expect_tick: int) -> Heard | None:
         """Check one received frame; a :class:`Heard` when it completes a usable pair.
 
-        A status pairs with the state frame of its tick's tag; if there is none (it was
-        lost, or comes later), or that one is older than ``max_age_ns``, the pair is broken:
-        an error, never a state of another tick.
+        A state and its status pair by the tag (the tick mod 4) in whichever order they
+        arrive (zenoh delivers each key on its own), if they came within ``max_age_ns`` of
+        each other; a status whose state never comes is lost, one that pairs with a state
+        it does not protect (the CRC fails) is an error: never a state of another tick.
         """
         j = self._state_ids.get(raw.can_id)
         if j is not None:
             tag = raw.data[7] >> 6 if len(raw.data) == 8 else -1
             self._pending[j][tag] = (raw.t_ns, raw.data)
-            return None
+            waiting = self._waiting[j].pop(tag, None)  # its status came first
+            if waiting is None or not self._recent(raw.t_ns, waiting.t_ns):
+                return None
+            return self._pair(j, waiting, raw.data, expect_tick)
         j = self._status_ids.get(raw.can_id)
         if j is None:
             return None
-        link = self.links[j]
-        kind = ids.LEADER_STATE if j == 0 else ids.VEHICLE_STATE
-        head = link.decode(raw.can_id, raw.data)  # unchecked: which tick it claims
+        head = self.links[j].decode(raw.can_id, raw.data)  # unchecked: which tick it claims
         if head is None:
             return None
         cand = self._pending[j].get(head.tick % 4)
-        if cand is None or (self.max_age_ns is not None
-                            and raw.t_ns - cand[0] > self.max_age_ns):  # fmt: skip
-            link.error("crc")  # its state frame never came (or is another tick's): broken
+        if cand is None or not self._recent(raw.t_ns, cand[0]):
+            self._waiting[j][head.tick % 4] = raw  # its state may still come
             return None
-        st = link.decode(raw.can_id, raw.data, cand[1])
-        xs = link.decode(kind.can_id(j), cand[1]) if st is not None else None
+        return self._pair(j, raw, cand[1], expect_tick)
+
+    def _recent(self, a_ns: int, b_ns: int) -> bool:
+        return self.max_age_ns is None or abs(a_ns - b_ns) <= self.max_age_ns
+
+    def _pair(self, j: int, raw: RawFrame, state: bytes, expect_tick: int) -> Heard | None:
+        """Check the status ``raw`` of source ``j`` with the state frame ``state``."""
+        link = self.links[j]
+        kind = ids.LEADER_STATE if j == 0 else ids.VEHICLE_STATE
+        st = link.decode(raw.can_id, raw.data, state)
+        xs = link.decode(kind.can_id(j), state) if st is not None else None
         if xs is None:
             return None
         assert isinstance(st, frames.LeaderRef | frames.PlantStatus)

@@ -116,29 +116,30 @@ def test_state_receiver_accepts_good_pairs_and_counts_bad_ones():
     bad = bytearray(s1.data)
     bad[0] ^= 1
     assert feed(rx, [RawFrame(s1.can_id, bytes(bad), 0), t1], 3) == []
-    assert feed(rx, [pair(2, 3, p=11.0)[1]], 3) == []  # its state frame never came
+    assert feed(rx, [pair(2, 3, p=11.0)[1]], 3) == []  # its state frame never came: lost
     assert feed(rx, pair(0, 2), 3) == []  # a replay of tick 2: stale
     assert feed(rx, pair(0, 3, alive=(3 + 7) % 16), 3) == []  # counter jumps 8
     c = rx.counts()
-    assert (c["1"]["crc"], c["2"]["crc"], c["0"]["stale"], c["0"]["wrong_sequence"]) == (1, 1, 1, 1)
+    assert (c["1"]["crc"], c["2"]["crc"], c["0"]["stale"], c["0"]["wrong_sequence"]) == (1, 0, 1, 1)
     assert all(c[s]["accepted"] == 3 for s in "012")
 
 
 def test_a_status_pairs_only_with_its_own_ticks_state():
-    """Out of order (status first), lost, or too old: never the state of another tick."""
+    """In either order, within the age limit: never the state of another tick."""
     rx = StateReceiver((1,), max_age_ns=10)
     s0, t0 = pair(1, 0)
-    _, t4 = pair(1, 4, p=14.0)
     assert feed(rx, [s0, t0], 0)  # t_ns 0 for both: fresh
-    rx.end_period()
-    # Tick 4's status comes before its state: tick 0's state has the same tag, but is old.
-    late = RawFrame(t4.can_id, t4.data, 20)
-    assert rx.on_frame(late, 4) is None and rx.counts()["1"]["crc"] == 1
-    s1, t1 = pair(1, 1, p=11.0)
-    assert feed(rx, [t1], 1) == []  # no state of tag 1 at all
-    assert rx.counts()["1"]["crc"] == 2
-    # The pair is good now, but two errors in the window: the link is not trusted yet.
-    assert feed(rx, [s1, t1], 1) == [] and rx.counts()["1"]["sm_rejected"] == 1
+    for _ in range(4):  # ticks 0..3 end; 1..3 bring nothing
+        rx.end_period()
+    # Tick 4's status comes first: tick 0's state has the same tag, but is too old for it.
+    s4, t4 = pair(1, 4, p=14.0)
+    assert rx.on_frame(RawFrame(t4.can_id, t4.data, 20), 4) is None
+    h = rx.on_frame(RawFrame(s4.can_id, s4.data, 22), 4)  # its state, two ns later: a pair
+    assert h is not None and h.tick == 4 and h.x[0] == 14.0
+    # A status whose state never comes is lost, not paired with anything else.
+    _, t5 = pair(1, 5, p=15.0)
+    assert rx.on_frame(RawFrame(t5.can_id, t5.data, 30), 5) is None
+    assert rx.counts()["1"]["crc"] == 0 and rx.counts()["1"]["accepted"] == 2
 
 
 def test_state_receiver_distrusts_a_source_after_errors_and_recovers():
