@@ -6,8 +6,8 @@ it, so a third-party tool (``cantools decode``, CANoe, SavvyCAN) reads the same 
 
 Quantisation (little-endian, signed where marked):
 
-- position: int32, 1 mm (+-2147 km); velocity: int16, 2 mm/s (+-65.5 m/s);
-  acceleration: int14, 2 mm/s^2 (+-16.4 m/s^2), and a 2-bit pair tag (the tick mod 4);
+- position: int30, 1 mm (+-537 km), and a 2-bit pair tag (the tick mod 4); velocity: int16,
+  2 mm/s (+-65.5 m/s); acceleration: int16, 1 mm/s^2 (+-32.7 m/s^2);
 - ``f0``: int32, 1e-4 m/s^3; commands and applied inputs: int16, 0.01 m/s^2 (+-327 m/s^2);
 - counters: a 4-bit alive counter and a 16-bit sequence number (the command's tick).
 
@@ -50,12 +50,12 @@ class Sig:
 
 
 STATE = (
-    Sig("p_m", 0, 32, True, 0.001, "m", "front-bumper position"),
+    Sig("p_m", 0, 30, True, 0.001, "m", "front-bumper position"),
     Sig("v_mps", 32, 16, True, 0.002, "m/s", "velocity"),
-    Sig("a_mps2", 48, 14, True, 0.002, "m/s^2", "acceleration"),
+    Sig("a_mps2", 48, 16, True, 0.001, "m/s^2", "acceleration"),
 )
 #: The state frame's half of the pair check: which tick (mod 4) it belongs to.
-PAIR_TAG = Sig("tag", 62, 2, False, 1, "", "tick mod 4: the status or ref frame it pairs with")
+PAIR_TAG = Sig("tag", 30, 2, False, 1, "", "tick mod 4: the status or ref frame it pairs with")
 LAYOUTS: dict[str, tuple[Sig, ...]] = {
     LEADER_STATE.name: (*STATE, PAIR_TAG),
     LEADER_REF.name: (

@@ -287,7 +287,7 @@ class StateReceiver:
         """
         j = self._state_ids.get(raw.can_id)
         if j is not None:
-            tag = raw.data[7] >> 6 if len(raw.data) == 8 else -1
+            tag = raw.data[3] >> 6 if len(raw.data) == 8 else -1  # bits 30-31: the pair tag
             self._pending[j][tag] = (raw.t_ns, raw.data)
             waiting = self._waiting[j].pop(tag, None)  # its status came first
             if waiting is None or not self._recent(raw.t_ns, waiting.t_ns):

@@ -28,9 +28,9 @@ from transport.frames import (
 )
 
 vehicles = st.integers(1, ids.MAX_FOLLOWERS)
-pos = st.floats(-2_000_000, 2_000_000)
+pos = st.floats(-500_000, 500_000)
 vel = st.floats(-65, 65)
-acc = st.floats(-16.38, 16.38)
+acc = st.floats(-32, 32)
 cmd = st.floats(-327, 327)
 
 
@@ -58,7 +58,7 @@ def test_state_round_trip_within_half_lsb(v, p, vv, a, tag):
     assert out.vehicle == v and out.tag == tag
     assert abs(out.p_m - p) <= 0.0005 + 1e-9
     assert abs(out.v_mps - vv) <= 0.001 + 1e-9
-    assert abs(out.a_mps2 - a) <= 0.001 + 1e-9
+    assert abs(out.a_mps2 - a) <= 0.0005 + 1e-9
     lead = decode(*encode(LeaderState(p, vv, a)))
     assert isinstance(lead, LeaderState) and abs(lead.p_m - p) <= 0.0005 + 1e-9
 

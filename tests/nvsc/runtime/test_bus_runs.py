@@ -235,7 +235,7 @@ def test_zim_over_a_bus_collides_as_in_simulation(tmp_path: Path) -> None:
     sets = ("scenario.duration_s=16", "metrics.window_s=[8,16]")
     sim = _sim("paper-dos-zim", sets)
     assert sim["collided"]
-    out = _run("paper-dos-zim", sets, BusSpec.local("can", "udp_multicast"), 1.0, tmp_path)
+    out = _run("paper-dos-zim", sets, BusSpec.local("can", "udp_multicast"), 0.5, tmp_path)
     assert out.merged is not None
     assert out.merged.metrics["collided"]
 
