@@ -1,8 +1,9 @@
 """Per-node journals: MCAP files written as the node runs, readable after a crash.
 
-Each node writes its own journal (JSON messages, unchunked, an unbuffered file). What is
-written is handed to the OS when a message comes ``flush_interval`` after the oldest one not
-yet flushed, or when the buffer reaches :data:`CHUNK_BYTES`; so a node that is killed loses
+Each node writes its own journal (JSON messages, unchunked, an unbuffered file). mcap's
+unchunked writer hands each record to the OS as it is written; the writer is also
+flushed when a message comes ``flush_interval`` after the oldest one not yet flushed, a bound
+that holds whatever the writer buffers; so a node that is killed loses
 only messages written within one flush interval of its death (``bus.flush_interval_s``), and
 never the others' data. :func:`read_journal` recovers every complete record of a journal
 whose writer was killed.
@@ -26,7 +27,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from nvsc import __version__
 from nvsc.errors import LogError
 
-#: Most a journal buffers before it flushes (bytes).
+#: The most a killed writer may lose (bytes): a bound the tests hold journals to.
 CHUNK_BYTES = 64 * 1024
 #: Default flush interval (ns).
 FLUSH_INTERVAL_NS = 100_000_000
@@ -78,7 +79,6 @@ class Journal:
         self.path = Path(path)
         self.flush_interval_ns = int(flush_interval_ns)
         self._first_unflushed: int | None = None
-        self._buffered = 0
         try:
             self._fh = _Unbuffered(self.path.open("wb", buffering=0))  # type: ignore[arg-type]
         except OSError as exc:
@@ -102,11 +102,10 @@ class Journal:
             cid = self._channels[topic] = self._w.register_channel(topic, "json", self._schema)
         data = json.dumps(obj, separators=(",", ":")).encode()
         self._w.add_message(cid, max(0, int(t_ns)), data, max(0, int(t_ns)))
-        self._buffered += len(data) + 31  # the message record's header
         now = time.monotonic_ns()
         if self._first_unflushed is None:
             self._first_unflushed = now
-        elif now - self._first_unflushed >= self.flush_interval_ns or self._buffered > CHUNK_BYTES:
+        elif now - self._first_unflushed >= self.flush_interval_ns:
             self.flush()
 
     def maybe_flush(self) -> None:
@@ -120,7 +119,6 @@ class Journal:
         if not self._closed:
             self._w.flush()
             self._first_unflushed = None
-            self._buffered = 0
 
     def close(self) -> None:
         """Finish the file (idempotent)."""
