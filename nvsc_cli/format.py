@@ -163,6 +163,10 @@ def bus_text(b: dict[str, Any]) -> str:
         "controller ticks computed with a stale frame: "
         + ", ".join(f"{v}: {n}" for v, n in b["stale_controller_ticks"].items()),
     ]
+    skipped = {v: n for v, n in b.get("skipped_controller_ticks", {}).items() if n}
+    if skipped:
+        out.append("controller ticks skipped (woke a whole period late): "
+                   + ", ".join(f"{v}: {n}" for v, n in skipped.items()))  # fmt: skip
     worst = max(
         ((n, v["p99"]) for n, v in b["lateness_us"].items() if v["p99"] is not None),
         key=lambda t: t[1],

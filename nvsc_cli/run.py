@@ -307,7 +307,7 @@ def _stand_by(
     setup: Any, bus: BusSpec, speed: float, ready: str, stop: threading.Event, rt_priority: int
 ) -> None:
     """Warm up, say so, wait for the supervisor's order on stdin, then run as that controller
-    (at ``rt_priority`` from then on: its warm-up must not take a core from the running nodes)."""
+    (at ``rt_priority`` once warm: its warm-up must not take a core from the running nodes)."""
     import contextlib
     import json
     import os
@@ -323,15 +323,17 @@ def _stand_by(
 
     gc.collect()
     gc.freeze()
+    if rt_priority:
+        # Loaded: real-time while it waits (it uses no CPU then), so the order wakes it at
+        # once rather than when the running nodes leave a core free. Without CAP_SYS_NICE:
+        # normal scheduling, as the run's other nodes then have too.
+        with contextlib.suppress(PermissionError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
     Path(ready).touch()
     line = sys.stdin.readline()
     if not line or stop.is_set():
         return  # the run ended without needing this standby
     order = json.loads(line)
-    if rt_priority:
-        # Without CAP_SYS_NICE: normal scheduling, as the run's other nodes then have too.
-        with contextlib.suppress(PermissionError):
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
     node = ControllerNode(setup, bus, int(order["index"]), order["journal"], speed)
     node.resume_t0_ns = int(order["t0_ns"])
     node.run(stop)

@@ -148,7 +148,8 @@ def fault_row(out: RunOutcome, setup: RunSetup, link: str) -> dict[str, Any]:
     bad = (applied_while_invalid_command(j, VEHICLE) if link == "command"
            else applied_while_invalid_state(j, setup))  # fmt: skip
     reasons = lk.get("invalid_by_reason", {}) | {"stale": lk.get("stale", 0),
-                                                 "sm_rejected": lk.get("sm_rejected", 0)}  # fmt: skip
+                                                 "sm_rejected": lk.get("sm_rejected", 0),
+                                                 "late": lk.get("late", 0)}  # fmt: skip
     load = b.get("bus_load", {}).get("plant" if link == "command" else "ctrl", {})
     return {
         "injected": injected,
@@ -375,7 +376,8 @@ the drop rows.
 - *rejected by ...*: frames the E2E checks refused: `crc`, `length`, `repeated`,
   `wrong_sequence` (alive counter), `mac`, and `stale` (a valid frame for another tick: late,
   replayed or duplicated); `sm_rejected`: good frames not used because the receiver's E2E state
-  machine was not VALID. For a state link the counts are summed over the controllers that
+  machine was not VALID; `late` (state links): pairs that came a tick or more late but were
+  still the newest, so were used. For a state link the counts are summed over the controllers that
   listen to that vehicle. A lost command also shows as plant hold ticks, a lost state as
   controller ticks with a stale source.
 - *applied while invalid*: for a command link, ticks at which the plant applied a command

@@ -63,6 +63,7 @@ def _rx_counts(c: dict[str, int] | None) -> dict[str, Any]:
         "invalid": c.get("invalid", 0),
         "stale": c.get("stale", 0),
         "sm_rejected": c.get("sm_rejected", 0),
+        "late": c.get("late", 0),
         "invalid_by_reason": {r: c.get(r, 0) for r in REASONS},
     }
 
@@ -104,6 +105,7 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
     eta = np.full((k_all, n), nan)
     has_ctrl = np.zeros((k_all, n), np.bool_)
     stale_ticks = np.zeros(n, np.int64)
+    skipped = np.zeros(n, np.int64)  # ticks a controller skipped, a whole period late
     lateness: dict[str, list[int]] = {}
     counts: dict[str, dict[str, int]] = {}
     state_counts: dict[int, dict[str, int]] = {}  # per source, summed over the controllers
@@ -137,6 +139,8 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
                     fhat[k, c], eta[k, c], frozen[k, c] = r["fhat"], r["eta_norm"], r["frozen"]
                     send_mono[k, c] = r["send_mono_ns"]
                     stale_ticks[c] += bool(r["stale"])
+            for _, r in j.get("/skip"):
+                skipped[i - 1] += int(r["to"]) - int(r["from"])
             for _, r in j.get("/counts"):
                 for src, cs in r.get("state", {}).items():
                     tot = state_counts.setdefault(int(src), {})
@@ -236,6 +240,7 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
             "per_vehicle": {str(v + 1): int(miss[:, v].sum()) for v in range(n)},
         },
         "stale_controller_ticks": {str(v + 1): int(stale_ticks[v]) for v in range(n)},
+        "skipped_controller_ticks": {str(v + 1): int(skipped[v]) for v in range(n)},
         "lateness_us": {name: _pct(v, 1e-3) for name, v in sorted(lateness.items())},
         "detection_latency_s": {
             str(d["vehicle"]): d["detection_latency_s"]

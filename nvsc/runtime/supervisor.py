@@ -141,6 +141,11 @@ def _realtime(priority: int) -> Iterator[None]:
 def _pdeathsig() -> None:  # pragma: no cover - runs in the child before exec
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    # A child forked by a real-time thread (the watch loop, the reaper) would inherit
+    # SCHED_FIFO: a standby importing numpy at the nodes' priority held a core for a second
+    # and stalled the run. Each node sets its own priority (--rt-priority) once loaded.
+    with contextlib.suppress(OSError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 

@@ -53,7 +53,8 @@ def test_short_virtual_run_json(tmp_path) -> None:
     assert body["dead_nodes"] == [] and not body["interrupted"]
     assert body["metrics"]["collided"] is False
     b = body["bus"]
-    assert b["links"]["command/1"]["sent"] == 150
+    # One command per tick, but for the ticks a stalled controller skipped (a loaded machine).
+    assert b["links"]["command/1"]["sent"] + b["skipped_controller_ticks"]["1"] == 150
     assert b["links"]["command/1"]["dropped"] == 0 and b["links"]["leader"]["sent"] == 300
     assert b["latency_us"]["n"] > 0 and out.exists()
 

@@ -107,7 +107,10 @@ def test_state_faults_on_the_in_process_bus(tmp_path: Path) -> None:
     out, setup = run(tmp_path, [faults("state", STATE_A)])
     check_nothing_invalid_used(out, setup, collision_free=False)
     lk = out.merged.bus["links"]
-    assert lk["state/3"]["invalid_by_reason"]["crc"] > 0  # a held state breaks its pair
+    # A held state comes after the next one: the pair tag still matches it with its status
+    # (no broken pair), and it is used late (newer than the last used) or dropped as stale.
+    assert lk["state/3"]["invalid"] == 0
+    assert lk["state/3"]["late"] + lk["state/3"]["stale"] >= 90
     assert lk["state/4"]["invalid_by_reason"]["crc"] >= 90
     assert lk["state/5"]["invalid_by_reason"]["crc"] + lk["state/5"]["stale"] >= 90
     out, setup = run(tmp_path / "b", [faults("state", STATE_B)])
