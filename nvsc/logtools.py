@@ -294,6 +294,30 @@ def _export_parquet(
 CAN_FORMATS = ("asc", "blf", "log", "csv")
 
 
+def wire_ids(path: str | Path) -> dict[int, int]:
+    """nvsc identifier -> identifier on the wire of the frames the run's ``bus.dbc`` moved.
+
+    Empty for a run without an override and for simulation logs. The logs keep nvsc's
+    identifiers; exports and CAN replays use these, as the run's bus did.
+    """
+    p = Path(path)
+    raw = read_metadata(p)["nvsc"].get("can_id_map", "")
+    if not raw:
+        return {}
+    try:
+        pairs = json.loads(raw)
+        out = {int(a): int(b) for a, b in pairs}
+    except (ValueError, TypeError) as exc:
+        raise LogError(
+            f"{p}: metadata nvsc.can_id_map is not a list of id pairs: {raw[:60]!r}"
+        ) from exc
+    if len(set(out.values())) != len(out) or not all(
+        0 <= v <= 0x7FF and 0 <= k <= 0x7FF for k, v in out.items()
+    ):
+        raise LogError(f"{p}: metadata nvsc.can_id_map is not a one-to-one map of 11-bit ids")
+    return out
+
+
 def export_can(
     path: str | Path, fmt: str, out_dir: str | Path, start_s: float | None = None,
     end_s: float | None = None,
@@ -301,12 +325,13 @@ def export_can(
     """The raw frames of a bus log (``/bus/raw``) through python-can's writers, one file per
     side of the DoS proxy: ``asc`` (CANoe), ``blf``, ``log`` (candump) or ``csv``.
 
-    Timestamps are the run time (s). The channel is the side (``ctrl``/``plant``).
+    Timestamps are the run time (s). The channel is the side (``ctrl``/``plant``). The
+    identifiers are those on the run's wire (:func:`wire_ids`: a ``bus.dbc`` override's).
     """
     import can
 
     p = Path(path)
-    read_metadata(p)
+    moved = wire_ids(p)
     if fmt not in CAN_FORMATS:
         raise LogError(f"unknown CAN log format {fmt!r}; known: {', '.join(CAN_FORMATS)}")
     out = Path(out_dir)
@@ -323,7 +348,8 @@ def export_can(
                     w = writers[side] = can.Logger(str(fp))
                     paths.append(fp)
                 w.on_message_received(
-                    can.Message(timestamp=m.log_time_ns / NS, arbitration_id=can_id, data=data,
+                    can.Message(timestamp=m.log_time_ns / NS,
+                                arbitration_id=moved.get(can_id, can_id), data=data,
                                 is_extended_id=False, channel=side)
                 )  # fmt: skip
             except OSError as exc:

@@ -271,7 +271,7 @@ def register(cli: click.Group) -> None:
         import threading
 
         from nvsc.errors import ConfigError, LogError
-        from nvsc.logtools import replay_frames
+        from nvsc.logtools import replay_frames, wire_ids
         from nvsc.mcaplog import read_metadata
         from nvsc.replay import replay as do_replay
         from nvsc_cli.main import check_zenoh_endpoints
@@ -290,7 +290,8 @@ def register(cli: click.Group) -> None:
             raise LogError(f"{path}: no frame to replay (--side {side}, --start-offset "
                            f"{start_offset:g})")  # fmt: skip
         if transport == "can":
-            cfg: dict = {"interface": can_interface}
+            # On the identifiers the run's wire used (a bus.dbc override's), as it was.
+            cfg: dict = {"interface": can_interface, "id_map": wire_ids(path)}
             if can_interface == "udp_multicast":
                 ch = can_channel or f"ff11::4e56:{secrets.token_hex(2)}:{secrets.token_hex(2)}:7"
                 cfg.update(channel=ch, port=can_port, hop_limit=0)

@@ -275,6 +275,7 @@ def register(cli: click.Group) -> None:
                            zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config)  # fmt: skip
             if prefix:
                 bus = replace(bus, prefix=prefix)
+            bus = bus.with_dbc(setup.scenario.bus.dbc)  # as the supervisor does for its nodes
         if rt_priority and standby is None:  # a standby loads at normal priority
             import os
 

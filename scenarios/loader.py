@@ -146,6 +146,7 @@ def load_scenario(
     sc = build(Scenario, data, sources, default_src=src)
     _cross_checks(sc, sources, src)
     sc = _resolve_key_file(sc, path, sources, src)
+    sc = _resolve_dbc(sc, path, sources, src)
     return dataclasses.replace(sc, controller=_resolved_controller_cfg(sc.controller, sources, src))
 
 
@@ -172,6 +173,23 @@ def _resolve_key_file(sc: Scenario, path: Path | None, sources: Sources, src: st
     if n < MIN_KEY_BYTES:
         raise ConfigError(where, key, f"{f} holds {n} bytes; a key needs >= {MIN_KEY_BYTES}")
     return dataclasses.replace(sc, e2e=dataclasses.replace(e, mac_key_file=str(f.resolve())))
+
+
+def _resolve_dbc(sc: Scenario, path: Path | None, sources: Sources, src: str) -> Scenario:
+    """Check ``bus.dbc`` against nvsc's frames and make it absolute."""
+    if not sc.bus.dbc:
+        return sc
+    from transport.dbcmap import DbcError, read_id_map
+
+    key = "bus.dbc"
+    f = Path(sc.bus.dbc).expanduser()
+    if not f.is_absolute() and key not in sources and path is not None:
+        f = path.parent / f
+    try:
+        read_id_map(f)
+    except DbcError as exc:
+        raise ConfigError(sources.get(key, src), key, str(exc)) from exc
+    return dataclasses.replace(sc, bus=dataclasses.replace(sc.bus, dbc=str(f.resolve())))
 
 
 def _resolved_controller_cfg(c: ControllerCfg, sources: Sources, src: str) -> ControllerCfg:

@@ -311,6 +311,10 @@ class BusCfg:
         0.1, "node journals are flushed at least this often: the most a killed node loses (s)",
         lo=0.0, lo_open=True, hi=10.0,
     )  # fmt: skip
+    dbc: str = fld(
+        "", "CAN only: a DBC that moves nvsc's frames to other identifiers (same layouts; "
+        "relative to the scenario file); empty = transport/nvsc.dbc's",
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)

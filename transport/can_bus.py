@@ -41,16 +41,38 @@ class CanTransport(Transport):
     channel
         Its channel (virtual: a bus name; udp_multicast: an ``ff11::`` group; socketcan:
         ``can0``/``vcan0``).
+    id_map
+        nvsc identifier -> identifier on the wire, for the frames a ``bus.dbc`` override
+        moves (:func:`transport.dbcmap.read_id_map`). Callers keep speaking nvsc's
+        identifiers (``can_filters`` too): this endpoint translates both ways, and a frame
+        on an nvsc identifier that the map moved elsewhere is other traffic, not delivered.
     **config
         Passed to :class:`can.Bus` (e.g. ``port``, ``hop_limit``, ``bitrate``).
     """
 
     name = "can"
 
-    def __init__(self, interface: str = "virtual", channel: str = "nvsc", **config: Any) -> None:
+    def __init__(
+        self,
+        interface: str = "virtual",
+        channel: str = "nvsc",
+        id_map: dict[int, int] | None = None,
+        **config: Any,
+    ) -> None:
         super().__init__()
         check_local_only(interface, channel, config)
         config.setdefault("receive_own_messages", False)
+        self._to_wire = dict(id_map or {})
+        self._from_wire = {w: i for i, w in self._to_wire.items()}
+        if len(self._from_wire) != len(self._to_wire) or not all(
+            0 <= w <= 0x7FF for w in self._from_wire
+        ):
+            raise TransportError(f"id_map is not one-to-one on 11-bit identifiers: {id_map}")
+        filters = config.get("can_filters")
+        if filters and self._to_wire:
+            config["can_filters"] = [
+                f | {"can_id": self._to_wire.get(f["can_id"], f["can_id"])} for f in filters
+            ]
         try:
             self.bus = can.Bus(interface=interface, channel=channel, **config)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
@@ -61,14 +83,15 @@ class CanTransport(Transport):
         # Software filtering of udp_multicast/virtual happens in python-can after the
         # unpacking; a set lookup here is as cheap and covers interfaces that ignore filters.
         filters = config.get("can_filters")
-        self._filters = None if not filters else {f["can_id"] for f in filters}
+        self._filters = None if not filters else {f["can_id"] for f in filters}  # wire ids
         # udp_multicast loops every frame back to its sender (python-can does not implement
         # receive_own_messages=False there); the packed message carries its channel field,
         # so each endpoint tags what it sends and drops its own echoes.
         self._tag = f"nvsc-{uuid.uuid4().hex}" if interface == "udp_multicast" else None
 
     def send(self, can_id: int, data: bytes) -> None:
-        msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False, channel=self._tag)
+        wire = self._to_wire.get(can_id, can_id) if self._to_wire else can_id
+        msg = can.Message(arbitration_id=wire, data=data, is_extended_id=False, channel=self._tag)
         try:
             self.bus.send(msg)
         except can.CanError as exc:
@@ -84,7 +107,14 @@ class CanTransport(Transport):
             if (self._tag is None or msg.channel != self._tag) and (
                 self._filters is None or msg.arbitration_id in self._filters
             ):
-                return RawFrame(msg.arbitration_id, bytes(msg.data), self.now_ns())
+                can_id = msg.arbitration_id
+                if not self._to_wire:
+                    return RawFrame(can_id, bytes(msg.data), self.now_ns())
+                own = self._from_wire.get(can_id)
+                if own is not None:
+                    return RawFrame(own, bytes(msg.data), self.now_ns())
+                if can_id not in self._to_wire:  # else: other traffic on a moved identifier
+                    return RawFrame(can_id, bytes(msg.data), self.now_ns())
             if deadline is not None and time.monotonic() >= deadline:
                 return None
 

@@ -95,6 +95,10 @@ def lookup(can_id: int) -> tuple[FrameKind, int]:
     raise KeyError(can_id)
 
 
+#: Identifier of the DoS proxy's junk frames (``flood``): it wins arbitration over every
+#: nvsc frame, and no nvsc frame may be moved onto it (``bus.dbc``).
+FLOOD_ID = 0x001
+
 #: zenoh key of a frame whose identifier is not an nvsc frame (e.g. injected junk).
 RAW_KEY = "can/{id:03x}"
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import secrets
 import socket
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from nvsc.errors import TransportError
@@ -54,6 +54,9 @@ class BusSpec:
         override it where given.
     prefix
         zenoh key prefix of the run; the sides are ``<prefix>/ctrl`` and ``<prefix>/plant``.
+    can_id_map
+        ``(nvsc identifier, wire identifier)`` of every CAN frame a ``bus.dbc`` override
+        moves (:func:`transport.dbcmap.read_id_map`); the CAN endpoints translate.
     """
 
     transport: str
@@ -66,6 +69,7 @@ class BusSpec:
     zenoh_mode: str = "client"
     zenoh_config: str = ""
     prefix: str = "nvsc/run"
+    can_id_map: tuple[tuple[int, int], ...] = ()
 
     @classmethod
     def local(cls, transport: str, can_interface: str = "udp_multicast") -> BusSpec:
@@ -104,7 +108,16 @@ class BusSpec:
         d = json.loads(text)
         for k in ("can_channels", "can_ports", "zenoh_connect", "zenoh_listen"):
             d[k] = tuple(d[k])
+        d["can_id_map"] = tuple((int(a), int(b)) for a, b in d.get("can_id_map", ()))
         return cls(**d)
+
+    def with_dbc(self, dbc: str) -> BusSpec:
+        """This spec with the identifier map of the ``bus.dbc`` override ``dbc`` (if any)."""
+        if not dbc:
+            return replace(self, can_id_map=())
+        from transport.dbcmap import read_id_map
+
+        return replace(self, can_id_map=tuple(sorted(read_id_map(dbc).items())))
 
     def can_config(self, side: str) -> dict[str, Any]:
         """Keyword arguments of the CAN endpoint on ``side``."""
@@ -113,6 +126,8 @@ class BusSpec:
         if self.can_interface == "udp_multicast":
             cfg.update(port=self.can_ports[i], hop_limit=0)
         cfg.update(self.can_options)
+        if self.can_id_map:
+            cfg["id_map"] = dict(self.can_id_map)
         return cfg
 
     def open_sides(

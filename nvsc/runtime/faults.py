@@ -31,7 +31,7 @@ from nvsc.setup import FaultLink, RunSetup
 from transport import frames, ids, quant
 from transport.e2e import crc8
 
-FLOOD_ID = 0x001
+FLOOD_ID = ids.FLOOD_ID
 STREAM_FAULTS = 7
 #: How far ahead of the true position a forged state puts its vehicle (m).
 FORGED_OFFSET_M = 50.0

@@ -315,7 +315,7 @@ class Supervisor:
         except OSError as exc:
             raise RunError(f"{self.workdir}: cannot create: {exc.strerror}") from exc
         router = None
-        bus = self.bus
+        bus = self.bus.with_dbc(self.setup.scenario.bus.dbc)
         try:
             if bus.transport == "zenoh" and not bus.zenoh_connect and not bus.zenoh_config:
                 from transport.zenoh_bus import open_session
@@ -417,6 +417,7 @@ class Supervisor:
         return {
             "transport": self.bus.transport,
             "interface": self.bus.can_interface if self.bus.transport == "can" else "",
+            "can_id_map": [list(p) for p in self.bus.can_id_map],
             "speed": self.speed,
             "dead_nodes": [d.name for d in dead or []],
             "wall_s": wall_s,
@@ -648,6 +649,7 @@ def run_log_meta(run: dict[str, Any]) -> dict[str, str]:
         "dead_nodes": ",".join(run.get("dead_nodes", [])),
         "kills": json.dumps(run.get("kills", [])),
         "restarts": json.dumps(run.get("restarts", [])),
+        "can_id_map": json.dumps(run.get("can_id_map", [])),
     }
 
 

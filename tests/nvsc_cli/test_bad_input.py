@@ -661,3 +661,27 @@ def test_recover_refuses_what_is_not_mcap(logs: dict[str, Any], tmp_path: Path, 
 def test_usage_errors_name_the_help_to_read() -> None:
     r = invoke("log", "export", "x.mcap")
     assert_one_line_error(r, "Missing option '-o' / '--output'", "log export --help")
+
+
+def test_bus_dbc_is_resolved_and_checked_where_it_is_given(tmp_path: Path) -> None:
+    """``bus.dbc`` is relative to the scenario file; a bad one is one line naming the file
+    that set it, the key, the DBC and the message at fault."""
+    from transport.frames import DBC_PATH
+
+    good = DBC_PATH.read_text().replace("BO_ 769 Command_1:", "BO_ 1025 Command_1:")
+    (tmp_path / "ok.dbc").write_text(good)
+    (tmp_path / "clash.dbc").write_text(good.replace("BO_ 1025 Command_1:", "BO_ 770 Command_1:"))
+    sc = tmp_path / "s.toml"
+    sc.write_text('[bus]\ndbc = "ok.dbc"\n')
+    r = invoke("scenarios", "show", str(sc))
+    assert r.exit_code == 0 and f'dbc = "{(tmp_path / "ok.dbc").resolve()}"' in r.output, r.output
+    sc.write_text('[bus]\ndbc = "clash.dbc"\n')
+    r = invoke("simulate", str(sc))
+    assert_one_line_error(r, "s.toml", "bus.dbc", "clash.dbc", "'Command_1'", "'Command_2'")
+    sc.write_text('[bus]\ndbc = "missing.dbc"\n')
+    assert_one_line_error(invoke("simulate", str(sc)), "s.toml", "bus.dbc", "missing.dbc")
+    r = invoke("run", "paper-dos", "--set", f"bus.dbc={tmp_path / 'clash.dbc'}")
+    assert_one_line_error(r, "--set", "bus.dbc", "both at 0x302")
+    (tmp_path / "bin.dbc").write_bytes(bytes(range(256)))
+    r = invoke("scenarios", "show", "paper-dos", "--set", f"bus.dbc={tmp_path / 'bin.dbc'}")
+    assert_one_line_error(r, "bus.dbc", "binary")

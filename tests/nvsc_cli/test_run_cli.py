@@ -94,3 +94,87 @@ def test_dead_node_is_named_and_the_run_exits_1(tmp_path) -> None:
     assert "collisions" in stdout  # the metrics are still reported
     left = subprocess.run(["pgrep", "-f", str(jdir)], capture_output=True, text=True).stdout
     assert left.strip() == "", "a node outlived its run"
+
+
+def _moved_dbc(tmp_path, moves: dict[str, int]):
+    import re
+
+    from transport.frames import DBC_PATH
+
+    text = DBC_PATH.read_text()
+    for name, new in moves.items():
+        text, n = re.subn(rf"^BO_ \d+ {name}:", f"BO_ {new} {name}:", text, flags=re.M)
+        assert n == 1
+    p = tmp_path / "vehicle.dbc"
+    p.write_text(text)
+    return p
+
+
+def test_a_run_on_the_identifiers_of_a_dbc_override(tmp_path) -> None:
+    """bus.dbc moves Command_1 and VehicleState_2: the bus carries them on the new
+    identifiers only, the run is the same as on nvsc's, and the CAN export and a decode with
+    the override DBC agree with the log."""
+    import threading
+
+    import can
+    import cantools
+
+    from nvsc.logtools import export_can, wire_ids
+    from nvsc.mcaplog import iter_messages
+    from nvsc.runtime.busspec import BusSpec
+    from nvsc.runtime.supervisor import Supervisor
+    from nvsc.setup import build_setup
+    from scenarios import dump_toml, load_scenario
+    from transport import ids
+
+    dbc = _moved_dbc(tmp_path, {"Command_1": 0x401, "VehicleState_2": 0x0F2})
+    sc = load_scenario("paper-nodos", ["scenario.duration_s=1.5", "metrics.window_s=[0.5,1.5]",
+                                       f'bus.dbc="{dbc}"'], env={})  # fmt: skip
+    bus = BusSpec.local("can", "virtual")
+    seen: dict[str, set[int]] = {"ctrl": set(), "plant": set()}
+    stop = threading.Event()
+
+    def listen(side: str, ch: str) -> None:
+        with can.Bus(interface="virtual", channel=ch) as b:
+            while not stop.is_set():
+                m = b.recv(0.05)
+                if m is not None:
+                    seen[side].add(m.arbitration_id)
+
+    th = [threading.Thread(target=listen, args=(s, c), daemon=True)
+          for s, c in zip(("ctrl", "plant"), bus.can_channels, strict=True)]  # fmt: skip
+    for t in th:
+        t.start()
+    sup = Supervisor(build_setup(sc), dump_toml(sc), bus, speed=0.25, threads=True,
+                     workdir=tmp_path / "w")  # fmt: skip
+    out = sup.run(tmp_path / "run.mcap")
+    stop.set()
+    for t in th:
+        t.join(2.0)
+    assert out.merged is not None and not out.dead
+    assert not out.merged.metrics["collided"]
+    c1, s2 = ids.COMMAND.can_id(1), ids.VEHICLE_STATE.can_id(2)
+    for side in ("ctrl", "plant"):
+        assert 0x401 in seen[side] and c1 not in seen[side], side
+    assert 0x0F2 in seen["plant"] and s2 not in seen["plant"]
+    assert ids.COMMAND.can_id(2) in seen["plant"]  # not moved
+    # The plant applied every command it was sent (nothing lost to the translation).
+    # Frames on the moved identifiers are decoded and used (none refused as invalid).
+    lk = out.merged.bus["links"]
+    assert lk["command/1"]["invalid"] == 0 and lk["state/2"]["invalid"] == 0
+    assert lk["command/1"]["accepted"] >= 0.8 * lk["command/1"]["sent"]
+    assert lk["state/2"]["accepted"] >= 0.8 * lk["state/2"]["sent"]
+    log = tmp_path / "run.mcap"
+    assert wire_ids(log) == {c1: 0x401, s2: 0x0F2}
+    (plant,) = [p for p in export_can(log, "blf", tmp_path / "x") if "plant" in p.name]
+    db = cantools.database.load_file(str(dbc))
+    got = [m for m in can.LogReader(str(plant)) if m.arbitration_id == 0x401]
+    raw = [m.data for m in iter_messages(log, ["/bus/raw"])
+           if m.data["side"] == "plant" and m.data["id"] == c1]  # fmt: skip
+    assert len(got) == len(raw) > 100
+    from transport.frames import database
+
+    for m, r0 in zip(got[-5:], raw[-5:], strict=True):
+        assert db.decode_message(0x401, bytes(m.data)) == database().decode_message(
+            c1, bytes.fromhex(r0["data"])
+        )
