@@ -580,8 +580,9 @@ def soak(
         report["collisions"] = m.metrics["collisions"]
         report["ticks_logged"] = m.metrics["ticks_logged"]
         report["faults_applied"] = faults_applied(m)
-        report["bus"] = {k: m.bus[k] for k in ("latency_us", "deadline_misses", "faults",
-                                               "stale_controller_ticks", "frames_dropped")}  # fmt: skip
+        report["bus"] = {k: m.bus.get(k) for k in ("latency_us", "deadline_misses", "faults",
+                                                   "stale_controller_ticks", "frames_dropped",
+                                                   "rx_overruns")}  # fmt: skip
     nodes_ok = all(e["rss_kib"]["verdict"] == "no growth" and e["fds"]["verdict"] == "no growth"
                    for name, e in report["nodes"].items() if name != "supervisor")  # fmt: skip
     misses_ok = m is not None and report["misses"]["verdict"] != "grows"
@@ -698,6 +699,11 @@ def to_markdown(r: dict[str, Any], heading: str | None = None) -> str:
             f"latency p50 {_num(lat['p50'], '.0f')} us, p99 {_num(lat['p99'], '.0f')} us, max "
             f"{_num(lat['max'], '.0f')} us.",
         ]
+        over = {n: k for n, k in (r["bus"].get("rx_overruns") or {}).items() if k}
+        lines.append("")
+        lines.append("Receive-buffer overruns (frames a node's full buffer dropped): "
+                     + (", ".join(f"{n} {k}" for n, k in over.items()) if over else "none")
+                     + ".")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

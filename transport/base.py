@@ -44,6 +44,9 @@ class Transport(ABC):
 
     def __init__(self) -> None:
         self._closed = False
+        #: Frames lost because the receive buffer was full (the oldest go first, as in a
+        #: CAN controller's overrun; transports whose kernel drops silently report 0).
+        self.rx_overruns = 0
 
     @abstractmethod
     def send(self, can_id: int, data: bytes) -> None:

@@ -17,6 +17,9 @@ from nvsc.errors import TransportError
 from transport import ids
 from transport.base import TRANSPORTS, RawFrame, Transport
 
+#: Default receive buffer of an endpoint (frames): about 2 s of a 5-follower run's traffic.
+RX_CAPACITY = 8192
+
 
 def peer_config(
     listen: list[str], connect: list[str], mode: str = "peer", path: str | None = None
@@ -101,6 +104,10 @@ class ZenohTransport(Transport):
     only
         Receive only these identifiers (one subscription per key); ``None``: everything
         under the prefix.
+    rx_capacity
+        Frames the receive buffer holds; when a reader falls behind, the oldest are
+        dropped and counted in ``rx_overruns`` (a CAN socket's buffer is bounded too), so a
+        stalled node's memory does not grow.
     """
 
     name = "zenoh"
@@ -113,6 +120,7 @@ class ZenohTransport(Transport):
         mode: str = "peer",
         session: SharedSession | None = None,
         only: set[int] | None = None,
+        rx_capacity: int = RX_CAPACITY,
         **unknown: Any,
     ) -> None:
         super().__init__()
@@ -121,7 +129,10 @@ class ZenohTransport(Transport):
         self.prefix = prefix.rstrip("/")
         self._keys = _key_map(self.prefix)
         self._ids = {v: k for k, v in self._keys.items()}
+        if rx_capacity < 1:
+            raise TransportError(f"rx_capacity must be >= 1, got {rx_capacity}")
         self._q: queue.SimpleQueue[RawFrame] = queue.SimpleQueue()
+        self._cap = rx_capacity
         self._shared = session or open_session(listen or [], connect or [], mode)
         self.session = self._shared.acquire()
         self._pubs: dict[int, Any] = {}
@@ -139,6 +150,14 @@ class ZenohTransport(Transport):
         if can_id is None:
             can_id = ids.parse_raw_key(self.prefix, key)
         if can_id is not None:
+            # zenoh calls back on one thread per subscription: the size check is approximate
+            # by a frame or two, which is all a bound on memory needs.
+            while self._q.qsize() >= self._cap:
+                try:
+                    self._q.get_nowait()
+                except queue.Empty:
+                    break
+                self.rx_overruns += 1
             self._q.put(RawFrame(can_id, bytes(sample.payload.to_bytes()), self.now_ns()))
 
     def send(self, can_id: int, data: bytes) -> None:

@@ -255,6 +255,12 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
             if jd.get("/end")
         },
         "bus_load": load,
+        # Frames a node's full receive buffer dropped (zenoh endpoints; 0 on CAN).
+        "rx_overruns": {
+            name: int(jd.get("/end")[0][1].get("rx_overruns", 0))
+            for name, jd in sorted(journals.items())
+            if jd.get("/end")
+        },
     }
     return Merged(result, has_ctrl[cut], metrics, bus, journals)
 

@@ -128,7 +128,8 @@ class Node(ABC):
             self.main(self.clock, stop)
             ru = resource.getrusage(getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF))
             self.log("/end", {"stopped": stop.is_set(), "cpu_s": ru.ru_utime + ru.ru_stime,
-                              "cpu_run_s": ru.ru_utime + ru.ru_stime - self._cpu0})  # fmt: skip
+                              "cpu_run_s": ru.ru_utime + ru.ru_stime - self._cpu0,
+                              "rx_overruns": sum(t.rx_overruns for t in self.ports.values())})  # fmt: skip
             self.hello(FINISHED)
         finally:
             if self.journal is not None:
