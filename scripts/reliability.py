@@ -56,18 +56,19 @@ KILLS = [("controller-2", False), ("controller-2", True), ("plant-3", False),
          ("proxy", False), ("logger", False), ("leader", False)]  # fmt: skip
 
 
-WHY = """Why a state-link fault can collide (the runs that did are listed above): a fault that
-denies the controllers a vehicle's state for the whole window (a drop; corruption of every
-pair, each failing its CRC; jitter that separates state and status so that they cannot be
-paired; a forgery that fails the CRC every period, keeping the link INVALID so that even the
-genuine pairs are distrusted) leaves the controllers of that vehicle and of its follower
-computing with a state up to 2 s old. The NVSC has no rule for stale measurements (the paper
-attacks only the controller-to-plant link; docs/design.md), so a follower can run into its
-predecessor. Nothing invalid is used in those runs: a collision there is the control law's
-answer to missing data, not to forged data. Faults that leave the genuine pair the newest one
-(duplicates, reordering, replays, counter forgeries) cost nothing. A fallback for stale
-neighbours (braking to a safe gap, say) would be the remedy; it is not in the paper and is
-left open."""
+WHY = """Why a state-link fault can collide (the runs that did are listed above): a fault that denies
+the controllers a vehicle's state for the whole window (a drop; corruption of every pair, each
+failing its CRC; a forgery that fails the CRC or the alive counter every period, as on zenoh,
+where state and status travel under separate keys and the forged frames interleave with the
+genuine ones, keeping the link INVALID so that even the genuine pairs are distrusted) leaves
+the controllers of that vehicle and of its follower computing with a state up to 2 s old. Late
+pairs are no such denial: a delayed pair that is still the newest is used (counted `late`). The
+NVSC has no rule for stale measurements (the paper attacks only the controller-to-plant link;
+docs/design.md), so a follower can run into its predecessor. Nothing invalid is used in those
+runs: a collision there is the control law's answer to missing data, not to forged data. Faults
+that leave the genuine pair the newest one (duplicates, reordering, replays, delays, counter
+forgeries on CAN) cost nothing. A fallback for stale neighbours (braking to a safe gap, say)
+would be the remedy; it is not in the paper and is left open."""
 
 
 def sets_for(spec: str, link: str, seconds: float, key_file: str | None) -> list[str]:
@@ -284,7 +285,8 @@ def kills_section(seconds: float) -> str:
         if r["restarts"]:
             rs = r["restarts"][0]
             verdict = (f"restarted at {rs.resumed_run_s:.3f} s; first command applied "
-                       f"{r['cmd_gap_ticks']} ticks after the kill; exit 0")  # fmt: skip
+                       f"{r['cmd_gap_ticks']} tick{'s' * (r['cmd_gap_ticks'] != 1)} after "
+                       "the kill; exit 0")  # fmt: skip
         else:
             verdict = f"run reports {', '.join(r['dead']) or 'nothing'}; exit 1"
         rows.append(f"| {node}{' with --restart' if restart else ''} | {r['kill_s']:.3f} | "
@@ -296,6 +298,23 @@ def kills_section(seconds: float) -> str:
             + "\n".join(rows))  # fmt: skip
 
 
+SOAK_WHY = """Why the soaks collide: of the soak's faults, only the corrupt-state one on vehicle 5 denies a
+vehicle its own state (0.02-0.08 s every 3 s on average; the other state faults leave the
+genuine pair the newest one). A controller whose own state is stale keeps integrating its
+observer and adapting its weights against the last good measurement (docs/design.md): in a
+2.8-minute CAN soak, 6 ticks without vehicle 5's state took its command from 6.7 to 54.5 m/s^2,
+and 272 ticks applied more than 30 m/s^2; in a second 10-minute CAN soak, logged for diagnosis,
+vehicle 5's observer error was 8 m/s^2 at 35 s and diverged (weights' norm 1141 at 184 s,
+commands saturated at +-327 m/s^2) before it ran through the platoon at 187.6 s. The
+deterministic simulation shows the same without any bus: `nvsc simulate paper-dos --set
+scenario.duration_s=200 --set 'dos.links=[{vehicle=1}, {vehicle=5, link="state",
+schedule="random", mean_off_s=3.0, on_min_s=0.02, on_max_s=0.08}]'` commands up to 118 m/s^2 to
+vehicle 5 (171 ticks above 30 m/s^2, observer error up to 12 m), while the same schedule on its
+command link stays under 14 m/s^2. The runtime is not at fault (nothing invalid is used,
+memory, files and misses do not grow); the control law has no rule for a stale own measurement,
+which the paper's model (DoS on commands only) does not have."""
+
+
 def soak_section(minutes: float, zenoh_minutes: float) -> str:
     sys.path.insert(0, str(Path(__file__).parent))
     from soak import soak, to_markdown  # type: ignore[import-not-found]
@@ -305,7 +324,7 @@ def soak_section(minutes: float, zenoh_minutes: float) -> str:
         res = soak(m, transport, 0)
         print("soak", transport, flush=True)
         parts.append(to_markdown(res))
-    return "\n\n".join(parts)
+    return SOAK_WHY + "\n\n" + "\n\n".join(parts)
 
 
 def main() -> None:

@@ -61,7 +61,9 @@ SCHEDULE: dict[str, Any] = {
 }
 #: State-link faults are kept short: the control law diverges when a vehicle's state is
 #: lost for 0.1-0.5 s every few seconds (the simulation of paper-dos with such a state-link
-#: DoS on one vehicle collides within 13 s), and tolerates outages up to 0.1 s.
+#: DoS on one vehicle collides within 13 s). Even these short ones are not harmless: a
+#: controller whose own state is stale keeps adapting against it (docs/design.md), and the
+#: 10-minute soaks collide.
 STATE_SCHEDULE: dict[str, Any] = SCHEDULE | {"on_min_s": 0.02, "on_max_s": 0.08}
 #: Bounds of the verdicts: growth over the fitted span below these is "no growth".
 RSS_BOUND_KIB = 2048.0
@@ -637,7 +639,9 @@ def to_markdown(r: dict[str, Any], heading: str | None = None) -> str:
         "CI.",
         "",
         f"- completed: {'yes' if r['completed'] else 'NO'}; dead nodes: "
-        f"{', '.join(d['name'] for d in r['dead']) or 'none'}; verdict: **{r['verdict']}**",
+        f"{', '.join(d['name'] for d in r['dead']) or 'none'}; verdict (memory, files, "
+        f"misses): **{r['verdict']}**; collision: "
+        + ("-" if "collided" not in r else "**YES**" if r["collided"] else "no"),
     ]
     if not c["state_faults"]:
         lines.append(f"- no state-link faults: {c['state_faults_refused']}")
