@@ -21,7 +21,7 @@ from nvsc.errors import FrameError
 from transport import frames
 from transport.ids import FLOOD_ID
 
-__all__ = ["DbcError", "read_id_map", "wire_map"]
+__all__ = ["DbcError", "read_id_map"]
 
 
 class DbcError(FrameError):
@@ -138,11 +138,3 @@ def read_id_map(path: str | Path) -> dict[int, int]:
             raise DbcError(f"{p}: messages {other!r} and {mine.name!r} both at {wire:#05x}")
         on_wire[wire] = mine.name
     return moved
-
-
-def wire_map(pairs: tuple[tuple[int, int], ...] | dict[int, int]) -> dict[int, int]:
-    """Check a (deserialised) identifier map: nvsc identifiers to distinct 11-bit ones."""
-    d = dict(pairs)
-    if len(set(d.values())) != len(d) or not all(0 <= v <= 0x7FF for v in d.values()):
-        raise DbcError(f"not a one-to-one map of 11-bit identifiers: {d}")
-    return d
