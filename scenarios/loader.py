@@ -154,6 +154,15 @@ def load_scenario(
 MIN_KEY_BYTES = 16
 
 
+def _file_of(value: str, key: str, path: Path | None, sources: Sources) -> Path:
+    """The file a path-valued key names: relative to the scenario file when it was set there
+    (``--set`` and ``NVSC_*`` values are relative to the working directory)."""
+    f = Path(value).expanduser()
+    if not f.is_absolute() and key not in sources and path is not None:
+        f = path.parent / f
+    return f
+
+
 def _resolve_key_file(sc: Scenario, path: Path | None, sources: Sources, src: str) -> Scenario:
     """Check ``e2e.mac_key_file`` and make it absolute (nodes load the scenario elsewhere)."""
     e = sc.e2e
@@ -163,9 +172,7 @@ def _resolve_key_file(sc: Scenario, path: Path | None, sources: Sources, src: st
         raise ConfigError(sources.get("e2e.mac", src), "e2e.mac", f"needs {key}")
     if not e.mac_key_file:
         return sc
-    f = Path(e.mac_key_file).expanduser()
-    if not f.is_absolute() and key not in sources and path is not None:
-        f = path.parent / f
+    f = _file_of(e.mac_key_file, key, path, sources)
     try:
         n = len(f.read_bytes())
     except OSError as exc:
@@ -182,9 +189,7 @@ def _resolve_dbc(sc: Scenario, path: Path | None, sources: Sources, src: str) ->
     from transport.dbcmap import DbcError, read_id_map
 
     key = "bus.dbc"
-    f = Path(sc.bus.dbc).expanduser()
-    if not f.is_absolute() and key not in sources and path is not None:
-        f = path.parent / f
+    f = _file_of(sc.bus.dbc, key, path, sources)
     try:
         read_id_map(f)
     except DbcError as exc:

@@ -24,6 +24,7 @@ from nvsc.errors import FrameError
 from plants.deadline import DeadlineMonitor
 from transport import frames, ids, quant, secoc
 from transport.base import RawFrame
+from transport.dbcgen import PAIR_TAG
 from transport.e2e import (
     CheckStatus,
     CounterCheck,
@@ -32,6 +33,11 @@ from transport.e2e import (
     SmState,
     StateMachine,
 )
+
+# Where the state frame's pair tag sits (the DBC layout owns it; it fits in one byte).
+_TAG_BYTE, _TAG_SHIFT = divmod(PAIR_TAG.start, 8)
+_TAG_MASK = (1 << PAIR_TAG.length) - 1
+assert _TAG_SHIFT + PAIR_TAG.length <= 8
 
 
 @dataclass
@@ -287,7 +293,7 @@ class StateReceiver:
         """
         j = self._state_ids.get(raw.can_id)
         if j is not None:
-            tag = raw.data[3] >> 6 if len(raw.data) == 8 else -1  # bits 30-31: the pair tag
+            tag = (raw.data[_TAG_BYTE] >> _TAG_SHIFT) & _TAG_MASK if len(raw.data) == 8 else -1
             self._pending[j][tag] = (raw.t_ns, raw.data)
             waiting = self._waiting[j].pop(tag, None)  # its status came first
             if waiting is None or not self._recent(raw.t_ns, waiting.t_ns):
