@@ -78,12 +78,14 @@ def test_restart_replaces_a_killed_controller_at_the_next_tick(tmp_path: Path) -
     plant = sorted((rec["k"], rec["rx"]) for _, rec in j["plant-2"].get("/tick"))
     rx = np.array([x for _, x in plant])
     k_kill = int(out.kills[0].run_s / PERIOD_S)
-    first = k_kill + int(np.argmax(rx[k_kill:]))
-    # Resumes within one deadline (3 periods) of the kill, and keeps up to the end.
-    assert first - k_kill <= 3, (k_kill, first)
-    assert rx[first:].mean() > 0.9
+    # The killed controller may have sent the command of the kill's tick before it died: the
+    # replacement's first command is the first one the plant got from its resume tick on.
     resume = j["controller-2.r1"].get("/resume")[0][1]["k"]
-    assert k_kill <= resume <= first
+    assert k_kill <= resume
+    first = resume + int(np.argmax(rx[resume:]))
+    # Resumes within one deadline (3 periods) of the kill, and keeps up to the end.
+    assert first - k_kill <= 3, (k_kill, resume, first)
+    assert rx[first:].mean() > 0.9
     assert not out.merged.metrics["collided"]
 
 
