@@ -89,6 +89,17 @@ class NvscConfig:
         observer injection is stable, ``h K_o lambda_max(P) / phi <= 0.5``.
     leakage
         sigma-modification of (20), ``eta' -= leakage * eta`` (1/s); 0 is the paper.
+    stale_rule
+        Apply the stale-measurement rule (Remark 4 on state updates, beyond Algorithm 1):
+        a stale own state is predicted open loop with the adaptation frozen, a stale
+        neighbour is dead-reckoned, then left out of the consensus terms.
+    stale_state_periods
+        A measurement older than this many control periods is stale (>= 1).
+    neighbour_timeout_s
+        How long a stale neighbour is dead-reckoned before it is left out (s).
+    stale_return_s
+        Time constant over which the tracking error moves from the predicted to the fresh
+        own state when measurements return (s); 0: at once.
     """
 
     psi: float = 10.0
@@ -109,6 +120,10 @@ class NvscConfig:
     observer_injection: str = "regularised"
     observer_substeps: int = 10
     leakage: float = 0.0
+    stale_rule: bool = True
+    stale_state_periods: int = 1
+    neighbour_timeout_s: float = 0.3
+    stale_return_s: float = 0.1
 
 
 @register_controller("nvsc")
@@ -291,6 +306,123 @@ def neighbour_sums(
     return alpha_rows @ e_all, alpha_rows @ ebar
 
 
+def predict_heard(
+    x: NDArray[np.float64], age_ticks: NDArray[np.int64], period_s: float, horizon_ticks: int
+) -> NDArray[np.float64]:
+    """Dead-reckon last-heard states ``x`` (rows ``(p, v, a)``) by their age.
+
+    Constant acceleration for up to ``horizon_ticks`` periods, constant velocity after;
+    rows of age 0 are returned untouched (bit for bit).
+
+    Parameters
+    ----------
+    x
+        Last heard states, shape ``(M, 3)`` (m, m/s, m/s^2).
+    age_ticks
+        Age of each in control periods, shape ``(M,)``.
+    period_s
+        Control period (s).
+    horizon_ticks
+        Periods over which the acceleration is extrapolated.
+    """
+    out = np.array(x, dtype=np.float64, copy=True)
+    old = age_ticks > 0
+    if not old.any():
+        return out
+    t = age_ticks[old] * period_s
+    ta = np.minimum(age_ticks[old], horizon_ticks) * period_s
+    p, v, a = x[old, 0], x[old, 1], x[old, 2]
+    v_end = v + a * ta
+    out[old, 0] = p + v * ta + 0.5 * a * ta * ta + v_end * (t - ta)
+    out[old, 1] = v_end
+    out[old, 2] = np.where(age_ticks[old] > horizon_ticks, 0.0, a)
+    return out
+
+
+def consensus_weights(
+    alpha_rows: NDArray[np.float64], keep: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """Adjacency rows with the sources not in ``keep`` left out, re-normalised.
+
+    Each row keeps its in-degree ``s_i`` (the ARE of (17) was solved for it): the kept
+    weights are scaled up to it, and a row left with no source puts it all on the leader
+    (column 0), whose broadcast keeps the graph rooted.
+
+    Parameters
+    ----------
+    alpha_rows
+        Rows of the adjacency, shape ``(n, N+1)``, leader first.
+    keep
+        Which sources are used, shape ``(N+1,)`` (the leader's entry is ignored: always kept).
+    """
+    if keep[1:].all():
+        return alpha_rows
+    mask = keep.copy()
+    mask[0] = True
+    s = alpha_rows.sum(axis=1)
+    w = alpha_rows * mask[None, :]
+    kept = w.sum(axis=1)
+    out = w * np.where(kept > 0, s / np.where(kept > 0, kept, 1.0), 0.0)[:, None]
+    empty = kept <= 0
+    out[empty, 0] = s[empty]
+    return out
+
+
+@dataclass(frozen=True)
+class HeardView:
+    """What a controller uses of the frames it heard, after the stale-measurement rule.
+
+    Attributes
+    ----------
+    x
+        States used, leader first: fresh ones as heard, stale ones dead-reckoned (N+1, 3).
+    weights
+        Adjacency rows with timed-out neighbours left out, re-normalised (n, N+1).
+    own_fresh
+        Whether each controlled vehicle's own measurement is fresh (n,).
+    """
+
+    x: NDArray[np.float64]
+    weights: NDArray[np.float64]
+    own_fresh: NDArray[np.bool_]
+
+
+def heard_view(
+    cfg: NvscConfig,
+    alpha_rows: NDArray[np.float64],
+    own: NDArray[np.int64],
+    x_heard: NDArray[np.float64],
+    age_ticks: NDArray[np.int64],
+    period_s: float,
+) -> HeardView:
+    """Apply the stale-measurement rule to what the controllers of ``own`` heard.
+
+    Parameters
+    ----------
+    cfg
+        The controller's configuration (``stale_rule``, ``stale_state_periods``,
+        ``neighbour_timeout_s``).
+    alpha_rows
+        Adjacency rows of the controlled vehicles, shape ``(n, N+1)``.
+    own
+        Node index (1-based follower number) of each controlled vehicle, shape ``(n,)``.
+    x_heard
+        Last heard states, leader first, shape ``(N+1, 3)``.
+    age_ticks
+        Periods since each was sampled (0 = this tick's), shape ``(N+1,)``.
+    period_s
+        Control period (s).
+    """
+    if not cfg.stale_rule:
+        return HeardView(x_heard, alpha_rows, np.ones(len(own), np.bool_))
+    timeout = max(1, round(cfg.neighbour_timeout_s / period_s))
+    x = predict_heard(x_heard, age_ticks, period_s, timeout)
+    keep = age_ticks <= timeout
+    return HeardView(
+        x, consensus_weights(alpha_rows, keep), age_ticks[own] < cfg.stale_state_periods
+    )
+
+
 @dataclass
 class NvscState:
     """Mutable controller state (one row per vehicle); owned by one controller.
@@ -309,6 +441,19 @@ class NvscState:
         Previous tick's measurement, virtual disturbance and applied input.
     ring_eta, ring_uhat, ring_seq
         Snapshots of the last ticks by command counter, for the roll-back to ``t_k``.
+    stale
+        Whether the own measurement was stale at the last tick (the observer ran open loop).
+    lump
+        ``u_d - uhat`` of the observer averaged over the last period with a fresh
+        measurement: the model mismatch the open-loop prediction keeps (n, 3).
+    uh_cmd_last
+        The ``uhat`` that entered the last command computed from a fresh measurement (n, 3).
+    u_cmd_prev
+        The previous tick's command (m/s^2) (n,).
+    eo_last
+        Observer error ``X - Xhat`` at the last tick with a fresh measurement (n, 3).
+    ret_off
+        Predicted minus measured state, decaying after a return from a prediction (n, 3).
     started
         False until the first tick.
     """
@@ -322,7 +467,28 @@ class NvscState:
     ring_eta: NDArray[np.float64]
     ring_uhat: NDArray[np.float64]
     ring_seq: NDArray[np.int64]
+    stale: NDArray[np.bool_] | None = None
+    lump: NDArray[np.float64] | None = None
+    uh_cmd_last: NDArray[np.float64] | None = None
+    u_cmd_prev: NDArray[np.float64] | None = None
+    eo_last: NDArray[np.float64] | None = None
+    ret_off: NDArray[np.float64] | None = None
     started: bool = False
+
+    def __post_init__(self) -> None:
+        n = self.xhat.shape[0]
+        if self.stale is None:
+            self.stale = np.zeros(n, np.bool_)
+        if self.lump is None:
+            self.lump = np.zeros((n, 3))
+        if self.uh_cmd_last is None:
+            self.uh_cmd_last = np.zeros((n, 3))
+        if self.u_cmd_prev is None:
+            self.u_cmd_prev = np.zeros(n)
+        if self.eo_last is None:
+            self.eo_last = np.zeros((n, 3))
+        if self.ret_off is None:
+            self.ret_off = np.zeros((n, 3))
 
 
 @dataclass(frozen=True)
@@ -347,6 +513,10 @@ class TickInputs:
         Input the plant applied over the previous period (m/s^2) (n,).
     seq
         Counter of the command computed at this tick.
+    own_fresh
+        Whether each vehicle's own measurement is fresh (younger than the state deadline);
+        ``None``: all fresh. A stale one is ignored: the observer predicts the state open
+        loop and the adaptation is frozen (the stale-measurement rule, docs/design.md).
     """
 
     x: NDArray[np.float64]
@@ -358,6 +528,7 @@ class TickInputs:
     last_accepted: NDArray[np.int64]
     u_applied: NDArray[np.float64]
     seq: int
+    own_fresh: NDArray[np.bool_] | None = None
 
 
 @dataclass(frozen=True)
@@ -378,6 +549,8 @@ class TickOutputs:
         Disturbance estimate and virtual disturbance (n, 3).
     frozen
         Adaptation frozen at this tick (n,).
+    predicted
+        The own state was predicted open loop at this tick (stale measurement) (n,).
     """
 
     u: NDArray[np.float64]
@@ -387,6 +560,7 @@ class TickOutputs:
     uhat: NDArray[np.float64]
     u_d: NDArray[np.float64]
     frozen: NDArray[np.bool_]
+    predicted: NDArray[np.bool_] | None = None
 
 
 def observer_stiffness(d: NvscDesign) -> float:
@@ -413,12 +587,27 @@ class NvscController:
     ring
         Number of past ticks kept for the roll-back to ``t_k``; must exceed the plant's
         deadline in periods.
+    u_limits
+        ``(min, max)`` of the input the plant applies (m/s^2), ``None`` for none: the
+        open-loop prediction uses the clipped command, and the adaptive law stops while the
+        command is saturated in the direction it would push (conditional integration, the
+        estimator's anti-windup).
     """
 
-    def __init__(self, design: NvscDesign, period_s: float, ring: int = 16) -> None:
+    def __init__(
+        self,
+        design: NvscDesign,
+        period_s: float,
+        ring: int = 16,
+        u_limits: tuple[float, float] | None = None,
+    ) -> None:
         self.design = design
         self.period_s = float(period_s)
         self.ring = int(ring)
+        lo, hi = u_limits if u_limits is not None else (-np.inf, np.inf)
+        self.u_lo, self.u_hi = float(lo), float(hi)
+        tb = design.config.stale_return_s
+        self.ret_decay = float(np.exp(-self.period_s / tb)) if tb > 0 else 0.0
         self.observer_substeps = observer_substeps(design, self.period_s)
         self._flags = np.array(
             [
@@ -456,19 +645,26 @@ class NvscController:
         fhat = np.empty(n)
         uhat = np.empty((n, 3))
         u_d = np.empty((n, 3))
+        predicted = np.empty(n, np.bool_)
+        fresh = np.ones(n, np.bool_) if inp.own_fresh is None else inp.own_fresh
         _tick(
             inp.x, inp.x0, float(inp.f0), inp.nbr_e, inp.nbr_ebar,
             inp.attacked, inp.last_accepted, inp.u_applied, int(inp.seq), bool(state.started),
+            fresh, self.u_lo, self.u_hi,
             d.a, d.a0, d.b, d.p, d.s, d.btp, d.g_ubar, d.g_obs, d.eps_g, d.delta,
             d.centres, d.inv_scales, d.k_u, d.k_o, d.k_c,
             1.0 / cfg.k_eta, cfg.leakage, 1.0 / cfg.boundary_layer, self.period_s,
             self.observer_substeps, self._flags,
             state.xhat, state.eta, state.frozen, state.uhat_frozen, state.x_prev,
             state.u_d_prev, state.ring_eta, state.ring_uhat, state.ring_seq,
-            u, e, eo, fhat, uhat, u_d,
+            state.stale, state.lump, state.uh_cmd_last, state.u_cmd_prev, state.eo_last,
+            state.ret_off, self.ret_decay,
+            u, e, eo, fhat, uhat, u_d, predicted,
         )  # fmt: skip
         state.started = True
-        return TickOutputs(u, e, eo, fhat, uhat, u_d, state.frozen.copy())
+        return TickOutputs(
+            u, e, eo, fhat, uhat, u_d, state.frozen | predicted, predicted
+        )
 
 
 @njit(cache=True)
@@ -484,10 +680,12 @@ def _fhat(x, eta, centres, inv_scales):  # pragma: no cover - jitted
 @njit(cache=True)
 def _tick(
     x, x0, f0, nbr_e, nbr_ebar, attacked, last_accepted, u_applied, seq, started,
+    own_fresh, u_lo, u_hi,
     a, a0, b, p, s, btp, g_ubar, g_obs, eps_g, delta, centres, inv_scales, k_u, k_o, k_c,
     inv_k_eta, leakage, inv_phi, period, n_obs, flags,
     xhat, eta, frozen, uhat_frozen, x_prev, u_d_prev, ring_eta, ring_uhat, ring_seq,
-    u_out, e_out, eo_out, fhat_out, uhat_out, u_d_out,
+    stale, lump, uh_cmd_last, u_cmd_prev, eo_last, ret_off, ret_decay,
+    u_out, e_out, eo_out, fhat_out, uhat_out, u_d_out, predicted_out,
 ):  # pragma: no cover - jitted  # fmt: skip
     use_est, use_obs, use_vs, use_freeze = flags[0], flags[1], flags[2], flags[3]
     n = x.shape[0]
@@ -502,7 +700,10 @@ def _tick(
     xi = np.empty(3)
     dx = np.empty(3)
     act = np.empty((3, m))
+    xm = np.empty(3)
+    uh_sum = np.empty(3)
     for i in range(n):
+        pred = not own_fresh[i]
         # Reliability rule: freeze at t_k when the plant reports a held input.
         if use_freeze and attacked[i]:
             if not frozen[i]:
@@ -521,14 +722,44 @@ def _tick(
                         )  # fmt: skip
         else:
             frozen[i] = False
-        fr = frozen[i]
+        # Stale-measurement rule: the uhat of the command is held at its last fresh value.
+        if pred and not stale[i] and not frozen[i]:
+            for r in range(3):
+                uhat_frozen[i, r] = uh_cmd_last[i, r]
+        fr = frozen[i] or pred
 
         # Observer (21) over the previous period, measurement interpolated linearly. The
         # estimate term B_f fhat(Xhat) is evaluated once per period: it is smooth in Xhat and
         # its activations dominate the cost.
-        if use_obs and started:
+        back = started and stale[i] and not pred
+        if (pred or back) and started and use_obs:
+            # Open loop: the model with the input the plant is taken to apply (the held one
+            # while it reports a timeout, else this controller's last command, clipped to
+            # the plant's limits) and the mismatch ``u_d - uhat`` of the last fresh period.
             h = period / n_obs
             fo = _fhat(xhat[i], eta[i], centres, inv_scales) if use_est else 0.0
+            up = u_applied[i] if attacked[i] else min(max(u_cmd_prev[i], u_lo), u_hi)
+            for k in range(n_obs):
+                for r in range(3):
+                    dx[r] = (
+                        a[i, r, 0] * xhat[i, 0] + a[i, r, 1] * xhat[i, 1] + a[i, r, 2] * xhat[i, 2]
+                        + b[i, r] * up + lump[i, r]
+                    )  # fmt: skip
+                dx[2] += fo
+                for r in range(3):
+                    xhat[i, r] += h * dx[r]
+            if back:
+                # Back from a prediction: the observer resumes at the fresh measurement with
+                # the error it had before the outage, so that its injection does not jump;
+                # the tracking error moves from the prediction to the measurement (below).
+                for r in range(3):
+                    ret_off[i, r] = xhat[i, r] - x[i, r]
+                    xhat[i, r] = x[i, r] - eo_last[i, r]
+        elif use_obs and started:
+            h = period / n_obs
+            fo = _fhat(xhat[i], eta[i], centres, inv_scales) if use_est else 0.0
+            for r in range(3):
+                uh_sum[r] = 0.0
             for k in range(n_obs):
                 frac = k / n_obs
                 for r in range(3):
@@ -548,10 +779,26 @@ def _tick(
                 dx[2] += fo
                 for r in range(3):
                     xhat[i, r] += h * dx[r]
+                    uh_sum[r] += uh[r]
+            for r in range(3):
+                lump[i, r] = u_d_prev[i, r] - uh_sum[r] / n_obs
+
+        # The measurement used: the sample, or the prediction when it is stale. Back from a
+        # prediction, the tracking error moves from the predicted to the measured state with
+        # the time constant of the return blend instead of in one step.
+        if pred and use_obs:
+            for r in range(3):
+                xm[r] = xhat[i, r]
+        else:
+            for r in range(3):
+                xm[r] = x[i, r] + ret_off[i, r]
+                ret_off[i, r] *= ret_decay
+        stale[i] = pred
+        predicted_out[i] = pred
 
         # Tracking error and switching terms.
         for r in range(3):
-            e[r] = x[i, r] - x0[r] - delta[i, r]
+            e[r] = xm[r] - x0[r] - delta[i, r]
         for r in range(3):
             pe[r] = p[i, r, 0] * e[0] + p[i, r, 1] * e[1] + p[i, r, 2] * e[2]
             th[r] = np.tanh(inv_phi * pe[r]) if use_vs else 0.0
@@ -560,7 +807,7 @@ def _tick(
         if use_est:
             for l_ in range(3):
                 for k in range(m):
-                    act[l_, k] = np.tanh((x[i, l_] - centres[l_, k]) * inv_scales[l_, k])
+                    act[l_, k] = np.tanh((xm[l_] - centres[l_, k]) * inv_scales[l_, k])
                     fh += eta[i, l_, k] * act[l_, k]
 
         # Exogenous vector (19): B_f (f0 - fhat) - K_u th - (A - A0) X0 - A delta.
@@ -577,7 +824,10 @@ def _tick(
 
         # Disturbance estimate (22) or its frozen value (63).
         for r in range(3):
-            eo[r] = x[i, r] - xhat[i, r]
+            eo[r] = 0.0 if (pred and use_obs) else x[i, r] - xhat[i, r]
+        if not pred:
+            for r in range(3):
+                eo_last[i, r] = eo[r]
         for r in range(3):
             if not use_obs:
                 uh[r] = 0.0
@@ -603,18 +853,26 @@ def _tick(
         ring_eta[slot, i] = eta[i]
         for r in range(3):
             ring_uhat[slot, i, r] = uh[r]
-        if use_est and not fr:
-            g3 = period * inv_k_eta * pe[2]
+        if not fr:
+            for r in range(3):
+                uh_cmd_last[i, r] = uh[r]
+        g3 = period * inv_k_eta * pe[2]
+        # Anti-windup: no update that pushes a saturated command further out (fhat enters
+        # the command with the factor -g_ubar[2]).
+        push = -g_ubar[i, 2] * g3
+        windup = (ui > u_hi and push > 0.0) or (ui < u_lo and push < 0.0)
+        if use_est and not fr and not windup:
             decay = 1.0 - period * leakage
             for l_ in range(3):
                 for k in range(m):
                     eta[i, l_, k] = decay * eta[i, l_, k] + g3 * act[l_, k]
 
         for r in range(3):
-            x_prev[i, r] = x[i, r]
+            x_prev[i, r] = xm[r]
             u_d_prev[i, r] = u_d_out[i, r]
             e_out[i, r] = e[r]
             eo_out[i, r] = eo[r]
             uhat_out[i, r] = uh[r]
         u_out[i] = ui
+        u_cmd_prev[i] = ui
         fhat_out[i] = fh

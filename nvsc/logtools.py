@@ -399,7 +399,7 @@ def rerun(path: str | Path) -> dict[str, Any]:
         if isinstance(exc, LogError):
             raise
         raise LogError(f"{p}: embedded scenario: {exc}") from exc
-    now = compute_metrics(setup, History(r.t_ns, r.x0, r.x, r.u_cmd, r.hold), r.wall_s)
+    now = compute_metrics(setup, History.of(r), r.wall_s)
     now = json.loads(json.dumps(now))  # the same JSON form as the recorded object
     diffs = {}
     a, b = flatten(_strip(recorded)), flatten(_strip(now))

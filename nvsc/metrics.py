@@ -101,13 +101,34 @@ def detection_latencies(
 
 @dataclass(frozen=True)
 class History:
-    """The arrays the metrics need, from a simulation or a bus log."""
+    """The arrays the metrics need, from a simulation or a bus log.
+
+    ``gap_min`` (K, N) is the smallest gap over each period's plant steps and
+    ``contact_ns`` (N,) the first plant step at which each follower touched its predecessor
+    (-1: never); without them gaps and collisions are taken at the ticks. ``diverged`` is the
+    ``diverged`` metric (``None``: healthy).
+    """
 
     t_ns: NDArray[np.int64]
     x0: NDArray[np.float64]
     x: NDArray[np.float64]
     u_cmd: NDArray[np.float64]
     hold: NDArray[np.bool_]
+    gap_min: NDArray[np.float64] | None = None
+    contact_ns: NDArray[np.int64] | None = None
+    diverged: dict[str, Any] | None = None
+
+    @classmethod
+    def of(cls, res: Any) -> History:
+        """The history of a :class:`nvsc.sim.SimResult`."""
+        div = res.diverged.as_dict() if res.diverged is not None else None
+        return cls(res.t_ns, res.x0, res.x, res.u_cmd, res.hold, res.gap_min, res.contact_ns,
+                   div)  # fmt: skip
+
+
+def result_metrics(res: Any) -> dict[str, Any]:
+    """:func:`compute_metrics` of a :class:`nvsc.sim.SimResult`."""
+    return compute_metrics(res.setup, History.of(res), res.wall_s)
 
 
 def _per_vehicle(values: NDArray[np.float64], ndigits: int = 6) -> dict[str, float]:
@@ -122,8 +143,26 @@ def compute_metrics(setup: RunSetup, hist: History, wall_s: float | None = None)
     win = window_mask(setup, t_ns)
     ew = e[win]
     g = gaps(setup, hist.x0, hist.x)
+    if hist.gap_min is not None and len(hist.gap_min) == len(g):
+        g = np.minimum(g, hist.gap_min)
     cols = collisions(setup, t_ns, hist.x0, hist.x)
-    sim_s = setup.n_ticks * setup.period_ns / NS
+    # A follower and its predecessor: the first plant step (or tick) with a negative gap.
+    first = {(c["i"], c["j"]): c for c in cols}
+    for i in range(setup.n):
+        t_touch = None
+        if hist.contact_ns is not None and hist.contact_ns[i] >= 0:
+            t_touch = float(hist.contact_ns[i] / NS)
+        elif len(g) and g[:, i].min() < 0:
+            t_touch = float(t_ns[int(np.argmax(g[:, i] < 0))] / NS)
+        if t_touch is None:
+            continue
+        c = first.get((i, i + 1))
+        if c is None:
+            first[(i, i + 1)] = {"t": t_touch, "i": i, "j": i + 1}
+        elif t_touch < c["t"]:
+            c["t"] = t_touch
+    cols = sorted(first.values(), key=lambda c: (c["t"], c["i"], c["j"]))
+    sim_s = len(t_ns) * setup.period_ns / NS
     dur_ns = setup.n_ticks * setup.period_ns
     dos_out = []
     for link in setup.links:
@@ -166,6 +205,7 @@ def compute_metrics(setup: RunSetup, hist: History, wall_s: float | None = None)
         "timeout_action": sc.plant.timeout_action,
         "collided": bool(cols),
         "collisions": cols,
+        "diverged": hist.diverged,
         "min_gap_m": _per_vehicle(g.min(axis=0), 4),
         "rms_spacing_error_m": _per_vehicle(np.sqrt(np.mean(ew[:, :, 0] ** 2, axis=0))),
         "max_abs_spacing_error_m": _per_vehicle(np.abs(ew[:, :, 0]).max(axis=0)),

@@ -11,6 +11,7 @@ import numpy as np
 STREAM_DISTURBANCE = 1
 STREAM_DOS = 2
 STREAM_KILLS = 3
+STREAM_RADAR = 4
 
 
 def stream(seed: int, kind: int, index: int) -> np.random.Generator:

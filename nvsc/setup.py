@@ -14,8 +14,9 @@ from numpy.typing import NDArray
 from controllers.nvsc import CONTROLLERS, NvscDesign, cav_matrices, design
 from nvsc import dos
 from nvsc.errors import ConfigError, ScheduleError, TopologyError
-from nvsc.seeding import STREAM_DISTURBANCE, STREAM_DOS, STREAM_KILLS, stream
+from nvsc.seeding import STREAM_DISTURBANCE, STREAM_DOS, STREAM_KILLS, STREAM_RADAR, stream
 from nvsc.topology import Topology, make_topology
+from plants.actuation import FallbackCfg, Limits, RadarCfg
 from plants.disturbance import Disturbance
 from plants.leader import PROFILES, LeaderTrajectory, Profile, leader_trajectory
 from plants.vehicle import TABLE1, Platoon, Road, VehicleParams
@@ -32,6 +33,7 @@ class AttackedLink:
     vehicle: int  # 1-based follower
     link: str  # "command" or "state"
     schedule: dos.Schedule
+    receiver: int = 0  # state links: the one controller that misses them; 0 = all
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,26 @@ class RunSetup:
     delta: NDArray[np.float64]
     lengths: NDArray[np.float64]
     x_init: NDArray[np.float64]
+    limits: Limits = Limits()
+    fallback: FallbackCfg | None = None
+    radar: RadarCfg | None = None
+
+    @property
+    def u_limits(self) -> tuple[float, float] | None:
+        """``(min, max)`` of the applied input (m/s^2), ``None`` for none."""
+        lim = self.limits
+        return (lim.lo, lim.hi) if np.isfinite([lim.lo, lim.hi]).any() else None
+
+    def radar_noise(self, idx: list[int] | range) -> NDArray[np.float64]:
+        """Standard-normal radar noise of followers ``idx`` (0-based), ``(K, len(idx), 2)``;
+        each vehicle draws from its own stream, so a plant node draws what the simulation
+        draws."""
+        out = np.empty((self.n_ticks, len(idx), 2))
+        for c, i in enumerate(idx):
+            out[:, c] = stream(self.scenario.scenario.seed, STREAM_RADAR, i).standard_normal(
+                (self.n_ticks, 2)
+            )
+        return out
 
     @property
     def n(self) -> int:
@@ -109,7 +131,7 @@ class RunSetup:
         t = self.tick_ns if t_ns is None else t_ns
         out = np.zeros((len(t), self.n), np.bool_)
         for link in self.links:
-            if link.link == kind:
+            if link.link == kind and not link.receiver:
                 out[:, link.vehicle - 1] |= link.schedule.active(t)
         return out
 
@@ -118,8 +140,20 @@ class RunSetup:
         return self.attacked("command")
 
     def state_blocked(self) -> NDArray[np.bool_]:
-        """Whether each tick's state frames of each vehicle are dropped, ``(n_ticks, N)``."""
+        """Whether each tick's state frames of each vehicle are dropped for every
+        controller, ``(n_ticks, N)``."""
         return self.attacked("state")
+
+    def state_blocked_for(self) -> dict[tuple[int, int], NDArray[np.bool_]]:
+        """State links attacked towards one controller: ``(receiver, vehicle)`` (1-based)
+        to whether each tick's frames are dropped for it, ``(n_ticks,)``."""
+        out: dict[tuple[int, int], NDArray[np.bool_]] = {}
+        for link in self.links:
+            if link.link == "state" and link.receiver:
+                key = (link.receiver, link.vehicle)
+                act = link.schedule.active(self.tick_ns)
+                out[key] = out[key] | act if key in out else act
+        return out
 
 
 def vehicles_of(sc: Scenario) -> list[VehicleParams]:
@@ -172,7 +206,7 @@ def build_setup(sc: Scenario) -> RunSetup:
     n_ticks = round(sc.scenario.duration_s * NS) // period_ns
     vehicles = vehicles_of(sc)
     n = len(vehicles)
-    platoon = Platoon.from_params(vehicles, road_of(sc))
+    platoon = Platoon.from_params(vehicles, road_of(sc), sc.plant.no_reverse)
     lengths = np.concatenate([[sc.platoon.length_m], platoon.length])
     d0 = sc.platoon.standstill_gap_m
     delta = np.zeros((n, 3))
@@ -203,7 +237,7 @@ def build_setup(sc: Scenario) -> RunSetup:
             sch = schedule_of(lc, sc.scenario.seed, i, sc.scenario.duration_s)
         except ScheduleError as exc:
             raise ConfigError(f"scenario {sc.scenario.name}", f"dos.links.{i}", str(exc)) from exc
-        links.append(AttackedLink(lc.vehicle, lc.link, sch))
+        links.append(AttackedLink(lc.vehicle, lc.link, sch, lc.receiver))
 
     faults = []
     for i, fc in enumerate(sc.faults):
@@ -226,6 +260,26 @@ def build_setup(sc: Scenario) -> RunSetup:
         x_init[:, 0] += np.asarray(sc.platoon.initial_position_error_m)
     if sc.platoon.initial_velocity_error_mps:
         x_init[:, 1] += np.asarray(sc.platoon.initial_velocity_error_mps)
+    pc = sc.plant
+    lim = pc.accel_limits_mps2
+    limits = Limits(
+        lo=lim[0] if lim else -np.inf,
+        hi=lim[1] if lim else np.inf,
+        jerk=pc.jerk_limit_mps3 if pc.jerk_limit_mps3 > 0 else np.inf,
+    )
+    fallback = radar = None
+    if pc.timeout_action == "fallback":
+        fc = pc.fallback
+        fallback = FallbackCfg(
+            time_gap_s=fc.time_gap_s, standstill_gap_m=d0, k_gap=fc.k_gap, k_rate=fc.k_rate,
+            accel_min_mps2=fc.accel_min_mps2, accel_max_mps2=fc.accel_max_mps2,
+            handback_s=fc.handback_s, estimator_s=fc.estimator_s,
+        )  # fmt: skip
+        radar = RadarCfg(
+            range_m=fc.radar_range_m, gap_noise_m=fc.radar_gap_noise_m,
+            rate_noise_mps=fc.radar_rate_noise_mps,
+            latency_periods=round(fc.radar_latency_s * NS / period_ns),
+        )  # fmt: skip
     return RunSetup(
         scenario=sc,
         platoon=platoon,
@@ -244,6 +298,9 @@ def build_setup(sc: Scenario) -> RunSetup:
         delta=delta,
         lengths=lengths,
         x_init=x_init,
+        limits=limits,
+        fallback=fallback,
+        radar=radar,
     )
 
 

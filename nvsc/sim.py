@@ -16,11 +16,34 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers.nvsc import NvscController, TickInputs, neighbour_sums
-from nvsc.errors import SimulationError
+from controllers.nvsc import NvscController, TickInputs, heard_view, neighbour_sums
 from nvsc.setup import RunSetup
+from plants.actuation import Actuation, Radar
 from plants.deadline import DeadlineMonitor
 from transport import quant
+
+
+@dataclass(frozen=True)
+class Divergence:
+    """Where a run left physical bounds (it stops there).
+
+    Attributes
+    ----------
+    t_s
+        Time of the tick at which it was seen (s).
+    vehicle
+        Follower (1-based).
+    reason
+        What left its bound, with the value.
+    """
+
+    t_s: float
+    vehicle: int
+    reason: str
+
+    def as_dict(self) -> dict[str, object]:
+        """The ``diverged`` metric."""
+        return {"t_s": round(self.t_s, 6), "vehicle": self.vehicle, "reason": self.reason}
 
 
 @dataclass(frozen=True)
@@ -30,7 +53,11 @@ class SimResult:
     Shapes: ``K`` ticks, ``N`` followers. ``x[k]`` is the state sampled at ``t_ns[k]``;
     ``u_cmd[k]`` the command computed from it; ``u_applied[k]`` what the plant applied over
     ``[t_k, t_k+1)``; ``hold[k]`` its timeout flag; ``dropped[k]`` whether the command was
-    blocked by the attack.
+    blocked by the attack; ``predicted[k]`` whether the controller predicted the vehicle's
+    own state (stale measurement); ``gap_min[k]`` the smallest gap to the predecessor over
+    the plant steps of ``[t_k, t_k+1)``; ``contact_ns[i]`` the first plant step at which
+    vehicle ``i`` touched its predecessor (-1: never). A run that diverged stops at the
+    tick after which it was seen (``diverged``; ``K`` is then shorter than the setup's).
     """
 
     setup: RunSetup
@@ -51,14 +78,60 @@ class SimResult:
     eta_norm: NDArray[np.float64]  # (K, N) norm of the estimator weights
     f_true: NDArray[np.float64]  # (K, N) the unknown f_i at the samples, for the report
     wall_s: float
+    predicted: NDArray[np.bool_] | None = None  # (K, N)
+    gap_min: NDArray[np.float64] | None = None  # (K, N)
+    contact_ns: NDArray[np.int64] | None = None  # (N,)
+    diverged: Divergence | None = None
 
 
 #: ``advance(x, u, t0_s) -> x`` integrates the plants over one control period.
 Advance = Callable[[NDArray[np.float64], NDArray[np.float64], float], NDArray[np.float64]]
 
 
+def divergence(
+    setup: RunSetup,
+    t_ns: int,
+    x: NDArray[np.float64],
+    u: NDArray[np.float64],
+    gap_min: NDArray[np.float64],
+) -> Divergence | None:
+    """The first bound a tick's outcome leaves, if any (``[metrics]`` bounds).
+
+    Parameters
+    ----------
+    setup
+        The run.
+    t_ns
+        The tick's time (ns).
+    x
+        States at the end of the tick's period (N, 3).
+    u
+        Inputs applied over it (m/s^2) (N,).
+    gap_min
+        Smallest gap to the predecessor over its plant steps (m) (N,).
+    """
+    mc = setup.scenario.metrics
+    t = t_ns * 1e-9
+    bad = ~np.all(np.isfinite(x), axis=1) | ~np.isfinite(u) | ~np.isfinite(gap_min)
+    if bad.any():
+        return Divergence(t, int(np.argmax(bad)) + 1, "non-finite state or input")
+    length = setup.lengths[1:]
+    checks = (
+        (gap_min < -length, gap_min, "gap {:.3g} m below minus a car length"),
+        (np.abs(x[:, 2]) > mc.diverged_accel_mps2, x[:, 2], "acceleration {:.4g} m/s^2 beyond "
+         f"+-{mc.diverged_accel_mps2:g}"),
+        (np.abs(u) > mc.diverged_input_mps2, u, "applied input {:.4g} m/s^2 beyond "
+         f"+-{mc.diverged_input_mps2:g}"),
+    )  # fmt: skip
+    for hit, val, msg in checks:
+        if hit.any():
+            i = int(np.argmax(hit))
+            return Divergence(t, i + 1, msg.format(float(val[i])))
+    return None
+
+
 def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
-    """Run the closed loop of ``setup`` over its whole duration.
+    """Run the closed loop of ``setup`` over its whole duration, or until it diverges.
 
     Parameters
     ----------
@@ -66,24 +139,36 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
         From :func:`nvsc.setup.build_setup`.
     advance
         Replaces the fixed-step RK4 plant integration over each control period (the
-        benchmark passes scipy's ``solve_ivp`` here); ``None`` for the default.
+        benchmark passes scipy's ``solve_ivp`` here); ``None`` for the default. Gaps are
+        then checked at the control ticks only.
     """
     n, k_ticks, n_sub = setup.n, setup.n_ticks, setup.n_sub
     h = setup.h_ns * 1e-9
     period = setup.period_ns * 1e-9
     pc = setup.scenario.plant
-    ctrl = NvscController(setup.design, period, ring=pc.deadline_periods + 8)
-    varrho = setup.design.config.varrho
+    cfg = setup.design.config
+    ctrl = NvscController(
+        setup.design, period, ring=pc.deadline_periods + 8, u_limits=setup.u_limits
+    )
+    varrho = cfg.varrho
     alpha_rows = np.ascontiguousarray(setup.topology.alpha[1:])
     delta = setup.delta
     attacked = setup.command_attacked()
     blocked = setup.state_blocked()
-    any_blocked = bool(blocked.any())
+    blocked_for = setup.state_blocked_for()
+    any_blocked = bool(blocked.any()) or bool(blocked_for)
     quantise = setup.scenario.bus.quantise
     monitor = DeadlineMonitor.start(
         n, 0, pc.deadline_periods * setup.period_ns, pc.timeout_action, pc.substitute_value_mps2
     )
-    lx = setup.leader.x[::n_sub][:k_ticks]
+    actuation = None
+    if setup.limits.active or setup.fallback is not None:
+        actuation = Actuation.start(setup.platoon.tau, period, setup.limits, setup.fallback)
+    radar = (
+        Radar.start(setup.radar, setup.radar_noise(range(n))) if setup.radar is not None else None
+    )
+    lx_full = setup.leader.x
+    lx = lx_full[::n_sub][:k_ticks]
     lf0 = setup.leader.f0[::n_sub][:k_ticks]
     lx_seen, lf0_seen = lx, lf0
     if quantise:
@@ -96,28 +181,45 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
     u_app = np.empty((k_ticks, n))
     hold = np.empty((k_ticks, n), np.bool_)
     frozen = np.empty((k_ticks, n), np.bool_)
+    predicted = np.zeros((k_ticks, n), np.bool_)
     es = np.empty((k_ticks, n, 3))
     eos = np.empty((k_ticks, n, 3))
     fhat = np.empty((k_ticks, n))
     uhat = np.empty((k_ticks, n, 3))
     u_d = np.empty((k_ticks, n, 3))
     eta_norm = np.empty((k_ticks, n))
+    gap_min = np.empty((k_ticks, n))
+    contact_ns = np.full(n, -1, np.int64)
 
     x = setup.x_init.copy()
     x_seen = quant.state(x) if quantise else x.copy()
     state = ctrl.initial_state(x_seen)
     e_all = np.zeros((n + 1, 3))
     u_prev = np.zeros(n)
-    # What the controllers last heard from each plant (differs only under a state attack).
+    # What the controllers last heard from each plant (differs only under a state attack),
+    # leader first in the tick record (the leader is never attacked).
     hold_seen = np.zeros(n, np.bool_)
     seq_seen = np.full(n, -1, np.int64)
     u_prev_seen = np.zeros(n)
+    heard_tick = np.zeros(n + 1, np.int64)
+    x_heard = np.zeros((n + 1, 3))
+    x_heard[1:] = x_seen
+    # State links attacked towards one controller: what that controller last heard.
+    pair_tick = {key: 0 for key in blocked_for}
+    pair_x = {key: x_heard[key[1]].copy() for key in blocked_for}
+    pair_status = {key: (False, -1, 0.0) for key in blocked_for if key[0] == key[1]}
+    own = np.arange(1, n + 1)
     sub_t = np.arange(n_sub) * h
+    p_sub = np.empty((n_sub, n))
     dist = setup.disturbance
     zeros_w = np.zeros((n_sub, n))
+    lengths = setup.lengths
+    div: Divergence | None = None
+    k_end = k_ticks
     wall0 = time.perf_counter()
     for k in range(k_ticks):
         x0 = lx_seen[k]
+        own_fresh = None
         if any_blocked or quantise:
             heard = ~blocked[k] if any_blocked else slice(None)
             x_seen[heard] = quant.state(x[heard]) if quantise else x[heard]
@@ -125,21 +227,50 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
             seq_seen[heard] = monitor.last_seq[heard]
             u_prev_seen[heard] = quant.applied(u_prev[heard]) if quantise else u_prev[heard]
             inp = (x_seen, hold_seen, seq_seen, u_prev_seen)
+            if any_blocked:
+                heard_tick[1:][heard] = k
+                heard_tick[0] = k
+                x_heard[1:] = x_seen
+                x_heard[0] = x0
+                view = heard_view(cfg, alpha_rows, own, x_heard, k - heard_tick, period)
+                e_all[1:] = view.x[1:] - x0 - delta
+                nbr_e, nbr_ebar = neighbour_sums(view.weights, e_all, varrho)
+                own_fresh = view.own_fresh
+                if blocked_for:
+                    inp, nbr_e, nbr_ebar, own_fresh = _one_receiver_views(
+                        k, blocked_for, pair_tick, pair_x, pair_status, heard_tick, x_heard,
+                        inp, (nbr_e, nbr_ebar, own_fresh), cfg, alpha_rows, x0, delta, varrho,
+                        period,
+                    )  # fmt: skip
+            else:
+                e_all[1:] = inp[0] - x0 - delta
+                nbr_e, nbr_ebar = neighbour_sums(alpha_rows, e_all, varrho)
         else:  # the controllers hear exactly the plants: no copies in the common case
             inp = (x, monitor.timed_out, monitor.last_seq, u_prev)
-        e_all[1:] = inp[0] - x0 - delta
-        nbr_e, nbr_ebar = neighbour_sums(alpha_rows, e_all, varrho)
+            e_all[1:] = inp[0] - x0 - delta
+            nbr_e, nbr_ebar = neighbour_sums(alpha_rows, e_all, varrho)
         out = ctrl.step(
             state,
-            TickInputs(inp[0], x0, lf0_seen[k], nbr_e, nbr_ebar, inp[1], inp[2], inp[3], k),
+            TickInputs(
+                inp[0], x0, lf0_seen[k], nbr_e, nbr_ebar, inp[1], inp[2], inp[3], k, own_fresh
+            ),
         )
         u_sent = quant.command(out.u) if quantise else out.u
         applied = monitor.update(int(t_ns[k]), ~attacked[k], u_sent, k)
+        if actuation is not None:
+            meas = None
+            if radar is not None:
+                ahead = np.concatenate([lx[k : k + 1], x[:-1]])
+                gap_true = ahead[:, 0] - lengths[:-1] - x[:, 0]
+                meas = radar.measure(k, gap_true, ahead[:, 1] - x[:, 1])
+            applied = actuation.apply(applied, monitor.timed_out, x, meas)
         xs[k] = x
         u_cmd[k] = u_sent
         u_app[k] = applied
         hold[k] = monitor.timed_out
         frozen[k] = out.frozen
+        if out.predicted is not None:
+            predicted[k] = out.predicted
         es[k] = out.e
         eos[k] = out.eo
         fhat[k] = out.fhat
@@ -148,34 +279,90 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
         eta_norm[k] = np.sqrt(np.einsum("nlm,nlm->n", state.eta, state.eta))
         if advance is None:
             w = dist(t_ns[k] * 1e-9 + sub_t) if dist is not None else zeros_w
-            x = setup.platoon.advance(x, applied, w, h)
+            x = setup.platoon.advance(x, applied, w, h, p_sub)
+            j0 = k * n_sub + 1
+            lead = lx_full[j0 : j0 + n_sub, 0]
+            if len(lead) < n_sub:  # the last step of the run
+                lead = np.concatenate([lead, np.full(n_sub - len(lead), lx_full[-1, 0])])
+            ahead_p = np.concatenate([lead[:, None], p_sub[:, :-1]], axis=1)
+            gaps_sub = ahead_p - lengths[None, :-1] - p_sub
+            gmin = gaps_sub.min(axis=0)
+            touch = (gaps_sub < 0).any(axis=0) & (contact_ns < 0)
+            if touch.any():
+                first = np.argmax(gaps_sub < 0, axis=0)
+                contact_ns[touch] = t_ns[k] + (first[touch] + 1) * setup.h_ns
         else:
             x = advance(x, applied, t_ns[k] * 1e-9)
+            gmin = np.concatenate([[lx[min(k + 1, k_ticks - 1), 0]], x[:-1, 0]])
+            gmin = gmin - lengths[:-1] - x[:, 0]
+        tick_gap = np.concatenate([lx[k : k + 1, 0], xs[k, :-1, 0]]) - lengths[:-1] - xs[k, :, 0]
+        gap_min[k] = np.minimum(gmin, tick_gap)
         u_prev = applied
-        if k % 256 == 0 and not np.all(np.isfinite(x)):
-            raise SimulationError(f"state became non-finite at t = {t_ns[k] * 1e-9:.3f} s")
+        div = divergence(setup, int(t_ns[k]), x, applied, gap_min[k])
+        if div is not None:
+            k_end = k + 1
+            break
     wall = time.perf_counter() - wall0
-    if not np.all(np.isfinite(xs)):
-        bad = int(np.argmax(~np.all(np.isfinite(xs), axis=(1, 2))))
-        raise SimulationError(f"state became non-finite at t = {t_ns[bad] * 1e-9:.3f} s")
-    f_true = setup.platoon.nonlinearity(xs)
+    cut = slice(0, k_end)
+    xs_c = xs[cut]
+    f_true = setup.platoon.nonlinearity(np.nan_to_num(xs_c))
     return SimResult(
         setup=setup,
-        t_ns=t_ns,
-        x0=lx,
-        f0=lf0,
-        x=xs,
-        u_cmd=u_cmd,
-        u_applied=u_app,
-        hold=hold,
-        dropped=attacked,
-        frozen=frozen,
-        e=es,
-        eo=eos,
-        fhat=fhat,
-        uhat=uhat,
-        u_d=u_d,
-        eta_norm=eta_norm,
+        t_ns=t_ns[cut],
+        x0=lx[cut],
+        f0=lf0[cut],
+        x=xs_c,
+        u_cmd=u_cmd[cut],
+        u_applied=u_app[cut],
+        hold=hold[cut],
+        dropped=attacked[cut],
+        frozen=frozen[cut],
+        e=es[cut],
+        eo=eos[cut],
+        fhat=fhat[cut],
+        uhat=uhat[cut],
+        u_d=u_d[cut],
+        eta_norm=eta_norm[cut],
         f_true=f_true,
         wall_s=wall,
+        predicted=predicted[cut],
+        gap_min=gap_min[cut],
+        contact_ns=contact_ns,
+        diverged=div,
     )
+
+
+def _one_receiver_views(
+    k, blocked_for, pair_tick, pair_x, pair_status, heard_tick, x_heard, inp, sums, cfg,
+    alpha_rows, x0, delta, varrho, period,
+):  # fmt: skip
+    """Rows of the controllers that miss one vehicle's state frames alone: their own view."""
+    x_in, hold_in, seq_in, u_in = inp
+    nbr_e, nbr_ebar, own_fresh = (np.array(a, copy=True) for a in sums)
+    x_in, hold_in, seq_in, u_in = (np.array(a, copy=True) for a in inp)
+    rows: dict[int, list[tuple[int, int]]] = {}
+    for (r, v), act in blocked_for.items():
+        if not act[k]:  # heard whatever the broadcast view heard
+            pair_tick[(r, v)] = int(heard_tick[v])
+            pair_x[(r, v)] = x_heard[v].copy()
+            if r == v:
+                pair_status[(r, v)] = (bool(hold_in[v - 1]), int(seq_in[v - 1]), float(u_in[v - 1]))
+        rows.setdefault(r, []).append((r, v))
+    for r, keys in rows.items():
+        xh = x_heard.copy()
+        age = k - heard_tick
+        for key in keys:
+            v = key[1]
+            xh[v] = pair_x[key]
+            age[v] = k - pair_tick[key]
+            if r == v:
+                x_in[r - 1] = pair_x[key]
+                hold_in[r - 1], seq_in[r - 1], u_in[r - 1] = pair_status[key]
+        row = alpha_rows[r - 1 : r]
+        view = heard_view(cfg, row, np.array([r]), xh, age, period)
+        e_all = np.zeros((len(xh), 3))
+        e_all[1:] = view.x[1:] - x0 - delta
+        ne, neb = neighbour_sums(view.weights, e_all, varrho)
+        nbr_e[r - 1], nbr_ebar[r - 1] = ne[0], neb[0]
+        own_fresh[r - 1] = view.own_fresh[0]
+    return (x_in, hold_in, seq_in, u_in), nbr_e, nbr_ebar, own_fresh

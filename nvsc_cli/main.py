@@ -294,7 +294,7 @@ def simulate(
     sc = load_scenario(scenario, sets, seed)
     setup = build_setup(sc)
     res = run(setup)
-    m = compute_metrics(setup, History(res.t_ns, res.x0, res.x, res.u_cmd, res.hold), res.wall_s)
+    m = compute_metrics(setup, History.of(res), res.wall_s)
     if output:
         from nvsc.mcaplog import write_simulation
 

@@ -3,7 +3,8 @@
 The plant declares a timeout when no valid command arrived within ``deadline_ns`` of the
 last one (or of start-up, the first timeout). On timeout it applies, by configuration:
 ``hold`` (the last valid input; AUTOSAR ``NONE``), ``zero`` (AUTOSAR ``REPLACE`` with
-init value 0) or ``substitute`` (a configured value). Before the deadline expires the last
+init value 0), ``substitute`` (a configured value) or ``fallback`` (the last value here;
+:mod:`plants.actuation` replaces it with the on-board ACC). Before the deadline expires the last
 value is applied, whatever the action. A fresh valid command ends the timeout.
 
 Vectorised over vehicles; a bus plant node uses it with ``n = 1``.
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-ACTIONS = ("hold", "zero", "substitute")
+ACTIONS = ("hold", "zero", "substitute", "fallback")
 
 
 @dataclass
@@ -102,7 +103,7 @@ class DeadlineMonitor:
 
     def applied(self) -> NDArray[np.float64]:
         """The input the plants apply now (m/s^2)."""
-        if self.action == "hold":
+        if self.action in ("hold", "fallback"):  # the fallback replaces it downstream
             return self.u_last.copy()
         value = 0.0 if self.action == "zero" else self.substitute
         return np.where(self.timed_out, value, self.u_last)

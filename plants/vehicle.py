@@ -108,6 +108,9 @@ class Platoon:
 
     All arrays have shape ``(N,)``; the coefficients are those of the nonlinearity,
     precomputed so that ``f = -(k_drag v|v| + k_mech + k_grav (f_roll cos rho + sin rho))/tau``.
+    With ``no_reverse`` a vehicle never rolls backwards: at each step a negative speed is set
+    to 0 and a negative acceleration with it (the brakes hold a stopped vehicle), so it moves
+    off only when its input overcomes the resistance (beyond the paper's model).
     """
 
     tau: NDArray[np.float64]
@@ -116,9 +119,12 @@ class Platoon:
     k_mech: NDArray[np.float64]  # d_m / M               (m/s^2)
     f_roll: NDArray[np.float64]
     road: Road
+    no_reverse: bool = False
 
     @classmethod
-    def from_params(cls, vehicles: list[VehicleParams], road: Road) -> Platoon:
+    def from_params(
+        cls, vehicles: list[VehicleParams], road: Road, no_reverse: bool = False
+    ) -> Platoon:
         """Build the array form from per-vehicle parameters."""
         arr = {
             k: np.array([getattr(v, k) for v in vehicles], float)
@@ -131,6 +137,7 @@ class Platoon:
             k_mech=arr["d_m"] / arr["mass"],
             f_roll=arr["f_roll"],
             road=road,
+            no_reverse=no_reverse,
         )
 
     @property
@@ -148,6 +155,7 @@ class Platoon:
             self.k_mech[ix],
             self.f_roll[ix],
             self.road,
+            self.no_reverse,
         )
 
     def nonlinearity(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -177,6 +185,7 @@ class Platoon:
         u: NDArray[np.float64],
         w: NDArray[np.float64],
         h: float,
+        p_sub: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Integrate ``len(w)`` RK4 steps of ``h`` seconds with ``u`` held.
 
@@ -190,6 +199,9 @@ class Platoon:
             Disturbance per step (m/s^3), shape ``(n_steps, N)``, held over each step.
         h
             Step (s).
+        p_sub
+            If given, shape ``(n_steps, N)``: filled with the positions after each step (m),
+            so that gaps and collisions are seen at the plant step.
 
         Returns
         -------
@@ -197,8 +209,12 @@ class Platoon:
             States after ``n_steps`` steps, shape ``(N, 3)``.
         """
         out = np.array(x, dtype=np.float64, copy=True)
+        if p_sub is None:
+            p_sub = _NO_SUB
         _rk4_advance(
             out,
+            p_sub,
+            self.no_reverse,
             np.ascontiguousarray(u, dtype=np.float64),
             np.ascontiguousarray(w, dtype=np.float64),
             h,
@@ -244,10 +260,14 @@ def _accel_rate(p, v, a, u, w, tau, k_drag, k_mech, f_roll, gp, gr, grav):  # pr
     return (-a + u) / tau - f_res / tau + w
 
 
+_NO_SUB = np.zeros((0, 0))
+
+
 @njit(cache=True, fastmath=False)
-def _rk4_advance(x, u, w, h, tau, k_drag, k_mech, f_roll, gp, gr):  # pragma: no cover - jitted
+def _rk4_advance(x, p_sub, no_rev, u, w, h, tau, k_drag, k_mech, f_roll, gp, gr):  # pragma: no cover
     n_steps = w.shape[0]
     n = x.shape[0]
+    keep = p_sub.shape[0] == n_steps and p_sub.shape[1] == n
     for i in range(n):
         p = x[i, 0]
         v = x[i, 1]
@@ -279,6 +299,12 @@ def _rk4_advance(x, u, w, h, tau, k_drag, k_mech, f_roll, gp, gr):  # pragma: no
             p = p + h / 6.0 * (k1p + 2.0 * v2 + 2.0 * v3 + v4)
             v = v + h / 6.0 * (k1v + 2.0 * a2 + 2.0 * a3 + a4)
             a = a + h / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
+            if no_rev and v < 0.0:
+                v = 0.0
+                if a < 0.0:
+                    a = 0.0
+            if keep:
+                p_sub[k, i] = p
         x[i, 0] = p
         x[i, 1] = v
         x[i, 2] = a

@@ -325,6 +325,15 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
                 "platoon.n_followers",
             )
         _check_schedule(link, f"dos.links.{i}", err)
+        if link.receiver and link.link != "state":
+            raise err(f"dos.links.{i}.receiver", "only state links have a receiver",
+                      f"dos.links.{i}.link")  # fmt: skip
+        if link.receiver > n:
+            raise err(f"dos.links.{i}.receiver", f"must be <= {n} (platoon.n_followers)",
+                      "platoon.n_followers")  # fmt: skip
+    lim = sc.plant.accel_limits_mps2
+    if lim and (len(lim) != 2 or not lim[0] < 0 < lim[1]):
+        raise err("plant.accel_limits_mps2", f"expected [min, max] with min < 0 < max, got {lim}")
     w = sc.metrics.window_s
     if w and (len(w) != 2 or not 0 <= w[0] < w[1]):
         raise err("metrics.window_s", "expected [start_s, end_s] with 0 <= start < end")

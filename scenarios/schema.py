@@ -163,18 +163,71 @@ class ControllerCfg:
     )
     observer_substeps: int | None = fld(None, "observer Euler sub-steps per period", lo=1, hi=10000)
     leakage: float | None = fld(None, "sigma-modification of the adaptive law (1/s)", lo=0.0)
+    stale_rule: bool | None = fld(
+        None, "stale-measurement rule: predict a stale own state open loop and freeze the "
+        "adaptation; dead-reckon stale neighbours, then leave them out",
+    )  # fmt: skip
+    stale_state_periods: int | None = fld(
+        None, "a measurement older than this many control periods is stale", lo=1, hi=100000
+    )
+    neighbour_timeout_s: float | None = fld(
+        None, "a stale neighbour is dead-reckoned this long, then left out (s)", lo=0.0, hi=1e4
+    )
+    stale_return_s: float | None = fld(
+        None, "blend time constant from the predicted to the fresh own state (s)", lo=0.0, hi=60.0
+    )
+
+
+@dataclass(frozen=True)
+class FallbackCfgT:
+    """``[plant.fallback]``: the on-board constant-time-gap ACC of ``timeout_action =
+    "fallback"`` and its range sensor (beyond the paper; plants/actuation.py)."""
+
+    time_gap_s: float = fld(0.3, "time gap h of the desired gap d_0 + h v (s)", lo=0.0, hi=10.0)
+    k_gap: float = fld(0.5, "gain on the gap error (1/s^2)", lo=0.0, hi=100.0)
+    k_rate: float = fld(1.2, "gain on the closing speed (1/s)", lo=0.0, hi=100.0)
+    accel_min_mps2: float = fld(-8.0, "lowest desired acceleration (m/s^2)", lo=-100.0, hi=0.0)
+    accel_max_mps2: float = fld(2.0, "highest desired acceleration (m/s^2)", lo=0.0, hi=100.0)
+    handback_s: float = fld(
+        0.3, "time constant of the bumpless switch to and from the fallback (s)", lo=0.0, hi=60.0
+    )
+    estimator_s: float = fld(
+        0.2, "time constant of the on-board estimate of the resistance input (s)",
+        lo=0.0, lo_open=True, hi=60.0,
+    )  # fmt: skip
+    radar_range_m: float = fld(150.0, "radar: largest gap with a target (m)", lo=0.0, lo_open=True,
+                               hi=1e4)  # fmt: skip
+    radar_gap_noise_m: float = fld(0.1, "radar: gap noise, standard deviation (m)", lo=0.0, hi=100.0)
+    radar_rate_noise_mps: float = fld(
+        0.05, "radar: closing-speed noise, standard deviation (m/s)", lo=0.0, hi=100.0
+    )
+    radar_latency_s: float = fld(
+        0.02, "radar: age of a measurement, rounded to control periods (s)", lo=0.0, hi=10.0
+    )
 
 
 @dataclass(frozen=True)
 class PlantCfg:
-    """``[plant]``: deadline monitoring of commands (SPEC 6, Remark 4)."""
+    """``[plant]``: deadline monitoring of commands (SPEC 6, Remark 4), the on-board fallback
+    and the actuator limits (beyond the paper)."""
 
     timeout_action: str = fld(
-        "hold", "on timeout: hold the last input, zero it, or substitute a value",
-        choices=("hold", "zero", "substitute"),
+        "hold", "on timeout: hold the last input, zero it, substitute a value, or drive on the "
+        "on-board ACC ([plant.fallback])",
+        choices=("hold", "zero", "substitute", "fallback"),
     )  # fmt: skip
     substitute_value_mps2: float = fld(0.0, "input applied on timeout when substituting (m/s^2)")
     deadline_periods: int = fld(3, "deadline, in control periods", lo=1, hi=100000)
+    accel_limits_mps2: list[float] = fld(
+        [], "[min, max] of the applied input (m/s^2), clipped at the plant; empty = none"
+    )
+    jerk_limit_mps3: float = fld(
+        0.0, "largest rate of change of the applied input (m/s^3); 0 = none", lo=0.0, hi=1e6
+    )
+    no_reverse: bool = fld(
+        False, "a stopped vehicle stays stopped unless its drive overcomes the resistance"
+    )
+    fallback: FallbackCfgT = fld(FallbackCfgT(), "the fallback ACC")
 
 
 @dataclass(frozen=True)
@@ -198,6 +251,10 @@ class DosLinkCfg:
     duty_max: float = fld(0.6, "periodic: largest duty cycle", lo=0.0, hi=1.0)
     start_s: float = fld(2.0, "first possible attack (s)", lo=0.0)
     end_s: float = fld(1e9, "no attack from this time on (s)", lo=0.0)
+    receiver: int = fld(
+        0, "state links: the controller that does not hear them (1-based); 0 = every "
+        "controller (simulation only)", lo=0,
+    )  # fmt: skip
     mean_off_s: float = fld(2.0, "random: mean off time (s)", lo=0.0, lo_open=True)
     off_min_s: float = fld(0.0, "random: shortest off time (s)", lo=0.0)
     on_min_s: float = fld(0.1, "random: shortest attack (s)", lo=0.0)
@@ -319,9 +376,15 @@ class BusCfg:
 
 @dataclass(frozen=True)
 class MetricsCfg:
-    """``[metrics]``: the evaluation window of SPEC 10."""
+    """``[metrics]``: the evaluation window of SPEC 10 and the bounds of a healthy run."""
 
     window_s: list[float] = fld([], "[start_s, end_s]; empty = second half of the run")
+    diverged_accel_mps2: float = fld(
+        100.0, "a run diverged when |a| of a vehicle exceeds this (m/s^2)", lo=0.0, lo_open=True
+    )
+    diverged_input_mps2: float = fld(
+        1000.0, "a run diverged when an applied |u| exceeds this (m/s^2)", lo=0.0, lo_open=True
+    )
 
 
 @dataclass(frozen=True)

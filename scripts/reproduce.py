@@ -40,7 +40,7 @@ NEURONS = (1, 3, 5, 10, 25, 50, 100)
 def run(name: str, seed: int = 0, sets: tuple[str, ...] = ()) -> tuple[SimResult, dict[str, Any]]:
     setup = build_setup(load_scenario(name, list(sets), seed, env={}))
     res = simulate(setup)
-    m = compute_metrics(setup, History(res.t_ns, res.x0, res.x, res.u_cmd, res.hold), res.wall_s)
+    m = compute_metrics(setup, History.of(res), res.wall_s)
     return res, m
 
 

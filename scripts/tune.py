@@ -131,7 +131,7 @@ def run_one(
         res = simulate(setup)
     except SimulationError as exc:
         return Run(None, None, error=str(exc), wall_s=time.perf_counter() - t0)
-    m = compute_metrics(setup, History(res.t_ns, res.x0, res.x, res.u_cmd, res.hold), res.wall_s)
+    m = compute_metrics(setup, History.of(res), res.wall_s)
     conds = None
     if with_check:
         conds = [v["conditions"] for v in check(setup, res)["vehicles"]]

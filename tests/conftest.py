@@ -21,7 +21,7 @@ def run_metrics(name: str, seed: int = 0, sets: tuple[str, ...] = ()) -> dict:
     """Metrics of one simulated scenario (cached across tests)."""
     setup = build_setup(load_scenario(name, sets, seed, env={}))
     res = simulate(setup)
-    return compute_metrics(setup, History(res.t_ns, res.x0, res.x, res.u_cmd, res.hold), res.wall_s)
+    return compute_metrics(setup, History.of(res), res.wall_s)
 
 
 @pytest.fixture

@@ -18,7 +18,7 @@ def logged(tmp_path_factory):
     sc = load_scenario("paper-dos", ["scenario.duration_s=3", "metrics.window_s=[]"], env={})
     setup = build_setup(sc)
     res = simulate(setup)
-    m = compute_metrics(setup, History(res.t_ns, res.x0, res.x, res.u_cmd, res.hold), res.wall_s)
+    m = compute_metrics(setup, History.of(res), res.wall_s)
     path = tmp_path_factory.mktemp("log") / "run.mcap"
     write_simulation(path, res, m, dump_toml(sc))
     return path, res, m, sc

@@ -99,7 +99,7 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     sc = load_scenario("paper-nodos", SHORT, env={})
     setup = build_setup(sc)
     res = simulate(setup)
-    m = compute_metrics(setup, History(res.t_ns, res.x0, res.x, res.u_cmd, res.hold), res.wall_s)
+    m = compute_metrics(setup, History.of(res), res.wall_s)
 
     def raw(w: Any) -> None:
         cid = w.channel("/bus/raw", "nvsc.RawFrame")
