@@ -6,6 +6,7 @@ simulation and the bus nodes both start from here.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -270,11 +271,8 @@ def build_setup(sc: Scenario) -> RunSetup:
     fallback = radar = None
     if pc.timeout_action == "fallback":
         fc = pc.fallback
-        fallback = FallbackCfg(
-            time_gap_s=fc.time_gap_s, standstill_gap_m=d0, k_gap=fc.k_gap, k_rate=fc.k_rate,
-            accel_min_mps2=fc.accel_min_mps2, accel_max_mps2=fc.accel_max_mps2,
-            handback_s=fc.handback_s, estimator_s=fc.estimator_s,
-        )  # fmt: skip
+        same = {f.name for f in dataclasses.fields(FallbackCfg)} & set(vars(fc))
+        fallback = FallbackCfg(standstill_gap_m=d0, **{k: getattr(fc, k) for k in same})
         radar = RadarCfg(
             range_m=fc.radar_range_m, gap_noise_m=fc.radar_gap_noise_m,
             rate_noise_mps=fc.radar_rate_noise_mps,

@@ -61,17 +61,22 @@ class FallbackCfg:
     handback_s
         Time constant of the bumpless switch between commands and the fallback (s).
     estimator_s
-        Time constant of the low-pass estimate of the resistance input ``d_hat`` (s).
+        Time constant of the low-pass estimates: the resistance input ``d_hat`` and the
+        predecessor's acceleration (own acceleration plus the derivative of the closing
+        speed) (s).
+    k_accel
+        Feed-forward gain on the estimated predecessor acceleration (-).
     """
 
-    time_gap_s: float = 0.3
+    time_gap_s: float = 0.15
     standstill_gap_m: float = 7.0
     k_gap: float = 0.5
-    k_rate: float = 1.2
+    k_rate: float = 2.0
     accel_min_mps2: float = -8.0
     accel_max_mps2: float = 2.0
     handback_s: float = 0.3
     estimator_s: float = 0.2
+    k_accel: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -144,14 +149,16 @@ def acc_accel(
     seen: NDArray[np.bool_],
     v_mps: NDArray[np.float64],
     v_set_mps: NDArray[np.float64],
+    a_pred_mps2: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     """Desired acceleration of the constant-time-gap ACC (m/s^2).
 
-    With a target: ``k_gap (gap - d_0 - h v) + k_rate (v_pred - v)``; without one, speed
-    control to ``v_set``. Clipped to the ACC's bounds.
+    With a target: ``k_gap (gap - d_0 - h v) + k_rate (v_pred - v) + k_accel a_pred``
+    (``a_pred`` estimated from the radar); without one, speed control to ``v_set``. Clipped
+    to the ACC's bounds.
     """
     follow = cfg.k_gap * (gap_m - cfg.standstill_gap_m - cfg.time_gap_s * v_mps) + (
-        cfg.k_rate * rate_mps
+        cfg.k_rate * rate_mps + cfg.k_accel * a_pred_mps2
     )
     cruise = cfg.k_rate * (v_set_mps - v_mps)
     a = np.where(seen, np.minimum(follow, cruise), cruise)
@@ -184,6 +191,8 @@ class Actuation:
     in_fallback: NDArray[np.bool_]
     offset: NDArray[np.float64]
     v_set: NDArray[np.float64]
+    rate_prev: NDArray[np.float64] | None = None
+    a_pred: NDArray[np.float64] | None = None
     started: bool = False
 
     @classmethod
@@ -238,13 +247,19 @@ class Actuation:
         if fb is not None:
             alpha = t / (fb.estimator_s + t)
             self.d_hat = self.d_hat + alpha * (raw - self.d_hat) if self.started else raw
-            now = np.asarray(timed_out, np.bool_)
+            now = np.array(timed_out, dtype=np.bool_, copy=True)
             onset = now & ~self.in_fallback
             self.v_set[onset] = x[onset, 1]
-            gap, rate, seen = radar if radar is not None else (None, None, None)
             if radar is None:
                 raise ValueError("the fallback needs range measurements")
-            a_des = acc_accel(fb, gap, rate, seen, x[:, 1], self.v_set)
+            gap, rate, seen = radar
+            if self.rate_prev is None or self.a_pred is None:
+                self.rate_prev, self.a_pred = rate.copy(), a.copy()
+            a_raw = a + (rate - self.rate_prev) / t
+            self.a_pred = self.a_pred + alpha * (a_raw - self.a_pred)
+            self.rate_prev = rate.copy()
+            a_ff = np.where(seen, self.a_pred, 0.0)
+            a_des = acc_accel(fb, gap, rate, seen, x[:, 1], self.v_set, a_ff)
             u = np.where(now, a_des + self.d_hat, u)
             switched = now != self.in_fallback
             if self.started:

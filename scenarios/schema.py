@@ -183,9 +183,13 @@ class FallbackCfgT:
     """``[plant.fallback]``: the on-board constant-time-gap ACC of ``timeout_action =
     "fallback"`` and its range sensor (beyond the paper; plants/actuation.py)."""
 
-    time_gap_s: float = fld(0.3, "time gap h of the desired gap d_0 + h v (s)", lo=0.0, hi=10.0)
+    time_gap_s: float = fld(0.15, "time gap h of the desired gap d_0 + h v (s)", lo=0.0, hi=10.0)
     k_gap: float = fld(0.5, "gain on the gap error (1/s^2)", lo=0.0, hi=100.0)
-    k_rate: float = fld(1.2, "gain on the closing speed (1/s)", lo=0.0, hi=100.0)
+    k_rate: float = fld(2.0, "gain on the closing speed (1/s)", lo=0.0, hi=100.0)
+    k_accel: float = fld(
+        1.0, "feed-forward gain on the predecessor's acceleration estimated from the radar (-)",
+        lo=0.0, hi=10.0,
+    )  # fmt: skip
     accel_min_mps2: float = fld(-8.0, "lowest desired acceleration (m/s^2)", lo=-100.0, hi=0.0)
     accel_max_mps2: float = fld(2.0, "highest desired acceleration (m/s^2)", lo=0.0, hi=100.0)
     handback_s: float = fld(
