@@ -100,6 +100,12 @@ class NvscConfig:
     stale_return_s
         Time constant over which the tracking error moves from the predicted to the fresh
         own state when measurements return (s); 0: at once.
+    period_scaling
+        At control periods longer than ``design_period_s``, scale ``K_eta`` with the period,
+        so that the adaptive law's gain per tick stays what it was tuned for (the sampled
+        estimator is what runs away at long periods: nvsc/sampling.py).
+    design_period_s
+        The control period the gains were tuned at (s).
     """
 
     psi: float = 10.0
@@ -124,6 +130,8 @@ class NvscConfig:
     stale_state_periods: int = 1
     neighbour_timeout_s: float = 0.3
     stale_return_s: float = 0.1
+    period_scaling: bool = True
+    design_period_s: float = 0.01
 
 
 @register_controller("nvsc")
@@ -606,6 +614,9 @@ class NvscController:
         self.ring = int(ring)
         lo, hi = u_limits if u_limits is not None else (-np.inf, np.inf)
         self.u_lo, self.u_hi = float(lo), float(hi)
+        cfg = design.config
+        scale = self.period_s / cfg.design_period_s if cfg.period_scaling else 1.0
+        self.k_eta = cfg.k_eta * max(1.0, scale)
         tb = design.config.stale_return_s
         self.ret_decay = float(np.exp(-self.period_s / tb)) if tb > 0 else 0.0
         self.observer_substeps = observer_substeps(design, self.period_s)
@@ -653,7 +664,7 @@ class NvscController:
             fresh, self.u_lo, self.u_hi,
             d.a, d.a0, d.b, d.p, d.s, d.btp, d.g_ubar, d.g_obs, d.eps_g, d.delta,
             d.centres, d.inv_scales, d.k_u, d.k_o, d.k_c,
-            1.0 / cfg.k_eta, cfg.leakage, 1.0 / cfg.boundary_layer, self.period_s,
+            1.0 / self.k_eta, cfg.leakage, 1.0 / cfg.boundary_layer, self.period_s,
             self.observer_substeps, self._flags,
             state.xhat, state.eta, state.frozen, state.uhat_frozen, state.x_prev,
             state.u_d_prev, state.ring_eta, state.ring_uhat, state.ring_seq,
@@ -662,9 +673,7 @@ class NvscController:
             u, e, eo, fhat, uhat, u_d, predicted,
         )  # fmt: skip
         state.started = True
-        return TickOutputs(
-            u, e, eo, fhat, uhat, u_d, state.frozen | predicted, predicted
-        )
+        return TickOutputs(u, e, eo, fhat, uhat, u_d, state.frozen | predicted, predicted)
 
 
 @njit(cache=True)
@@ -739,7 +748,7 @@ def _tick(
             h = period / n_obs
             fo = _fhat(xhat[i], eta[i], centres, inv_scales) if use_est else 0.0
             up = u_applied[i] if attacked[i] else min(max(u_cmd_prev[i], u_lo), u_hi)
-            for k in range(n_obs):
+            for _ in range(n_obs):
                 for r in range(3):
                     dx[r] = (
                         a[i, r, 0] * xhat[i, 0] + a[i, r, 1] * xhat[i, 1] + a[i, r, 2] * xhat[i, 2]

@@ -25,6 +25,7 @@ from scenarios.loader import resolve_controller
 from scenarios.schema import DosLinkCfg, FaultCfg, Scenario
 
 NS = 1_000_000_000
+NO_LIMITS = Limits()
 
 
 @dataclass(frozen=True)
@@ -95,7 +96,7 @@ class RunSetup:
     delta: NDArray[np.float64]
     lengths: NDArray[np.float64]
     x_init: NDArray[np.float64]
-    limits: Limits = Limits()
+    limits: Limits = NO_LIMITS
     fallback: FallbackCfg | None = None
     radar: RadarCfg | None = None
 
@@ -199,8 +200,13 @@ def schedule_of(cfg: DosLinkCfg, seed: int, index: int, duration_s: float) -> do
     )
 
 
-def build_setup(sc: Scenario) -> RunSetup:
-    """Build the :class:`RunSetup` of a scenario."""
+def build_setup(sc: Scenario, check_sampling: bool = True) -> RunSetup:
+    """Build the :class:`RunSetup` of a scenario.
+
+    Unless ``check_sampling`` is false (``nvsc check`` reports instead of refusing) or the
+    scenario says ``timing.check_sampling = false``, a control period at which the
+    linearised sampled loop of a follower is unstable is refused (nvsc/sampling.py).
+    """
     h_ns = round(sc.timing.plant_step_s * NS)
     period_ns = round(sc.timing.control_period_s * NS)
     n_sub = period_ns // h_ns
@@ -218,6 +224,19 @@ def build_setup(sc: Scenario) -> RunSetup:
         raise ConfigError(f"scenario {sc.scenario.name}", "topology", str(exc)) from exc
     cfg = CONTROLLERS[sc.controller.kind](resolve_controller(sc.controller))
     des = design(cfg, platoon.tau, sc.leader.tau_s, topo.in_degree, delta)
+    if sc.timing.check_sampling and check_sampling:
+        from nvsc.sampling import largest_stable_period, unstable_vehicles
+
+        bad = unstable_vehicles(des, platoon, period_ns / NS, h_ns / NS)
+        if bad:
+            worst = max(bad, key=lambda r: r.radius)
+            top = largest_stable_period(des, platoon, worst.vehicle, h_ns / NS)
+            raise ConfigError(
+                f"scenario {sc.scenario.name}", "timing.control_period_s",
+                f"{period_ns / NS:g} s: the sampled closed loop of vehicle {worst.vehicle} is "
+                f"unstable (spectral radius {worst.radius:.3g}); its largest stable period is "
+                f"{top:g} s (nvsc check; timing.check_sampling = false runs it anyway)",
+            )  # fmt: skip
 
     profile = profile_of(sc)
     x0 = np.array([0.0, sc.leader.initial_speed_mps, 0.0])

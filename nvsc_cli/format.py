@@ -53,6 +53,10 @@ def metrics_text(m: dict[str, Any], timing: bool = True) -> str:
         rows,
     )
     out = [head, t]
+    div = m.get("diverged")
+    if div:
+        out.append(f"DIVERGED: vehicle {div['vehicle']} at {div['t_s']:.3f} s: {div['reason']}; "
+                   "the run was stopped there and these figures are not a result")  # fmt: skip
     if m["collisions"]:
         first = ", ".join(f"{c['i']}-{c['j']} at {c['t']:.2f} s" for c in m["collisions"][:6])
         more = f" (+{len(m['collisions']) - 6} more)" if len(m["collisions"]) > 6 else ""

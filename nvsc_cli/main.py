@@ -27,6 +27,8 @@ if TYPE_CHECKING:
     from nvsc.runtime.busspec import BusSpec
 
 EXIT_USER_ERROR = 2
+#: A run whose state left physical bounds (it was stopped there): never an ordinary result.
+EXIT_DIVERGED = 4
 
 
 def _usage_error(exc: click.UsageError) -> NoReturn:
@@ -305,6 +307,11 @@ def simulate(
         click.echo(metrics_text(m))
         if output:
             click.echo(f"log written to {output}")
+    if m["diverged"]:
+        d = m["diverged"]
+        click.echo(f"nvsc: diverged: vehicle {d['vehicle']} at {d['t_s']:g} s: {d['reason']}",
+                   err=True)  # fmt: skip
+        sys.exit(EXIT_DIVERGED)
 
 
 @cli.command()

@@ -264,7 +264,9 @@ _NO_SUB = np.zeros((0, 0))
 
 
 @njit(cache=True, fastmath=False)
-def _rk4_advance(x, p_sub, no_rev, u, w, h, tau, k_drag, k_mech, f_roll, gp, gr):  # pragma: no cover
+def _rk4_advance(
+    x, p_sub, no_rev, u, w, h, tau, k_drag, k_mech, f_roll, gp, gr
+):  # pragma: no cover
     n_steps = w.shape[0]
     n = x.shape[0]
     keep = p_sub.shape[0] == n_steps and p_sub.shape[1] == n

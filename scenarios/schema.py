@@ -55,6 +55,10 @@ class TimingCfg:
 
     plant_step_s: float = fld(0.001, "fixed RK4 step of the plant (s)", lo=1e-6, hi=1.0)
     control_period_s: float = fld(0.01, "control and sensor period, ZOH (s)", lo=1e-5, hi=10.0)
+    check_sampling: bool = fld(
+        True, "refuse a control period at which the linearised sampled loop is unstable "
+        "(nvsc check reports the largest stable one)",
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -173,6 +177,12 @@ class ControllerCfg:
     neighbour_timeout_s: float | None = fld(
         None, "a stale neighbour is dead-reckoned this long, then left out (s)", lo=0.0, hi=1e4
     )
+    period_scaling: bool | None = fld(
+        None, "scale K_eta with the control period beyond design_period_s"
+    )
+    design_period_s: float | None = fld(
+        None, "control period the gains were tuned at (s)", lo=0.0, lo_open=True, hi=10.0
+    )
     stale_return_s: float | None = fld(
         None, "blend time constant from the predicted to the fresh own state (s)", lo=0.0, hi=60.0
     )
@@ -201,7 +211,9 @@ class FallbackCfgT:
     )  # fmt: skip
     radar_range_m: float = fld(150.0, "radar: largest gap with a target (m)", lo=0.0, lo_open=True,
                                hi=1e4)  # fmt: skip
-    radar_gap_noise_m: float = fld(0.1, "radar: gap noise, standard deviation (m)", lo=0.0, hi=100.0)
+    radar_gap_noise_m: float = fld(
+        0.1, "radar: gap noise, standard deviation (m)", lo=0.0, hi=100.0
+    )
     radar_rate_noise_mps: float = fld(
         0.05, "radar: closing-speed noise, standard deviation (m/s)", lo=0.0, hi=100.0
     )

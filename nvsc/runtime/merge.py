@@ -22,7 +22,7 @@ from nvsc.mcaplog import RunLogWriter, write_simulation
 from nvsc.metrics import History, compute_metrics
 from nvsc.runtime.journal import JournalData, read_journal
 from nvsc.setup import RunSetup
-from nvsc.sim import SimResult
+from nvsc.sim import SimResult, divergence
 from transport import frames, ids
 
 
@@ -179,8 +179,19 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
         u_d=u_d[cut], eta_norm=eta[cut], f_true=setup.platoon.nonlinearity(x[cut]),
         wall_s=wall_s,
     )  # fmt: skip
+    # The bounds of a healthy run, as the simulation checks them (at the ticks here: a plant
+    # logs its state at each tick).
+    div = None
+    lengths = setup.lengths
+    for k in range(k_ok - 1):
+        xk = x[k + 1]
+        gap = np.concatenate([x0[k + 1 : k + 2, 0], xk[:-1, 0]]) - lengths[:-1] - xk[:, 0]
+        div = divergence(setup, int(setup.tick_ns[k]), xk, u_app[k], gap)
+        if div is not None:
+            break
     metrics = compute_metrics(s, History(result.t_ns, result.x0, result.x, u_for_metrics,
-                                         result.hold), wall_s)  # fmt: skip
+                                         result.hold, diverged=div.as_dict() if div else None),
+                              wall_s)  # fmt: skip
     metrics["complete"] = k_ok == k_all
     metrics["ticks_logged"] = k_ok
 

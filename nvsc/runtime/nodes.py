@@ -34,13 +34,14 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from controllers.nvsc import NvscController, TickInputs, neighbour_sums
+from controllers.nvsc import NvscController, TickInputs, heard_view, neighbour_sums
 from nvsc.errors import NvscError, TransportError
 from nvsc.registry import Registry
 from nvsc.runtime.busspec import BusSpec
 from nvsc.runtime.clock import RunClock
 from nvsc.runtime.journal import Journal
 from nvsc.setup import RunSetup
+from plants.actuation import Actuation, Radar
 from plants.deadline import DeadlineMonitor
 from transport import frames, ids, quant, secoc
 from transport.base import RawFrame, Transport
@@ -232,7 +233,16 @@ class PlantNode(Node):
     sides = ("plant",)
 
     def interest(self) -> dict[str, set[int] | None]:
-        return {"plant": {ids.RUN_START.can_id(), ids.COMMAND.can_id(self.index)}}
+        want = {ids.RUN_START.can_id(), ids.COMMAND.can_id(self.index)}
+        if self.setup.fallback is not None:
+            want.add(self.radar_id())
+        return {"plant": want}
+
+    def radar_id(self) -> int:
+        """The frame the range sensor reads: the predecessor's state on the plant side,
+        which the DoS proxy never touches (it stands for physics, not communication)."""
+        i = self.index
+        return ids.LEADER_STATE.can_id() if i == 1 else ids.VEHICLE_STATE.can_id(i - 1)
 
     def prepare(self) -> None:
         s = self.setup
@@ -263,6 +273,16 @@ class PlantNode(Node):
         wait_ns = round(s.scenario.bus.command_wait * s.period_ns)
         x = s.x_init[i - 1 : i].copy()
         u_prev = 0.0
+        # What the plant applies after its monitor (limits, fallback), as in the simulation.
+        act = None
+        if s.limits.active or s.fallback is not None:
+            act = Actuation.start(s.platoon.tau[i - 1 : i], s.period_ns * 1e-9, s.limits,
+                                  s.fallback)  # fmt: skip
+        radar = Radar.start(s.radar, s.radar_noise([i - 1])) if s.radar is not None else None
+        radar_id = self.radar_id() if radar is not None else -1
+        ahead = s.leader.x[0] if i == 1 else s.x_init[i - 2]
+        ahead_x = np.array(ahead, dtype=np.float64)
+        mc = s.scenario.metrics
         for k in range(self.n_ticks):
             if stop.is_set():
                 break
@@ -280,6 +300,13 @@ class PlantNode(Node):
                 f = recv_until(port, give_up)
                 if f is None:
                     break
+                if f.can_id == radar_id:
+                    try:
+                        st = frames.decode(f.can_id, f.data)
+                        ahead_x = np.array([st.p_m, st.v_mps, st.a_mps2])  # type: ignore[union-attr]
+                    except NvscError:
+                        pass  # a damaged frame: the sensor keeps its last reading
+                    continue
                 cmd = rx.on_frame(f, expect_seq=k)
                 if cmd is not None:
                     rx_ns = f.t_ns
@@ -287,6 +314,12 @@ class PlantNode(Node):
             was = bool(monitor.timed_out[0])
             sm_was = rx.state
             u = rx.tick(t_k)
+            if act is not None:
+                meas = None
+                if radar is not None:
+                    gap = ahead_x[0] - s.lengths[i - 1] - x[0, 0]
+                    meas = radar.measure(k, np.array([gap]), np.array([ahead_x[1] - x[0, 1]]))
+                u = float(act.apply(np.array([u]), monitor.timed_out, x, meas)[0])
             if rx.state != sm_was:
                 self.log("/e2e", {"k": k, "source": i, "state": rx.state})
             now_out = bool(monitor.timed_out[0])
@@ -313,8 +346,13 @@ class PlantNode(Node):
                 },
             )
             u_prev = u
-            if k % 100 == 0 and not np.all(np.isfinite(x)):
-                self.log("/event", {"k": k, "kind": "non-finite", "t_ns": t_k})
+            # A runaway ends this plant's run (the merge reports it as ``diverged``).
+            if (
+                not np.all(np.isfinite(x))
+                or abs(x[0, 2]) > mc.diverged_accel_mps2
+                or (abs(u) > mc.diverged_input_mps2)
+            ):
+                self.log("/event", {"k": k, "kind": "diverged", "t_ns": t_k})
                 break
         self.log("/counts", vars(rx.counts) | {"invalid": rx.counts.invalid, "sm": rx.state})
 
@@ -357,8 +395,12 @@ class ControllerNode(Node):
             k0 = min(s.n_ticks, max(0, -(-clock.now_run_ns() // self.period_ns)))
             self.log("/resume", {"k": k0})
         ctrl = NvscController(
-            s.design.select([i - 1]), s.period_ns * 1e-9, ring=s.scenario.plant.deadline_periods + 8
-        )
+            s.design.select([i - 1]), s.period_ns * 1e-9,
+            ring=s.scenario.plant.deadline_periods + 8, u_limits=s.u_limits,
+        )  # fmt: skip
+        cfg = s.design.config
+        x_heard = np.zeros((n + 1, 3))
+        own_ix = np.array([i])
         alpha = np.ascontiguousarray(s.topology.alpha[i : i + 1])
         nbrs = sorted({i} | {j for j in range(1, n + 1) if alpha[0, j] > 0})
         varrho = s.design.config.varrho
@@ -429,9 +471,19 @@ class ControllerNode(Node):
                     continue  # nothing heard yet: no command rather than one from stale data
                 # Restart state: the observer starts at the heard state, the weights at 0.
                 state = ctrl.initial_state(x_of[i][None, :])
+            # The stale-measurement rule, as in the simulation: ages in periods of the frames
+            # used (a source never heard counts from tick 0, its known initial state).
+            age = np.zeros(n + 1, np.int64)
+            x_heard[0] = x0
+            age[0] = k - max(leader_tick, 0)
             for j in nbrs:
-                e_all[j] = x_of[j] - x0 - delta[j - 1]
-            nbr_e, nbr_ebar = neighbour_sums(alpha, e_all, varrho)
+                x_heard[j] = x_of[j]
+                age[j] = k - max(heard_k[j], 0)
+            view = heard_view(cfg, alpha, own_ix, x_heard, age, self.period_ns * 1e-9)
+            x0_used = view.x[0]
+            for j in nbrs:
+                e_all[j] = view.x[j] - x0_used - delta[j - 1]
+            nbr_e, nbr_ebar = neighbour_sums(view.weights, e_all, varrho)
             if own is not None and own.valid:
                 last_acc = k - ((k - own.last_seq) % 65536)
             else:
@@ -439,10 +491,11 @@ class ControllerNode(Node):
             out = ctrl.step(
                 state,
                 TickInputs(
-                    x_of[i][None, :], x0, f0, nbr_e, nbr_ebar,
+                    x_of[i][None, :], x0_used, f0, nbr_e, nbr_ebar,
                     np.array([own.hold if own is not None else False]),
                     np.array([last_acc], np.int64),
                     np.array([own.u_applied_mps2 if own is not None else 0.0]), k,
+                    view.own_fresh,
                 ),
             )  # fmt: skip
             u = float(np.clip(out.u[0], lo, hi))
@@ -461,6 +514,7 @@ class ControllerNode(Node):
                     "uhat": out.uhat[0].tolist(),
                     "u_d": out.u_d[0].tolist(),
                     "frozen": bool(out.frozen[0]),
+                    "predicted": bool(out.predicted[0]) if out.predicted is not None else False,
                     "eta_norm": float(np.sqrt(np.sum(state.eta * state.eta))),
                     "stale": stale,
                     # What was used: source, the tick it is of, the state (for the campaign's
