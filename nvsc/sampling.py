@@ -4,13 +4,13 @@ The paper's analysis is in continuous time. nvsc runs the law once per control p
 the input held (ZOH), and a high-gain variable-structure law sampled too slowly runs away.
 This module linearises the *code's own* one-period map of one follower's closed loop (the
 NVSC kernel, then the plant's RK4 steps with the held input) by central differences, around
-the formation (``E = 0``, ``E_o = 0``), where every ``tanh`` has its largest slope: the most
-demanding point. Neighbour terms vanish to first order there (they are products of ``tanh(P
+the formation (``E = 0``, ``E_o = 0``), where every ``tanh`` has its largest slope: the
+most demanding point. Neighbour terms vanish to first order there (they are products of ``tanh(P
 E)`` and ``E_j``), so each follower's loop is checked alone. The state of the map is the
 plant state, the observer state, the previous measurement, the previous virtual disturbance, the previous applied input and the
 estimator's weights along their activation vector at the point (14 numbers: the adaptive law
-(20), with ``1/K_eta = 10``, is an integrator with a high gain, and leaving it out made every
-period look stable; the other weight directions do not move to first order and would only
+(20), with ``1/K_eta = 10``, is an integrator with a high gain, and leaving it out made
+every period look stable; the other weight directions do not move to first order and would only
 add eigenvalues of exactly 1). The loop is stable at a period when the spectral radius of that
 Jacobian is below 1.
 """
@@ -127,7 +127,16 @@ def period_stability(
     i = vehicle - 1
     _, jac = _period_map(design.select([i]), platoon.select([i]), period_s, plant_step_s,
                          speed_mps)  # fmt: skip
-    radius = float(np.abs(np.linalg.eigvals(jac)).max())
+    # States that a switched-off part never moves (weights without the estimator, the
+    # observer state without the observer) map to themselves alone: eigenvalues of exactly 1
+    # that say nothing about stability.
+    eye = np.eye(len(jac))
+    live = [
+        c for c in range(len(jac))
+        if not (np.allclose(jac[:, c], eye[:, c], atol=1e-9)
+                and np.allclose(jac[c, :], eye[c, :], atol=1e-9))
+    ]  # fmt: skip
+    radius = float(np.abs(np.linalg.eigvals(jac[np.ix_(live, live)])).max())
     return PeriodStability(vehicle, period_s, radius if np.isfinite(radius) else np.inf)
 
 

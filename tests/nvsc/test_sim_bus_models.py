@@ -34,7 +34,8 @@ def test_quantisation_changes_little_and_commands_sit_on_the_grid() -> None:
 
 def test_state_link_attack_leaves_controllers_with_stale_frames() -> None:
     sets = (*SHORT, "dos.links.0.link=state")
-    setup = build_setup(load_scenario("paper-dos", sets, env={}))
+    # Without the stale-measurement rule the controller computes with the frozen sample.
+    setup = build_setup(load_scenario("paper-dos", (*sets, "controller.stale_rule=false"), env={}))
     r = simulate(setup)
     blocked = setup.state_blocked()[:, 0]
     assert blocked.any()
@@ -46,3 +47,12 @@ def test_state_link_attack_leaves_controllers_with_stale_frames() -> None:
     gap = np.abs(r.e[:, 0, 0] - true_e)
     assert gap[~blocked].max() < 1e-9
     assert gap[blocked].max() > 0.1
+    # With the rule, the blocked ticks are exactly the predicted ones, the weights do not
+    # move while predicting, and the predicted position stays near the true one.
+    setup = build_setup(load_scenario("paper-dos", sets, env={}))
+    r = simulate(setup)
+    assert np.array_equal(r.predicted[:, 0], blocked)
+    eta_moves = np.abs(np.diff(r.eta_norm[:, 0])) > 0
+    assert not (eta_moves & blocked[1:]).any()
+    pred_err = np.abs(r.e[:, 0, 0] - (r.x[:, 0, 0] - r.x0[:, 0] - setup.delta[0, 0]))
+    assert pred_err[blocked].max() < 0.5 * gap[blocked].max()

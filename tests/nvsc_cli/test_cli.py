@@ -140,7 +140,7 @@ def test_bad_file_error_names_file_and_key(tmp_path):
     assert r.exit_code == 2
     assert (
         r.output.strip()
-        == f"nvsc: error: {p}: plant.timeout_action: must be one of hold, zero, substitute; got 'pray'"
+        == f"nvsc: error: {p}: plant.timeout_action: must be one of hold, zero, substitute, fallback; got 'pray'"
     )
 
 
