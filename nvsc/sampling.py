@@ -5,13 +5,15 @@ the input held (ZOH), and a high-gain variable-structure law sampled too slowly 
 This module linearises the *code's own* one-period map of one follower's closed loop (the
 NVSC kernel, then the plant's RK4 steps with the held input) by central differences, around
 the formation (``E = 0``, ``E_o = 0``), where every ``tanh`` has its largest slope: the
-most demanding point. Neighbour terms vanish to first order there (they are products of ``tanh(P
-E)`` and ``E_j``), so each follower's loop is checked alone. The state of the map is the
-plant state, the observer state, the previous measurement, the previous virtual
-disturbance, the previous applied input and the estimator's weights along their activation vector at the point (14 numbers: the adaptive law
-(20), with ``1/K_eta = 10``, is an integrator with a high gain, and leaving it out made
-every period look stable; the other weight directions do not move to first order and would only
-add eigenvalues of exactly 1). The loop is stable at a period when the spectral radius of that
+most demanding point. Neighbour terms vanish to first order there (they are products of
+``tanh(P E)`` and ``E_j``), so each follower's loop is checked alone.
+
+The state of the map is the plant state, the observer state, the previous measurement, the
+previous virtual disturbance, the previous applied input and the estimator's weights along
+their activation vector at the point (14 numbers). The adaptive law (20), with
+``1/K_eta = 10``, is an integrator with a high gain: leaving it out made every period look
+stable. The other weight directions do not move to first order and would only add
+eigenvalues of exactly 1. The loop is stable at a period when the spectral radius of that
 Jacobian is below 1.
 """
 
