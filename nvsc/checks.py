@@ -144,9 +144,37 @@ def check(setup: RunSetup, result: SimResult | None) -> dict[str, Any]:
                 },
             }
         )
+    # The sampled loop (nvsc/sampling.py): the largest stable period per vehicle, and the
+    # current period's spectral radius.
+    from nvsc.sampling import largest_stable_period, period_stability
+
+    h = setup.h_ns / 1e9
+    period = setup.period_ns / 1e9
+    tops = []
+    for row in vehicles:
+        v = row["vehicle"]
+        top = largest_stable_period(d, setup.platoon, v, h)
+        rad = period_stability(d, setup.platoon, v, period, h).radius
+        row["largest_stable_period_s"] = top
+        row["sampled_radius"] = rad
+        row["conditions"].append(
+            _cond(
+                "sampled loop stable",
+                rad < 1.0,
+                rad,
+                1.0,
+                f"spectral radius of the linearised one-period map at {period:g} s; "
+                f"stable up to {top:g} s",
+            )  # fmt: skip
+        )
+        tops.append(top)
     return {
         "scenario": sc.scenario.name,
         "seed": sc.scenario.seed,
         "vehicles": vehicles,
         "dos": links,
+        "sampling": {
+            "control_period_s": period,
+            "largest_stable_period_s": min(tops) if tops else None,
+        },
     }

@@ -138,6 +138,18 @@ def check_text(c: dict[str, Any]) -> str:
             f"  Lemma 1 (gamma_1 = {l1['gamma1']:g}, ||A|| = {l1['norm_A']:.3f}): bound {l1['bound_s']:.3f} s; "
             f"{len(l1['windows_exceeding'])} windows longer"
         )
+    sp = c.get("sampling")
+    if sp:
+        out.append("")
+        top = sp["largest_stable_period_s"]
+        out.append(f"sampled loop: control period {sp['control_period_s']:g} s; largest stable "
+                   f"period {top:g} s (linearised one-period map, smallest over vehicles)")  # fmt: skip
+        cr = sp.get("confirming_run")
+        if cr:
+            verdict = "diverged" if cr["diverged"] else ("collided" if cr["collided"] else "held")
+            out.append(f"  confirming run at {cr['period_s']:g} s without DoS for "
+                       f"{cr['duration_s']:g} s: {verdict}, max |e_p| "
+                       f"{cr['max_abs_spacing_error_m']:.3g} m")  # fmt: skip
     return "\n".join(out)
 
 

@@ -329,15 +329,38 @@ def check(
     Example:
       nvsc check paper-dos
     """
+    import dataclasses
+
     from nvsc.checks import check as run_check
     from nvsc.setup import build_setup
     from nvsc.sim import simulate as run
     from nvsc_cli.format import check_text
     from scenarios import load_scenario
 
-    setup = build_setup(load_scenario(scenario, sets, seed))
+    sc = load_scenario(scenario, sets, seed)
+    setup = build_setup(sc, check_sampling=False)
     res = None if no_run else run(setup)
     c = run_check(setup, res)
+    top = c["sampling"]["largest_stable_period_s"]
+    if not no_run and top:
+        # Confirm the linear bound with a short run without DoS at that period.
+        step = sc.timing.plant_step_s
+        t = max(step, round(top / step) * step)
+        short = dataclasses.replace(
+            sc,
+            scenario=dataclasses.replace(sc.scenario, duration_s=min(10.0, sc.scenario.duration_s)),
+            timing=dataclasses.replace(sc.timing, control_period_s=t),
+            dos=dataclasses.replace(sc.dos, links=[]),
+            metrics=dataclasses.replace(sc.metrics, window_s=[]),
+        )
+        from nvsc.metrics import result_metrics
+
+        m = result_metrics(run(build_setup(short, check_sampling=False)))
+        c["sampling"]["confirming_run"] = {
+            "period_s": t, "duration_s": short.scenario.duration_s,
+            "diverged": m["diverged"], "collided": m["collided"],
+            "max_abs_spacing_error_m": max(m["max_abs_spacing_error_m"].values()),
+        }  # fmt: skip
     if as_json:
         _dump_json(c)
     else:
