@@ -165,7 +165,7 @@ def check(setup: RunSetup, result: SimResult | None) -> dict[str, Any]:
                 1.0,
                 f"spectral radius of the linearised one-period map at {period:g} s; "
                 f"stable up to {top:g} s",
-            )  # fmt: skip
+            )
         )
         tops.append(top)
     return {
