@@ -49,6 +49,8 @@ register_controller = CONTROLLERS.register
 MAX_OBSERVER_SUBSTEPS = 1000
 #: Target of ``h * K_o * lambda_max(P) / phi`` for the explicit observer step.
 OBSERVER_STEP_TARGET = 0.5
+#: Time constant of the model mismatch a stale state's prediction uses (s).
+LUMP_FILTER_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -450,16 +452,18 @@ class NvscState:
     ring_eta, ring_uhat, ring_seq
         Snapshots of the last ticks by command counter, for the roll-back to ``t_k``.
     stale
-        Whether the own measurement was stale at the last tick (the observer ran open loop).
+        Whether the own measurement was stale at the last tick (its state was predicted).
     lump
-        ``u_d - uhat`` of the observer averaged over the last period with a fresh
-        measurement: the model mismatch the open-loop prediction keeps (n, 3).
+        ``u_d - uhat - A E_o`` of the observer averaged over the last period with a fresh
+        measurement: what drove the measured state beyond its model, which the prediction
+        of a stale state keeps (n, 3).
     uh_cmd_last
         The ``uhat`` that entered the last command computed from a fresh measurement (n, 3).
     u_cmd_prev
         The previous tick's command (m/s^2) (n,).
-    eo_last
-        Observer error ``X - Xhat`` at the last tick with a fresh measurement (n, 3).
+    eo_hold
+        Observer error at the last tick with a fresh measurement, kept while predicting
+        (n, 3).
     ret_off
         Predicted minus measured state, decaying after a return from a prediction (n, 3).
     started
@@ -479,7 +483,8 @@ class NvscState:
     lump: NDArray[np.float64] | None = None
     uh_cmd_last: NDArray[np.float64] | None = None
     u_cmd_prev: NDArray[np.float64] | None = None
-    eo_last: NDArray[np.float64] | None = None
+    eo_hold: NDArray[np.float64] | None = None
+    x_meas: NDArray[np.float64] | None = None
     ret_off: NDArray[np.float64] | None = None
     started: bool = False
 
@@ -493,8 +498,10 @@ class NvscState:
             self.uh_cmd_last = np.zeros((n, 3))
         if self.u_cmd_prev is None:
             self.u_cmd_prev = np.zeros(n)
-        if self.eo_last is None:
-            self.eo_last = np.zeros((n, 3))
+        if self.eo_hold is None:
+            self.eo_hold = np.zeros((n, 3))
+        if self.x_meas is None:
+            self.x_meas = self.x_prev.copy()
         if self.ret_off is None:
             self.ret_off = np.zeros((n, 3))
 
@@ -617,6 +624,7 @@ class NvscController:
         cfg = design.config
         scale = self.period_s / cfg.design_period_s if cfg.period_scaling else 1.0
         self.k_eta = cfg.k_eta * max(1.0, scale)
+        self.lump_gain = self.period_s / (LUMP_FILTER_S + self.period_s)
         tb = design.config.stale_return_s
         self.ret_decay = float(np.exp(-self.period_s / tb)) if tb > 0 else 0.0
         self.observer_substeps = observer_substeps(design, self.period_s)
@@ -668,8 +676,9 @@ class NvscController:
             self.observer_substeps, self._flags,
             state.xhat, state.eta, state.frozen, state.uhat_frozen, state.x_prev,
             state.u_d_prev, state.ring_eta, state.ring_uhat, state.ring_seq,
-            state.stale, state.lump, state.uh_cmd_last, state.u_cmd_prev, state.eo_last,
-            state.ret_off, self.ret_decay,
+            state.stale, state.lump, state.uh_cmd_last, state.u_cmd_prev, state.eo_hold,
+            state.x_meas,
+            state.ret_off, self.ret_decay, self.lump_gain,
             u, e, eo, fhat, uhat, u_d, predicted,
         )  # fmt: skip
         state.started = True
@@ -693,7 +702,7 @@ def _tick(
     a, a0, b, p, s, btp, g_ubar, g_obs, eps_g, delta, centres, inv_scales, k_u, k_o, k_c,
     inv_k_eta, leakage, inv_phi, period, n_obs, flags,
     xhat, eta, frozen, uhat_frozen, x_prev, u_d_prev, ring_eta, ring_uhat, ring_seq,
-    stale, lump, uh_cmd_last, u_cmd_prev, eo_last, ret_off, ret_decay,
+    stale, lump, uh_cmd_last, u_cmd_prev, eo_hold, x_meas, ret_off, ret_decay, lump_gain,
     u_out, e_out, eo_out, fhat_out, uhat_out, u_d_out, predicted_out,
 ):  # pragma: no cover - jitted  # fmt: skip
     use_est, use_obs, use_vs, use_freeze = flags[0], flags[1], flags[2], flags[3]
@@ -710,6 +719,7 @@ def _tick(
     dx = np.empty(3)
     act = np.empty((3, m))
     xm = np.empty(3)
+    xc = np.empty(3)
     uh_sum = np.empty(3)
     for i in range(n):
         pred = not own_fresh[i]
@@ -737,33 +747,52 @@ def _tick(
                 uhat_frozen[i, r] = uh_cmd_last[i, r]
         fr = frozen[i] or pred
 
-        # Observer (21) over the previous period, measurement interpolated linearly. The
-        # estimate term B_f fhat(Xhat) is evaluated once per period: it is smooth in Xhat and
-        # its activations dominate the cost.
-        back = started and stale[i] and not pred
-        if (pred or back) and started and use_obs:
-            # Open loop: the model with the input the plant is taken to apply (the held one
-            # while it reports a timeout, else this controller's last command, clipped to
-            # the plant's limits) and the mismatch ``u_d - uhat`` of the last fresh period.
+        # The stale-measurement rule. ``x_prev`` is the measurement chain: the sample when
+        # fresh; when stale, the chain's prediction over the last period with the model, the
+        # input the plant is taken to apply (the held one while it reports a timeout, else
+        # this controller's last command clipped to the plant's limits) and the mismatch
+        # captured over the last fully fresh period. The control law uses ``xm``, the chain
+        # plus ``ret_off``: where the chain jumps (a fresh sample after a prediction) the jump
+        # goes into ``ret_off``, which decays with the time constant of the return blend.
+        was_stale = stale[i]
+        for r in range(3):
+            xc[r] = x[i, r]
+        if (pred or was_stale) and started and use_obs:
             h = period / n_obs
-            fo = _fhat(xhat[i], eta[i], centres, inv_scales) if use_est else 0.0
+            fo = _fhat(x_meas[i], eta[i], centres, inv_scales) if use_est else 0.0
             up = u_applied[i] if attacked[i] else min(max(u_cmd_prev[i], u_lo), u_hi)
+            for r in range(3):
+                xi[r] = x_meas[i, r]
             for _ in range(n_obs):
                 for r in range(3):
                     dx[r] = (
-                        a[i, r, 0] * xhat[i, 0] + a[i, r, 1] * xhat[i, 1] + a[i, r, 2] * xhat[i, 2]
+                        a[i, r, 0] * xi[0] + a[i, r, 1] * xi[1] + a[i, r, 2] * xi[2]
                         + b[i, r] * up + lump[i, r]
                     )  # fmt: skip
                 dx[2] += fo
                 for r in range(3):
-                    xhat[i, r] += h * dx[r]
-            if back:
-                # Back from a prediction: the observer resumes at the fresh measurement with
-                # the error it had before the outage, so that its injection does not jump;
-                # the tracking error moves from the prediction to the measurement (below).
-                for r in range(3):
-                    ret_off[i, r] = xhat[i, r] - x[i, r]
-                    xhat[i, r] = x[i, r] - eo_last[i, r]
+                    xi[r] += h * dx[r]
+            for r in range(3):
+                if pred:
+                    xc[r] = xi[r]
+                else:
+                    ret_off[i, r] += xi[r] - x[i, r]
+        for r in range(3):
+            x_meas[i, r] = xc[r]
+            xm[r] = xc[r] + ret_off[i, r]
+            ret_off[i, r] *= ret_decay
+        stale[i] = pred
+        predicted_out[i] = pred
+
+        # Observer (21) over the previous period, measurement interpolated linearly. The
+        # estimate term B_f fhat(Xhat) is evaluated once per period: it is smooth in Xhat and
+        # its activations dominate the cost. Over a period without a sample at both ends
+        # the observer keeps the error it last had, at the chain: its injection must not act
+        # on a prediction made from its own mismatch (a loop of gain about h K_o P / phi),
+        # and it must not jump when samples return.
+        if pred and use_obs and started:
+            for r in range(3):
+                xhat[i, r] = xm[r] - eo_hold[i, r]
         elif use_obs and started:
             h = period / n_obs
             fo = _fhat(xhat[i], eta[i], centres, inv_scales) if use_est else 0.0
@@ -772,7 +801,7 @@ def _tick(
             for k in range(n_obs):
                 frac = k / n_obs
                 for r in range(3):
-                    xi[r] = x_prev[i, r] + (x[i, r] - x_prev[i, r]) * frac
+                    xi[r] = x_prev[i, r] + (xm[r] - x_prev[i, r]) * frac
                     eo[r] = xi[r] - xhat[i, r]
                 # The observer's own injection stays live while attacked: only the uhat
                 # that enters the command is frozen (63); the measurements still arrive.
@@ -788,22 +817,17 @@ def _tick(
                 dx[2] += fo
                 for r in range(3):
                     xhat[i, r] += h * dx[r]
-                    uh_sum[r] += uh[r]
-            for r in range(3):
-                lump[i, r] = u_d_prev[i, r] - uh_sum[r] / n_obs
-
-        # The measurement used: the sample, or the prediction when it is stale. Back from a
-        # prediction, the tracking error moves from the predicted to the measured state with
-        # the time constant of the return blend instead of in one step.
-        if pred and use_obs:
-            for r in range(3):
-                xm[r] = xhat[i, r]
-        else:
-            for r in range(3):
-                xm[r] = x[i, r] + ret_off[i, r]
-                ret_off[i, r] *= ret_decay
-        stale[i] = pred
-        predicted_out[i] = pred
+                    # What drives the measured state beyond its model: the observer's
+                    # lumped input less the part that only serves the observer's own error.
+                    uh_sum[r] += (
+                        uh[r] + a[i, r, 0] * eo[0] + a[i, r, 1] * eo[1] + a[i, r, 2] * eo[2]
+                    )
+            if not was_stale:
+                # Low-pass: the observer's injection is a high-gain signal, and a mismatch
+                # that followed it from period to period would close a delayed loop through
+                # the predictions (gain about h K_o P / phi) that runs away.
+                for r in range(3):
+                    lump[i, r] += lump_gain * (u_d_prev[i, r] - uh_sum[r] / n_obs - lump[i, r])
 
         # Tracking error and switching terms.
         for r in range(3):
@@ -833,10 +857,9 @@ def _tick(
 
         # Disturbance estimate (22) or its frozen value (63).
         for r in range(3):
-            eo[r] = 0.0 if (pred and use_obs) else x[i, r] - xhat[i, r]
-        if not pred:
-            for r in range(3):
-                eo_last[i, r] = eo[r]
+            eo[r] = xm[r] - xhat[i, r]
+            if not pred:
+                eo_hold[i, r] = eo[r]
         for r in range(3):
             if not use_obs:
                 uh[r] = 0.0

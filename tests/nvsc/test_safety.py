@@ -47,6 +47,19 @@ def test_short_state_link_windows_keep_the_input_smooth(period, duty) -> None:
         assert max(m["chattering_index"].values()) < 0.2, (vehicle, m["chattering_index"])
 
 
+def test_state_frames_lost_every_few_ticks() -> None:
+    # One- and two-tick gaps over and over (a loaded bus): the prediction must not feed the
+    # observer's high-gain injection back into itself (it ran away before the mismatch was
+    # low-passed and the observer held its error while predicting).
+    for vehicle in (1, 3, 5):
+        sets = ("dos.links.0.link=state", f"dos.links.0.vehicle={vehicle}",
+                "dos.links.0.period_s=0.03", "dos.links.0.duty_min=0.3",
+                "dos.links.0.duty_max=0.4")  # fmt: skip
+        _, m = run("paper-dos", sets)
+        assert not m["collided"] and m["diverged"] is None, vehicle
+        assert max(m["max_abs_spacing_error_m"].values()) < 0.5, vehicle
+
+
 def test_one_receiver_state_attack_drops_the_neighbour_then_takes_it_back() -> None:
     # Vehicle 2's controller alone misses vehicle 1's frames (PF: vehicle 1 is its only
     # follower neighbour, so it leans on the leader while vehicle 1 is left out).
