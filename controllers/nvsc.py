@@ -433,6 +433,25 @@ def heard_view(
     )
 
 
+def view_sums(
+    view: HeardView, delta: NDArray[np.float64], varrho: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`neighbour_sums` of the states a :class:`HeardView` uses.
+
+    Parameters
+    ----------
+    view
+        From :func:`heard_view`; its first row is the leader's state used.
+    delta
+        Formation offsets of every follower, shape ``(N, 3)``.
+    varrho
+        Shape parameter of ``Ebar``.
+    """
+    e_all = np.zeros((len(view.x), 3))
+    e_all[1:] = view.x[1:] - view.x[0] - delta
+    return neighbour_sums(view.weights, e_all, varrho)
+
+
 @dataclass
 class NvscState:
     """Mutable controller state (one row per vehicle); owned by one controller.
@@ -447,16 +466,17 @@ class NvscState:
         Whether the vehicle's adaptation is frozen (n,).
     uhat_frozen
         ``uhat`` held while frozen (n, 3).
-    x_prev, u_d_prev, u_applied_prev
-        Previous tick's measurement, virtual disturbance and applied input.
+    x_prev, u_d_prev
+        Previous tick's state used (the measurement, its prediction, or the blend between
+        them) and virtual disturbance.
     ring_eta, ring_uhat, ring_seq
         Snapshots of the last ticks by command counter, for the roll-back to ``t_k``.
     stale
         Whether the own measurement was stale at the last tick (its state was predicted).
     lump
-        ``u_d - uhat - A E_o`` of the observer averaged over the last period with a fresh
-        measurement: what drove the measured state beyond its model, which the prediction
-        of a stale state keeps (n, 3).
+        ``u_d - uhat - A E_o`` of the observer over fully fresh periods, low-passed
+        (:data:`LUMP_FILTER_S`): what drove the measured state beyond its model, which the
+        prediction of a stale state uses (n, 3).
     uh_cmd_last
         The ``uhat`` that entered the last command computed from a fresh measurement (n, 3).
     u_cmd_prev
@@ -464,6 +484,8 @@ class NvscState:
     eo_hold
         Observer error at the last tick with a fresh measurement, kept while predicting
         (n, 3).
+    x_meas
+        The measurement chain: the last sample, or its prediction while stale (n, 3).
     ret_off
         Predicted minus measured state, decaying after a return from a prediction (n, 3).
     started
@@ -479,31 +501,14 @@ class NvscState:
     ring_eta: NDArray[np.float64]
     ring_uhat: NDArray[np.float64]
     ring_seq: NDArray[np.int64]
-    stale: NDArray[np.bool_] | None = None
-    lump: NDArray[np.float64] | None = None
-    uh_cmd_last: NDArray[np.float64] | None = None
-    u_cmd_prev: NDArray[np.float64] | None = None
-    eo_hold: NDArray[np.float64] | None = None
-    x_meas: NDArray[np.float64] | None = None
-    ret_off: NDArray[np.float64] | None = None
+    stale: NDArray[np.bool_]
+    lump: NDArray[np.float64]
+    uh_cmd_last: NDArray[np.float64]
+    u_cmd_prev: NDArray[np.float64]
+    eo_hold: NDArray[np.float64]
+    x_meas: NDArray[np.float64]
+    ret_off: NDArray[np.float64]
     started: bool = False
-
-    def __post_init__(self) -> None:
-        n = self.xhat.shape[0]
-        if self.stale is None:
-            self.stale = np.zeros(n, np.bool_)
-        if self.lump is None:
-            self.lump = np.zeros((n, 3))
-        if self.uh_cmd_last is None:
-            self.uh_cmd_last = np.zeros((n, 3))
-        if self.u_cmd_prev is None:
-            self.u_cmd_prev = np.zeros(n)
-        if self.eo_hold is None:
-            self.eo_hold = np.zeros((n, 3))
-        if self.x_meas is None:
-            self.x_meas = self.x_prev.copy()
-        if self.ret_off is None:
-            self.ret_off = np.zeros((n, 3))
 
 
 @dataclass(frozen=True)
@@ -575,7 +580,7 @@ class TickOutputs:
     uhat: NDArray[np.float64]
     u_d: NDArray[np.float64]
     frozen: NDArray[np.bool_]
-    predicted: NDArray[np.bool_] | None = None
+    predicted: NDArray[np.bool_]
 
 
 def observer_stiffness(d: NvscDesign) -> float:
@@ -628,6 +633,7 @@ class NvscController:
         tb = design.config.stale_return_s
         self.ret_decay = float(np.exp(-self.period_s / tb)) if tb > 0 else 0.0
         self.observer_substeps = observer_substeps(design, self.period_s)
+        self._all_fresh = np.ones(design.n, np.bool_)
         self._flags = np.array(
             [
                 design.config.estimator,
@@ -651,6 +657,13 @@ class NvscController:
             ring_eta=np.zeros((self.ring, n, 3, m)),
             ring_uhat=np.zeros((self.ring, n, 3)),
             ring_seq=np.full((self.ring, n), -1, np.int64),
+            stale=np.zeros(n, np.bool_),
+            lump=np.zeros((n, 3)),
+            uh_cmd_last=np.zeros((n, 3)),
+            u_cmd_prev=np.zeros(n),
+            eo_hold=np.zeros((n, 3)),
+            x_meas=np.array(x, dtype=np.float64, copy=True),
+            ret_off=np.zeros((n, 3)),
         )
 
     def step(self, state: NvscState, inp: TickInputs) -> TickOutputs:
@@ -665,7 +678,7 @@ class NvscController:
         uhat = np.empty((n, 3))
         u_d = np.empty((n, 3))
         predicted = np.empty(n, np.bool_)
-        fresh = np.ones(n, np.bool_) if inp.own_fresh is None else inp.own_fresh
+        fresh = self._all_fresh if inp.own_fresh is None else inp.own_fresh
         _tick(
             inp.x, inp.x0, float(inp.f0), inp.nbr_e, inp.nbr_ebar,
             inp.attacked, inp.last_accepted, inp.u_applied, int(inp.seq), bool(state.started),
@@ -747,7 +760,7 @@ def _tick(
                 uhat_frozen[i, r] = uh_cmd_last[i, r]
         fr = frozen[i] or pred
 
-        # The stale-measurement rule. ``x_prev`` is the measurement chain: the sample when
+        # The stale-measurement rule. ``x_meas`` is the measurement chain: the sample when
         # fresh; when stale, the chain's prediction over the last period with the model, the
         # input the plant is taken to apply (the held one while it reports a timeout, else
         # this controller's last command clipped to the plant's limits) and the mismatch

@@ -57,10 +57,10 @@ class PeriodStability:
         return self.radius < STABLE_RADIUS
 
 
-def _period_map(
+def _period_jacobian(
     design: NvscDesign, plant: Platoon, period_s: float, h_s: float, speed_mps: float
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``(z0, J)``: the linearisation point and the Jacobian of one period's map."""
+) -> NDArray[np.float64]:
+    """The Jacobian of one period's map at the formation point."""
     d = design
     ctrl = NvscController(d, period_s)
     nz = 14
@@ -102,7 +102,7 @@ def _period_map(
         dz = np.zeros(nz)
         dz[c] = 1e-6 * max(1.0, abs(z0[c]))
         jac[:, c] = (step(z0 + dz) - step(z0 - dz)) / (2 * dz[c])
-    return z0, jac
+    return jac
 
 
 def period_stability(
@@ -127,7 +127,7 @@ def period_stability(
         Cruise speed of the linearisation point (m/s).
     """
     i = vehicle - 1
-    _, jac = _period_map(design.select([i]), platoon.select([i]), period_s, plant_step_s,
+    jac = _period_jacobian(design.select([i]), platoon.select([i]), period_s, plant_step_s,
                          speed_mps)  # fmt: skip
     # States that a switched-off part never moves (weights without the estimator, the
     # observer state without the observer) map to themselves alone: eigenvalues of exactly 1

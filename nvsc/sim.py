@@ -12,13 +12,22 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
-from controllers.nvsc import NvscController, TickInputs, heard_view, neighbour_sums
+from controllers.nvsc import (
+    NvscConfig,
+    NvscController,
+    TickInputs,
+    heard_view,
+    neighbour_sums,
+    view_sums,
+)
 from nvsc.setup import RunSetup
-from plants.actuation import Actuation, Radar
+from plants.actuation import Actuation, Radar, range_truth
 from plants.deadline import DeadlineMonitor
 from transport import quant
 
@@ -93,9 +102,13 @@ def divergence(
     t_ns: int,
     x: NDArray[np.float64],
     u: NDArray[np.float64],
-    gap_min: NDArray[np.float64],
+    gap_min: NDArray[np.float64] | None = None,
+    first_vehicle: int = 1,
 ) -> Divergence | None:
     """The first bound a tick's outcome leaves, if any (``[metrics]`` bounds).
+
+    Checked in this order over all vehicles: a non-finite value, a gap below minus the
+    follower's length, the acceleration bound, the input bound.
 
     Parameters
     ----------
@@ -104,30 +117,79 @@ def divergence(
     t_ns
         The tick's time (ns).
     x
-        States at the end of the tick's period (N, 3).
+        States at the end of the tick's period (n, 3).
     u
-        Inputs applied over it (m/s^2) (N,).
+        Inputs applied over it (m/s^2) (n,).
     gap_min
-        Smallest gap to the predecessor over its plant steps (m) (N,).
+        Smallest gap to the predecessor over its plant steps (m) (n,); ``None``: not known
+        (a plant node sees only its own state), not checked.
+    first_vehicle
+        Follower number of the first row (a plant node's own number).
     """
     mc = setup.scenario.metrics
-    t = t_ns * 1e-9
-    bad = ~np.all(np.isfinite(x), axis=1) | ~np.isfinite(u) | ~np.isfinite(gap_min)
-    if bad.any():
-        return Divergence(t, int(np.argmax(bad)) + 1, "non-finite state or input")
-    length = setup.lengths[1:]
-    checks = (
-        (gap_min < -length, gap_min, "gap {:.3g} m below minus a car length"),
-        (np.abs(x[:, 2]) > mc.diverged_accel_mps2, x[:, 2], "acceleration {:.4g} m/s^2 beyond "
-         f"+-{mc.diverged_accel_mps2:g}"),
-        (np.abs(u) > mc.diverged_input_mps2, u, "applied input {:.4g} m/s^2 beyond "
-         f"+-{mc.diverged_input_mps2:g}"),
-    )  # fmt: skip
-    for hit, val, msg in checks:
-        if hit.any():
-            i = int(np.argmax(hit))
-            return Divergence(t, i + 1, msg.format(float(val[i])))
-    return None
+    gaps = _NO_GAPS if gap_min is None else np.ascontiguousarray(gap_min, dtype=np.float64)
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    lengths = setup.lengths[first_vehicle : first_vehicle + len(u)]
+    code, i = _first_bound(x, u, gaps, lengths, mc.diverged_accel_mps2, mc.diverged_input_mps2)
+    if code == 0:
+        return None
+    msg = (
+        "non-finite state or input",
+        f"gap {gaps[i] if len(gaps) else 0.0:.3g} m below minus a car length",
+        f"acceleration {x[i, 2]:.4g} m/s^2 beyond +-{mc.diverged_accel_mps2:g}",
+        f"applied input {u[i]:.4g} m/s^2 beyond +-{mc.diverged_input_mps2:g}",
+    )[code - 1]
+    return Divergence(t_ns * 1e-9, first_vehicle + i, msg)
+
+
+_NO_GAPS = np.zeros(0)
+
+
+@njit(cache=True)
+def _first_bound(x, u, gaps, lengths, a_max, u_max):  # pragma: no cover - jitted
+    """``(code, row)`` of the first bound left: 1 non-finite, 2 gap, 3 acceleration,
+    4 input; ``(0, -1)`` when none."""
+    n = u.shape[0]
+    has_gaps = gaps.shape[0] == n
+    for i in range(n):
+        if not (np.isfinite(x[i, 0]) and np.isfinite(x[i, 1]) and np.isfinite(x[i, 2])
+                and np.isfinite(u[i]) and (not has_gaps or np.isfinite(gaps[i]))):  # fmt: skip
+            return 1, i
+    if has_gaps:
+        for i in range(n):
+            if gaps[i] < -lengths[i]:
+                return 2, i
+    for i in range(n):
+        if abs(x[i, 2]) > a_max:
+            return 3, i
+    for i in range(n):
+        if abs(u[i]) > u_max:
+            return 4, i
+    return 0, -1
+
+
+@njit(cache=True)
+def _step_gaps(lead, p_sub, lengths_ahead, gap_out, first_neg_out):  # pragma: no cover - jitted
+    """Smallest gap of each follower to its predecessor over one period's plant steps, and
+    the first step with a negative gap (-1: none).
+
+    ``lead`` holds the leader's positions after each step (n_sub,), ``p_sub`` the
+    followers' (n_sub, n), ``lengths_ahead`` the predecessors' lengths (n,).
+    """
+    n_sub, n = p_sub.shape
+    for i in range(n):
+        g_min = np.inf
+        first = -1
+        for j in range(n_sub):
+            ahead = lead[j] if i == 0 else p_sub[j, i - 1]
+            g = ahead - lengths_ahead[i] - p_sub[j, i]
+            if g < g_min:
+                g_min = g
+            if g < 0.0 and first < 0:
+                first = j
+        gap_out[i] = g_min
+        first_neg_out[i] = first
 
 
 def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
@@ -204,16 +266,19 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
     heard_tick = np.zeros(n + 1, np.int64)
     x_heard = np.zeros((n + 1, 3))
     x_heard[1:] = x_seen
-    # State links attacked towards one controller: what that controller last heard.
-    pair_tick = {key: 0 for key in blocked_for}
-    pair_x = {key: x_heard[key[1]].copy() for key in blocked_for}
-    pair_status = {key: (False, -1, 0.0) for key in blocked_for if key[0] == key[1]}
+    one_receiver = _OneReceiverLinks.start(setup, blocked_for, x_heard) if blocked_for else None
     own = np.arange(1, n + 1)
     sub_t = np.arange(n_sub) * h
     p_sub = np.empty((n_sub, n))
+    first_neg = np.empty(n, np.int64)
+    lengths_ahead = np.ascontiguousarray(setup.lengths[:-1])
+    # The leader's positions after each plant step of each period, (K, n_sub).
+    lead_sub = np.empty((k_ticks, n_sub))
+    steps = lx_full[1:, 0]
+    lead_sub.reshape(-1)[: len(steps)] = steps[: k_ticks * n_sub]
+    lead_sub.reshape(-1)[len(steps) :] = lx_full[-1, 0]
     dist = setup.disturbance
     zeros_w = np.zeros((n_sub, n))
-    lengths = setup.lengths
     div: Divergence | None = None
     k_end = k_ticks
     wall0 = time.perf_counter()
@@ -233,20 +298,15 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
                 x_heard[1:] = x_seen
                 x_heard[0] = x0
                 view = heard_view(cfg, alpha_rows, own, x_heard, k - heard_tick, period)
-                e_all[1:] = view.x[1:] - x0 - delta
-                nbr_e, nbr_ebar = neighbour_sums(view.weights, e_all, varrho)
+                nbr_e, nbr_ebar = view_sums(view, delta, varrho)
                 own_fresh = view.own_fresh
-                if blocked_for:
-                    inp, nbr_e, nbr_ebar, own_fresh = _one_receiver_views(
-                        k, blocked_for, pair_tick, pair_x, pair_status, heard_tick, x_heard,
-                        inp, (nbr_e, nbr_ebar, own_fresh), cfg, alpha_rows, x0, delta, varrho,
-                        period,
-                    )  # fmt: skip
-            else:
-                e_all[1:] = inp[0] - x0 - delta
-                nbr_e, nbr_ebar = neighbour_sums(alpha_rows, e_all, varrho)
+                if one_receiver is not None:
+                    inp, nbr_e, nbr_ebar, own_fresh = one_receiver.apply(
+                        k, heard_tick, x_heard, inp, (nbr_e, nbr_ebar, own_fresh)
+                    )
         else:  # the controllers hear exactly the plants: no copies in the common case
             inp = (x, monitor.timed_out, monitor.last_seq, u_prev)
+        if not any_blocked:
             e_all[1:] = inp[0] - x0 - delta
             nbr_e, nbr_ebar = neighbour_sums(alpha_rows, e_all, varrho)
         out = ctrl.step(
@@ -261,16 +321,14 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
             meas = None
             if radar is not None:
                 ahead = np.concatenate([lx[k : k + 1], x[:-1]])
-                gap_true = ahead[:, 0] - lengths[:-1] - x[:, 0]
-                meas = radar.measure(k, gap_true, ahead[:, 1] - x[:, 1])
+                meas = radar.measure(k, *range_truth(ahead, x, lengths_ahead))
             applied = actuation.apply(applied, monitor.timed_out, x, meas)
         xs[k] = x
         u_cmd[k] = u_sent
         u_app[k] = applied
         hold[k] = monitor.timed_out
         frozen[k] = out.frozen
-        if out.predicted is not None:
-            predicted[k] = out.predicted
+        predicted[k] = out.predicted
         es[k] = out.e
         eos[k] = out.eo
         fhat[k] = out.fhat
@@ -280,23 +338,14 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
         if advance is None:
             w = dist(t_ns[k] * 1e-9 + sub_t) if dist is not None else zeros_w
             x = setup.platoon.advance(x, applied, w, h, p_sub)
-            j0 = k * n_sub + 1
-            lead = lx_full[j0 : j0 + n_sub, 0]
-            if len(lead) < n_sub:  # the last step of the run
-                lead = np.concatenate([lead, np.full(n_sub - len(lead), lx_full[-1, 0])])
-            ahead_p = np.concatenate([lead[:, None], p_sub[:, :-1]], axis=1)
-            gaps_sub = ahead_p - lengths[None, :-1] - p_sub
-            gmin = gaps_sub.min(axis=0)
-            touch = (gaps_sub < 0).any(axis=0) & (contact_ns < 0)
-            if touch.any():
-                first = np.argmax(gaps_sub < 0, axis=0)
-                contact_ns[touch] = t_ns[k] + (first[touch] + 1) * setup.h_ns
+            # The plant steps of (t_k, t_k+1]; t_k itself closed the period before.
+            _step_gaps(lead_sub[k], p_sub, lengths_ahead, gap_min[k], first_neg)
         else:
             x = advance(x, applied, t_ns[k] * 1e-9)
-            gmin = np.concatenate([[lx[min(k + 1, k_ticks - 1), 0]], x[:-1, 0]])
-            gmin = gmin - lengths[:-1] - x[:, 0]
-        tick_gap = np.concatenate([lx[k : k + 1, 0], xs[k, :-1, 0]]) - lengths[:-1] - xs[k, :, 0]
-        gap_min[k] = np.minimum(gmin, tick_gap)
+            _step_gaps(lead_sub[k, -1:], x[None, :, 0], lengths_ahead, gap_min[k], first_neg)
+        touch = (first_neg >= 0) & (contact_ns < 0)
+        if touch.any():
+            contact_ns[touch] = t_ns[k] + (first_neg[touch] + 1) * setup.h_ns
         u_prev = applied
         div = divergence(setup, int(t_ns[k]), x, applied, gap_min[k])
         if div is not None:
@@ -305,7 +354,11 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
     wall = time.perf_counter() - wall0
     cut = slice(0, k_end)
     xs_c = xs[cut]
-    f_true = setup.platoon.nonlinearity(np.nan_to_num(xs_c))
+    # The gap at t = 0, which no period's plant steps cover.
+    if k_end and n:
+        g0 = np.concatenate([lx[:1, 0], xs[0, :-1, 0]]) - lengths_ahead - xs[0, :, 0]
+        gap_min[0] = np.minimum(gap_min[0], g0)
+    f_true = setup.platoon.nonlinearity(xs_c)
     return SimResult(
         setup=setup,
         t_ns=t_ns[cut],
@@ -332,37 +385,76 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
     )
 
 
-def _one_receiver_views(
-    k, blocked_for, pair_tick, pair_x, pair_status, heard_tick, x_heard, inp, sums, cfg,
-    alpha_rows, x0, delta, varrho, period,
-):  # fmt: skip
-    """Rows of the controllers that miss one vehicle's state frames alone: their own view."""
-    x_in, hold_in, seq_in, u_in = inp
-    nbr_e, nbr_ebar, own_fresh = (np.array(a, copy=True) for a in sums)
-    x_in, hold_in, seq_in, u_in = (np.array(a, copy=True) for a in inp)
-    rows: dict[int, list[tuple[int, int]]] = {}
-    for (r, v), act in blocked_for.items():
-        if not act[k]:  # heard whatever the broadcast view heard
-            pair_tick[(r, v)] = int(heard_tick[v])
-            pair_x[(r, v)] = x_heard[v].copy()
-            if r == v:
-                pair_status[(r, v)] = (bool(hold_in[v - 1]), int(seq_in[v - 1]), float(u_in[v - 1]))
-        rows.setdefault(r, []).append((r, v))
-    for r, keys in rows.items():
-        xh = x_heard.copy()
-        age = k - heard_tick
-        for key in keys:
-            v = key[1]
-            xh[v] = pair_x[key]
-            age[v] = k - pair_tick[key]
-            if r == v:
-                x_in[r - 1] = pair_x[key]
-                hold_in[r - 1], seq_in[r - 1], u_in[r - 1] = pair_status[key]
-        row = alpha_rows[r - 1 : r]
-        view = heard_view(cfg, row, np.array([r]), xh, age, period)
-        e_all = np.zeros((len(xh), 3))
-        e_all[1:] = view.x[1:] - x0 - delta
-        ne, neb = neighbour_sums(view.weights, e_all, varrho)
-        nbr_e[r - 1], nbr_ebar[r - 1] = ne[0], neb[0]
-        own_fresh[r - 1] = view.own_fresh[0]
-    return (x_in, hold_in, seq_in, u_in), nbr_e, nbr_ebar, own_fresh
+@dataclass
+class _OneReceiverLinks:
+    """State links attacked towards one controller alone (``dos.links.N.receiver``): what
+    that controller last heard of the attacked vehicle, and its own view of the platoon.
+
+    Keys are ``(receiver, vehicle)``, 1-based; ``status`` only for a controller's own vehicle.
+    """
+
+    blocked: dict[tuple[int, int], NDArray[np.bool_]]
+    cfg: NvscConfig
+    alpha_rows: NDArray[np.float64]
+    delta: NDArray[np.float64]
+    varrho: float
+    period_s: float
+    tick: dict[tuple[int, int], int]
+    x: dict[tuple[int, int], NDArray[np.float64]]
+    status: dict[tuple[int, int], tuple[bool, int, float]]
+
+    @classmethod
+    def start(
+        cls,
+        setup: RunSetup,
+        blocked: dict[tuple[int, int], NDArray[np.bool_]],
+        x_heard: NDArray[np.float64],
+    ) -> _OneReceiverLinks:
+        """The links ``blocked`` (:meth:`RunSetup.state_blocked_for`) before the first tick
+        (every state known from the start)."""
+        return cls(
+            blocked, setup.design.config, np.ascontiguousarray(setup.topology.alpha[1:]),
+            setup.delta, setup.design.config.varrho, setup.period_ns * 1e-9,
+            dict.fromkeys(blocked, 0), {key: x_heard[key[1]].copy() for key in blocked},
+            {key: (False, -1, 0.0) for key in blocked if key[0] == key[1]},
+        )  # fmt: skip
+
+    def apply(
+        self,
+        k: int,
+        heard_tick: NDArray[np.int64],
+        x_heard: NDArray[np.float64],
+        inp: tuple[NDArray[Any], ...],
+        sums: tuple[NDArray[Any], ...],
+    ) -> tuple[
+        tuple[NDArray[Any], ...], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]
+    ]:
+        """The controller inputs ``inp`` and ``(nbr_e, nbr_ebar, own_fresh)`` of the
+        broadcast view, with the rows of the controllers that miss a vehicle replaced."""
+        nbr_e, nbr_ebar, own_fresh = (np.array(a, copy=True) for a in sums)
+        x_in, hold_in, seq_in, u_in = (np.array(a, copy=True) for a in inp)
+        rows: dict[int, list[tuple[int, int]]] = {}
+        for (r, v), act in self.blocked.items():
+            if not act[k]:  # heard whatever the broadcast view heard
+                self.tick[(r, v)] = int(heard_tick[v])
+                self.x[(r, v)] = x_heard[v].copy()
+                if r == v:
+                    self.status[(r, v)] = (bool(hold_in[v - 1]), int(seq_in[v - 1]),
+                                           float(u_in[v - 1]))  # fmt: skip
+            rows.setdefault(r, []).append((r, v))
+        for r, keys in rows.items():
+            xh = x_heard.copy()
+            age = k - heard_tick
+            for key in keys:
+                v = key[1]
+                xh[v] = self.x[key]
+                age[v] = k - self.tick[key]
+                if r == v:
+                    x_in[r - 1] = self.x[key]
+                    hold_in[r - 1], seq_in[r - 1], u_in[r - 1] = self.status[key]
+            row = self.alpha_rows[r - 1 : r]
+            view = heard_view(self.cfg, row, np.array([r]), xh, age, self.period_s)
+            ne, neb = view_sums(view, self.delta, self.varrho)
+            nbr_e[r - 1], nbr_ebar[r - 1] = ne[0], neb[0]
+            own_fresh[r - 1] = view.own_fresh[0]
+        return (x_in, hold_in, seq_in, u_in), nbr_e, nbr_ebar, own_fresh

@@ -199,6 +199,15 @@ def check_can_bus(bus: BusSpec) -> None:
         open_transport("can", **bus.can_config(side)).close()
 
 
+def exit_if_diverged(metrics: dict[str, Any]) -> None:
+    """A run whose state left physical bounds: one line on stderr and exit code 4."""
+    d = metrics.get("diverged")
+    if d:
+        click.echo(f"nvsc: diverged: vehicle {d['vehicle']} at {d['t_s']:g} s: {d['reason']}",
+                   err=True)  # fmt: skip
+        sys.exit(EXIT_DIVERGED)
+
+
 def _json_default(o: Any) -> Any:
     if isinstance(o, complex):
         return [o.real, o.imag]
@@ -307,11 +316,7 @@ def simulate(
         click.echo(metrics_text(m))
         if output:
             click.echo(f"log written to {output}")
-    if m["diverged"]:
-        d = m["diverged"]
-        click.echo(f"nvsc: diverged: vehicle {d['vehicle']} at {d['t_s']:g} s: {d['reason']}",
-                   err=True)  # fmt: skip
-        sys.exit(EXIT_DIVERGED)
+    exit_if_diverged(m)
 
 
 @cli.command()

@@ -18,7 +18,6 @@ if TYPE_CHECKING:
 
 EXIT_NODE_DIED = 1
 EXIT_INTERRUPTED = 130
-EXIT_DIVERGED = 4  # as nvsc simulate
 
 
 def bus_options(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -136,6 +135,7 @@ def register(cli: click.Group) -> None:
             check_output_dir,
             check_output_file,
             check_zenoh_endpoints,
+            exit_if_diverged,
         )
         from scenarios import dump_toml, load_scenario
 
@@ -216,11 +216,8 @@ def register(cli: click.Group) -> None:
             sys.exit(EXIT_INTERRUPTED)
         if out.dead:
             sys.exit(EXIT_NODE_DIED)
-        div = out.merged.metrics.get("diverged") if out.merged is not None else None
-        if div:
-            click.echo(f"nvsc: diverged: vehicle {div['vehicle']} at {div['t_s']:g} s: "
-                       f"{div['reason']}", err=True)  # fmt: skip
-            sys.exit(EXIT_DIVERGED)
+        if out.merged is not None:
+            exit_if_diverged(out.merged.metrics)
 
     @cli.command()
     @click.argument("role", type=click.Choice(["leader", "plant", "controller", "proxy", "logger"]))

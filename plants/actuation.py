@@ -32,18 +32,18 @@ class RadarCfg:
 
     Parameters
     ----------
+    latency_periods
+        Age of a measurement, in control periods.
     range_m
         Largest gap it sees a target at (m); farther, no target.
     gap_noise_m, rate_noise_mps
         Standard deviations of the gap (m) and closing-speed (m/s) noise.
-    latency_periods
-        Age of a measurement, in control periods.
     """
 
+    latency_periods: int
     range_m: float = 150.0
     gap_noise_m: float = 0.1
     rate_noise_mps: float = 0.05
-    latency_periods: int = 2
 
 
 @dataclass(frozen=True)
@@ -52,8 +52,8 @@ class FallbackCfg:
 
     Parameters
     ----------
-    time_gap_s, standstill_gap_m
-        Desired gap ``standstill_gap_m + time_gap_s * v`` (s, m).
+    standstill_gap_m, time_gap_s
+        Desired gap ``standstill_gap_m + time_gap_s * v`` (m, s).
     k_gap, k_rate
         Gains on the gap error (1/s^2) and on the closing speed (1/s).
     accel_min_mps2, accel_max_mps2
@@ -68,8 +68,8 @@ class FallbackCfg:
         Feed-forward gain on the estimated predecessor acceleration (-).
     """
 
+    standstill_gap_m: float
     time_gap_s: float = 0.15
-    standstill_gap_m: float = 7.0
     k_gap: float = 0.5
     k_rate: float = 2.0
     accel_min_mps2: float = -8.0
@@ -140,6 +140,26 @@ class Radar:
         gap = old[:, 0] + self.cfg.gap_noise_m * nz[:, 0]
         rate = old[:, 1] + self.cfg.rate_noise_mps * nz[:, 1]
         return gap, rate, (old[:, 0] <= self.cfg.range_m) & (old[:, 0] > -1e3)
+
+
+def range_truth(
+    x_ahead: NDArray[np.float64], x_own: NDArray[np.float64], length_ahead: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """What a range sensor measures, before its latency and noise.
+
+    Parameters
+    ----------
+    x_ahead, x_own
+        States of the vehicles ahead and of the sensing vehicles, shape ``(n, 3)``.
+    length_ahead
+        Lengths of the vehicles ahead (m), shape ``(n,)``.
+
+    Returns
+    -------
+    tuple
+        The bumper-to-bumper gap (m) and the closing speed ``v_ahead - v`` (m/s).
+    """
+    return x_ahead[:, 0] - length_ahead - x_own[:, 0], x_ahead[:, 1] - x_own[:, 1]
 
 
 def acc_accel(

@@ -16,6 +16,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from nvsc.errors import ConfigError
+from plants.actuation import FallbackCfg, RadarCfg
+from plants.deadline import ACTIONS
+
+# The defaults of the fallback live with its model (plants/actuation.py).
+_FB, _RADAR = FallbackCfg, RadarCfg
 
 
 def fld(
@@ -193,29 +198,41 @@ class FallbackCfgT:
     """``[plant.fallback]``: the on-board constant-time-gap ACC of ``timeout_action =
     "fallback"`` and its range sensor (beyond the paper; plants/actuation.py)."""
 
-    time_gap_s: float = fld(0.15, "time gap h of the desired gap d_0 + h v (s)", lo=0.0, hi=10.0)
-    k_gap: float = fld(0.5, "gain on the gap error (1/s^2)", lo=0.0, hi=100.0)
-    k_rate: float = fld(2.0, "gain on the closing speed (1/s)", lo=0.0, hi=100.0)
+    time_gap_s: float = fld(
+        _FB.time_gap_s, "time gap h of the desired gap d_0 + h v (s)", lo=0.0, hi=10.0
+    )
+    k_gap: float = fld(_FB.k_gap, "gain on the gap error (1/s^2)", lo=0.0, hi=100.0)
+    k_rate: float = fld(_FB.k_rate, "gain on the closing speed (1/s)", lo=0.0, hi=100.0)
     k_accel: float = fld(
-        1.0, "feed-forward gain on the predecessor's acceleration estimated from the radar (-)",
+        _FB.k_accel, "feed-forward gain on the predecessor's acceleration estimated from the radar (-)",
         lo=0.0, hi=10.0,
     )  # fmt: skip
-    accel_min_mps2: float = fld(-8.0, "lowest desired acceleration (m/s^2)", lo=-100.0, hi=0.0)
-    accel_max_mps2: float = fld(2.0, "highest desired acceleration (m/s^2)", lo=0.0, hi=100.0)
+    accel_min_mps2: float = fld(
+        _FB.accel_min_mps2, "lowest desired acceleration (m/s^2)", lo=-100.0, hi=0.0
+    )
+    accel_max_mps2: float = fld(
+        _FB.accel_max_mps2, "highest desired acceleration (m/s^2)", lo=0.0, hi=100.0
+    )
     handback_s: float = fld(
-        0.3, "time constant of the bumpless switch to and from the fallback (s)", lo=0.0, hi=60.0
+        _FB.handback_s,
+        "time constant of the bumpless switch to and from the fallback (s)",
+        lo=0.0,
+        hi=60.0,
     )
     estimator_s: float = fld(
-        0.2, "time constant of the on-board estimate of the resistance input (s)",
+        _FB.estimator_s, "time constant of the on-board estimate of the resistance input (s)",
         lo=0.0, lo_open=True, hi=60.0,
     )  # fmt: skip
-    radar_range_m: float = fld(150.0, "radar: largest gap with a target (m)", lo=0.0, lo_open=True,
+    radar_range_m: float = fld(_RADAR.range_m, "radar: largest gap with a target (m)", lo=0.0, lo_open=True,
                                hi=1e4)  # fmt: skip
     radar_gap_noise_m: float = fld(
-        0.1, "radar: gap noise, standard deviation (m)", lo=0.0, hi=100.0
+        _RADAR.gap_noise_m, "radar: gap noise, standard deviation (m)", lo=0.0, hi=100.0
     )
     radar_rate_noise_mps: float = fld(
-        0.05, "radar: closing-speed noise, standard deviation (m/s)", lo=0.0, hi=100.0
+        _RADAR.rate_noise_mps,
+        "radar: closing-speed noise, standard deviation (m/s)",
+        lo=0.0,
+        hi=100.0,
     )
     radar_latency_s: float = fld(
         0.02, "radar: age of a measurement, rounded to control periods (s)", lo=0.0, hi=10.0
@@ -230,7 +247,7 @@ class PlantCfg:
     timeout_action: str = fld(
         "hold", "on timeout: hold the last input, zero it, substitute a value, or drive on the "
         "on-board ACC ([plant.fallback])",
-        choices=("hold", "zero", "substitute", "fallback"),
+        choices=ACTIONS,
     )  # fmt: skip
     substitute_value_mps2: float = fld(0.0, "input applied on timeout when substituting (m/s^2)")
     deadline_periods: int = fld(3, "deadline, in control periods", lo=1, hi=100000)

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from nvsc.errors import LogError
 from nvsc.mcaplog import RunLogWriter, write_simulation
-from nvsc.metrics import History, compute_metrics
+from nvsc.metrics import History, compute_metrics, gaps
 from nvsc.runtime.journal import JournalData, read_journal
 from nvsc.setup import RunSetup
 from nvsc.sim import SimResult, divergence
@@ -182,11 +182,9 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
     # The bounds of a healthy run, as the simulation checks them (at the ticks here: a plant
     # logs its state at each tick).
     div = None
-    lengths = setup.lengths
+    g = gaps(setup, x0[:k_ok], x[:k_ok])
     for k in range(k_ok - 1):
-        xk = x[k + 1]
-        gap = np.concatenate([x0[k + 1 : k + 2, 0], xk[:-1, 0]]) - lengths[:-1] - xk[:, 0]
-        div = divergence(setup, int(setup.tick_ns[k]), xk, u_app[k], gap)
+        div = divergence(setup, int(setup.tick_ns[k]), x[k + 1], u_app[k], g[k + 1])
         if div is not None:
             break
     metrics = compute_metrics(s, History(result.t_ns, result.x0, result.x, u_for_metrics,

@@ -34,14 +34,15 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from controllers.nvsc import NvscController, TickInputs, heard_view, neighbour_sums
+from controllers.nvsc import NvscController, TickInputs, heard_view, view_sums
 from nvsc.errors import NvscError, TransportError
 from nvsc.registry import Registry
 from nvsc.runtime.busspec import BusSpec
 from nvsc.runtime.clock import RunClock
 from nvsc.runtime.journal import Journal
 from nvsc.setup import RunSetup
-from plants.actuation import Actuation, Radar
+from nvsc.sim import divergence
+from plants.actuation import Actuation, Radar, range_truth
 from plants.deadline import DeadlineMonitor
 from transport import frames, ids, quant, secoc
 from transport.base import RawFrame, Transport
@@ -282,7 +283,6 @@ class PlantNode(Node):
         radar_id = self.radar_id() if radar is not None else -1
         ahead = s.leader.x[0] if i == 1 else s.x_init[i - 2]
         ahead_x = np.array(ahead, dtype=np.float64)
-        mc = s.scenario.metrics
         for k in range(self.n_ticks):
             if stop.is_set():
                 break
@@ -317,8 +317,8 @@ class PlantNode(Node):
             if act is not None:
                 meas = None
                 if radar is not None:
-                    gap = ahead_x[0] - s.lengths[i - 1] - x[0, 0]
-                    meas = radar.measure(k, np.array([gap]), np.array([ahead_x[1] - x[0, 1]]))
+                    truth = range_truth(ahead_x[None, :], x, s.lengths[i - 1 : i])
+                    meas = radar.measure(k, *truth)
                 u = float(act.apply(np.array([u]), monitor.timed_out, x, meas)[0])
             if rx.state != sm_was:
                 self.log("/e2e", {"k": k, "source": i, "state": rx.state})
@@ -346,12 +346,9 @@ class PlantNode(Node):
                 },
             )
             u_prev = u
-            # A runaway ends this plant's run (the merge reports it as ``diverged``).
-            if (
-                not np.all(np.isfinite(x))
-                or abs(x[0, 2]) > mc.diverged_accel_mps2
-                or (abs(u) > mc.diverged_input_mps2)
-            ):
+            # A runaway ends this plant's run (the merge reports it as ``diverged``); the
+            # gap is checked there, with every plant's state.
+            if divergence(s, t_k, x, np.array([u]), first_vehicle=i) is not None:
                 self.log("/event", {"k": k, "kind": "diverged", "t_ns": t_k})
                 break
         self.log("/counts", vars(rx.counts) | {"invalid": rx.counts.invalid, "sm": rx.state})
@@ -421,7 +418,6 @@ class ControllerNode(Node):
         leader_tick = -1
         sm_prev = rxs.states()
         state = ctrl.initial_state(x_of[i][None, :]) if k0 == 0 else None
-        e_all = np.zeros((n + 1, 3))
         lo, hi = quant.COMMAND_LIMITS
         want = 1 + len(nbrs)
         k = k0 - 1
@@ -481,9 +477,7 @@ class ControllerNode(Node):
                 age[j] = k - max(heard_k[j], 0)
             view = heard_view(cfg, alpha, own_ix, x_heard, age, self.period_ns * 1e-9)
             x0_used = view.x[0]
-            for j in nbrs:
-                e_all[j] = view.x[j] - x0_used - delta[j - 1]
-            nbr_e, nbr_ebar = neighbour_sums(view.weights, e_all, varrho)
+            nbr_e, nbr_ebar = view_sums(view, delta, varrho)
             if own is not None and own.valid:
                 last_acc = k - ((k - own.last_seq) % 65536)
             else:
@@ -514,7 +508,7 @@ class ControllerNode(Node):
                     "uhat": out.uhat[0].tolist(),
                     "u_d": out.u_d[0].tolist(),
                     "frozen": bool(out.frozen[0]),
-                    "predicted": bool(out.predicted[0]) if out.predicted is not None else False,
+                    "predicted": bool(out.predicted[0]),
                     "eta_norm": float(np.sqrt(np.sum(state.eta * state.eta))),
                     "stale": stale,
                     # What was used: source, the tick it is of, the state (for the campaign's

@@ -17,7 +17,7 @@ def test_limits_clip_value_and_rate() -> None:
 
 
 def test_switches_to_and_from_the_fallback_are_bumpless() -> None:
-    fb = FallbackCfg()
+    fb = FallbackCfg(standstill_gap_m=7.0)
     act = Actuation.start(np.array([0.5]), 0.01, Limits(), fb)
     x = np.array([[0.0, 20.0, 0.0]])
     meas = (np.array([40.0]), np.array([0.0]), np.array([True]))
@@ -35,7 +35,7 @@ def test_switches_to_and_from_the_fallback_are_bumpless() -> None:
 
 
 def test_acc_brakes_when_closing_and_cruises_without_a_target() -> None:
-    cfg = FallbackCfg()
+    cfg = FallbackCfg(standstill_gap_m=7.0)
     v = np.array([20.0, 20.0])
     a = acc_accel(cfg, np.array([5.0, 500.0]), np.array([-3.0, 0.0]), np.array([True, False]),
                   v, np.array([20.0, 22.0]), np.zeros(2))  # fmt: skip
