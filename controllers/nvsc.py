@@ -50,7 +50,7 @@ MAX_OBSERVER_SUBSTEPS = 1000
 #: Target of ``h * K_o * lambda_max(P) / phi`` for the explicit observer step.
 OBSERVER_STEP_TARGET = 0.5
 #: Time constant of the model mismatch a stale state's prediction uses (s).
-LUMP_FILTER_S = 0.2
+LUMP_FILTER_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -472,11 +472,13 @@ class NvscState:
     ring_eta, ring_uhat, ring_seq
         Snapshots of the last ticks by command counter, for the roll-back to ``t_k``.
     stale
-        Whether the own measurement was stale at the last tick (its state was predicted).
-    lump
-        ``u_d - uhat - A E_o`` of the observer over fully fresh periods, low-passed
-        (:data:`LUMP_FILTER_S`): what drove the measured state beyond its model, which the
-        prediction of a stale state uses (n, 3).
+        Consecutive ticks up to the last one at which the own state was predicted (its
+        measurement stale); 0 after a fresh one.
+    lump, lump_n
+        The acceleration's mismatch beyond the model and ``fhat`` (m/s^3), from pairs of
+        fresh samples, low-passed (:data:`LUMP_FILTER_S`; the first one taken as it is), and
+        how many were taken (n,). The prediction of a stale state adds it to ``a'``;
+        position and speed follow the exact kinematics ``p' = v``, ``v' = a``.
     uh_cmd_last
         The ``uhat`` that entered the last command computed from a fresh measurement (n, 3).
     u_cmd_prev
@@ -488,6 +490,8 @@ class NvscState:
         The measurement chain: the last sample, or its prediction while stale (n, 3).
     ret_off
         Predicted minus measured state, decaying after a return from a prediction (n, 3).
+    ret_decay
+        Its decay per tick, set at each return from the outage's length (n,).
     started
         False until the first tick.
     """
@@ -501,13 +505,15 @@ class NvscState:
     ring_eta: NDArray[np.float64]
     ring_uhat: NDArray[np.float64]
     ring_seq: NDArray[np.int64]
-    stale: NDArray[np.bool_]
+    stale: NDArray[np.int64]
     lump: NDArray[np.float64]
+    lump_n: NDArray[np.int64]
     uh_cmd_last: NDArray[np.float64]
     u_cmd_prev: NDArray[np.float64]
     eo_hold: NDArray[np.float64]
     x_meas: NDArray[np.float64]
     ret_off: NDArray[np.float64]
+    ret_decay: NDArray[np.float64]
     started: bool = False
 
 
@@ -630,8 +636,6 @@ class NvscController:
         scale = self.period_s / cfg.design_period_s if cfg.period_scaling else 1.0
         self.k_eta = cfg.k_eta * max(1.0, scale)
         self.lump_gain = self.period_s / (LUMP_FILTER_S + self.period_s)
-        tb = design.config.stale_return_s
-        self.ret_decay = float(np.exp(-self.period_s / tb)) if tb > 0 else 0.0
         self.observer_substeps = observer_substeps(design, self.period_s)
         self._all_fresh = np.ones(design.n, np.bool_)
         self._flags = np.array(
@@ -657,13 +661,15 @@ class NvscController:
             ring_eta=np.zeros((self.ring, n, 3, m)),
             ring_uhat=np.zeros((self.ring, n, 3)),
             ring_seq=np.full((self.ring, n), -1, np.int64),
-            stale=np.zeros(n, np.bool_),
-            lump=np.zeros((n, 3)),
+            stale=np.zeros(n, np.int64),
+            lump=np.zeros(n),
+            lump_n=np.zeros(n, np.int64),
             uh_cmd_last=np.zeros((n, 3)),
             u_cmd_prev=np.zeros(n),
             eo_hold=np.zeros((n, 3)),
             x_meas=np.array(x, dtype=np.float64, copy=True),
             ret_off=np.zeros((n, 3)),
+            ret_decay=np.zeros(n),
         )
 
     def step(self, state: NvscState, inp: TickInputs) -> TickOutputs:
@@ -691,7 +697,7 @@ class NvscController:
             state.u_d_prev, state.ring_eta, state.ring_uhat, state.ring_seq,
             state.stale, state.lump, state.uh_cmd_last, state.u_cmd_prev, state.eo_hold,
             state.x_meas,
-            state.ret_off, self.ret_decay, self.lump_gain,
+            state.ret_off, state.ret_decay, cfg.stale_return_s, self.lump_gain, state.lump_n,
             u, e, eo, fhat, uhat, u_d, predicted,
         )  # fmt: skip
         state.started = True
@@ -715,7 +721,8 @@ def _tick(
     a, a0, b, p, s, btp, g_ubar, g_obs, eps_g, delta, centres, inv_scales, k_u, k_o, k_c,
     inv_k_eta, leakage, inv_phi, period, n_obs, flags,
     xhat, eta, frozen, uhat_frozen, x_prev, u_d_prev, ring_eta, ring_uhat, ring_seq,
-    stale, lump, uh_cmd_last, u_cmd_prev, eo_hold, x_meas, ret_off, ret_decay, lump_gain,
+    stale, lump, uh_cmd_last, u_cmd_prev, eo_hold, x_meas, ret_off, ret_decay, ret_tau,
+    lump_gain, lump_n,
     u_out, e_out, eo_out, fhat_out, uhat_out, u_d_out, predicted_out,
 ):  # pragma: no cover - jitted  # fmt: skip
     use_est, use_obs, use_vs, use_freeze = flags[0], flags[1], flags[2], flags[3]
@@ -733,7 +740,6 @@ def _tick(
     act = np.empty((3, m))
     xm = np.empty(3)
     xc = np.empty(3)
-    uh_sum = np.empty(3)
     for i in range(n):
         pred = not own_fresh[i]
         # Reliability rule: freeze at t_k when the plant reports a held input.
@@ -755,7 +761,7 @@ def _tick(
         else:
             frozen[i] = False
         # Stale-measurement rule: the uhat of the command is held at its last fresh value.
-        if pred and not stale[i] and not frozen[i]:
+        if pred and stale[i] == 0 and not frozen[i]:
             for r in range(3):
                 uhat_frozen[i, r] = uh_cmd_last[i, r]
         fr = frozen[i] or pred
@@ -767,9 +773,21 @@ def _tick(
         # captured over the last fully fresh period. The control law uses ``xm``, the chain
         # plus ``ret_off``: where the chain jumps (a fresh sample after a prediction) the jump
         # goes into ``ret_off``, which decays with the time constant of the return blend.
-        was_stale = stale[i]
+        was_stale = stale[i] > 0
         for r in range(3):
             xc[r] = x[i, r]
+        if started and not pred and not was_stale and use_obs:
+            # The acceleration's mismatch over a period with samples at both ends, from the
+            # samples themselves (the exact solution of a' = (u - a)/tau + c with u and c
+            # held), less the estimate fhat that the prediction adds: what a prediction
+            # must add. Independent of the observer: its high-gain injection must not feed
+            # back into itself through the predictions.
+            ed = np.exp(period * a[i, 2, 2])
+            c = ((x[i, 2] - ed * x_meas[i, 2]) / (1.0 - ed) - u_applied[i]) * -a[i, 2, 2]
+            fp = _fhat(x_meas[i], eta[i], centres, inv_scales) if use_est else 0.0
+            g = 1.0 if lump_n[i] == 0 else lump_gain
+            lump[i] += g * (c - fp - lump[i])
+            lump_n[i] += 1
         if (pred or was_stale) and started and use_obs:
             h = period / n_obs
             fo = _fhat(x_meas[i], eta[i], centres, inv_scales) if use_est else 0.0
@@ -780,9 +798,9 @@ def _tick(
                 for r in range(3):
                     dx[r] = (
                         a[i, r, 0] * xi[0] + a[i, r, 1] * xi[1] + a[i, r, 2] * xi[2]
-                        + b[i, r] * up + lump[i, r]
+                        + b[i, r] * up
                     )  # fmt: skip
-                dx[2] += fo
+                dx[2] += fo + lump[i]
                 for r in range(3):
                     xi[r] += h * dx[r]
             for r in range(3):
@@ -790,11 +808,16 @@ def _tick(
                     xc[r] = xi[r]
                 else:
                     ret_off[i, r] += xi[r] - x[i, r]
+            if not pred:
+                # A short outage's small jump fades fast; a long one's over the blend's
+                # time constant (a fixed one let the jumps of frequent one-tick gaps pile up).
+                tau_r = min(ret_tau, stale[i] * period)
+                ret_decay[i] = np.exp(-period / tau_r) if tau_r > 0 else 0.0
         for r in range(3):
             x_meas[i, r] = xc[r]
             xm[r] = xc[r] + ret_off[i, r]
-            ret_off[i, r] *= ret_decay
-        stale[i] = pred
+            ret_off[i, r] *= ret_decay[i]
+        stale[i] = stale[i] + 1 if pred else 0
         predicted_out[i] = pred
 
         # Observer (21) over the previous period, measurement interpolated linearly. The
@@ -809,8 +832,6 @@ def _tick(
         elif use_obs and started:
             h = period / n_obs
             fo = _fhat(xhat[i], eta[i], centres, inv_scales) if use_est else 0.0
-            for r in range(3):
-                uh_sum[r] = 0.0
             for k in range(n_obs):
                 frac = k / n_obs
                 for r in range(3):
@@ -830,17 +851,6 @@ def _tick(
                 dx[2] += fo
                 for r in range(3):
                     xhat[i, r] += h * dx[r]
-                    # What drives the measured state beyond its model: the observer's
-                    # lumped input less the part that only serves the observer's own error.
-                    uh_sum[r] += (
-                        uh[r] + a[i, r, 0] * eo[0] + a[i, r, 1] * eo[1] + a[i, r, 2] * eo[2]
-                    )
-            if not was_stale:
-                # Low-pass: the observer's injection is a high-gain signal, and a mismatch
-                # that followed it from period to period would close a delayed loop through
-                # the predictions (gain about h K_o P / phi) that runs away.
-                for r in range(3):
-                    lump[i, r] += lump_gain * (u_d_prev[i, r] - uh_sum[r] / n_obs - lump[i, r])
 
         # Tracking error and switching terms.
         for r in range(3):

@@ -146,15 +146,18 @@ def check(setup: RunSetup, result: SimResult | None) -> dict[str, Any]:
         )
     # The sampled loop (nvsc/sampling.py): the largest stable period per vehicle, and the
     # current period's spectral radius.
-    from nvsc.sampling import largest_stable_period, period_stability
+    from nvsc.sampling import largest_stable_period, loop_classes, period_stability
 
     h = setup.h_ns / 1e9
     period = setup.period_ns / 1e9
+    per_vehicle = {}
+    for group in loop_classes(d, setup.platoon).values():
+        top = largest_stable_period(d, setup.platoon, group[0], h)
+        rad = period_stability(d, setup.platoon, group[0], period, h).radius
+        per_vehicle.update(dict.fromkeys(group, (top, rad)))
     tops = []
     for row in vehicles:
-        v = row["vehicle"]
-        top = largest_stable_period(d, setup.platoon, v, h)
-        rad = period_stability(d, setup.platoon, v, period, h).radius
+        top, rad = per_vehicle[row["vehicle"]]
         row["largest_stable_period_s"] = top
         row["sampled_radius"] = rad
         row["conditions"].append(

@@ -166,23 +166,25 @@ def largest_stable_period(
     return float(lo * plant_step_s)
 
 
-def unstable_vehicles(
-    design: NvscDesign, platoon: Platoon, period_s: float, plant_step_s: float
-) -> list[PeriodStability]:
-    """Followers whose linearised sampled loop is unstable at ``period_s``.
-
-    Followers with the same drivetrain, resistance and in-degree share one check (their
-    loops differ only by the formation offset, which shifts the neuron activations of the
-    position component alone).
-    """
-    seen: dict[tuple[float, ...], PeriodStability] = {}
-    out = []
+def loop_classes(design: NvscDesign, platoon: Platoon) -> dict[tuple[float, ...], list[int]]:
+    """Followers (1-based) grouped by what their sampled loop depends on: drivetrain,
+    resistance and in-degree (the formation offset only shifts the neuron activations of the
+    position component), so that one check serves a whole group."""
+    out: dict[tuple[float, ...], list[int]] = {}
     for i in range(design.n):
         key = (float(platoon.tau[i]), float(design.s[i]), float(platoon.k_drag[i]),
                float(platoon.k_mech[i]), float(platoon.f_roll[i]))  # fmt: skip
-        if key not in seen:
-            seen[key] = period_stability(design, platoon, i + 1, period_s, plant_step_s)
-        r = seen[key]
-        if not r.stable:
-            out.append(PeriodStability(i + 1, period_s, r.radius))
+        out.setdefault(key, []).append(i + 1)
     return out
+
+
+def unstable_vehicles(
+    design: NvscDesign, platoon: Platoon, period_s: float, plant_step_s: float
+) -> list[PeriodStability]:
+    """Followers whose linearised sampled loop is unstable at ``period_s``."""
+    out = []
+    for group in loop_classes(design, platoon).values():
+        r = period_stability(design, platoon, group[0], period_s, plant_step_s)
+        if not r.stable:
+            out.extend(PeriodStability(v, period_s, r.radius) for v in group)
+    return sorted(out, key=lambda r: r.vehicle)

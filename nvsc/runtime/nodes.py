@@ -253,6 +253,7 @@ class PlantNode(Node):
         )
         if s.disturbance is not None:
             s.disturbance.select([i - 1])(np.zeros(s.n_sub))
+        divergence(s, 0, s.x_init[i - 1 : i], np.zeros(1), first_vehicle=i)  # jitted
 
     def main(self, clock: RunClock, stop: threading.Event) -> None:
         s = self.setup

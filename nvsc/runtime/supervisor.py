@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from nvsc.errors import NvscError, TransportError
+from nvsc.errors import ConfigError, NvscError, TransportError
 from nvsc.runtime.busspec import BusSpec, free_port
 from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
 from nvsc.runtime.nodes import NODES, Node, warm_up
@@ -290,6 +290,15 @@ class Supervisor:
     _t0_ns: int = 0
     _toml: Path | None = None
     _n_standby: int = 0
+
+    def __post_init__(self) -> None:
+        for i, link in enumerate(self.setup.scenario.dos.links):
+            if link.receiver:
+                raise ConfigError(
+                    f"scenario {self.setup.scenario.scenario.name}", f"dos.links.{i}.receiver",
+                    "a bus run cannot attack one controller's reception: the controllers share "
+                    "one segment (simulation only)",
+                )  # fmt: skip
 
     def interrupt(self) -> None:
         """Ask the run to stop (Ctrl-C, SIGTERM)."""

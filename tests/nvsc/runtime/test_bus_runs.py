@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from nvsc.errors import ConfigError
 from nvsc.mcaplog import iter_messages, read_metadata
 from nvsc.metrics import History, compute_metrics
 from nvsc.runtime.busspec import BusSpec
@@ -279,3 +280,10 @@ def test_killed_controller_plant_holds_and_run_reports_it(tmp_path: Path) -> Non
     assert read_metadata(out.log_path)["nvsc"]["dead_nodes"] == "controller-3"
     n = sum(1 for _ in iter_messages(out.log_path, ["/vehicle/3/input"]))
     assert n == len(res.t_ns)
+
+
+def test_one_receiver_state_attacks_are_refused_on_a_bus() -> None:
+    sets = ("dos.links.0.link=state", "dos.links.0.receiver=2")
+    sc = load_scenario("paper-dos", sets, env={})
+    with pytest.raises(ConfigError, match=r"dos\.links\.0\.receiver"):
+        Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("can", "virtual"))
