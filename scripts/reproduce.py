@@ -44,6 +44,14 @@ def run(name: str, seed: int = 0, sets: tuple[str, ...] = ()) -> tuple[SimResult
     return res, m
 
 
+def outcome(m: dict[str, Any]) -> str:
+    """A run's end: "no" (healthy), "collided", or where it left physical bounds."""
+    d = m["diverged"]
+    if d:
+        return f"diverged at {d['t_s']:.2f} s" + (" after a collision" if m["collided"] else "")
+    return "collided" if m["collided"] else "no"
+
+
 def at(res: SimResult, t_s: float) -> int:
     return int(np.searchsorted(res.t_ns, round(t_s * 1e9)))
 
@@ -54,9 +62,12 @@ def neuron_study(fig_dir: Path) -> tuple[str, dict[str, Any]]:
     for act in ("spread", "literal"):
         errs = []
         for m in NEURONS:
-            res, _ = run(
-                "paper-nodos", 0, (f"controller.neurons={m}", f"controller.activation={act}")
-            )
+            # More neurons raise the adaptive law's gain: at m = 100 (spread) the linearised
+            # sampled loop is unstable and the scenario would be refused at load; the study
+            # runs it anyway (its errors are read at 25 s).
+            sets = (f"controller.neurons={m}", f"controller.activation={act}",
+                    "timing.check_sampling=false")  # fmt: skip
+            res, _ = run("paper-nodos", 0, sets)
             k = at(res, 25.0)
             e = np.abs(res.e[k])  # (N, 3) at t = 25 s
             errs.append(e)
@@ -97,8 +108,11 @@ def log_figures(logs: Path, fig_dir: Path) -> None:
     logs.mkdir(parents=True, exist_ok=True)
     nvsc = [sys.executable, "-m", "nvsc_cli"]
     for name in ("paper-nodos", "paper-dos", "paper-dos-zim"):
-        subprocess.run([*nvsc, "simulate", name, "-o", str(logs / f"{name}.mcap")], check=True,
-                       stdout=subprocess.DEVNULL)  # fmt: skip
+        done = subprocess.run([*nvsc, "simulate", name, "-o", str(logs / f"{name}.mcap")],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        # The zero-input baseline runs away: exit 4 (diverged), its log written up to there.
+        if done.returncode not in ((0, 4) if name == "paper-dos-zim" else (0,)):
+            done.check_returncode()
     subprocess.run([*nvsc, "log", "plot", str(logs / "paper-nodos.mcap"), "-o",
                     str(fig_dir / "nodos")], check=True, stdout=subprocess.DEVNULL)  # fmt: skip
     subprocess.run([*nvsc, "log", "plot", str(logs / "paper-dos.mcap"), "-o",
@@ -173,13 +187,16 @@ def main() -> None:
             f"| {s} | {h['dos'][0]['n_windows']} | {100 * h['dos'][0]['attacked_fraction']:.0f}% "
             f"| {h['dos'][0]['longest_window_s']:.2f} | {'yes' if h['collided'] else 'no'} "
             f"| {min(h['min_gap_m'].values()):.2f} | {h['max_abs_spacing_error_m']['1']:.3f} "
-            f"| {'yes' if z['collided'] else 'no'} | {min(z['min_gap_m'].values()):.1f} "
+            f"| {outcome(z)} | {min(z['min_gap_m'].values()):.1f} "
             f"| {first} |"
         )
     n_hold_col = sum(h["collided"] for _, h in hold_runs)
     n_zim_col = sum(z["collided"] for _, z in zim_runs)
+    n_zim_fail = sum(z["collided"] or z["diverged"] is not None for _, z in zim_runs)
     n_zim_worse = sum(
-        z["collided"] or min(z["min_gap_m"].values()) < min(h["min_gap_m"].values())
+        z["collided"]
+        or z["diverged"] is not None
+        or min(z["min_gap_m"].values()) < min(h["min_gap_m"].values())
         for (_, h), (_, z) in zip(hold_runs, zim_runs, strict=True)
     )
     conds = {}
@@ -213,6 +230,7 @@ def main() -> None:
         lin_max=mx(m_lin, "max_abs_spacing_error_m"),
         n_hold_col=n_hold_col,
         n_zim_col=n_zim_col,
+        n_zim_fail=n_zim_fail,
         n_zim_worse=n_zim_worse,
         dos_rows="\n".join(rows),
         hold_gap=min(min(h["min_gap_m"].values()) for _, h in hold_runs),
@@ -229,15 +247,15 @@ def main() -> None:
         lit25=lit[NEURONS.index(25), 0],
         sp25=sp[NEURONS.index(25), 0],
         ablation_rows="\n".join(ablation),
-        t2_col="yes" if m_t2["collided"] else "no",
+        t2_col=outcome(m_t2),
         t2_chat=mx(m_t2, "chattering_index"),
         t2_ep=mx(m_t2, "max_abs_spacing_error_m"),
-        t2dos_col="yes" if m_t2dos["collided"] else "no",
+        t2dos_col=outcome(m_t2dos),
         t2dos_gap=min(m_t2dos["min_gap_m"].values()),
-        t2_1k_col="yes" if m_t2_1k["collided"] else "no",
+        t2_1k_col=outcome(m_t2_1k),
         t2_1k_chat=mx(m_t2_1k, "chattering_index"),
         t2_1k_ep=mx(m_t2_1k, "max_abs_spacing_error_m"),
-        t2dos_1k_col="yes" if m_t2dos_1k["collided"] else "no",
+        t2dos_1k_col=outcome(m_t2dos_1k),
         t2dos_1k_gap=min(m_t2dos_1k["min_gap_m"].values()),
     )
     (out / "reproduction.md").write_text(text)
@@ -261,9 +279,9 @@ disturbance; nvsc's choices for those are in `scenarios/builtin/` and [design.md
 | 4.3, Fig. 7: without DoS all followers track the leader's velocity and acceleration and keep the spacing; no collision | paper-nodos over [20, 40] s: max \\|e_p\\| {nodos_ep:.4f} m, max \\|e_v\\| {nodos_ev:.4f} m/s, max \\|e_a\\| {nodos_ea:.4f} m/s^2; min gap {nodos_gap:.2f} m; chattering index <= {nodos_chat:.3f} | reproduces |
 | 4.3, Fig. 6: observer errors are UUB and converge to a small region | max \\|E_o\\| per component (p, v, a): first 2 s {eo_early}; second half {eo_late} | reproduces |
 | 4.4, Fig. 8: with a sustained random-duty DoS on vehicle 1 and hold-input, no collision and the spacing is kept | paper-dos, 10 seeds: collisions in {n_hold_col}/10; smallest gap {hold_gap:.2f} m; vehicle 1 max \\|e_p\\| over [20, 40] s <= {hold_e1:.3f} m; detection latency <= {lat:.3f} s | reproduces |
-| 4.4, Fig. 9: the protocol of [7] (zero input) collides | paper-dos-zim (approximation: zero input on timeout, no freezing): collisions in {n_zim_col}/10 seeds, worse than hold-input in {n_zim_worse}/10 | reproduces qualitatively; [7] itself is not reproduced |
+| 4.4, Fig. 9: the protocol of [7] (zero input) collides | paper-dos-zim (approximation: zero input on timeout, no freezing): collides or runs away (leaves physical bounds, the run stopped there) in {n_zim_fail}/10 seeds, collides first in {n_zim_col}/10, worse than hold-input in {n_zim_worse}/10 | reproduces qualitatively; [7] itself is not reproduced |
 | 4.2, Fig. 4: more neurons, better precision in position and acceleration; 25 neurons chosen | neuron study below | {neuron_verdict} |
-| Table 2 gains (the paper's own simulation) | 10 ms control: collision without DoS {t2_col}, with DoS {t2dos_col}, chattering index {t2_chat:.2f}; 1 ms control: collision without DoS {t2_1k_col}, with DoS {t2dos_1k_col}, chattering {t2_1k_chat:.2f} | does not reproduce in sampled data: the input flips sign every tick (see below) |
+| Table 2 gains (the paper's own simulation) | 10 ms control: without DoS {t2_col}, with DoS {t2dos_col}, chattering index {t2_chat:.2f}; 1 ms control: without DoS {t2_1k_col}, with DoS {t2dos_1k_col}, chattering {t2_1k_chat:.2f} | does not reproduce in sampled data: the input flips sign every tick (see below) |
 
 ## No DoS (Section 4.3; Figs. 6, 7)
 
@@ -296,13 +314,15 @@ docs/figures/hold_vs_zim` (logs from `nvsc simulate NAME -o NAME.mcap`, seed 0):
 
 ![applied input, hold periods shaded](figures/dos/input.png)
 
-| seed | windows | attacked | longest (s) | hold: collided | hold: min gap (m) | hold: veh 1 max \\|e_p\\| (m) | zero-input: collided | zero-input: min gap (m) | zero-input: first collision |
+| seed | windows | attacked | longest (s) | hold: collided | hold: min gap (m) | hold: veh 1 max \\|e_p\\| (m) | zero-input: collided or diverged | zero-input: min gap (m) | zero-input: first collision |
 | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 {dos_rows}
 
 The paper's Fig. 9 reports collisions between vehicles 1-2 at 5.8 s, 1-3 at 9.2 s and 2-3
 at 17 s; nvsc's zero-input baseline collides too, at the times in the table (later than the
-paper's: its schedule and profile are nvsc's own).
+paper's: its schedule and profile are nvsc's own), or runs away first: a run stops where a
+state leaves physical bounds (an acceleration beyond 100 m/s^2, docs/safety.md), which
+here comes before the bodies touch in some seeds.
 
 Which part of the resilient design does the work? The same schedules, seeds 0-9:
 
@@ -312,8 +332,8 @@ Which part of the resilient design does the work? The same schedules, seeds 0-9:
 
 On the 30-degree grade a zero input is a 5 m/s^2 deceleration of vehicle 1, so zero input
 costs gap even with freezing; without freezing the estimator keeps adapting on errors it
-cannot act on, its weights wind up and the loop diverges (the zero-input runs reach gaps of
-kilometres). Hold input keeps the gap whether or not the controller freezes.
+cannot act on, its weights wind up and the loop diverges (the zero-input runs stop at a
+physical bound; before runs stopped there they reached gaps of kilometres). Hold input keeps the gap whether or not the controller freezes.
 
 ## DoS assumptions and Lemma 1 (paper-dos, seed 0)
 
@@ -350,7 +370,7 @@ saturated `tanh(p)`, `tanh(v)` (both about 1) learn it as a bias with an m-fold 
 
 ## Table 2 gains (`paper-table2`)
 
-| run | collided | chattering index (max) | max \\|e_p\\| over [20, 40] s (m) / min gap (m) |
+| run | collided or diverged | chattering index (max) | max \\|e_p\\| over [20, 40] s (m) / min gap (m) |
 | --- | --- | --- | --- |
 | no DoS, 10 ms control | {t2_col} | {t2_chat:.2f} | {t2_ep:.3f} |
 | DoS, 10 ms control | {t2dos_col} | - | min gap {t2dos_gap:.2f} |
