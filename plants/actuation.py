@@ -211,8 +211,8 @@ class Actuation:
     in_fallback: NDArray[np.bool_]
     offset: NDArray[np.float64]
     v_set: NDArray[np.float64]
-    rate_prev: NDArray[np.float64] | None = None
-    a_pred: NDArray[np.float64] | None = None
+    rate_prev: NDArray[np.float64]
+    a_pred: NDArray[np.float64]
     started: bool = False
 
     @classmethod
@@ -228,7 +228,7 @@ class Actuation:
         z = np.zeros(n)
         return cls(
             np.asarray(tau, np.float64), float(period_s), limits, fallback, z.copy(), z.copy(),
-            z.copy(), np.zeros(n, np.bool_), z.copy(), z.copy(),
+            z.copy(), np.zeros(n, np.bool_), z.copy(), z.copy(), z.copy(), z.copy(),
         )  # fmt: skip
 
     @property
@@ -273,7 +273,7 @@ class Actuation:
             if radar is None:
                 raise ValueError("the fallback needs range measurements")
             gap, rate, seen = radar
-            if self.rate_prev is None or self.a_pred is None:
+            if not self.started:
                 self.rate_prev, self.a_pred = rate.copy(), a.copy()
             a_raw = a + (rate - self.rate_prev) / t
             self.a_pred = self.a_pred + alpha * (a_raw - self.a_pred)
