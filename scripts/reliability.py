@@ -298,21 +298,16 @@ def kills_section(seconds: float) -> str:
             + "\n".join(rows))  # fmt: skip
 
 
-SOAK_WHY = """Why the soaks collide: of the soak's faults, only the corrupt-state one on vehicle 5 denies a
-vehicle its own state (0.02-0.08 s every 3 s on average; the other state faults leave the
-genuine pair the newest one). A controller whose own state is stale keeps integrating its
-observer and adapting its weights against the last good measurement (docs/design.md): in a
-2.8-minute CAN soak, 6 ticks without vehicle 5's state took its command from 6.7 to 54.5 m/s^2,
-and 272 ticks applied more than 30 m/s^2; in a second 10-minute CAN soak, logged for diagnosis,
-vehicle 5's observer error was 8 m/s^2 at 35 s and diverged (weights' norm 1141 at 184 s,
-commands saturated at +-327 m/s^2) before it ran through the platoon at 187.6 s. The
-deterministic simulation shows the same without any bus: `nvsc simulate paper-dos --set
-scenario.duration_s=200 --set 'dos.links=[{vehicle=1}, {vehicle=5, link="state",
-schedule="random", mean_off_s=3.0, on_min_s=0.02, on_max_s=0.08}]'` commands up to 118 m/s^2 to
-vehicle 5 (171 ticks above 30 m/s^2, observer error up to 12 m), while the same schedule on its
-command link stays under 14 m/s^2. The runtime is not at fault (nothing invalid is used,
-memory, files and misses do not grow); the control law has no rule for a stale own measurement,
-which the paper's model (DoS on commands only) does not have."""
+SOAK_WHY = """Why the earlier soaks collided, and why these do not: of the soak's faults, only
+the corrupt-state one on vehicle 5 denies a vehicle its own state (0.02-0.08 s every 3 s on
+average). Before the stale-measurement rule (docs/safety.md) its controller kept integrating
+its observer and adapting its weights against the last good measurement: 10-minute soaks
+(CAN, zenoh) ran vehicle 5 through the platoon at 147.5 s and 132.6 s. The deterministic
+simulation shows it without a bus: `nvsc simulate paper-dos --set scenario.duration_s=200 --set
+'dos.links=[{vehicle=1}, {vehicle=5, link="state", schedule="random", mean_off_s=3.0,
+on_min_s=0.02, on_max_s=0.08}]'` commands up to 118 m/s^2 to vehicle 5 (171 ticks above 30
+m/s^2) with `--set controller.stale_rule=false`, and at most 13.3 m/s^2 (no tick above 30) with
+the rule."""
 
 
 def soak_section(minutes: float, zenoh_minutes: float) -> str:
