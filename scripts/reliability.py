@@ -56,19 +56,16 @@ KILLS = [("controller-2", False), ("controller-2", True), ("plant-3", False),
          ("proxy", False), ("logger", False), ("leader", False)]  # fmt: skip
 
 
-WHY = """Why a state-link fault can collide (the runs that did are listed above): a fault that denies
-the controllers a vehicle's state for the whole window (a drop; corruption of every pair, each
-failing its CRC; a forgery that fails the CRC or the alive counter every period, as on zenoh,
-where state and status travel under separate keys and the forged frames interleave with the
-genuine ones, keeping the link INVALID so that even the genuine pairs are distrusted) leaves
-the controllers of that vehicle and of its follower computing with a state up to 2 s old. Late
-pairs are no such denial: a delayed pair that is still the newest is used (counted `late`). The
-NVSC has no rule for stale measurements (the paper attacks only the controller-to-plant link;
-docs/design.md), so a follower can run into its predecessor. Nothing invalid is used in those
-runs: a collision there is the control law's answer to missing data, not to forged data. Faults
-that leave the genuine pair the newest one (duplicates, reordering, replays, delays, counter
-forgeries on CAN) cost nothing. A fallback for stale neighbours (braking to a safe gap, say)
-would be the remedy; it is not in the paper and is left open."""
+WHY = """Why state-link faults no longer collide: a fault that denies the controllers a vehicle's state
+for the whole window (a drop; corruption of every pair, each failing its CRC; a forgery that
+fails the CRC or the alive counter every period, as on zenoh, where state and status travel
+under separate keys and the forged frames interleave with the genuine ones, keeping the link
+INVALID) leaves its own controller and its follower's without fresh data for 2 s. Before the
+stale-measurement rule they computed with a state up to 2 s old and collided (min gaps of
+-676 to -696 m on 2026-12-13); with it the own state is predicted with the adaptation frozen
+and the stale neighbour dead-reckoned, then left out (docs/safety.md). Late pairs are no such
+denial: a delayed pair that is still the newest is used (counted `late`). Nothing invalid is
+used in any run."""
 
 
 def sets_for(spec: str, link: str, seconds: float, key_file: str | None) -> list[str]:
