@@ -186,6 +186,7 @@ def register(cli: click.Group) -> None:
                 "dead_nodes": dead,
                 "kills": [vars(k) for k in out.kills],
                 "restarts": [vars(r) for r in out.restarts],
+                "journal_errors": out.journal_errors,
                 "wall_s": round(out.wall_s, 3),
             }
             if out.merged is not None:
@@ -210,11 +211,13 @@ def register(cli: click.Group) -> None:
                 click.echo(f"node {d.name} died (exit code {d.returncode})", err=True)
                 for line in d.stderr_tail:
                     click.echo(f"  {line}", err=True)
+            for e in out.journal_errors:
+                click.echo(f"journal lost records: {e}", err=True)
             if out.interrupted:
                 click.echo("interrupted: the run was stopped early", err=True)
         if out.interrupted:
             sys.exit(EXIT_INTERRUPTED)
-        if out.dead:
+        if out.dead or out.journal_errors:
             sys.exit(EXIT_NODE_DIED)
         if out.merged is not None:
             exit_if_diverged(out.merged.metrics)

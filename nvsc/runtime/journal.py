@@ -14,6 +14,7 @@ from __future__ import annotations
 import io
 import json
 import struct
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,6 +80,10 @@ class Journal:
         self.path = Path(path)
         self.flush_interval_ns = int(flush_interval_ns)
         self._first_unflushed: int | None = None
+        # A node may journal from several threads (the logger records both proxy sides
+        # while its life cycle writes /start): mcap's writer is not thread-safe, and
+        # interleaved records cut the journal short at the first overlap.
+        self._lock = threading.Lock()
         try:
             self._fh = _Unbuffered(self.path.open("wb", buffering=0))  # type: ignore[arg-type]
         except OSError as exc:
@@ -96,38 +101,47 @@ class Journal:
         self._closed = False
 
     def write(self, topic: str, t_ns: int, obj: dict[str, Any]) -> None:
-        """Append one message at log time ``t_ns`` (monotonic ns of this host)."""
-        cid = self._channels.get(topic)
-        if cid is None:
-            cid = self._channels[topic] = self._w.register_channel(topic, "json", self._schema)
+        """Append one message at log time ``t_ns`` (monotonic ns of this host); thread-safe."""
         data = json.dumps(obj, separators=(",", ":")).encode()
-        self._w.add_message(cid, max(0, int(t_ns)), data, max(0, int(t_ns)))
-        now = time.monotonic_ns()
-        if self._first_unflushed is None:
-            self._first_unflushed = now
-        elif now - self._first_unflushed >= self.flush_interval_ns:
-            self.flush()
+        with self._lock:
+            if self._closed:
+                raise LogError(f"{self.path}: journal already closed (write to {topic})")
+            cid = self._channels.get(topic)
+            if cid is None:
+                cid = self._channels[topic] = self._w.register_channel(topic, "json", self._schema)
+            self._w.add_message(cid, max(0, int(t_ns)), data, max(0, int(t_ns)))
+            now = time.monotonic_ns()
+            if self._first_unflushed is None:
+                self._first_unflushed = now
+            elif now - self._first_unflushed >= self.flush_interval_ns:
+                self._flush()
 
     def maybe_flush(self) -> None:
         """Flush if the oldest unflushed message is one flush interval old (for idle writers)."""
-        first = self._first_unflushed
-        if first is not None and time.monotonic_ns() - first >= self.flush_interval_ns:
-            self.flush()
+        with self._lock:
+            first = self._first_unflushed
+            if first is not None and time.monotonic_ns() - first >= self.flush_interval_ns:
+                self._flush()
 
     def flush(self) -> None:
         """Close the chunk in progress and hand it to the OS."""
+        with self._lock:
+            self._flush()
+
+    def _flush(self) -> None:
         if not self._closed:
             self._w.flush()
             self._first_unflushed = None
 
     def close(self) -> None:
         """Finish the file (idempotent)."""
-        if not self._closed:
-            self._closed = True
-            try:
-                self._w.finish()
-            finally:
-                self._fh.close()
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                try:
+                    self._w.finish()
+                finally:
+                    self._fh.close()
 
 
 @dataclass

@@ -30,6 +30,7 @@ from typing import Any
 
 from nvsc.errors import ConfigError, NvscError, TransportError
 from nvsc.runtime.busspec import BusSpec, free_port
+from nvsc.runtime.journal import JournalData
 from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
 from nvsc.runtime.nodes import NODES, Node, warm_up
 from nvsc.setup import RunSetup
@@ -104,6 +105,9 @@ class RunOutcome:
     bus: BusSpec | None = None
     restarts: list[Restart] = field(default_factory=list)
     kills: list[KillRecord] = field(default_factory=list)
+    #: Nodes that ended normally but whose journal is cut short or missing: their records
+    #: after the cut are lost, so the run's result is incomplete (``nvsc run`` exits 1).
+    journal_errors: list[str] = field(default_factory=list)
 
 
 def node_names(setup: RunSetup) -> list[tuple[str, int]]:
@@ -405,6 +409,7 @@ class Supervisor:
         wall = time.monotonic() - wall0
         (wd / "run.json").write_text(json.dumps(self._run_meta(dead, wall)))
         journals = read_journals(journal_paths(wd))
+        journal_errors = self._journal_errors(journals, dead) if started else []
         merged = None
         out_path = None
         if started and any(j.get("/tick") for j in journals.values()):
@@ -420,7 +425,24 @@ class Supervisor:
                 if not self.keep_journals:
                     shutil.rmtree(wd, ignore_errors=True)
         return RunOutcome(merged, dead, self._interrupt.is_set(), wall, out_path, self.bus,
-                          list(self._restarts), list(self._kills))  # fmt: skip
+                          list(self._restarts), list(self._kills), journal_errors)  # fmt: skip
+
+    def _journal_errors(self, journals: dict[str, JournalData], dead: list[DeadNode]) -> list[str]:
+        """What was lost from the journals of nodes that ended normally (a killed or dead
+        node's journal is cut short by its death, and reported as such)."""
+        gone = {d.name for d in dead} | {k.node for k in self._kills}
+        out = []
+        for c in self.children:
+            if c.role == "standby" or c.replaced or c.name in gone or c.returncode() != 0:
+                continue
+            jd = journals.get(c.name)
+            if jd is None:
+                out.append(f"{c.name}: its journal is missing or unreadable")
+            elif not jd.complete:
+                n = sum(len(v) for v in jd.topics.values())
+                out.append(f"{c.name}: its journal is cut short after {n} records "
+                           "(the rest of its records are lost)")  # fmt: skip
+        return out
 
     def _run_meta(self, dead: list[DeadNode] | None = None, wall_s: float = 0.0) -> dict[str, Any]:
         return {

@@ -56,6 +56,7 @@ def _run(
 
 def _assert_close_to_simulation(out: RunOutcome, sim: dict) -> None:
     assert out.merged is not None and not out.dead, out.dead
+    assert not out.journal_errors, out.journal_errors
     m = out.merged.metrics
     assert not m["collided"]
     for v, g in sim["min_gap_m"].items():
@@ -287,3 +288,23 @@ def test_one_receiver_state_attacks_are_refused_on_a_bus() -> None:
     sc = load_scenario("paper-dos", sets, env={})
     with pytest.raises(ConfigError, match=r"dos\.links\.0\.receiver"):
         Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("can", "virtual"))
+
+
+def test_a_node_whose_journal_is_cut_short_is_reported(tmp_path: Path) -> None:
+    from nvsc.runtime.journal import Journal, read_journal
+    from nvsc.runtime.supervisor import _Child
+
+    sc = load_scenario("paper-nodos", SHORT, env={})
+    sup = Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("can", "virtual"))
+    good, cut = _Child("logger", 0), _Child("plant", 1)
+    sup.children = [good, cut]
+    j = Journal(tmp_path / "a.mcap", {"role": "logger"})
+    j.write("/raw", 1, {"k": 0})
+    j.close()
+    raw = (tmp_path / "a.mcap").read_bytes()
+    (tmp_path / "b.mcap").write_bytes(raw[: len(raw) // 2] + b"\xff" * 40)
+    journals = {"logger": read_journal(tmp_path / "a.mcap"),
+                "plant-1": read_journal(tmp_path / "b.mcap")}  # fmt: skip
+    errs = sup._journal_errors(journals, [])
+    assert len(errs) == 1 and errs[0].startswith("plant-1: its journal is cut short")
+    assert sup._journal_errors({"logger": journals["logger"]}, [])[0].startswith("plant-1: its jo")

@@ -57,3 +57,36 @@ def test_clock_maps_run_time_and_scales_with_speed() -> None:
     late = c.sleep_until(0)
     assert 0 <= late < 50_000_000
     assert c.now_run_ns() >= 0
+
+
+def test_threads_sharing_a_journal_never_corrupt_it(tmp_path: Path) -> None:
+    # The logger node writes from two threads (one per proxy side) and the node's life
+    # cycle writes /start beside them: interleaved records once cut a run's journal short.
+    import sys
+    import threading
+
+    p = tmp_path / "shared.mcap"
+    j = Journal(p, {"role": "logger"}, flush_interval_ns=1_000)
+    n = 4000
+    go = threading.Barrier(3)
+
+    def writer(topic: str) -> None:
+        go.wait()
+        for k in range(n):
+            j.write(topic, k + 1, {"k": k, "pad": "x" * (k % 50)})
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        ts = [threading.Thread(target=writer, args=(f"/t{i}",)) for i in range(3)]
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join()
+    finally:
+        sys.setswitchinterval(old)
+    j.close()
+    d = read_journal(p)
+    assert d.complete
+    assert [len(d.get(f"/t{i}")) for i in range(3)] == [n, n, n]
+    assert [r["k"] for _, r in d.get("/t1")] == list(range(n))
