@@ -6,6 +6,10 @@ anything else is a bug and keeps its traceback.
 
 from __future__ import annotations
 
+#: Exit status of a run whose state left physical bounds (``nvsc simulate``, ``nvsc run``) and
+#: of a plant node that stopped there (the supervisor then stops the whole run).
+EXIT_DIVERGED = 4
+
 
 class NvscError(Exception):
     """Base of every error nvsc raises on purpose."""

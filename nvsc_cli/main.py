@@ -21,14 +21,12 @@ from typing import TYPE_CHECKING, Any, NoReturn
 import click
 
 from nvsc import __version__
-from nvsc.errors import ConfigError, NvscError
+from nvsc.errors import EXIT_DIVERGED, ConfigError, NvscError
 
 if TYPE_CHECKING:
     from nvsc.runtime.busspec import BusSpec
 
 EXIT_USER_ERROR = 2
-#: A run whose state left physical bounds (it was stopped there): never an ordinary result.
-EXIT_DIVERGED = 4
 
 
 def _usage_error(exc: click.UsageError) -> NoReturn:

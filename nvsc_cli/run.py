@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from nvsc.errors import ConfigError
+from nvsc.errors import EXIT_DIVERGED, ConfigError
 
 if TYPE_CHECKING:
     from nvsc.runtime.busspec import BusSpec
@@ -187,6 +187,7 @@ def register(cli: click.Group) -> None:
                 "kills": [vars(k) for k in out.kills],
                 "restarts": [vars(r) for r in out.restarts],
                 "journal_errors": out.journal_errors,
+                "stopped_by": vars(out.stopped_by) if out.stopped_by else None,
                 "wall_s": round(out.wall_s, 3),
             }
             if out.merged is not None:
@@ -211,6 +212,9 @@ def register(cli: click.Group) -> None:
                 click.echo(f"node {d.name} died (exit code {d.returncode})", err=True)
                 for line in d.stderr_tail:
                     click.echo(f"  {line}", err=True)
+            if out.stopped_by is not None:
+                click.echo(f"run stopped: {out.stopped_by.node} left physical bounds; every node "
+                           f"was stopped at {out.stopped_by.run_s:.2f} s", err=True)  # fmt: skip
             for e in out.journal_errors:
                 click.echo(f"journal lost records: {e}", err=True)
             if out.interrupted:
@@ -221,6 +225,8 @@ def register(cli: click.Group) -> None:
             sys.exit(EXIT_NODE_DIED)
         if out.merged is not None:
             exit_if_diverged(out.merged.metrics)
+        if out.stopped_by is not None:
+            sys.exit(EXIT_DIVERGED)
 
     @cli.command()
     @click.argument("role", type=click.Choice(["leader", "plant", "controller", "proxy", "logger"]))
@@ -306,8 +312,11 @@ def register(cli: click.Group) -> None:
         if standby is not None:
             _stand_by(setup, bus, speed, standby, stop, rt_priority)
             return
-        NODES[role](setup, bus, index if role in ("plant", "controller") else 0, journal,
-                    speed).run(stop)  # fmt: skip
+        n = NODES[role](setup, bus, index if role in ("plant", "controller") else 0, journal,
+                        speed)  # fmt: skip
+        n.run(stop)
+        if getattr(n, "diverged", None) is not None:
+            sys.exit(EXIT_DIVERGED)  # the supervisor stops the run on this status
 
 
 def _stand_by(

@@ -66,6 +66,10 @@ class FallbackCfg:
         speed) (s).
     k_accel
         Feed-forward gain on the estimated predecessor acceleration (-).
+    response_s
+        Time constant at which the vehicle's acceleration follows the desired one (s): a
+        drivetrain slower than this gets the gain ``tau / response_s`` on the acceleration
+        error, one faster is driven by the desired acceleration alone. 0: no lag compensation.
     """
 
     standstill_gap_m: float
@@ -77,6 +81,7 @@ class FallbackCfg:
     handback_s: float = 0.3
     estimator_s: float = 0.2
     k_accel: float = 1.0
+    response_s: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -280,7 +285,11 @@ class Actuation:
             self.rate_prev = rate.copy()
             a_ff = np.where(seen, self.a_pred, 0.0)
             a_des = acc_accel(fb, gap, rate, seen, x[:, 1], self.v_set, a_ff)
-            u = np.where(now, a_des + self.d_hat, u)
+            # tau a' + a = u + tau f: with u = d_hat + a + g (a_des - a) the acceleration
+            # follows a_des with time constant tau / g. A 0.9 s drivetrain left to follow
+            # a_des at its own pace braked 0.5 s too late for an emergency stop 7 m behind.
+            g = np.maximum(1.0, self.tau / fb.response_s) if fb.response_s > 0 else 1.0
+            u = np.where(now, self.d_hat + a + g * (a_des - a), u)
             switched = now != self.in_fallback
             if self.started:
                 self.offset[switched] = self.u_prev[switched] - u[switched]

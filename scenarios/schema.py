@@ -223,6 +223,11 @@ class FallbackCfgT:
         _FB.estimator_s, "time constant of the on-board estimate of the resistance input (s)",
         lo=0.0, lo_open=True, hi=60.0,
     )  # fmt: skip
+    response_s: float = fld(
+        _FB.response_s,
+        "time constant at which the acceleration follows the ACC's (lag compensation; 0: none) (s)",
+        lo=0.0, hi=60.0,
+    )  # fmt: skip
     radar_range_m: float = fld(_RADAR.range_m, "radar: largest gap with a target (m)", lo=0.0, lo_open=True,
                                hi=1e4)  # fmt: skip
     radar_gap_noise_m: float = fld(

@@ -35,6 +35,33 @@ ABLATIONS = (
     ("zero input, no freezing, no estimator", "paper-dos-zim", ("controller.estimator=false",)),
 )
 NEURONS = (1, 3, 5, 10, 25, 50, 100)
+#: Timeout actions compared on the shipped DoS scenarios (beyond the paper: docs/safety.md).
+ACTIONS = ("hold", "zero", "substitute", "fallback")
+ACTION_CASES = (
+    ("paper-dos", "random windows on vehicle 1, 30-degree grade", ()),
+    ("emergency-braking-dos", "jam of vehicle 1 during the leader's emergency stop", ()),
+    ("highway-fallback", "long jams (2-5 s) and a jam at braking, vehicle 1", ()),
+    ("highway-fallback", "the same on vehicle 3",
+     ("dos.links.0.vehicle=3", "dos.links.1.vehicle=3")),
+    ("highway-fallback", "the same on vehicle 5",
+     ("dos.links.0.vehicle=5", "dos.links.1.vehicle=5")),
+)  # fmt: skip
+
+
+def action_table() -> str:
+    """Hold / zero / substitute / fallback over seeds on the shipped DoS scenarios."""
+    rows = []
+    for name, what, sets in ACTION_CASES:
+        for action in ACTIONS:
+            ms = [run(name, s, (*sets, f"plant.timeout_action={action}"))[1] for s in SEEDS]
+            gaps_ = [min(m["min_gap_m"].values()) for m in ms]
+            n_div = sum(m["diverged"] is not None for m in ms)
+            rows.append(
+                f"| `{name}` {' '.join(f'`--set {x}`' for x in sets)} ({what}) | {action} "
+                f"| {sum(m['collided'] for m in ms)}/10 | {n_div}/10 "
+                f"| {min(gaps_):.2f} | {float(np.median(gaps_)):.2f} |"
+            )
+    return "\n".join(rows)
 
 
 def run(name: str, seed: int = 0, sets: tuple[str, ...] = ()) -> tuple[SimResult, dict[str, Any]]:
@@ -258,6 +285,7 @@ def main() -> None:
         t2dos_1k_col=outcome(m_t2dos_1k),
         t2dos_1k_gap=min(m_t2dos_1k["min_gap_m"].values()),
     )
+    text += ACTIONS_TEMPLATE.format(action_rows=action_table())
     (out / "reproduction.md").write_text(text)
 
 
@@ -382,6 +410,26 @@ With psi = 1000 the ARE solution is large (largest eigenvalue of P_1 about 2.7e3
 index of 2 is a sign flip every tick), even at 1 ms. The paper's continuous-time Simulink
 runs do not show this; any sampled implementation will. A held sample of such an input is
 arbitrary, which is why the default preset is not Table 2 ([tuning.md](tuning.md)).
+"""
+
+ACTIONS_TEMPLATE = """
+## Timeout actions beyond the paper (hold, zero, substitute, fallback)
+
+The paper holds the last input; `plant.timeout_action` also offers zero input, a substitute
+value (`plant.substitute_value_mps2`, 0 here) and an on-board ACC on the vehicle's own radar
+(`fallback`, [safety.md](safety.md)). Each shipped DoS scenario with each action, seeds 0-9
+(`nvsc simulate NAME --set plant.timeout_action=ACTION --seed S`):
+
+| scenario (attack) | timeout action | collisions | diverged | smallest min gap (m) | median min gap (m) |
+| --- | --- | --- | --- | --- | --- |
+{action_rows}
+
+Hold is right where the paper uses it (a steady grade, jams shorter than the dynamics) and
+wrong where a jam meets a change of the leader's plan: held throttle into an emergency stop.
+Zero and substitute coast, which costs gap on the grade and opens it on a flat road. The
+fallback is the action that keeps every platoon above intact on the highway cases; on the
+30-degree grade it needs the drivetrain to hold the vehicle against gravity, which its
+resistance estimate does.
 """
 
 

@@ -22,7 +22,7 @@ from nvsc.mcaplog import RunLogWriter, write_simulation
 from nvsc.metrics import History, compute_metrics, gaps
 from nvsc.runtime.journal import JournalData, read_journal
 from nvsc.setup import RunSetup
-from nvsc.sim import SimResult, divergence
+from nvsc.sim import Divergence, SimResult, divergence
 from transport import frames, ids
 
 
@@ -187,6 +187,15 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
         div = divergence(setup, int(setup.tick_ns[k]), x[k + 1], u_app[k], g[k + 1])
         if div is not None:
             break
+    # A plant that left its bounds logged the state it reached there and ended its run (and
+    # the supervisor the whole run): that state is in no tick record.
+    for j in journals.values():
+        if j.meta.get("role") != "plant":
+            continue
+        for _, r in j.get("/event"):
+            if r["kind"] == "diverged" and (div is None or r["t_ns"] * 1e-9 < div.t_s):
+                div = Divergence(r["t_ns"] * 1e-9, int(j.meta.get("index", "0")),
+                                 str(r.get("reason", "left physical bounds")))  # fmt: skip
     metrics = compute_metrics(s, History(result.t_ns, result.x0, result.x, u_for_metrics,
                                          result.hold, diverged=div.as_dict() if div else None),
                               wall_s)  # fmt: skip

@@ -41,7 +41,7 @@ from nvsc.runtime.busspec import BusSpec
 from nvsc.runtime.clock import RunClock
 from nvsc.runtime.journal import Journal
 from nvsc.setup import RunSetup
-from nvsc.sim import divergence
+from nvsc.sim import Divergence, divergence
 from plants.actuation import Actuation, Radar, range_truth
 from plants.deadline import DeadlineMonitor
 from transport import frames, ids, quant, secoc
@@ -226,6 +226,11 @@ class LeaderNode(Node):
             self.log("/tick", {"k": k, "late_ns": late, "busy_ns": time.monotonic_ns() - t_send})
 
 
+#: A plant checks its gap for a runaway only against a predecessor state heard within this
+#: many ticks (a killed predecessor's last frame would otherwise look like a crash).
+GAP_CHECK_FRESH_TICKS = 10
+
+
 @NODES.register("plant")
 class PlantNode(Node):
     """One vehicle: integrates its model, sends its state and status, monitors commands."""
@@ -233,11 +238,13 @@ class PlantNode(Node):
     role = "plant"
     sides = ("plant",)
 
+    #: Where this plant left physical bounds (it ended its run there), else ``None``.
+    diverged: Divergence | None = None
+
     def interest(self) -> dict[str, set[int] | None]:
-        want = {ids.RUN_START.can_id(), ids.COMMAND.can_id(self.index)}
-        if self.setup.fallback is not None:
-            want.add(self.radar_id())
-        return {"plant": want}
+        # The predecessor's state: the range sensor's truth, and the gap a runaway check
+        # needs (a plant that ran into the one ahead stops the run like any other runaway).
+        return {"plant": {ids.RUN_START.can_id(), ids.COMMAND.can_id(self.index), self.radar_id()}}
 
     def radar_id(self) -> int:
         """The frame the range sensor reads: the predecessor's state on the plant side,
@@ -253,7 +260,7 @@ class PlantNode(Node):
         )
         if s.disturbance is not None:
             s.disturbance.select([i - 1])(np.zeros(s.n_sub))
-        divergence(s, 0, s.x_init[i - 1 : i], np.zeros(1), first_vehicle=i)  # jitted
+        divergence(s, 0, s.x_init[i - 1 : i], np.zeros(1), np.zeros(1), first_vehicle=i)  # jit
 
     def main(self, clock: RunClock, stop: threading.Event) -> None:
         s = self.setup
@@ -281,9 +288,11 @@ class PlantNode(Node):
             act = Actuation.start(s.platoon.tau[i - 1 : i], s.period_ns * 1e-9, s.limits,
                                   s.fallback)  # fmt: skip
         radar = Radar.start(s.radar, s.radar_noise([i - 1])) if s.radar is not None else None
-        radar_id = self.radar_id() if radar is not None else -1
+        radar_id = self.radar_id()
+        length_ahead = s.lengths[i - 1 : i]
         ahead = s.leader.x[0] if i == 1 else s.x_init[i - 2]
         ahead_x = np.array(ahead, dtype=np.float64)
+        ahead_k = 0  # the tick at which the predecessor's state was last heard
         for k in range(self.n_ticks):
             if stop.is_set():
                 break
@@ -305,6 +314,7 @@ class PlantNode(Node):
                     try:
                         st = frames.decode(f.can_id, f.data)
                         ahead_x = np.array([st.p_m, st.v_mps, st.a_mps2])  # type: ignore[union-attr]
+                        ahead_k = k
                     except NvscError:
                         pass  # a damaged frame: the sensor keeps its last reading
                     continue
@@ -318,7 +328,7 @@ class PlantNode(Node):
             if act is not None:
                 meas = None
                 if radar is not None:
-                    truth = range_truth(ahead_x[None, :], x, s.lengths[i - 1 : i])
+                    truth = range_truth(ahead_x[None, :], x, length_ahead)
                     meas = radar.measure(k, *truth)
                 u = float(act.apply(np.array([u]), monitor.timed_out, x, meas)[0])
             if rx.state != sm_was:
@@ -347,10 +357,17 @@ class PlantNode(Node):
                 },
             )
             u_prev = u
-            # A runaway ends this plant's run (the merge reports it as ``diverged``); the
-            # gap is checked there, with every plant's state.
-            if divergence(s, t_k, x, np.array([u]), first_vehicle=i) is not None:
-                self.log("/event", {"k": k, "kind": "diverged", "t_ns": t_k})
+            # A runaway ends this plant's run and, through the supervisor, the whole run.
+            # The gap is the one to the predecessor's last state frame (at most a tick old);
+            # the merge checks every gap again from all the plants' states.
+            gap = None
+            if k - ahead_k <= GAP_CHECK_FRESH_TICKS:  # a dead predecessor's last frame: no
+                gap = range_truth(ahead_x[None, :], x, length_ahead)[0]
+            div = divergence(s, t_k, x, np.array([u]), gap, first_vehicle=i)
+            if div is not None:
+                self.diverged = div
+                self.log("/event", {"k": k, "kind": "diverged", "t_ns": t_k,
+                                    "reason": div.reason, "x": x[0].tolist(), "u": u})  # fmt: skip
                 break
         self.log("/counts", vars(rx.counts) | {"invalid": rx.counts.invalid, "sm": rx.state})
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from nvsc.errors import ConfigError, NvscError, TransportError
+from nvsc.errors import EXIT_DIVERGED, ConfigError, NvscError, TransportError
 from nvsc.runtime.busspec import BusSpec, free_port
 from nvsc.runtime.journal import JournalData
 from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
@@ -93,6 +93,15 @@ class KillRecord:
     run_s: float
 
 
+@dataclass(frozen=True)
+class StopRecord:
+    """A plant that left physical bounds ended its run at ``run_s``: the supervisor stopped
+    every node there (its journal's ``diverged`` event says which bound)."""
+
+    node: str
+    run_s: float
+
+
 @dataclass
 class RunOutcome:
     """What ``nvsc run`` reports."""
@@ -108,6 +117,8 @@ class RunOutcome:
     #: Nodes that ended normally but whose journal is cut short or missing: their records
     #: after the cut are lost, so the run's result is incomplete (``nvsc run`` exits 1).
     journal_errors: list[str] = field(default_factory=list)
+    #: The plant whose runaway stopped the run, and when the supervisor saw it.
+    stopped_by: StopRecord | None = None
 
 
 def node_names(setup: RunSetup) -> list[tuple[str, int]]:
@@ -210,6 +221,8 @@ class _Child:
         self.replaced = False
         #: A standby's "I am ready" file.
         self.ready_path: Path | None = None
+        #: A thread node's runaway (a process node says so with its exit status).
+        self.thread_diverged = False
 
     def alive(self) -> bool:
         if self.proc is not None:
@@ -219,7 +232,13 @@ class _Child:
     def returncode(self) -> int | None:
         if self.proc is not None:
             return self.proc.poll()
-        return None if self.alive() else (1 if self.error else 0)
+        if self.alive():
+            return None
+        return 1 if self.error else (EXIT_DIVERGED if self.thread_diverged else 0)
+
+    def diverged(self) -> bool:
+        """A plant that ended its run at a runaway (not a death: the run stops there)."""
+        return self.role == "plant" and self.returncode() == EXIT_DIVERGED
 
     def stderr_tail(self) -> list[str]:
         if self.error is not None:
@@ -294,6 +313,7 @@ class Supervisor:
     _t0_ns: int = 0
     _toml: Path | None = None
     _n_standby: int = 0
+    _stopped_by: StopRecord | None = None
 
     def __post_init__(self) -> None:
         for i, link in enumerate(self.setup.scenario.dos.links):
@@ -425,7 +445,8 @@ class Supervisor:
                 if not self.keep_journals:
                     shutil.rmtree(wd, ignore_errors=True)
         return RunOutcome(merged, dead, self._interrupt.is_set(), wall, out_path, self.bus,
-                          list(self._restarts), list(self._kills), journal_errors)  # fmt: skip
+                          list(self._restarts), list(self._kills), journal_errors,
+                          self._stopped_by)  # fmt: skip
 
     def _journal_errors(self, journals: dict[str, JournalData], dead: list[DeadNode]) -> list[str]:
         """What was lost from the journals of nodes that ended normally (a killed or dead
@@ -433,7 +454,9 @@ class Supervisor:
         gone = {d.name for d in dead} | {k.node for k in self._kills}
         out = []
         for c in self.children:
-            if c.role == "standby" or c.replaced or c.name in gone or c.returncode() != 0:
+            if c.role == "standby" or c.replaced or c.name in gone:
+                continue
+            if c.returncode() != 0 and not c.diverged():
                 continue
             jd = journals.get(c.name)
             if jd is None:
@@ -553,6 +576,7 @@ class Supervisor:
             def target(node: Node = node, c: _Child = c) -> None:
                 try:
                     node.run(c.stop)
+                    c.thread_diverged = getattr(node, "diverged", None) is not None
                 except BaseException:
                     c.error = traceback.format_exc()
 
@@ -625,6 +649,10 @@ class Supervisor:
                 if c.name in reported or c.alive() or c.replaced:
                     continue
                 rc = c.returncode()
+                if c.diverged():
+                    # A runaway ends the run: every node stops now, as a simulation does.
+                    self._stopped_by = StopRecord(c.name, max(0.0, run_s))
+                    return
                 if rc != 0:
                     dead.append(DeadNode(c.name, rc, c.stderr_tail()))
                 reported.add(c.name)
@@ -661,6 +689,8 @@ class Supervisor:
         for c in self.children:
             rc = c.returncode()
             if c.role == "standby" or c.replaced:
+                continue
+            if c.diverged():
                 continue
             if c.name not in named and rc not in (0, None) and not self._interrupt.is_set():
                 dead.append(DeadNode(c.name, rc, c.stderr_tail()))

@@ -71,18 +71,31 @@ def test_one_receiver_state_attack_drops_the_neighbour_then_takes_it_back() -> N
     assert min(m["min_gap_m"].values()) > 2.0
 
 
-def test_fallback_survives_long_jams_and_a_jam_at_braking() -> None:
+@pytest.mark.parametrize("vehicle", [1, 3, 5])
+def test_fallback_survives_long_jams_and_a_jam_at_braking(vehicle: int) -> None:
+    on = (f"dos.links.0.vehicle={vehicle}", f"dos.links.1.vehicle={vehicle}")
     gaps = {}
     for action in ("hold", "zero", "fallback"):
         out = []
         for seed in range(5):
-            _, m = run("highway-fallback", (f"plant.timeout_action={action}",), seed)
+            _, m = run("highway-fallback", (*on, f"plant.timeout_action={action}"), seed)
             out.append((m["collided"], min(m["min_gap_m"].values())))
         gaps[action] = out
     assert not any(c for c, _ in gaps["fallback"]), gaps["fallback"]
     assert min(g for _, g in gaps["fallback"]) > 2.0
-    # What the fallback is for: both baselines collide on every seed tried.
-    assert all(c for c, _ in gaps["hold"]) and all(c for c, _ in gaps["zero"])
+    # What the fallback is for: holding the throttle into the emergency stop collides on
+    # every seed tried; coasting does too, but for the last vehicle (its jams open the gap).
+    assert all(c for c, _ in gaps["hold"])
+    if vehicle != 5:
+        assert all(c for c, _ in gaps["zero"])
+
+
+def test_fallback_without_lag_compensation_is_too_late_for_a_slow_drivetrain() -> None:
+    # Vehicle 5 (tau = 0.9 s) following a_des at its drivetrain's own pace brakes too late
+    # for the emergency stop 7 m behind vehicle 4: why plant.fallback.response_s exists.
+    on = ("dos.links.0.vehicle=5", "dos.links.1.vehicle=5", "plant.fallback.response_s=0")
+    _, m = run("highway-fallback", on)
+    assert m["collided"]
 
 
 def test_emergency_braking_with_actuator_limits() -> None:

@@ -178,3 +178,19 @@ def test_a_run_on_the_identifiers_of_a_dbc_override(tmp_path) -> None:
         assert db.decode_message(0x401, bytes(m.data)) == database().decode_message(
             c1, bytes.fromhex(r0["data"])
         )
+
+
+def test_a_run_that_ran_away_stops_and_exits_4(tmp_path) -> None:
+    r = CliRunner().invoke(
+        cli,
+        ["run", "paper-nodos", "--can-interface", "virtual", "--set",
+         "timing.control_period_s=0.2", "--set", "timing.check_sampling=false", "--set",
+         "scenario.duration_s=20", "--set", "metrics.window_s=[0,20]", "-o",
+         str(tmp_path / "r.mcap")],
+        env={"NVSC_SEED": None}, catch_exceptions=False,
+    )  # fmt: skip
+    assert r.exit_code == 4, (r.stdout, r.stderr)
+    assert "DIVERGED: vehicle 2 at 2.400 s" in r.stdout
+    err = r.stderr.splitlines()
+    assert err[0].startswith("run stopped: plant-2 left physical bounds; every node was stopped")
+    assert err[-1] == "nvsc: diverged: vehicle 2 at 2.4 s: acceleration -147.4 m/s^2 beyond +-100"

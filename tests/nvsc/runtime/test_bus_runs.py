@@ -250,19 +250,11 @@ def test_zim_over_a_bus_collides_as_in_simulation(tmp_path: Path) -> None:
 
 
 def test_killed_controller_plant_holds_and_run_reports_it(tmp_path: Path) -> None:
-    sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]", "dos.links=[]")
-
-    def kill(sup: Supervisor) -> None:
-        t_end = time.monotonic() + 120
-        while time.monotonic() < t_end:
-            c = next((c for c in sup.children if c.name == "controller-3"), None)
-            if c is not None and c.proc is not None and (sup.workdir / "plant-3.mcap").exists():
-                break
-            time.sleep(0.05)
-        time.sleep(8.0)  # well into the run (start-up plus about two seconds at speed 0.5)
-        c.kill()
-
-    out = _run("paper-dos", sets, BusSpec.local("can", "udp_multicast"), 0.5, tmp_path, kill)
+    # The supervisor kills it at 2 s of run time (a [[kills]] entry: on the run's own clock,
+    # whatever the start-up took on a loaded machine).
+    sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]", "dos.links=[]",
+            'kills=[{node="controller-3", at_s=2.0}]')  # fmt: skip
+    out = _run("paper-dos", sets, BusSpec.local("can", "udp_multicast"), 0.5, tmp_path)
     assert [d.name for d in out.dead] == ["controller-3"]
     assert out.dead[0].returncode == -9
     assert out.merged is not None and out.log_path is not None
@@ -308,3 +300,29 @@ def test_a_node_whose_journal_is_cut_short_is_reported(tmp_path: Path) -> None:
     errs = sup._journal_errors(journals, [])
     assert len(errs) == 1 and errs[0].startswith("plant-1: its journal is cut short")
     assert sup._journal_errors({"logger": journals["logger"]}, [])[0].startswith("plant-1: its jo")
+
+
+def test_a_runaway_stops_every_node_of_a_bus_run(tmp_path: Path) -> None:
+    # A 200 ms period is beyond the sampled loop's stability (checks off): the loop runs
+    # away within seconds of a 20 s scenario, in the simulation and on the bus alike.
+    sets = ("timing.control_period_s=0.2", "timing.check_sampling=false",
+            "scenario.duration_s=20", "metrics.window_s=[0,20]")  # fmt: skip
+    setup = build_setup(load_scenario("paper-nodos", sets, env={}))
+    # The bus's rounding (bus.quantise) moves the runaway from vehicle 3 at 1.2 s to
+    # vehicle 2 at 2.4 s: the bus run is held to the simulation that models it.
+    sim = simulate(build_setup(load_scenario("paper-nodos", (*sets, "bus.quantise=true"), env={})))
+    assert sim.diverged is not None and sim.diverged.t_s < 5.0
+    out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 1.0, tmp_path)
+    assert not out.dead and not out.journal_errors, (out.dead, out.journal_errors)
+    assert out.stopped_by is not None and out.stopped_by.node.startswith("plant-")
+    assert out.merged is not None
+    d = out.merged.metrics["diverged"]
+    assert d is not None and d["vehicle"] == sim.diverged.vehicle, (d, sim.diverged)
+    assert abs(d["t_s"] - sim.diverged.t_s) <= setup.period_ns * 1e-9 + 1e-9, (d, sim.diverged)
+    # Every node stopped with it: no journal has ticks a second past the stop.
+    period_s = setup.period_ns * 1e-9
+    for name, jd in out.merged.journals.items():
+        ticks = jd.get("/tick")
+        if ticks:
+            last_s = max(r["k"] for _, r in ticks) * period_s
+            assert last_s <= out.stopped_by.run_s + 1.0, (name, last_s, out.stopped_by)
