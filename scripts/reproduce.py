@@ -56,8 +56,9 @@ def action_table() -> str:
             ms = [run(name, s, (*sets, f"plant.timeout_action={action}"))[1] for s in SEEDS]
             gaps_ = [min(m["min_gap_m"].values()) for m in ms]
             n_div = sum(m["diverged"] is not None for m in ms)
+            cmd = " ".join([f"`{name}`", *(f"`--set {x}`" for x in sets)])
             rows.append(
-                f"| `{name}` {' '.join(f'`--set {x}`' for x in sets)} ({what}) | {action} "
+                f"| {cmd} ({what}) | {action} "
                 f"| {sum(m['collided'] for m in ms)}/10 | {n_div}/10 "
                 f"| {min(gaps_):.2f} | {float(np.median(gaps_)):.2f} |"
             )
@@ -425,11 +426,14 @@ value (`plant.substitute_value_mps2`, 0 here) and an on-board ACC on the vehicle
 {action_rows}
 
 Hold is right where the paper uses it (a steady grade, jams shorter than the dynamics) and
-wrong where a jam meets a change of the leader's plan: held throttle into an emergency stop.
-Zero and substitute coast, which costs gap on the grade and opens it on a flat road. The
-fallback is the action that keeps every platoon above intact on the highway cases; on the
-30-degree grade it needs the drivetrain to hold the vehicle against gravity, which its
-resistance estimate does.
+wrong where a long jam meets a change of the leader's plan: held throttle into an emergency
+stop. Zero and substitute (0) coast: on the 30-degree grade that is a hard deceleration that
+costs gap, on a flat road it opens the gap, which is why they spare the last vehicle (nothing
+behind it) in most seeds. The fallback drives on what the vehicle itself senses; on the grade
+its resistance estimate holds the vehicle against gravity. Its lag compensation
+(`plant.fallback.response_s`) is what lets the 0.9 s drivetrain of vehicle 5 brake in time;
+without it (`--set plant.fallback.response_s=0`) vehicle 5 collides in every seed
+([safety.md](safety.md)).
 """
 
 
