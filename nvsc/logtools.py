@@ -98,6 +98,8 @@ def log_info(path: str | Path) -> dict[str, Any]:
         "seed": int(nv["seed"]) if nv.get("seed", "").isdigit() else nv.get("seed"),
         "transport": nv.get("transport") or None,
         "dead_nodes": [d for d in nv.get("dead_nodes", "").split(",") if d],
+        # Bus runs: "held", or "not held: ..." (bus.max_miss_rate); None for simulations.
+        "real_time": nv.get("real_time"),
         "start_s": round((t0 or 0) / NS, 6),
         "end_s": round((t1 or 0) / NS, 6),
         "duration_s": round(duration, 6),

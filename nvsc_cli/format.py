@@ -195,4 +195,8 @@ def bus_text(b: dict[str, Any]) -> str:
             f"{side} side: {ld['frames']} frames, CAN load {100 * ld['share_of_500kbit']:.1f} % "
             "of 500 kbit/s"
         )
+    rt = b.get("real_time")
+    if rt is not None and not rt["held"]:
+        out.append(f"REAL TIME NOT HELD: {rt['why']}; these figures are an overloaded "
+                   "machine's, not the platoon's")  # fmt: skip
     return "\n".join(out)

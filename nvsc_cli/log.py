@@ -18,6 +18,10 @@ def _info_text(i: dict) -> str:
     ]
     if i["dead_nodes"]:
         head.append(f"dead nodes {', '.join(i['dead_nodes'])}")
+    if i.get("real_time"):
+        rt = i["real_time"]
+        why = rt.removeprefix("not held: ")
+        head.append("real time  held" if rt == "held" else f"real time  NOT HELD: {why}")
     if not i["summary_present"]:
         head.append("summary    missing (an unfinished file): counted by reading it through")
     rows = [

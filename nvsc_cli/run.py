@@ -17,6 +17,8 @@ if TYPE_CHECKING:
     from nvsc.runtime.busspec import BusSpec
 
 EXIT_NODE_DIED = 1
+#: A run whose misses or skipped ticks show the machine did not keep up (bus.max_miss_rate).
+EXIT_OVERRUN = 3
 EXIT_INTERRUPTED = 130
 
 
@@ -106,21 +108,28 @@ def register(cli: click.Group) -> None:
     @click.option("--restart", is_flag=True,
                   help="Keep a warm standby controller; a controller that dies is replaced "
                   "by it at the next tick (separate processes only).")  # fmt: skip
+    @click.option("--allow-overrun", is_flag=True,
+                  help="A run that did not hold real time (bus.max_miss_rate) warns instead "
+                  "of exiting 3.")  # fmt: skip
     def run(
         scenario: str, sets: tuple[str, ...], seed: int | None, transport: str,
         can_interface: str, can_channel: str | None, can_bitrate: int | None,
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, speed: float, output: str | None, as_json: bool, keep_journals: str | None,
-        rt_priority: int, restart: bool,
+        rt_priority: int, restart: bool, allow_overrun: bool,
     ) -> None:  # fmt: skip
         """Run SCENARIO as separate leader, plant, controller, DoS-proxy and logger nodes
         that talk only over a bus, and print its metrics and bus figures.
+
+        Exit codes: 0 a healthy run; 1 a node died or lost journal records; 3 real time not
+        held (deadline misses beyond bus.max_miss_rate, or skipped controller ticks); 4 the
+        platoon left physical bounds (the run was stopped there); 130 interrupted.
 
         \b
         Examples:
           nvsc run paper-dos                          # CAN over udp_multicast on this host
           nvsc run paper-dos --transport zenoh -o run.mcap
-          nvsc run paper-dos --can-interface virtual --speed 4 --json
+          nvsc run paper-dos --can-interface virtual --speed 0.25 --json
           nvsc run paper-dos --can-interface socketcan --can-channel vcan0,vcan1
         """
         from nvsc.runtime.supervisor import (
@@ -223,6 +232,13 @@ def register(cli: click.Group) -> None:
             sys.exit(EXIT_INTERRUPTED)
         if out.dead or out.journal_errors:
             sys.exit(EXIT_NODE_DIED)
+        rt = out.merged.bus["real_time"] if out.merged is not None else None
+        if rt is not None and not rt["held"]:
+            # Before a divergence: an overloaded run's runaway says nothing of the controller.
+            if not allow_overrun:
+                click.echo(f"nvsc: real time not held: {rt['why']}", err=True)
+                sys.exit(EXIT_OVERRUN)
+            click.echo(f"nvsc: warning: real time not held: {rt['why']}", err=True)
         if out.merged is not None:
             exit_if_diverged(out.merged.metrics)
         if out.stopped_by is not None:

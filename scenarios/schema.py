@@ -399,6 +399,12 @@ class BusCfg:
         False,
         "simulation only: round states, f_0 and commands to the DBC's resolution, as a bus run",
     )
+    max_miss_rate: float = fld(
+        0.001,
+        "bus runs: a share of deadline misses not caused by the attack above this, or any "
+        "skipped controller tick, means real time was not held (exit 3)",
+        lo=0.0, hi=1.0,
+    )  # fmt: skip
     max_delta_counter: int = fld(
         0, "E2E MaxDeltaCounter; 0 = min(plant.deadline_periods, 14)", lo=0, hi=14
     )

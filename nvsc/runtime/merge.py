@@ -280,7 +280,33 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
             if jd.get("/end")
         },
     }
+    bus["real_time"] = real_time(bus, setup.scenario.bus.max_miss_rate)
     return Merged(result, has_ctrl[cut], metrics, bus, journals)
+
+
+def real_time(bus: dict[str, Any], max_miss_rate: float) -> dict[str, Any]:
+    """Whether a run held real time, from its bus figures.
+
+    It did not when the deadline misses not caused by the attack exceed ``max_miss_rate`` (a
+    share of the commands) or a controller skipped ticks (woke a whole period late): its
+    figures are then those of an overloaded machine, not of the platoon.
+
+    Returns
+    -------
+    dict
+        ``held`` (bool), ``miss_rate``, ``max_miss_rate``, ``skipped_ticks`` and ``why`` (one
+        line, ``None`` when held).
+    """
+    rate = float(bus["deadline_misses"]["rate"])
+    skipped = int(sum(bus.get("skipped_controller_ticks", {}).values()))
+    why = []
+    if rate > max_miss_rate:
+        why.append(f"deadline misses {100 * rate:.3f} % of the commands the proxy let through "
+                   f"(bus.max_miss_rate {100 * max_miss_rate:g} %)")  # fmt: skip
+    if skipped:
+        why.append(f"{skipped} controller ticks skipped (woke a whole period late)")
+    return {"held": not why, "miss_rate": rate, "max_miss_rate": max_miss_rate,
+            "skipped_ticks": skipped, "why": "; ".join(why) or None}  # fmt: skip
 
 
 def write_run_log(path: Path, merged: Merged, scenario_toml: str, meta: dict[str, str]) -> Path:
@@ -335,6 +361,9 @@ def write_run_log(path: Path, merged: Merged, scenario_toml: str, meta: dict[str
         w.write(w.channel("/run/bus", "nvsc.BusMetrics"), 0, merged.bus)
         w.metadata("plant_events", {"json": json.dumps([e[2] | {"vehicle": e[1]} for e in events])})
 
+    rt = merged.bus.get("real_time")
+    if rt is not None:
+        meta = {**meta, "real_time": "held" if rt["held"] else f"not held: {rt['why']}"}
     return write_simulation(
         path, merged.result, merged.metrics, scenario_toml, source="run", extra=extra,
         has_ctrl=merged.has_ctrl, meta=meta,

@@ -33,8 +33,10 @@ def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def bus_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     p = tmp_path_factory.mktemp("bus") / "bus.mcap"
+    # The log tools are under test, not real time (python-can's virtual bus misses deadlines
+    # with every node a thread of one process: issue of the single scheduler).
     r = invoke("run", "paper-dos", "--can-interface", "virtual", "--speed", "0.5", *SHORT,
-               "-o", str(p))  # fmt: skip
+               "--allow-overrun", "-o", str(p))  # fmt: skip
     assert r.exit_code == 0, r.output
     return p
 

@@ -46,10 +46,12 @@ def test_short_virtual_run_json(tmp_path) -> None:
     r = invoke(
         "run", "paper-nodos", "--can-interface", "virtual", "--speed", "0.5", "--json",
         "--set", "scenario.duration_s=1.5", "--set", "metrics.window_s=[0.5,1.5]",
-        "-o", str(out),
+        "--allow-overrun", "-o", str(out),
     )  # fmt: skip
     assert r.exit_code == 0, r.output
-    body = json.loads(r.output)
+    body = json.loads(r.stdout)
+    rt = body["bus"]["real_time"]
+    assert rt["max_miss_rate"] == 0.001 and rt["held"] == (rt["why"] is None)
     assert body["dead_nodes"] == [] and not body["interrupted"]
     assert body["metrics"]["collided"] is False
     b = body["bus"]
@@ -185,12 +187,38 @@ def test_a_run_that_ran_away_stops_and_exits_4(tmp_path) -> None:
         cli,
         ["run", "paper-nodos", "--can-interface", "virtual", "--set",
          "timing.control_period_s=0.2", "--set", "timing.check_sampling=false", "--set",
-         "scenario.duration_s=20", "--set", "metrics.window_s=[0,20]", "-o",
-         str(tmp_path / "r.mcap")],
+         "scenario.duration_s=20", "--set", "metrics.window_s=[0,20]", "--allow-overrun",
+         "-o", str(tmp_path / "r.mcap")],
         env={"NVSC_SEED": None}, catch_exceptions=False,
     )  # fmt: skip
     assert r.exit_code == 4, (r.stdout, r.stderr)
     assert "DIVERGED: vehicle 2 at 2.400 s" in r.stdout
-    err = r.stderr.splitlines()
+    err = [ln for ln in r.stderr.splitlines() if "real time not held" not in ln]
     assert err[0].startswith("run stopped: plant-2 left physical bounds; every node was stopped")
     assert err[-1] == "nvsc: diverged: vehicle 2 at 2.4 s: acceleration -147.4 m/s^2 beyond +-100"
+
+
+OVERLOADED = ("run", "paper-nodos", "--can-interface", "virtual", "--speed", "20", "--set",
+              "scenario.duration_s=2", "--set", "metrics.window_s=[1,2]")  # fmt: skip
+
+
+def test_a_run_that_did_not_hold_real_time_exits_3(tmp_path) -> None:
+    # Twenty times real time: a 10 ms period in 0.5 ms of wall time, for thirteen nodes
+    # sharing one interpreter. No machine keeps that up.
+    r = CliRunner().invoke(cli, [*OVERLOADED, "-o", str(tmp_path / "o.mcap")],
+                           env={"NVSC_SEED": None}, catch_exceptions=False)  # fmt: skip
+    assert r.exit_code == 3, (r.stdout, r.stderr)
+    assert "REAL TIME NOT HELD: deadline misses" in r.stdout
+    last = r.stderr.splitlines()[-1]
+    assert last.startswith("nvsc: real time not held: deadline misses ") and "0.1 %" in last
+    info = invoke("log", "info", str(tmp_path / "o.mcap"))
+    assert "real time  NOT HELD: deadline misses" in info.output
+
+
+def test_allow_overrun_makes_it_a_warning() -> None:
+    r = CliRunner().invoke(cli, [*OVERLOADED, "--allow-overrun", "--json"],
+                           env={"NVSC_SEED": None}, catch_exceptions=False)  # fmt: skip
+    assert r.exit_code != 3, (r.stdout, r.stderr)
+    assert any(ln.startswith("nvsc: warning: real time not held: ")
+               for ln in r.stderr.splitlines()), r.stderr  # fmt: skip
+    assert json.loads(r.stdout)["bus"]["real_time"]["held"] is False
