@@ -266,7 +266,7 @@ def register(cli: click.Group) -> None:
         \b
         Examples:
           nvsc log replay run.mcap                       # prints the group to watch
-          python -m can.viewer -i udp_multicast -c ff11::... --port 43113
+          python -m can.viewer -i udp_multicast -c ff11::... --bus-kwargs port=43113 hop_limit=0
           nvsc log replay run.mcap --transport zenoh --rate 2 --loop 3
         """
         import re
@@ -299,7 +299,9 @@ def register(cli: click.Group) -> None:
             if can_interface == "udp_multicast":
                 ch = can_channel or f"ff11::4e56:{secrets.token_hex(2)}:{secrets.token_hex(2)}:7"
                 cfg.update(channel=ch, port=can_port, hop_limit=0)
-                where = f"udp_multicast group {ch} port {can_port}"
+                where = (f"udp_multicast group {ch} port {can_port} (watch it: python -m "
+                         f"can.viewer -i udp_multicast -c {ch} --bus-kwargs port={can_port} "
+                         "hop_limit=0)")  # fmt: skip
             else:
                 cfg["channel"] = can_channel or "nvsc-replay"
                 where = f"{can_interface} channel {cfg['channel']}"
