@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import sys
 import threading
@@ -31,8 +32,11 @@ def bus_options(fn: Callable[..., Any]) -> Callable[..., Any]:
                      help="python-can interface: udp_multicast (processes on this host), "
                      "virtual (threads of one process), socketcan, or any other."),
         click.option("--can-channel", default=None, metavar="CTRL,PLANT",
-                     help="Channels of the controller and plant sides (e.g. vcan0,vcan1); "
-                     "default: fresh ones for udp_multicast and virtual."),
+                     help="Channels of the controller and plant sides (e.g. vcan0,vcan1; "
+                     "udp_multicast: two ff11:: groups); default: fresh ones for "
+                     "udp_multicast and virtual."),
+        click.option("--can-port", default=None, metavar="CTRL,PLANT",
+                     help="udp_multicast: the UDP ports of the two sides; default: free ones."),
         click.option("--can-bitrate", type=click.IntRange(min=1), default=None,
                      help="Bitrate for real buses."),
         click.option("--zenoh-connect", multiple=True, metavar="ENDPOINT",
@@ -58,6 +62,7 @@ def make_bus(
     zenoh_listen: tuple[str, ...],
     zenoh_mode: str,
     zenoh_config: str | None = None,
+    can_port: str | None = None,
 ) -> BusSpec:
     """The :class:`BusSpec` of the command-line options."""
     from dataclasses import replace
@@ -71,6 +76,16 @@ def make_bus(
             zenoh_config=zenoh_config or "",
         )  # fmt: skip
     opts = {"bitrate": can_bitrate} if can_bitrate else {}
+    ports = None
+    if can_port is not None:
+        if can_interface != "udp_multicast":
+            raise ConfigError("--can-port", "", "only udp_multicast has ports")
+        try:
+            ports = tuple(int(p) for p in can_port.split(","))
+        except ValueError:
+            ports = ()
+        if len(ports) != 2 or not all(1 <= p <= 65535 for p in ports) or ports[0] == ports[1]:
+            raise ConfigError("--can-port", "", f"expected two ports CTRL,PLANT, got {can_port!r}")
     if can_channel is not None:
         parts = tuple(p.strip() for p in can_channel.split(","))
         if len(parts) != 2 or not all(parts):
@@ -79,13 +94,25 @@ def make_bus(
             raise ConfigError(
                 "--can-channel", "", f"the two sides need two channels, got {can_channel!r}"
             )
-        if can_interface in ("udp_multicast",):
-            raise ConfigError(
-                "--can-channel", "", "udp_multicast picks its own ff11:: groups; omit it"
-            )
+        if can_interface == "udp_multicast":
+            bad = [p for p in parts if not p.lower().startswith("ff11:")]
+            if bad:
+                raise ConfigError("--can-channel", "", f"{bad[0]!r} is not an interface-local "
+                                  "IPv6 group (ff11::/16): frames must stay on this host")  # fmt: skip
+            fresh = BusSpec.local("can", "udp_multicast")
+            return replace(fresh, can_channels=(parts[0], parts[1]),
+                           can_ports=ports or fresh.can_ports, can_options=opts)  # fmt: skip
         return BusSpec("can", can_interface, (parts[0], parts[1]), can_options=opts)
     bus = BusSpec.local("can", can_interface)
+    if ports is not None:
+        bus = replace(bus, can_ports=ports)
     return replace(bus, can_options=opts)
+
+
+def _print_bus(bus: BusSpec) -> None:
+    """Where the run's sides are, before it starts (stderr: stdout stays the result)."""
+    for line in bus.describe():
+        click.echo(line, err=True)
 
 
 def register(cli: click.Group) -> None:
@@ -113,8 +140,8 @@ def register(cli: click.Group) -> None:
                   "of exiting 3.")  # fmt: skip
     def run(
         scenario: str, sets: tuple[str, ...], seed: int | None, transport: str,
-        can_interface: str, can_channel: str | None, can_bitrate: int | None,
-        zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
+        can_interface: str, can_channel: str | None, can_port: str | None,
+        can_bitrate: int | None, zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, speed: float, output: str | None, as_json: bool, keep_journals: str | None,
         rt_priority: int, restart: bool, allow_overrun: bool,
     ) -> None:  # fmt: skip
@@ -151,7 +178,7 @@ def register(cli: click.Group) -> None:
         sc = load_scenario(scenario, sets, seed)
         setup = build_setup(sc)
         bus = make_bus(transport, can_interface, can_channel, can_bitrate,
-                       zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config)  # fmt: skip
+                       zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config, can_port)  # fmt: skip
         # Before any node starts: these would otherwise fail in the nodes or after the run.
         check_output_file("--output", output)
         check_zenoh_endpoints(zenoh_connect, zenoh_listen, zenoh_config, zenoh_mode)
@@ -173,6 +200,7 @@ def register(cli: click.Group) -> None:
             setup, dump_toml(sc), bus, speed=speed, threads=can_interface == "virtual"
             and transport == "can", workdir=Path(keep_journals) if keep_journals else None,
             progress=progress, rt_priority=rt_priority, restart=restart,
+            on_bus=None if as_json else _print_bus,
         )  # fmt: skip
         old = install_signal_handlers(sup)
         try:
@@ -198,6 +226,7 @@ def register(cli: click.Group) -> None:
                 "journal_errors": out.journal_errors,
                 "stopped_by": vars(out.stopped_by) if out.stopped_by else None,
                 "wall_s": round(out.wall_s, 3),
+                "bus_spec": json.loads(out.bus.to_json()) if out.bus is not None else None,
             }
             if out.merged is not None:
                 body.update(metrics=out.merged.metrics, bus=out.merged.bus)
@@ -266,7 +295,8 @@ def register(cli: click.Group) -> None:
                   '{"index", "t0_ns", "journal"} from stdin and join the run.')  # fmt: skip
     def node(
         role: str, scenario: str, sets: tuple[str, ...], seed: int | None, index: int,
-        transport: str, can_interface: str, can_channel: str | None, can_bitrate: int | None,
+        transport: str, can_interface: str, can_channel: str | None, can_port: str | None,
+        can_bitrate: int | None,
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, bus_json: str | None, prefix: str | None, journal: str | None, speed: float,
         rt_priority: int, standby: str | None,
@@ -299,8 +329,11 @@ def register(cli: click.Group) -> None:
         else:
             if can_channel is None and transport == "can":
                 raise ConfigError("--can-channel", "", "a node needs the run's CTRL,PLANT channels")
+            if can_port is None and transport == "can" and can_interface == "udp_multicast":
+                raise ConfigError("--can-port", "", "a udp_multicast node needs the run's "
+                                  "CTRL,PLANT ports (nvsc run prints them)")  # fmt: skip
             bus = make_bus(transport, can_interface, can_channel, can_bitrate,
-                           zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config)  # fmt: skip
+                           zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config, can_port)  # fmt: skip
             if prefix:
                 bus = replace(bus, prefix=prefix)
             bus = bus.with_dbc(setup.scenario.bus.dbc)  # as the supervisor does for its nodes

@@ -98,6 +98,24 @@ class BusSpec:
             f"CAN interface {can_interface!r} needs its channels: --can-channel CTRL,PLANT"
         )
 
+    def describe(self) -> list[str]:
+        """Where each side of the run is, one line per side, with the command that joins it
+        (python-can's tools for CAN, a zenoh key expression for zenoh)."""
+        out = []
+        for i, side in enumerate(SIDES):
+            if self.transport == "zenoh":
+                where = ", ".join(self.zenoh_connect or self.zenoh_listen) or "zenoh defaults"
+                out.append(f"{side} side: zenoh keys {self.prefix}/{side}/** via {where}")
+            elif self.can_interface == "udp_multicast":
+                g, port = self.can_channels[i], self.can_ports[i]
+                out.append(
+                    f"{side} side: udp_multicast group {g} port {port} (join: python -m "
+                    f"can.viewer -i udp_multicast -c {g} --bus-kwargs port={port} hop_limit=0)"
+                )
+            else:
+                out.append(f"{side} side: {self.can_interface} channel {self.can_channels[i]}")
+        return out
+
     def to_json(self) -> str:
         """The spec as JSON (passed to node processes)."""
         return json.dumps(asdict(self))

@@ -283,6 +283,9 @@ class Supervisor:
         Where journals, the scenario file and node stderr go (default: a temporary dir).
     progress
         Called with the run time (s) about ten times a second.
+    on_bus
+        Called once with the run's settled bus, before the nodes start (``nvsc run`` prints
+        where each side is and how to join it).
     rt_priority
         SCHED_FIFO priority of the node processes (0: normal scheduling).
     restart
@@ -300,6 +303,7 @@ class Supervisor:
     threads: bool = False
     workdir: Path | None = None
     progress: Callable[[float], None] | None = None
+    on_bus: Callable[[BusSpec], None] | None = None
     rt_priority: int = 10
     restart: bool = False
     keep_journals: bool = True
@@ -361,6 +365,8 @@ class Supervisor:
                 router.acquire()
                 bus = replace(bus, zenoh_connect=(ep,), zenoh_mode="client")
             self.bus = bus
+            if self.on_bus is not None:
+                self.on_bus(bus)
             return self._run(log_path)
         finally:
             if router is not None:
@@ -472,6 +478,9 @@ class Supervisor:
             "transport": self.bus.transport,
             "interface": self.bus.can_interface if self.bus.transport == "can" else "",
             "can_id_map": [list(p) for p in self.bus.can_id_map],
+            # Where every side was (groups and ports, zenoh keys and endpoints): a log says
+            # how to join a run like it, and a live run can be joined from it.
+            "bus": json.loads(self.bus.to_json()),
             "speed": self.speed,
             "dead_nodes": [d.name for d in dead or []],
             "wall_s": wall_s,
@@ -711,6 +720,7 @@ def run_log_meta(run: dict[str, Any]) -> dict[str, str]:
         "kills": json.dumps(run.get("kills", [])),
         "restarts": json.dumps(run.get("restarts", [])),
         "can_id_map": json.dumps(run.get("can_id_map", [])),
+        "bus": json.dumps(run.get("bus", {})),
     }
 
 

@@ -19,7 +19,14 @@ def invoke(*args: str):
     ("args", "needle"),
     [
         (("run", "paper-dos", "--can-channel", "vcan0"), "--can-channel"),
-        (("run", "paper-dos", "--can-channel", "ff11::1,ff11::2"), "udp_multicast picks"),
+        (("run", "paper-dos", "--can-channel", "ff02::1,ff11::2"), "ff11::/16"),
+        (("run", "paper-dos", "--can-port", "5000"), "--can-port"),
+        (("run", "paper-dos", "--can-port", "5000,5000"), "two ports"),
+        (("run", "paper-dos", "--can-interface", "virtual", "--can-port", "1,2"), "only udp"),
+        (
+            ("node", "plant", "paper-dos", "--index", "1", "--can-channel", "ff11::1,ff11::2"),
+            "--can-port",
+        ),
         (("run", "paper-dos", "--can-interface", "socketcan"), "needs its channels"),
         (("run", "paper-dos", "--set", "bus.command_wait=0.3"), "bus.command_wait"),
         (("run", "nope-scenario"), "nope-scenario"),

@@ -23,7 +23,7 @@ from nvsc.runtime.supervisor import RunOutcome, Supervisor
 from nvsc.setup import build_setup
 from nvsc.sim import simulate
 from scenarios import dump_toml, load_scenario
-from transport import frames, ids
+from transport import frames, ids, quant
 from transport.base import open_transport
 
 SHORT = ("scenario.duration_s=6", "metrics.window_s=[3,6]")
@@ -159,8 +159,56 @@ def test_injected_bad_frames_are_counted_and_never_applied(virtual_run: RunOutco
 
 @pytest.fixture(scope="module")
 def udp_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
-    return _run("paper-dos", SHORT, BusSpec.local("can", "udp_multicast"), 0.5,
-                tmp_path_factory.mktemp("udp"))  # fmt: skip
+    """paper-dos over udp_multicast, joined by an outside attacker: python-can's own
+    ``can.Bus`` on the plant side's group (as ``nvsc run`` prints it), not through the proxy,
+    sending forged, replayed, repeated and flooded commands."""
+    import can
+
+    bus = BusSpec.local("can", "udp_multicast")
+    cid = ids.COMMAND.can_id(2)
+
+    def attack(sup: Supervisor) -> None:
+        cfg = bus.can_config("plant")
+        with can.Bus(interface=cfg["interface"], channel=cfg["channel"], port=cfg["port"],
+                     hop_limit=0) as b:  # fmt: skip
+            good: list[bytes] = []
+            t_end = time.monotonic() + 90
+            while len(good) < 60 and time.monotonic() < t_end:
+                m = b.recv(0.5)
+                if m is not None and m.arbitration_id == cid:
+                    good.append(bytes(m.data))
+            if not good:
+                return
+            bad = bytearray(good[-1])
+            bad[4] ^= 0x10  # the CRC no longer matches
+
+            def send(i: int, data: bytes) -> None:
+                b.send(can.Message(arbitration_id=i, data=data, is_extended_id=False))
+
+            send(cid, bytes(bad))
+            send(cid, good[-1][:4])  # truncated
+            send(cid, good[0])  # replayed: old, CRC-valid
+            send(cid, good[-1])  # repeated
+            rng = np.random.default_rng(7)
+            for _ in range(300):  # a flood of random payloads on the command identifier
+                send(cid, rng.integers(0, 256, 8, dtype=np.uint8).tobytes())
+
+    return _run("paper-dos", SHORT, bus, 0.5, tmp_path_factory.mktemp("udp"), attack)
+
+
+def test_an_outside_attacker_on_the_bus_gets_nothing_applied(udp_run: RunOutcome) -> None:
+    assert udp_run.merged is not None
+    link = udp_run.merged.bus["links"]["command/2"]
+    reasons = link["invalid_by_reason"]
+    assert reasons["crc"] >= 100 and reasons["length"] >= 1, reasons
+    assert link["stale"] + reasons["repeated"] >= 2
+    # Every command plant 2 applied is the one its controller sent for that tick.
+    j = udp_run.merged.journals
+    sent = {r["k"]: r["u"] for _, r in j["controller-2"].get("/tick")}
+    got = [(r["k"], r["u_rx"]) for _, r in j["plant-2"].get("/tick") if r["rx"]]
+    assert len(got) > 300
+    for k, u in got:
+        assert u == pytest.approx(float(quant.command(np.array(sent[k]))), abs=1e-9), k
 
 
 def test_udp_multicast_run_matches_the_simulation(udp_run: RunOutcome) -> None:
