@@ -47,6 +47,10 @@ class Transport(ABC):
         #: Frames lost because the receive buffer was full (the oldest go first, as in a
         #: CAN controller's overrun; transports whose kernel drops silently report 0).
         self.rx_overruns = 0
+        #: What arrived but was no classic 11-bit CAN frame (a datagram that does not unpack,
+        #: an extended or out-of-range identifier, a remote or error frame, a payload over 8
+        #: bytes, a foreign key): dropped here and counted, never a reason to stop receiving.
+        self.rx_malformed = 0
 
     @abstractmethod
     def send(self, can_id: int, data: bytes) -> None:

@@ -101,10 +101,30 @@ class CanTransport(Transport):
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            msg = self.bus.recv(left)
+            try:
+                msg = self.bus.recv(left)
+            except can.CanOperationError as exc:
+                # python-can raises this for a datagram it cannot unpack (anyone on the group
+                # can send one: a single foreign datagram once stopped every plant); a failed
+                # socket has an OSError behind it and is a real failure.
+                if exc.__cause__ is None or isinstance(exc.__cause__, OSError):
+                    raise TransportError(f"CAN receive failed: {exc}") from exc
+                self.rx_malformed += 1
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+                continue
             if msg is None:
                 return None
-            if (self._tag is None or msg.channel != self._tag) and (
+            if (
+                msg.is_extended_id
+                or msg.is_fd  # nvsc speaks classic CAN; python-can's udp_multicast takes FD
+                or msg.is_remote_frame
+                or msg.is_error_frame
+                or not 0 <= msg.arbitration_id <= 0x7FF
+                or len(msg.data) > 8
+            ):
+                self.rx_malformed += 1
+            elif (self._tag is None or msg.channel != self._tag) and (
                 self._filters is None or msg.arbitration_id in self._filters
             ):
                 can_id = msg.arbitration_id

@@ -149,16 +149,19 @@ class ZenohTransport(Transport):
         can_id = self._keys.get(key)
         if can_id is None:
             can_id = ids.parse_raw_key(self.prefix, key)
-        if can_id is not None:
-            # zenoh calls back on one thread per subscription: the size check is approximate
-            # by a frame or two, which is all a bound on memory needs.
-            while self._q.qsize() >= self._cap:
-                try:
-                    self._q.get_nowait()
-                except queue.Empty:
-                    break
-                self.rx_overruns += 1
-            self._q.put(RawFrame(can_id, bytes(sample.payload.to_bytes()), self.now_ns()))
+        payload = bytes(sample.payload.to_bytes())
+        if can_id is None or not 0 <= can_id <= 0x7FF or len(payload) > 8:
+            self.rx_malformed += 1
+            return
+        # zenoh calls back on one thread per subscription: the size check is approximate
+        # by a frame or two, which is all a bound on memory needs.
+        while self._q.qsize() >= self._cap:
+            try:
+                self._q.get_nowait()
+            except queue.Empty:
+                break
+            self.rx_overruns += 1
+        self._q.put(RawFrame(can_id, payload, self.now_ns()))
 
     def send(self, can_id: int, data: bytes) -> None:
         pub = self._pubs.get(can_id)

@@ -279,6 +279,12 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
             for name, jd in sorted(journals.items())
             if jd.get("/end")
         },
+        # What each node received that was no CAN frame at all (foreign datagrams or keys).
+        "rx_malformed": {
+            name: int(jd.get("/end")[0][1].get("rx_malformed", 0))
+            for name, jd in sorted(journals.items())
+            if jd.get("/end")
+        },
     }
     bus["real_time"] = real_time(bus, setup.scenario.bus.max_miss_rate)
     return Merged(result, has_ctrl[cut], metrics, bus, journals)

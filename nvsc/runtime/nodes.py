@@ -131,7 +131,8 @@ class Node(ABC):
             ru = resource.getrusage(getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF))
             self.log("/end", {"stopped": stop.is_set(), "cpu_s": ru.ru_utime + ru.ru_stime,
                               "cpu_run_s": ru.ru_utime + ru.ru_stime - self._cpu0,
-                              "rx_overruns": sum(t.rx_overruns for t in self.ports.values())})  # fmt: skip
+                              "rx_overruns": sum(t.rx_overruns for t in self.ports.values()),
+                              "rx_malformed": sum(t.rx_malformed for t in self.ports.values())})  # fmt: skip
             self.hello(FINISHED)
         finally:
             if self.journal is not None:

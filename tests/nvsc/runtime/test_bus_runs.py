@@ -161,8 +161,10 @@ def test_injected_bad_frames_are_counted_and_never_applied(virtual_run: RunOutco
 def udp_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
     """paper-dos over udp_multicast, joined by an outside attacker: python-can's own
     ``can.Bus`` on the plant side's group (as ``nvsc run`` prints it), not through the proxy,
-    sending forged, replayed, repeated and flooded commands."""
+    sending forged, replayed, repeated and flooded commands, and a datagram that does not
+    unpack on each side."""
     import can
+    import msgpack
 
     bus = BusSpec.local("can", "udp_multicast")
     cid = ids.COMMAND.can_id(2)
@@ -192,6 +194,15 @@ def udp_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
             rng = np.random.default_rng(7)
             for _ in range(300):  # a flood of random payloads on the command identifier
                 send(cid, rng.integers(0, 256, 8, dtype=np.uint8).tobytes())
+            # One datagram python-can cannot unpack (a standard frame with id 0x800) on each
+            # side: it once stopped every node that heard it.
+            bad_dgram = msgpack.packb({"arbitration_id": 0x800, "is_extended_id": False,
+                                       "data": b"\0" * 8, "timestamp": 0.0}, use_bin_type=True)  # fmt: skip
+            b._multicast.send(bad_dgram)
+            c = bus.can_config("ctrl")
+            with can.Bus(interface=c["interface"], channel=c["channel"], port=c["port"],
+                         hop_limit=0) as b2:  # fmt: skip
+                b2._multicast.send(bad_dgram)
 
     return _run("paper-dos", SHORT, bus, 0.5, tmp_path_factory.mktemp("udp"), attack)
 
@@ -209,6 +220,12 @@ def test_an_outside_attacker_on_the_bus_gets_nothing_applied(udp_run: RunOutcome
     assert len(got) > 300
     for k, u in got:
         assert u == pytest.approx(float(quant.command(np.array(sent[k]))), abs=1e-9), k
+    # The undecodable datagrams: counted by every node that heard them, and none died.
+    assert not udp_run.dead
+    bad = udp_run.merged.bus["rx_malformed"]
+    assert all(bad[f"plant-{i}"] >= 1 for i in range(1, 6)), bad
+    assert all(bad[f"controller-{i}"] >= 1 for i in range(1, 6)), bad
+    assert bad["proxy"] >= 2 and bad["logger"] >= 2, bad
 
 
 def test_udp_multicast_run_matches_the_simulation(udp_run: RunOutcome) -> None:
