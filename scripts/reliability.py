@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -295,6 +296,12 @@ def kills_section(seconds: float) -> str:
             + "\n".join(rows))  # fmt: skip
 
 
+KILLS_INTRO = """CAN udp_multicast, speed 0.5, paper-dos shortened to {seconds:g} s with its DoS; the
+supervisor sends SIGKILL at {kill_at:g} s run time. Journals are flushed every
+`bus.flush_interval_s` (0.1 s wall time): *lost* is the wall time between the node's last journal
+record and its kill, which must stay under one flush interval plus one period. A killed node's
+arrays stop; the run log keeps everything the other nodes wrote."""
+
 SOAK_WHY = """Why the earlier soaks collided, and why these do not: of the soak's faults, only
 the corrupt-state one on vehicle 5 denies a vehicle its own state (0.02-0.08 s every 3 s on
 average). Before the stale-measurement rule (docs/safety.md) its controller kept integrating
@@ -336,6 +343,12 @@ def main() -> None:
     t0 = time.time()
     old = Path(a.out).read_text() if Path(a.out).exists() else ""
 
+    def measured(t_start: float, how: str) -> str:  # kept with its section by keep()
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=False).stdout.strip() or "unknown"  # fmt: skip
+        return (f"_Measured {time.strftime('%Y-%m-%d')} at commit {head} (`{how}`, "
+                f"{time.time() - t_start:.0f} s)._")  # fmt: skip
+
     def keep(title: str) -> str:  # a section this run does not regenerate
         i = old.find(f"\n## {title}")
         if i < 0:
@@ -347,6 +360,7 @@ def main() -> None:
         key_file = Path(kd) / "mac.key"
         key_file.write_bytes(os.urandom(32))  # a fresh key per campaign, never logged
         if a.only in (None, "faults"):
+            t_f = time.time()
             only = set(a.transports.split(",")) if a.transports else None
             tables, all_zero, collided, no_mac = faults_section(a.seconds, str(key_file), only,
                                                                 old)  # fmt: skip
@@ -361,21 +375,33 @@ def main() -> None:
                 "applied | collision | min gap (m) |\n| --- | --- | --- | --- | --- |\n"
                 + "\n".join(no_mac)
             )  # fmt: skip
+            faults = measured(t_f, "--only faults") + "\n\n" + faults
         else:
             faults = keep("Faults and attacks")
-        kills = kills_section(a.seconds) if a.only in (None, "kills") else keep("Process faults")
+        if a.only in (None, "kills"):
+            t_k = time.time()
+            kills = KILLS_INTRO.format(seconds=a.seconds, kill_at=KILL_AT_S)
+            kills = (
+                measured(t_k, "--only kills") + "\n\n" + kills + "\n\n" + kills_section(a.seconds)
+            )
+        else:
+            kills = keep("Process faults")
     # Written before the soak too, so that a long soak that fails loses nothing else.
     for stage in ("before the soak", "final"):
         if stage == "final":
-            soaks = (soak_section(a.soak_minutes, a.soak_minutes_zenoh)
-                     if a.only in (None, "soak") else keep("Soak"))  # fmt: skip
+            if a.only in (None, "soak"):
+                t_s = time.time()
+                soaks = soak_section(a.soak_minutes, a.soak_minutes_zenoh)
+                soaks = measured(t_s, "--only soak") + "\n\n" + soaks
+            else:
+                soaks = keep("Soak")
         else:
             soaks = keep("Soak") if a.only not in (None, "soak") else "(the soak is running)"
         text = f"""# Reliability: faults, attacks, process faults, soak
 
-Regenerate with `OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/reliability.py` (this run:
-{time.time() - t0:.0f} s, {time.strftime("%Y-%m-%d")}; `--only faults|kills|soak` redoes one
-section). Each fault row is one bus run of paper-dos shortened to {a.seconds:g} s (seed 0, default
+Regenerate with `OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/reliability.py` (the last run:
+{time.time() - t0:.0f} s, {time.strftime("%Y-%m-%d")}; `--only faults|kills|soak` redoes one section, and each section says when
+it was measured). Each fault row is one bus run of paper-dos shortened to {a.seconds:g} s (seed 0, default
 preset, hold input, default `[e2e]` thresholds), with the fault applied by the proxy to every
 frame of vehicle {VEHICLE}'s link between {WINDOW[0]:g} s and {WINDOW[1]:g} s (about
 {(WINDOW[1] - WINDOW[0]) / 0.01:.0f} periods): its commands (command link), or its
@@ -403,12 +429,6 @@ the drop rows.
 {faults}
 
 ## Process faults
-
-CAN udp_multicast, speed 0.5, paper-dos shortened to {a.seconds:g} s with its DoS; the supervisor
-sends SIGKILL at {KILL_AT_S:g} s run time. Journals are flushed every `bus.flush_interval_s` (0.1 s
-wall time): *lost* is the wall time between the node's last journal record and its kill, which
-must stay under one flush interval plus one period. A killed node's arrays stop; the run log keeps
-everything the other nodes wrote.
 
 {kills}
 
