@@ -200,7 +200,9 @@ def test_a_run_that_ran_away_stops_and_exits_4(tmp_path) -> None:
     )  # fmt: skip
     assert r.exit_code == 4, (r.stdout, r.stderr)
     assert "DIVERGED: vehicle 2 at 2.400 s" in r.stdout
-    err = [ln for ln in r.stderr.splitlines() if "real time not held" not in ln]
+    err = [ln for ln in r.stderr.splitlines()
+           if "real time not held" not in ln and " side: " not in ln]  # fmt: skip
+    assert "ctrl side: virtual channel nvsc-" in r.stderr  # where the run was, said first
     assert err[0].startswith("run stopped: plant-2 left physical bounds; every node was stopped")
     assert err[-1] == "nvsc: diverged: vehicle 2 at 2.4 s: acceleration -147.4 m/s^2 beyond +-100"
 
