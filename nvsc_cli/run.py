@@ -109,6 +109,52 @@ def make_bus(
     return replace(bus, can_options=opts)
 
 
+def _auto_speed(
+    scenario: str, sets: tuple[str, ...], seed: int | None, bus: BusSpec, can_interface: str,
+    transport: str, rt_priority: int, quiet: bool, allow_overrun: bool,
+) -> tuple[float, list[Any]]:  # fmt: skip
+    """``--speed auto``: the fastest speed whose probe held real time (exit 3 if none did)."""
+    from dataclasses import replace
+
+    from nvsc.runtime.autospeed import SPEEDS, choose_speed, probe_sets
+    from nvsc.runtime.busspec import BusSpec
+    from nvsc.runtime.supervisor import Supervisor
+    from nvsc.setup import build_setup
+    from scenarios import dump_toml, load_scenario
+
+    base = load_scenario(scenario, sets, seed)
+    psc = load_scenario(scenario, (*sets, *probe_sets(base.scenario.duration_s)), seed)
+    psetup = build_setup(psc)
+
+    def run_at(sp: float) -> Any:
+        # A fresh bus per probe: no probe's late frames reach the next one.
+        fresh = bus.transport == "zenoh" or bus.can_interface in ("udp_multicast", "virtual")
+        b = bus
+        if fresh:
+            b = replace(BusSpec.local(bus.transport, bus.can_interface),
+                        can_options=bus.can_options, zenoh_connect=bus.zenoh_connect,
+                        zenoh_listen=bus.zenoh_listen, zenoh_mode=bus.zenoh_mode,
+                        zenoh_config=bus.zenoh_config)  # fmt: skip
+        sup = Supervisor(psetup, dump_toml(psc), b, speed=sp, rt_priority=rt_priority,
+                         threads=can_interface == "virtual" and transport == "can")  # fmt: skip
+        return sup.run(None)
+
+    chosen, probes = choose_speed(run_at)
+    if not quiet:
+        for p in probes:
+            verdict = "held" if p.held else f"did not hold ({p.why})"
+            click.echo(f"speed auto: {p.speed:g} {verdict}", err=True)
+    if chosen is None:
+        if not allow_overrun:
+            click.echo(f"nvsc: real time not held at any speed down to {SPEEDS[-1]:g} "
+                       "(--speed auto)", err=True)  # fmt: skip
+            sys.exit(EXIT_OVERRUN)
+        chosen = SPEEDS[-1]
+    if not quiet:
+        click.echo(f"speed auto: running at {chosen:g}", err=True)
+    return chosen, probes
+
+
 def _print_bus(bus: BusSpec) -> None:
     """Where the run's sides are, before it starts (stderr: stdout stays the result)."""
     for line in bus.describe():
@@ -119,11 +165,22 @@ def register(cli: click.Group) -> None:
     """Add ``run`` and ``node`` to the ``nvsc`` group."""
     from nvsc_cli.main import FiniteFloat, _dump_json, scenario_options
 
+    class Speed(click.ParamType):
+        """A speed, or ``auto``."""
+
+        name = "speed"
+
+        def convert(self, value: Any, param: Any, ctx: Any) -> Any:
+            if isinstance(value, str) and value.strip().lower() == "auto":
+                return "auto"
+            return FiniteFloat(0.05, 20.0).convert(value, param, ctx)
+
     @cli.command()
     @scenario_options
     @bus_options
-    @click.option("--speed", type=FiniteFloat(0.05, 20.0), default=1.0, show_default=True,
-                  help="Run time per wall time (0.25 = four times slower).")  # fmt: skip
+    @click.option("--speed", type=Speed(), default="1.0", show_default=True,
+                  help="Run time per wall time (0.25 = four times slower), or auto: probe "
+                  "1, 0.5, 0.25, 0.1 with 3 s runs and take the first that holds real time.")  # fmt: skip
     @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
                   help="Write the run's MCAP log.")  # fmt: skip
     @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
@@ -185,6 +242,10 @@ def register(cli: click.Group) -> None:
         check_can_bus(bus)
         check_output_dir("--keep-journals", keep_journals)  # last: it creates the directory
         end_s = setup.n_ticks * setup.period_ns / 1e9
+        probes = None
+        if speed == "auto":
+            speed, probes = _auto_speed(scenario, sets, seed, bus, can_interface, transport,
+                                        rt_priority, as_json, allow_overrun)  # fmt: skip
         progress = None
         bar = None
         if sys.stderr.isatty() and not as_json:
@@ -224,6 +285,7 @@ def register(cli: click.Group) -> None:
                 "kills": [vars(k) for k in out.kills],
                 "restarts": [vars(r) for r in out.restarts],
                 "journal_errors": out.journal_errors,
+                "speed_auto": [vars(p) for p in probes] if probes is not None else None,
                 "stopped_by": vars(out.stopped_by) if out.stopped_by else None,
                 "wall_s": round(out.wall_s, 3),
                 "bus_spec": json.loads(out.bus.to_json()) if out.bus is not None else None,

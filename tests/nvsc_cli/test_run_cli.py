@@ -231,3 +231,21 @@ def test_allow_overrun_makes_it_a_warning() -> None:
     assert any(ln.startswith("nvsc: warning: real time not held: ")
                for ln in r.stderr.splitlines()), r.stderr  # fmt: skip
     assert json.loads(r.stdout)["bus"]["real_time"]["held"] is False
+
+
+def test_speed_auto_reports_its_probes_and_runs_at_the_chosen_speed() -> None:
+    r = CliRunner().invoke(
+        cli,
+        ["run", "paper-nodos", "--can-interface", "virtual", "--speed", "auto", "--json",
+         "--allow-overrun", "--set", "scenario.duration_s=0.4", "--set",
+         "metrics.window_s=[0.2,0.4]"],
+        env={"NVSC_SEED": None}, catch_exceptions=False,
+    )  # fmt: skip
+    body = json.loads(r.stdout)
+    probes = body["speed_auto"]
+    assert [p["speed"] for p in probes] == [1.0, 0.5, 0.25, 0.1][: len(probes)]
+    assert all(p["held"] == (p["why"] is None) for p in probes)
+    held = [p["speed"] for p in probes if p["held"]]
+    # The first that held is run (none: --allow-overrun runs at the slowest).
+    assert body["speed"] == (held[0] if held else 0.1)
+    assert held == held[:1] and (not held or probes[-1]["held"])
