@@ -575,6 +575,11 @@ def soak(
     }  # fmt: skip
     m = out.merged
     report["completed"] = bool(m is not None and m.metrics["complete"] and not out.interrupted)
+    # A run that left physical bounds is stopped there (docs/safety.md): on an overloaded
+    # machine that is the platoon's outcome of the misses, and the report says so.
+    report["stopped_by"] = vars(out.stopped_by) if out.stopped_by is not None else None
+    report["diverged"] = m.metrics["diverged"] if m is not None else None
+    report["real_time"] = m.bus["real_time"] if m is not None else None
     if m is not None:
         report["misses"] = miss_trend(m, setup, warmup_s, bin_s)
         report["vehicles"] = {v: {"min_gap_m": g} for v, g in m.metrics["min_gap_m"].items()}
