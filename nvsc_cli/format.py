@@ -195,6 +195,10 @@ def bus_text(b: dict[str, Any]) -> str:
             f"{side} side: {ld['frames']} frames, CAN load {100 * ld['share_of_500kbit']:.1f} % "
             "of 500 kbit/s"
         )
+    alerts = {name: lk["conflict"] for name, lk in b["links"].items() if lk.get("conflict")}
+    if alerts:
+        out.append("INTRUSION ALERTS (two different valid frames for one tick: a sender other "
+                   "than the link's own): " + ", ".join(f"{k}: {v}" for k, v in alerts.items()))  # fmt: skip
     rt = b.get("real_time")
     if rt is not None and not rt["held"]:
         out.append(f"REAL TIME NOT HELD: {rt['why']}; these figures are an overloaded "

@@ -40,6 +40,10 @@ _TAG_MASK = (1 << PAIR_TAG.length) - 1
 assert _TAG_SHIFT + PAIR_TAG.length <= 8
 
 
+#: Ticks of valid frames a command receiver remembers for its intrusion check.
+SEEN_TICKS = 32
+
+
 @dataclass
 class ReceiverCounts:
     """Frames seen by one receiver, by outcome."""
@@ -55,6 +59,10 @@ class ReceiverCounts:
     sm_rejected: int = 0
     #: Of ``accepted``: state pairs used although a tick or more late (newer than the last).
     late: int = 0
+    #: Intrusion alerts: a second valid (CRC, MAC if any) frame for a tick with other data
+    #: than the first. The link's own sender sends one frame per tick, so one of the two came
+    #: from somebody else; counted wherever it arrives (before or after its deadline).
+    conflict: int = 0
 
     @property
     def invalid(self) -> int:
@@ -144,6 +152,8 @@ class CommandReceiver:
     mac_key: bytes | None = None
     _link: _Link = field(init=False)
     _pending: frames.Command | None = field(init=False, default=None)
+    #: Data of the valid frames of the last ticks, by sequence number (intrusion check).
+    _seen: dict[int, set[bytes]] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         self._link = _Link(CounterCheck(self.max_delta), StateMachine(self.sm))
@@ -173,6 +183,7 @@ class CommandReceiver:
         if cmd is None:
             return None
         assert isinstance(cmd, frames.Command)
+        self._check_conflict(cmd, raw.data, expect_seq)
         # Freshness before the counter: a replayed or late frame must not move the counter,
         # or it could make the next genuine frame look out of sequence.
         if expect_seq is not None and cmd.seq != expect_seq % 65536:
@@ -188,6 +199,22 @@ class CommandReceiver:
         link.counts.accepted += 1
         self._pending = cmd
         return cmd
+
+    def _check_conflict(self, cmd: frames.Command, data: bytes, expect_seq: int | None) -> None:
+        """Count an intrusion alert if another valid frame of this tick carried other data."""
+        tick = cmd.seq
+        if expect_seq is not None:  # the frame's full tick, for the MAC's freshness
+            tick = expect_seq - ((expect_seq - cmd.seq) % 65536)
+        if self.mac_key is not None and not secoc.verify(cmd, data, self.mac_key, tick):
+            return  # not authentic: counted as such where it matters, no alert
+        seen = self._seen.get(cmd.seq)
+        if seen is None:
+            self._seen[cmd.seq] = {data}
+            while len(self._seen) > SEEN_TICKS:
+                del self._seen[next(iter(self._seen))]
+        elif data not in seen:  # one alert per distinct frame, however often it repeats
+            seen.add(data)
+            self._link.counts.conflict += 1
 
     def tick(self, t_ns: int) -> float:
         """Apply the newest accepted command (if any) at ``t_ns``; returns the input (m/s^2)."""

@@ -79,3 +79,34 @@ def test_stale_command_is_rejected_before_the_counter_moves() -> None:
     assert rx.on_frame(old, expect_seq=21) is None and rx.counts.stale == 1
     assert rx.on_frame(raw(21), expect_seq=21) is not None
     assert rx.counts.wrong_sequence == 0 and rx.counts.accepted == 2
+
+
+def test_two_different_valid_commands_for_one_tick_raise_an_alert() -> None:
+    # An on-bus forger with the DBC's CRC and a guessed counter beats the genuine frame of
+    # tick 1; the genuine one, read at the next tick, is stale, and the pair is the alert.
+    r = receiver()
+    r.on_frame(raw(frames.Command(2, 0, 1.0, 0)), expect_seq=0)
+    r.tick(0)
+    forged = raw(frames.Command(2, 1, 20.0, 1))
+    genuine = raw(frames.Command(2, 1, 1.1, 1))
+    assert r.on_frame(forged, expect_seq=1) is not None  # E2E alone cannot tell
+    r.tick(P)
+    assert r.counts.conflict == 0
+    assert r.on_frame(genuine, expect_seq=2) is None  # stale by now ...
+    assert r.counts.conflict == 1 and r.counts.stale == 1  # ... and the second of its tick
+    # Repeats and duplicates of one frame are no alert (a duplicating bus, a replay).
+    for _ in range(3):
+        r.on_frame(genuine, expect_seq=2)
+    assert r.counts.conflict == 1
+
+
+def test_a_forgery_failing_its_mac_raises_no_alert() -> None:
+    from transport import secoc
+
+    key = bytes(range(32))
+    r = CommandReceiver(2, DeadlineMonitor.start(1, 0, 3 * P, "hold"), mac_key=key)
+    good = frames.Command(2, 0, 1.0, 0)
+    assert r.on_frame(raw(secoc.authenticate(good, key, 0)), expect_seq=0) is not None
+    forged = frames.Command(2, 0, 20.0, 0)
+    assert r.on_frame(raw(secoc.authenticate(forged, bytes(32), 0)), expect_seq=0) is None
+    assert r.counts.mac == 1 and r.counts.conflict == 0
