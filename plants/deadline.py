@@ -101,6 +101,16 @@ class DeadlineMonitor:
         self.timeout_since_ns[late] = t_ns
         return self.applied()
 
+    def declare_timeout(self, t_ns: int, i: int, u_hold: float) -> None:
+        """Treat plant ``i``'s link as timed out from ``t_ns`` on (an attacked link), with
+        ``u_hold`` as the last trusted input (what ``hold`` and ``fallback`` keep)."""
+        self.u_last[i] = u_hold
+        if not self.timed_out[i]:
+            self.timed_out[i] = True
+            self.timeout_since_ns[i] = t_ns
+        # The deadline counts from here: only a command accepted after it ends the timeout.
+        self.last_rx_ns[i] = min(self.last_rx_ns[i], t_ns - self.deadline_ns)
+
     def applied(self) -> NDArray[np.float64]:
         """The input the plants apply now (m/s^2)."""
         if self.action in ("hold", "fallback"):  # the fallback replaces it downstream

@@ -42,6 +42,12 @@ assert _TAG_SHIFT + PAIR_TAG.length <= 8
 
 #: Ticks of valid frames a command receiver remembers for its intrusion check.
 SEEN_TICKS = 32
+#: Ticks a command link is treated as attacked after an intrusion alert (1 s at 10 ms):
+#: its commands are not applied, the plant takes its timeout action and reports hold, so
+#: the controller freezes its adaptation; each new alert extends it.
+ATTACK_TICKS = 100
+#: On an alert for tick ``s`` the plant holds the input accepted for tick ``s - 2`` or before.
+ALARM_MARGIN = 2
 
 
 @dataclass
@@ -63,6 +69,8 @@ class ReceiverCounts:
     #: than the first. The link's own sender sends one frame per tick, so one of the two came
     #: from somebody else; counted wherever it arrives (before or after its deadline).
     conflict: int = 0
+    #: Valid frames not used because the link was treated as attacked (``ATTACK_TICKS``).
+    quarantined: int = 0
 
     @property
     def invalid(self) -> int:
@@ -154,6 +162,12 @@ class CommandReceiver:
     _pending: frames.Command | None = field(init=False, default=None)
     #: Data of the valid frames of the last ticks, by sequence number (intrusion check).
     _seen: dict[int, set[bytes]] = field(init=False, default_factory=dict)
+    #: Inputs accepted for the last ticks, by sequence number (the last trusted one).
+    _accepted: dict[int, float] = field(init=False, default_factory=dict)
+    #: The link is treated as attacked until this tick (exclusive).
+    _attacked_until: int = field(init=False, default=-1)
+    #: An alert not yet acted on: the sequence number it concerns.
+    _alarm: int | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         self._link = _Link(CounterCheck(self.max_delta), StateMachine(self.sm))
@@ -189,6 +203,9 @@ class CommandReceiver:
         if expect_seq is not None and cmd.seq != expect_seq % 65536:
             link.counts.stale += 1
             return None
+        if self.attacked(cmd.seq if expect_seq is None else expect_seq):
+            link.counts.quarantined += 1
+            return None
         if self.mac_key is not None and not secoc.verify(
             cmd, raw.data, self.mac_key, cmd.seq if expect_seq is None else expect_seq
         ):
@@ -198,7 +215,23 @@ class CommandReceiver:
             return None
         link.counts.accepted += 1
         self._pending = cmd
+        self._accepted[cmd.seq] = cmd.u_mps2
+        while len(self._accepted) > SEEN_TICKS:
+            del self._accepted[next(iter(self._accepted))]
         return cmd
+
+    @property
+    def pending(self) -> frames.Command | None:
+        """The command :meth:`tick` will apply (the newest accepted since the last tick)."""
+        return self._pending
+
+    @pending.setter
+    def pending(self, cmd: frames.Command | None) -> None:
+        self._pending = cmd
+
+    def attacked(self, tick: int) -> bool:
+        """Whether the link is treated as attacked at ``tick`` (after an intrusion alert)."""
+        return tick < self._attacked_until
 
     def _check_conflict(self, cmd: frames.Command, data: bytes, expect_seq: int | None) -> None:
         """Count an intrusion alert if another valid frame of this tick carried other data."""
@@ -215,6 +248,9 @@ class CommandReceiver:
         elif data not in seen:  # one alert per distinct frame, however often it repeats
             seen.add(data)
             self._link.counts.conflict += 1
+            now = tick if expect_seq is None else expect_seq
+            self._attacked_until = max(self._attacked_until, now + ATTACK_TICKS)
+            self._alarm = cmd.seq
 
     def tick(self, t_ns: int) -> float:
         """Apply the newest accepted command (if any) at ``t_ns``; returns the input (m/s^2)."""
@@ -222,6 +258,19 @@ class CommandReceiver:
         self._pending = None
         self._link.end_period()
         was_timed_out = bool(self.monitor.timed_out[0])
+        if self._alarm is not None:
+            # One of the two frames of that tick was forged, and the one applied may be it:
+            # hold what was accepted before it, and let no command in until the alarm ends.
+            s = self._alarm
+            self._alarm = None
+            cmd = None
+            # A forger that answers each genuine frame with one for the next tick has its
+            # frames queued ahead of the genuine ones: which of two ticks was disputed first
+            # depends on arrival order, so the input held is one from before both.
+            before = {q: u for q, u in self._accepted.items()
+                      if ALARM_MARGIN <= (s - q) % 65536 < 32768}  # fmt: skip
+            self.monitor.declare_timeout(t_ns, 0, list(before.values())[-1] if before else 0.0)
+            self._accepted = before
         if cmd is None:
             out = self.monitor.update(t_ns, np.zeros(1, np.bool_), np.zeros(1), 0)
         else:

@@ -222,6 +222,7 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
             "stale": c.get("stale", 0),
             "sm_rejected": c.get("sm_rejected", 0),
             "conflict": c.get("conflict", 0),
+            "quarantined": c.get("quarantined", 0),
             "invalid_by_reason": {r: c.get(r, 0) for r in REASONS},
         }
         sid, tid = ids.VEHICLE_STATE.can_id(v), ids.PLANT_STATUS.can_id(v)

@@ -24,6 +24,7 @@ Each node writes a journal (:mod:`nvsc.runtime.journal`); the supervisor merges 
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import os
 import resource
@@ -294,6 +295,7 @@ class PlantNode(Node):
         ahead = s.leader.x[0] if i == 1 else s.x_init[i - 2]
         ahead_x = np.array(ahead, dtype=np.float64)
         ahead_k = 0  # the tick at which the predecessor's state was last heard
+        alerts = 0  # intrusion alerts of the command link so far
         for k in range(self.n_ticks):
             if stop.is_set():
                 break
@@ -322,6 +324,20 @@ class PlantNode(Node):
                 cmd = rx.on_frame(f, expect_seq=k)
                 if cmd is not None:
                     rx_ns = f.t_ns
+            # What is queued already, before the command is applied: a second valid frame
+            # for this tick (a forger's or the genuine one) is an intrusion alert now, not
+            # a tick later (a forger that sends ahead would else keep the genuine frames
+            # queued behind its own). The first accepted command stays the one applied.
+            while cmd is not None and (f := port.recv(0.0)) is not None:
+                if f.can_id == radar_id:
+                    with contextlib.suppress(NvscError):  # damaged: keep the last reading
+                        st = frames.decode(f.can_id, f.data)
+                        ahead_x = np.array([st.p_m, st.v_mps, st.a_mps2])  # type: ignore[union-attr]
+                        ahead_k = k
+                else:
+                    pending = rx.pending
+                    rx.on_frame(f, expect_seq=k)
+                    rx.pending = pending
             t_busy = time.monotonic_ns()
             was = bool(monitor.timed_out[0])
             sm_was = rx.state
@@ -334,6 +350,9 @@ class PlantNode(Node):
                 u = float(act.apply(np.array([u]), monitor.timed_out, x, meas)[0])
             if rx.state != sm_was:
                 self.log("/e2e", {"k": k, "source": i, "state": rx.state})
+            if rx.counts.conflict > alerts:
+                alerts = rx.counts.conflict
+                self.log("/event", {"k": k, "kind": "intrusion", "t_ns": t_k})
             now_out = bool(monitor.timed_out[0])
             if now_out and not was:
                 self.log("/event", {"k": k, "kind": "timeout", "t_ns": t_k})

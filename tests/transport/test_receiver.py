@@ -5,7 +5,7 @@ from __future__ import annotations
 from plants.deadline import DeadlineMonitor
 from transport import frames, ids
 from transport.base import RawFrame
-from transport.receiver import CommandReceiver
+from transport.receiver import ATTACK_TICKS, CommandReceiver
 
 P = 10_000_000
 
@@ -110,3 +110,30 @@ def test_a_forgery_failing_its_mac_raises_no_alert() -> None:
     forged = frames.Command(2, 0, 20.0, 0)
     assert r.on_frame(raw(secoc.authenticate(forged, bytes(32), 0)), expect_seq=0) is None
     assert r.counts.mac == 1 and r.counts.conflict == 0
+
+
+def test_an_alert_makes_the_plant_hold_the_last_trusted_input() -> None:
+    r = receiver("hold")
+    for k in range(3):
+        r.on_frame(raw(frames.Command(2, k, 1.0 + k, k % 16)), expect_seq=k)
+        r.tick(k * P)
+    # Tick 3: the forgery (+20 m/s^2, CRC and counter right) is applied, as E2E cannot tell.
+    assert r.on_frame(raw(frames.Command(2, 3, 20.0, 3)), expect_seq=3) is not None
+    assert r.tick(3 * P) == 20.0
+    # The genuine frame of tick 3 comes late: the alert. The link is now attacked: the plant
+    # times out at once and holds tick 1's input (ALARM_MARGIN before the disputed tick: the
+    # forger's frames may have been queued ahead of two genuine ones), not the forgery.
+    r.on_frame(raw(frames.Command(2, 3, 4.0, 3)), expect_seq=4)
+    assert r.counts.conflict == 1
+    assert r.tick(4 * P) == 2.0 and r.status().hold
+    # Genuine and forged frames alike are not applied while the link is attacked ...
+    for k in range(5, 5 + 50):
+        assert r.on_frame(raw(frames.Command(2, k, 9.0, k % 16)), expect_seq=k) is None
+        assert r.tick(k * P) == 2.0 and r.status().hold
+    assert r.counts.quarantined == 50
+    # ... and commands are applied again once the attack is over.
+    k = 4 + ATTACK_TICKS
+    for j in range(k, k + 10):
+        r.on_frame(raw(frames.Command(2, j, 1.5, j % 16)), expect_seq=j)
+        u = r.tick(j * P)
+    assert u == 1.5 and not r.status().hold

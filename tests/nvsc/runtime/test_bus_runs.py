@@ -391,3 +391,59 @@ def test_a_runaway_stops_every_node_of_a_bus_run(tmp_path: Path) -> None:
         if ticks:
             last_s = max(r["k"] for _, r in ticks) * period_s
             assert last_s <= out.stopped_by.run_s + 1.0, (name, last_s, out.stopped_by)
+
+
+def test_a_forger_with_the_crc_and_a_guessed_counter_is_detected_and_held_off(
+    tmp_path: Path,
+) -> None:
+    """No MAC: an outside sender (python-can's own can.Bus on the plant side) answers each of
+    20 genuine commands of vehicle 2 at once with a forgery for the next tick: CRC from the
+    DBC, counter and sequence guessed right, 20 m/s^2 more. Two valid frames for one tick are
+    an intrusion alert whichever comes first; the link is then treated as attacked."""
+    import can
+
+    from transport.receiver import ATTACK_TICKS
+
+    bus = BusSpec.local("can", "udp_multicast")
+    cid = ids.COMMAND.can_id(2)
+    forged_seqs: list[int] = []
+
+    def forge(sup: Supervisor) -> None:
+        cfg = bus.can_config("plant")
+        with can.Bus(interface=cfg["interface"], channel=cfg["channel"], port=cfg["port"],
+                     hop_limit=0) as b:  # fmt: skip
+            seen = 0
+            t_end = time.monotonic() + 90
+            while len(forged_seqs) < 20 and time.monotonic() < t_end:
+                m = b.recv(0.5)
+                # python-can loops this endpoint's own frames back (channel None): answer
+                # only the run's frames (its endpoints tag theirs).
+                if m is None or m.arbitration_id != cid or m.channel is None:
+                    continue
+                seen += 1
+                if seen < 150:  # into the run (about 1.5 s)
+                    continue
+                c = frames.decode(cid, bytes(m.data))
+                assert isinstance(c, frames.Command)
+                f = frames.Command(2, (c.seq + 1) % 65536, c.u_mps2 + 20.0, (c.alive + 1) % 16)
+                b.send(can.Message(arbitration_id=cid, data=frames.encode(f)[1],
+                                   is_extended_id=False))  # fmt: skip
+                forged_seqs.append(f.seq)
+
+    out = _run("paper-dos", SHORT, bus, 0.5, tmp_path, forge)
+    assert out.merged is not None and not out.dead and len(forged_seqs) == 20
+    link = out.merged.bus["links"]["command/2"]
+    assert link["conflict"] >= 1 and link["quarantined"] > 0, link
+    m = out.merged.metrics
+    assert not m["collided"] and m["diverged"] is None
+    # A forgery was applied at most once per alert (it beat the genuine frame of its tick).
+    j = out.merged.journals
+    sent = {r["k"]: r["u"] for _, r in j["controller-2"].get("/tick")}
+    wrong = [r["k"] for _, r in j["plant-2"].get("/tick")
+             if r["rx"] and abs(r["u_rx"] - float(quant.command(np.array(sent[r["k"]])))) > 1e-9]  # fmt: skip
+    assert len(wrong) <= link["conflict"], (wrong, link)
+    # The plant held while the link was attacked, and reported it (the controller froze).
+    hold = out.merged.result.hold[:, 1]
+    assert hold.sum() >= ATTACK_TICKS // 2, int(hold.sum())
+    kinds = [e["kind"] for _, e in j["plant-2"].get("/event")]
+    assert "intrusion" in kinds

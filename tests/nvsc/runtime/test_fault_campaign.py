@@ -95,8 +95,12 @@ def test_command_faults_b_with_the_mac_on_the_in_process_bus(tmp_path: Path, key
     lk = out.merged.bus["links"]
     for v in (1, 2):
         assert lk[f"command/{v}"]["invalid_by_reason"]["crc"] >= 90, v
-    # A forged counter comes after the genuine command: stale by the time the plant reads it.
-    assert lk["command/3"]["stale"] + lk["command/3"]["invalid_by_reason"]["wrong_sequence"] >= 90
+    # A forged counter comes right after the genuine command: the plant reads it in the same
+    # tick (it drains what is queued before applying) and the MAC refuses it; read a tick
+    # later it is stale. Either way never used, and no alert (it is not authentic).
+    c3, why = lk["command/3"], lk["command/3"]["invalid_by_reason"]
+    assert c3["stale"] + why["wrong_sequence"] + why["mac"] >= 90, c3
+    assert c3["conflict"] == 0, c3
     assert lk["command/4"]["invalid_by_reason"]["crc"] >= 90
     assert lk["command/5"]["invalid_by_reason"]["mac"] >= 90  # valid CRC, counter, sequence
     # The receivers distrust the attacked links: good frames are not used there either.
