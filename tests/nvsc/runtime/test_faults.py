@@ -80,10 +80,12 @@ def test_replay_and_forgeries_are_rejected_by_the_receiver() -> None:
         elif "data_id" in spec:  # a CRC error every period: INVALID after two, the plant holds
             assert applied == want[:2] and rx.counts.sm_rejected == 78, spec
             assert rx.counts.crc == 80 and rx.state == "invalid", spec
-        else:  # the counter re-synchronises on each forgery: the genuine frames fall out of
-            # sequence too, and the link is INVALID from the second period on
-            assert applied == want[:1] and rx.counts.wrong_sequence == 158, spec
-            assert rx.state == "invalid", spec
+        else:  # a forged counter with a valid CRC is a second valid frame for the tick:
+            # an intrusion alert per tick, and the link is treated as attacked from the
+            # first one on (nothing applied after the first genuine command)
+            c = rx.counts
+            assert applied == want[:1] and c.conflict == 80 and c.quarantined == 159, spec
+            assert rx.status().hold, spec
 
 
 STATE_MODES = ('mode="delay", delay_s=0.004, jitter_s=0.004', 'mode="duplicate", copies=3',
