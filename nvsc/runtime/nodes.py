@@ -24,7 +24,6 @@ Each node writes a journal (:mod:`nvsc.runtime.journal`); the supervisor merges 
 
 from __future__ import annotations
 
-import contextlib
 import heapq
 import os
 import resource
@@ -34,6 +33,7 @@ from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from controllers.nvsc import NvscController, TickInputs, heard_view, view_sums
 from nvsc.errors import NvscError, TransportError
@@ -228,6 +228,18 @@ class LeaderNode(Node):
             self.log("/tick", {"k": k, "late_ns": late, "busy_ns": time.monotonic_ns() - t_send})
 
 
+def _ahead(
+    f: RawFrame, x: NDArray[np.float64], heard_k: int, k: int
+) -> tuple[NDArray[np.float64], int]:
+    """The predecessor's state from its state frame heard at tick ``k`` (a damaged frame:
+    the last reading and the tick it was heard stay)."""
+    try:
+        st = frames.decode(f.can_id, f.data)
+    except NvscError:
+        return x, heard_k
+    return np.array([st.p_m, st.v_mps, st.a_mps2]), k  # type: ignore[union-attr]
+
+
 #: A plant checks its gap for a runaway only against a predecessor state heard within this
 #: many ticks (a killed predecessor's last frame would otherwise look like a crash).
 GAP_CHECK_FRESH_TICKS = 10
@@ -314,12 +326,7 @@ class PlantNode(Node):
                 if f is None:
                     break
                 if f.can_id == radar_id:
-                    try:
-                        st = frames.decode(f.can_id, f.data)
-                        ahead_x = np.array([st.p_m, st.v_mps, st.a_mps2])  # type: ignore[union-attr]
-                        ahead_k = k
-                    except NvscError:
-                        pass  # a damaged frame: the sensor keeps its last reading
+                    ahead_x, ahead_k = _ahead(f, ahead_x, ahead_k, k)
                     continue
                 cmd = rx.on_frame(f, expect_seq=k)
                 if cmd is not None:
@@ -330,10 +337,7 @@ class PlantNode(Node):
             # queued behind its own). The first accepted command stays the one applied.
             while cmd is not None and (f := port.recv(0.0)) is not None:
                 if f.can_id == radar_id:
-                    with contextlib.suppress(NvscError):  # damaged: keep the last reading
-                        st = frames.decode(f.can_id, f.data)
-                        ahead_x = np.array([st.p_m, st.v_mps, st.a_mps2])  # type: ignore[union-attr]
-                        ahead_k = k
+                    ahead_x, ahead_k = _ahead(f, ahead_x, ahead_k, k)
                 else:
                     pending = rx.pending
                     rx.on_frame(f, expect_seq=k)
