@@ -51,7 +51,9 @@ def test_run_help_has_examples() -> None:
 def test_short_virtual_run_json(tmp_path) -> None:
     out = tmp_path / "run.mcap"
     r = invoke(
-        "run", "paper-nodos", "--can-interface", "virtual", "--speed", "0.5", "--json",
+        # 0.25: at 0.5 a loaded CI machine missed 93 % of the deadlines and the platoon ran
+        # away (exit 4); the JSON's contents are under test here, not real time.
+        "run", "paper-nodos", "--can-interface", "virtual", "--speed", "0.25", "--json",
         "--set", "scenario.duration_s=1.5", "--set", "metrics.window_s=[0.5,1.5]",
         "--allow-overrun", "-o", str(out),
     )  # fmt: skip
