@@ -8,6 +8,7 @@ group (``ff11::/16``) with ``hop_limit = 0``, so no frame leaves the machine.
 
 from __future__ import annotations
 
+import queue
 import time
 import uuid
 from typing import Any
@@ -28,6 +29,36 @@ def check_local_only(interface: str, channel: str, config: dict[str, Any]) -> No
         )
     if config.get("hop_limit", 1) != 0:
         raise TransportError("udp_multicast needs hop_limit=0 (frames must stay on this host)")
+
+
+class _Message(can.Message):
+    """A :class:`can.Message` whose deep copy is a plain copy with its own payload.
+
+    python-can's ``virtual`` bus deep-copies every frame once per receiver; the generic
+    ``deepcopy`` of the payload (a ``bytearray`` through ``__reduce_ex__``) made that 30 us a
+    copy, 7 ms of every 10 ms period for the paper's platoon, so a virtual-bus run could not
+    hold real time. The copy made here is equal field by field.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, Any] | None) -> can.Message:
+        c = can.Message.__new__(can.Message)
+        c.timestamp, c.arbitration_id, c.is_extended_id = (self.timestamp, self.arbitration_id,
+                                                           self.is_extended_id)  # fmt: skip
+        c.is_remote_frame, c.is_error_frame, c.channel = (self.is_remote_frame,
+                                                          self.is_error_frame, self.channel)  # fmt: skip
+        c.dlc, c.data, c.is_fd, c.is_rx = self.dlc, bytearray(self.data), self.is_fd, self.is_rx
+        c.bitrate_switch, c.error_state_indicator = (self.bitrate_switch,
+                                                     self.error_state_indicator)  # fmt: skip
+        return c
+
+
+#: python-can interfaces whose filters are applied in Python after a frame was received.
+SOFTWARE_FILTERED = frozenset({"virtual", "udp_multicast"})
+#: Frames of other traffic a receive discards after its timeout before it gives up (a
+#: poll drains what is queued, but a flood must not hold it for ever).
+MAX_DISCARD = 256
 
 
 @TRANSPORTS.register("can")
@@ -73,6 +104,12 @@ class CanTransport(Transport):
             config["can_filters"] = [
                 f | {"can_id": self._to_wire.get(f["can_id"], f["can_id"])} for f in filters
             ]
+        # Interfaces that filter in software anyway (after unpacking) get the filters here
+        # only: python-can's ``recv(0)`` returns ``None`` on a frame its filter rejects, with
+        # more frames still queued, so a polling receiver would fall behind its queue.
+        sw_filters = config.get("can_filters")
+        if interface in SOFTWARE_FILTERED:
+            config.pop("can_filters", None)
         try:
             self.bus = can.Bus(interface=interface, channel=channel, **config)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
@@ -80,10 +117,14 @@ class CanTransport(Transport):
                 f"cannot open CAN interface {interface!r} channel {channel!r}: {exc}"
             ) from exc
         self.interface = interface
+        # python-can's virtual bus is a queue per endpoint: read it directly (its generic
+        # ``recv`` costs 7 us a frame, and every endpoint of a virtual channel receives, and
+        # must drop, every frame of it).
+        vq = getattr(self.bus, "queue", None) if interface == "virtual" else None
+        self._vq: queue.Queue[can.Message] | None = vq if isinstance(vq, queue.Queue) else None
         # Software filtering of udp_multicast/virtual happens in python-can after the
         # unpacking; a set lookup here is as cheap and covers interfaces that ignore filters.
-        filters = config.get("can_filters")
-        self._filters = None if not filters else {f["can_id"] for f in filters}  # wire ids
+        self._filters = None if not sw_filters else {f["can_id"] for f in sw_filters}  # wire ids
         # udp_multicast loops every frame back to its sender (python-can does not implement
         # receive_own_messages=False there); the packed message carries its channel field,
         # so each endpoint tags what it sends and drops its own echoes.
@@ -91,7 +132,7 @@ class CanTransport(Transport):
 
     def send(self, can_id: int, data: bytes) -> None:
         wire = self._to_wire.get(can_id, can_id) if self._to_wire else can_id
-        msg = can.Message(arbitration_id=wire, data=data, is_extended_id=False, channel=self._tag)
+        msg = _Message(arbitration_id=wire, data=data, is_extended_id=False, channel=self._tag)
         try:
             self.bus.send(msg)
         except can.CanError as exc:
@@ -99,10 +140,13 @@ class CanTransport(Transport):
 
     def recv(self, timeout_s: float | None = None) -> RawFrame | None:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        discarded = 0
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if left == 0.0 and discarded > MAX_DISCARD:
+                return None
             try:
-                msg = self.bus.recv(left)
+                msg = self._next(left)
             except can.CanOperationError as exc:
                 # python-can raises this for a datagram it cannot unpack (anyone on the group
                 # can send one: a single foreign datagram once stopped every plant); a failed
@@ -110,8 +154,7 @@ class CanTransport(Transport):
                 if exc.__cause__ is None or isinstance(exc.__cause__, OSError):
                     raise TransportError(f"CAN receive failed: {exc}") from exc
                 self.rx_malformed += 1
-                if deadline is not None and time.monotonic() >= deadline:
-                    return None
+                discarded += 1
                 continue
             if msg is None:
                 return None
@@ -129,14 +172,32 @@ class CanTransport(Transport):
             ):
                 can_id = msg.arbitration_id
                 if not self._to_wire:
-                    return RawFrame(can_id, bytes(msg.data), self.now_ns())
+                    return RawFrame(can_id, bytes(msg.data), self._arrival_ns(msg))
                 own = self._from_wire.get(can_id)
                 if own is not None:
-                    return RawFrame(own, bytes(msg.data), self.now_ns())
+                    return RawFrame(own, bytes(msg.data), self._arrival_ns(msg))
                 if can_id not in self._to_wire:  # else: other traffic on a moved identifier
-                    return RawFrame(can_id, bytes(msg.data), self.now_ns())
-            if deadline is not None and time.monotonic() >= deadline:
-                return None
+                    return RawFrame(can_id, bytes(msg.data), self._arrival_ns(msg))
+            # Not for this endpoint: the next queued frame may be, even past the timeout.
+            discarded += 1
+
+    def _next(self, left: float | None) -> can.Message | None:
+        if self._vq is None:
+            return self.bus.recv(left)
+        try:
+            return self._vq.get_nowait() if left == 0.0 else self._vq.get(timeout=left)
+        except queue.Empty:
+            return None
+
+    def _arrival_ns(self, msg: can.Message) -> int:
+        """When ``msg`` reached this endpoint (monotonic ns). python-can's ``virtual`` bus
+        stamps a frame with ``time.time()`` as it puts it in every receiver's queue: that is
+        its arrival, however late the receiver reads it (nodes that share a thread read in
+        turn). Other interfaces: the time it is read here."""
+        now = time.monotonic_ns()
+        if self.interface != "virtual" or not msg.timestamp:
+            return now
+        return min(now, now - (time.time_ns() - round(msg.timestamp * 1e9)))
 
     def _close(self) -> None:
         self.bus.shutdown()

@@ -24,9 +24,29 @@ from crccheck.crc import Crc8SaeJ1850
 COUNTER_MOD = 16
 
 
+def _table(poly: int) -> tuple[int, ...]:
+    out = []
+    for b in range(256):
+        c = b
+        for _ in range(8):
+            c = ((c << 1) ^ poly) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        out.append(c)
+    return tuple(out)
+
+
+#: CRC-8 SAE J1850 by table: crccheck's bitwise loop took 16 us a frame, the largest share
+#: of a frame's encoding (the tests check the table against crccheck).
+_J1850 = _table(Crc8SaeJ1850._poly)
+
+
 def crc8(data_id: int, payload_after_crc: bytes) -> int:
     """CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xor-out 0xFF) over data ID and payload."""
-    return int(Crc8SaeJ1850.calc(data_id.to_bytes(2, "little") + payload_after_crc))
+    t = _J1850
+    c = t[0xFF ^ (data_id & 0xFF)]
+    c = t[c ^ ((data_id >> 8) & 0xFF)]
+    for b in payload_after_crc:
+        c = t[c ^ b]
+    return c ^ 0xFF
 
 
 class CounterStatus(enum.Enum):

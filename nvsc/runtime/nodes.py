@@ -30,6 +30,7 @@ import resource
 import threading
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Generator
 from typing import Any, ClassVar
 
 import numpy as np
@@ -41,6 +42,7 @@ from nvsc.registry import Registry
 from nvsc.runtime.busspec import BusSpec
 from nvsc.runtime.clock import RunClock
 from nvsc.runtime.journal import Journal
+from nvsc.runtime.sched import Body, Op, Recv, RecvAny, drive, sleep_until
 from nvsc.setup import RunSetup
 from nvsc.sim import Divergence, divergence
 from plants.actuation import Actuation, Radar, range_truth
@@ -113,7 +115,18 @@ class Node(ABC):
     # -- life cycle -------------------------------------------------------------------
 
     def run(self, stop: threading.Event) -> None:
-        """Open, announce, wait for the start, run every tick, close (even on errors)."""
+        """Run this node alone on this thread: its waits block (``nvsc node``)."""
+        drive(self.body(stop))
+
+    def cpu_s(self) -> float:
+        """CPU time this node used so far (s): this thread's, unless its host says otherwise
+        (a scheduler hosting many nodes on one thread counts each one's share)."""
+        ru = resource.getrusage(getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF))
+        return ru.ru_utime + ru.ru_stime
+
+    def body(self, stop: threading.Event) -> Body:
+        """The node's whole life as a body (:mod:`nvsc.runtime.sched`): open, announce, wait
+        for the start, run every tick, close (even on errors)."""
         try:
             self.ports = self.bus.open_sides(self.sides, self.interest())
             if self.journal_path is not None:
@@ -123,15 +136,13 @@ class Node(ABC):
                     round(self.setup.scenario.bus.flush_interval_s * 1e9),
                 )
             self.prepare()
-            self.clock = self.await_start(stop)
-            ru = resource.getrusage(getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF))
-            self._cpu0 = ru.ru_utime + ru.ru_stime
+            self.clock = yield from self.await_start(stop)
+            cpu0 = self.cpu_s()
             self.log("/start", {"t0_unix_ns": self.clock.t0_unix_ns,
                                 "t0_mono_ns": self.clock.t0_mono_ns, "speed": self.clock.speed})  # fmt: skip
-            self.main(self.clock, stop)
-            ru = resource.getrusage(getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF))
-            self.log("/end", {"stopped": stop.is_set(), "cpu_s": ru.ru_utime + ru.ru_stime,
-                              "cpu_run_s": ru.ru_utime + ru.ru_stime - self._cpu0,
+            yield from self.main(self.clock, stop)
+            cpu = self.cpu_s()
+            self.log("/end", {"stopped": stop.is_set(), "cpu_s": cpu, "cpu_run_s": cpu - cpu0,
                               "rx_overruns": sum(t.rx_overruns for t in self.ports.values()),
                               "rx_malformed": sum(t.rx_malformed for t in self.ports.values())})  # fmt: skip
             self.hello(FINISHED)
@@ -158,36 +169,51 @@ class Node(ABC):
                 if state != FINISHED:
                     raise
 
-    def await_start(self, stop: threading.Event) -> RunClock:
-        """Send hellos until a ``RunStart`` arrives; returns the run clock."""
-        port = self.ports[self.start_side or self.sides[0]]
-        give_up = time.monotonic() + START_TIMEOUT_S
-        next_hello = 0.0
+    def recv_any(self, until_ns: int) -> Recv | RecvAny:
+        """The wait for the next frame of any of this node's sides (see :meth:`got`)."""
+        if len(self.sides) == 1:
+            return Recv(self.ports[self.sides[0]], until_ns)
+        return RecvAny(tuple((side, self.ports[side]) for side in self.sides), until_ns)
+
+    def got(self, outcome: Any) -> tuple[str, RawFrame] | None:
+        """What a :meth:`recv_any` wait brought, as ``(side, frame)``."""
+        if outcome is None or isinstance(outcome, tuple):
+            return outcome
+        return self.sides[0], outcome
+
+    def await_start(self, stop: threading.Event) -> Generator[Op, Any, RunClock]:
+        """Send hellos until a ``RunStart`` arrives on the start side; returns the run clock.
+        Other frames meanwhile go to :meth:`on_early_frame`."""
+        start_side = self.start_side or self.sides[0]
+        give_up = time.monotonic_ns() + round(START_TIMEOUT_S * 1e9)
+        next_hello = 0
         while not stop.is_set():
-            now = time.monotonic()
+            now = time.monotonic_ns()
             if now > give_up:
                 raise RunAborted(f"{self.name}: no RunStart within {START_TIMEOUT_S:.0f} s")
             if now >= next_hello:
                 self.hello(READY)
-                next_hello = now + HELLO_PERIOD_S
-            f = port.recv(max(0.0, min(HELLO_PERIOD_S, next_hello - time.monotonic())))
-            if f is not None and f.can_id == ids.RUN_START.can_id():
+                next_hello = now + round(HELLO_PERIOD_S * 1e9)
+            got = self.got((yield self.recv_any(next_hello)))
+            if got is None:
+                continue
+            side, f = got
+            if side == start_side and f.can_id == ids.RUN_START.can_id():
                 start = frames.decode(f.can_id, f.data)
                 assert isinstance(start, frames.RunStart)
                 self.on_start_frame(f)
                 return RunClock.start(start.t0_ns, self.speed)
-            if f is not None:
-                self.on_early_frame(f)
+            self.on_early_frame(side, f)
         raise RunAborted(f"{self.name}: stopped before the start")
 
     def on_start_frame(self, f: RawFrame) -> None:  # noqa: B027 - an optional hook
         """Hook: the start frame itself (the logger records it)."""
 
-    def on_early_frame(self, f: RawFrame) -> None:  # noqa: B027 - an optional hook
-        """Hook: a frame received while waiting for the start."""
+    def on_early_frame(self, side: str, f: RawFrame) -> None:  # noqa: B027 - an optional hook
+        """Hook: a frame received on ``side`` while waiting for the start."""
 
     @abstractmethod
-    def main(self, clock: RunClock, stop: threading.Event) -> None:
+    def main(self, clock: RunClock, stop: threading.Event) -> Body:
         """Run the ticks."""
 
     def log(self, topic: str, obj: dict[str, Any]) -> None:
@@ -210,7 +236,7 @@ class LeaderNode(Node):
     role = "leader"
     sides = ("plant",)
 
-    def main(self, clock: RunClock, stop: threading.Event) -> None:
+    def main(self, clock: RunClock, stop: threading.Event) -> Body:
         port = self.ports["plant"]
         n_sub = self.setup.n_sub
         x0 = self.setup.leader.x[::n_sub][: self.n_ticks]
@@ -218,7 +244,7 @@ class LeaderNode(Node):
         for k in range(self.n_ticks):
             if stop.is_set():
                 return
-            late = clock.sleep_until(self.tick_ns(k))
+            late = yield from sleep_until(clock.mono_of(self.tick_ns(k)))
             t_send = time.monotonic_ns()
             p, v, a = (float(c) for c in np.clip(x0[k], quant.STATE_LO, quant.STATE_HI))
             port.send_pair(
@@ -276,7 +302,7 @@ class PlantNode(Node):
             s.disturbance.select([i - 1])(np.zeros(s.n_sub))
         divergence(s, 0, s.x_init[i - 1 : i], np.zeros(1), np.zeros(1), first_vehicle=i)  # jit
 
-    def main(self, clock: RunClock, stop: threading.Event) -> None:
+    def main(self, clock: RunClock, stop: threading.Event) -> Body:
         s = self.setup
         i = self.index
         pc = s.scenario.plant
@@ -312,7 +338,7 @@ class PlantNode(Node):
             if stop.is_set():
                 break
             t_k = self.tick_ns(k)
-            late = clock.sleep_until(t_k)
+            late = yield from sleep_until(clock.mono_of(t_k))
             t_wake = time.monotonic_ns()
             p, v, a = (float(c) for c in quant.state(x[0]))
             port.send_pair(frames.VehicleState(i, p, v, a, tag=k % 4),
@@ -322,7 +348,7 @@ class PlantNode(Node):
             rx_ns = -1
             give_up = clock.mono_of(t_k + wait_ns)
             while cmd is None:
-                f = recv_until(port, give_up)
+                f = yield Recv(port, give_up)
                 if f is None:
                     break
                 if f.can_id == radar_id:
@@ -335,7 +361,7 @@ class PlantNode(Node):
             # for this tick (a forger's or the genuine one) is an intrusion alert now, not
             # a tick later (a forger that sends ahead would else keep the genuine frames
             # queued behind its own). The first accepted command stays the one applied.
-            while cmd is not None and (f := port.recv(0.0)) is not None:
+            while cmd is not None and (f := (yield Recv(port, None))) is not None:
                 if f.can_id == radar_id:
                     ahead_x, ahead_k = _ahead(f, ahead_x, ahead_k, k)
                 else:
@@ -417,13 +443,13 @@ class ControllerNode(Node):
         if self.resume_t0_ns is None:  # a standby warmed up before it was called
             warm_up(self.setup)
 
-    def await_start(self, stop: threading.Event) -> RunClock:
+    def await_start(self, stop: threading.Event) -> Generator[Op, Any, RunClock]:
         if self.resume_t0_ns is None:
-            return super().await_start(stop)
+            return (yield from super().await_start(stop))
         self.hello(RUNNING)
         return RunClock.start(self.resume_t0_ns, self.speed)
 
-    def main(self, clock: RunClock, stop: threading.Event) -> None:
+    def main(self, clock: RunClock, stop: threading.Event) -> Body:
         s = self.setup
         i = self.index
         n = s.n
@@ -474,12 +500,12 @@ class ControllerNode(Node):
                 self.log("/skip", {"from": k, "to": int(now_k)})
                 k = int(now_k)
             t_k = self.tick_ns(k)
-            late = clock.sleep_until(t_k)
+            late = yield from sleep_until(clock.mono_of(t_k))
             give_up = clock.mono_of(t_k + wait_ns)
             k16 = k % 65536
             fresh: set[int] = set()
             while len(fresh) < want:
-                f = recv_until(port, give_up)
+                f = yield Recv(port, give_up)
                 if f is None:
                     break
                 h = rxs.on_frame(f, k)
@@ -583,7 +609,7 @@ class ProxyNode(Node):
         ctrl = {k.can_id(v) for k in ids.TO_PLANT for v in _vehicles(self.setup)}
         return {"ctrl": ctrl | {start}, "plant": _to_controller_ids(self.setup) | {start}}
 
-    def main(self, clock: RunClock, stop: threading.Event) -> None:
+    def main(self, clock: RunClock, stop: threading.Event) -> Body:
         s = self.setup
         windows: dict[tuple[str, int], np.ndarray] = {}
         for link in s.links:
@@ -596,9 +622,7 @@ class ProxyNode(Node):
         }
         self.forwarded: dict[int, int] = {}
         self.dropped: dict[int, int] = {}
-        lock = threading.Lock()
         end_ns = s.n_ticks * s.period_ns + s.period_ns
-        errors: list[BaseException] = []
 
         def attacked(cid: int, t_run: int) -> tuple[str, int] | None:
             kind, v = ids.lookup(cid)
@@ -615,94 +639,73 @@ class ProxyNode(Node):
         from nvsc.runtime.faults import FaultInjector
 
         injector = FaultInjector(s, clock.speed) if s.faults else None
+        heap: list[tuple[int, int, str, int, bytes]] = []  # delayed emissions
+        n_pushed = 0
 
-        def pump(src: str) -> None:
+        def emit(dst: str, cid: int, data: bytes) -> None:
+            if data:
+                self.ports[dst].send(cid, data)
+            elif injector is not None:
+                held = injector.release(cid)
+                if held is not None:
+                    self.ports[dst].send(cid, held)
+
+        next_beat = 0
+        while not stop.is_set():
+            until = time.monotonic_ns() + 50_000_000
+            if heap:
+                until = min(until, heap[0][0])
+            got = self.got((yield self.recv_any(until)))
+            now = time.monotonic_ns()
+            while heap and heap[0][0] <= now:
+                _, _, dst, cid, data = heapq.heappop(heap)
+                emit(dst, cid, data)
+            if now >= next_beat:
+                # A heartbeat, so that the journal shows how far the proxy got even between
+                # drops, and what was written reaches the file in time.
+                next_beat = now + HEARTBEAT_NS
+                self.log("/alive", {"t_run_ns": clock.run_of(now)})
+                if self.journal is not None:
+                    self.journal.maybe_flush()
+            if got is None:
+                if clock.now_run_ns() > end_ns and not heap:
+                    break
+                continue
+            src, f = got
             dst, allowed = route[src]
-            rx, tx = self.ports[src], self.ports[dst]
-            heap: list[tuple[int, int, int, bytes]] = []  # delayed emissions
-            n_pushed = 0
-
-            def emit(cid: int, data: bytes) -> None:
-                if data:
-                    tx.send(cid, data)
-                elif injector is not None:
-                    with lock:
-                        held = injector.release(cid)
-                    if held is not None:
-                        tx.send(cid, held)
-
-            next_beat = 0
-            try:
-                while not stop.is_set():
-                    timeout = 0.05
-                    if heap:
-                        timeout = max(0.0, min(timeout, (heap[0][0] - time.monotonic_ns()) / 1e9))
-                    f = rx.recv(timeout)
-                    now = time.monotonic_ns()
-                    while heap and heap[0][0] <= now:
-                        _, _, cid, data = heapq.heappop(heap)
-                        emit(cid, data)
-                    if now >= next_beat:
-                        # A heartbeat, so that the journal shows how far the proxy got even
-                        # between drops, and what was written reaches the file in time.
-                        next_beat = now + HEARTBEAT_NS
-                        with lock:
-                            self.log("/alive", {"side": src, "t_run_ns": clock.run_of(now)})
-                            if self.journal is not None:
-                                self.journal.maybe_flush()
-                    if f is None:
-                        if clock.now_run_ns() > end_ns and not heap:
-                            return
-                        continue
-                    if f.can_id not in allowed:
-                        continue
-                    t_run = clock.run_of(f.t_ns)
-                    hit = attacked(f.can_id, t_run)
-                    if hit is not None:
-                        with lock:
-                            self.dropped[f.can_id] = self.dropped.get(f.can_id, 0) + 1
-                            self.log(
-                                "/drop",
-                                {"side": src, "id": f.can_id, "link": hit[0], "vehicle": hit[1],
-                                 "t_run_ns": t_run, "data": f.data.hex()},
-                            )  # fmt: skip
-                        continue
-                    if injector is not None:
-                        with lock:  # both sides' threads use the one injector
-                            ems = injector.process(f.can_id, f.data, now, t_run)
-                        if any(e.altered for e in ems):
-                            with lock:
-                                self.log("/fault", {"id": f.can_id, "t_run_ns": t_run,
-                                                    "in": f.data.hex(),
-                                                    "out": [[e.can_id, e.data.hex(),
-                                                             e.due_ns - now] for e in ems]})  # fmt: skip
-                        for e in ems:
-                            if e.due_ns <= now:
-                                emit(e.can_id, e.data)
-                            else:
-                                n_pushed += 1
-                                heapq.heappush(heap, (e.due_ns, n_pushed, e.can_id, e.data))
+            if f.can_id not in allowed:
+                continue
+            t_run = clock.run_of(f.t_ns)
+            hit = attacked(f.can_id, t_run)
+            if hit is not None:
+                self.dropped[f.can_id] = self.dropped.get(f.can_id, 0) + 1
+                self.log(
+                    "/drop",
+                    {"side": src, "id": f.can_id, "link": hit[0], "vehicle": hit[1],
+                     "t_run_ns": t_run, "data": f.data.hex()},
+                )  # fmt: skip
+                continue
+            if injector is not None:
+                ems = injector.process(f.can_id, f.data, now, t_run)
+                if any(e.altered for e in ems):
+                    self.log("/fault", {"id": f.can_id, "t_run_ns": t_run, "in": f.data.hex(),
+                                        "out": [[e.can_id, e.data.hex(), e.due_ns - now]
+                                                for e in ems]})  # fmt: skip
+                for e in ems:
+                    if e.due_ns <= now:
+                        emit(dst, e.can_id, e.data)
                     else:
-                        tx.send(f.can_id, f.data)
-                    with lock:
-                        self.forwarded[f.can_id] = self.forwarded.get(f.can_id, 0) + 1
-            except BaseException as exc:  # reported by main, which owns the journal
-                errors.append(exc)
-                stop.set()
-
-        threads = [threading.Thread(target=pump, args=(side,), daemon=True) for side in self.sides]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+                        n_pushed += 1
+                        heapq.heappush(heap, (e.due_ns, n_pushed, dst, e.can_id, e.data))
+            else:
+                self.ports[dst].send(f.can_id, f.data)
+            self.forwarded[f.can_id] = self.forwarded.get(f.can_id, 0) + 1
         self.log(
             "/counts",
             {"forwarded": {str(k): v for k, v in sorted(self.forwarded.items())},
              "dropped": {str(k): v for k, v in sorted(self.dropped.items())},
              "faults": dict(injector.counts) if injector is not None else {}},
         )  # fmt: skip
-        if errors:
-            raise errors[0]
 
 
 @NODES.register("logger")
@@ -711,55 +714,31 @@ class LoggerNode(Node):
 
     role = "logger"
     sides = ("ctrl", "plant")
-    start_side = "plant"  # the controller side has its own recorder thread
+    start_side = "plant"
 
     def interest(self) -> dict[str, set[int] | None]:
         return {"ctrl": None, "plant": None}
 
     def on_start_frame(self, f: RawFrame) -> None:
-        self._raw_locked("plant", f)
+        self._raw("plant", f)
 
-    def on_early_frame(self, f: RawFrame) -> None:
-        self._raw_locked("plant", f)
+    def on_early_frame(self, side: str, f: RawFrame) -> None:
+        self._raw(side, f)
 
     def _raw(self, side: str, f: RawFrame) -> None:
         if self.journal is not None:
             self.journal.write("/raw", f.t_ns, {"side": side, "id": f.can_id, "data": f.data.hex()})
 
-    def await_start(self, stop: threading.Event) -> RunClock:
-        # The controller side is recorded from the start too.
-        self._early_stop = threading.Event()
-        self._lock = threading.Lock()
-        self._t = threading.Thread(target=self._record, args=("ctrl", stop), daemon=True)
-        self._t.start()
-        return super().await_start(stop)
-
-    def _record(self, side: str, stop: threading.Event) -> None:
-        port = self.ports[side]
-        while not stop.is_set() and not self._early_stop.is_set():
-            f = port.recv(0.05)
-            if f is not None:
-                self._raw_locked(side, f)
-
-    def main(self, clock: RunClock, stop: threading.Event) -> None:
-        port = self.ports["plant"]
+    def main(self, clock: RunClock, stop: threading.Event) -> Body:
         end_ns = self.n_ticks * self.period_ns + self.period_ns
         while not stop.is_set() and clock.now_run_ns() < end_ns:
-            f = port.recv(0.05)
-            if f is not None:
-                self._raw_locked("plant", f)
-        self._early_stop.set()
-        self._t.join()
-
-    def _raw_locked(self, side: str, f: RawFrame) -> None:
-        with self._lock:
-            self._raw(side, f)
-
-
-def recv_until(port: Transport, give_up_mono_ns: int) -> RawFrame | None:
-    """The next frame on ``port``, or ``None`` once monotonic time ``give_up_mono_ns`` passed."""
-    left = (give_up_mono_ns - time.monotonic_ns()) / 1e9
-    return port.recv(left) if left > 0 else None
+            got = self.got((yield self.recv_any(time.monotonic_ns() + 50_000_000)))
+            if got is not None:
+                self._raw(*got)
+        # What is still queued was on the bus before the end (a logger hosted with other
+        # nodes records between their ticks, so it may be behind).
+        while (got := self.got((yield self.recv_any(time.monotonic_ns())))) is not None:
+            self._raw(*got)
 
 
 def warm_up(setup: RunSetup) -> None:

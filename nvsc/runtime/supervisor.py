@@ -22,7 +22,6 @@ import sys
 import tempfile
 import threading
 import time
-import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -33,6 +32,7 @@ from nvsc.runtime.busspec import BusSpec, free_port
 from nvsc.runtime.journal import JournalData
 from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
 from nvsc.runtime.nodes import NODES, Node, warm_up
+from nvsc.runtime.sched import Scheduler, Task
 from nvsc.setup import RunSetup
 from transport import frames, ids
 from transport.base import Transport
@@ -213,7 +213,8 @@ class _Child:
         self.role, self.index = role, index
         self.name = _name(role, index)
         self.proc: subprocess.Popen[bytes] | None = None
-        self.thread: threading.Thread | None = None
+        #: A node hosted by this process's scheduler (python-can ``virtual``).
+        self.task: Task | None = None
         self.stderr_path: Path | None = None
         self.error: str | None = None
         self.stop = threading.Event()
@@ -227,7 +228,7 @@ class _Child:
     def alive(self) -> bool:
         if self.proc is not None:
             return self.proc.poll() is None
-        return self.thread is not None and self.thread.is_alive()
+        return self.task is not None and not self.task.done
 
     def returncode(self) -> int | None:
         if self.proc is not None:
@@ -318,6 +319,7 @@ class Supervisor:
     _toml: Path | None = None
     _n_standby: int = 0
     _stopped_by: StopRecord | None = None
+    _sched: Scheduler | None = None
 
     def __post_init__(self) -> None:
         for i, link in enumerate(self.setup.scenario.dos.links):
@@ -400,6 +402,8 @@ class Supervisor:
         try:
             for role, index in node_names(setup):
                 self.children.append(self._spawn(role, index, toml))
+            if self._sched is not None:
+                self._sched.start()
             if self.restart:
                 self._standby = self._spawn_standby(toml)
             self._await_hellos(hellos)
@@ -582,15 +586,16 @@ class Supervisor:
         if self.threads:
             node = NODES[role](self.setup, self.bus, index, journal, self.speed)
 
-            def target(node: Node = node, c: _Child = c) -> None:
-                try:
-                    node.run(c.stop)
-                    c.thread_diverged = getattr(node, "diverged", None) is not None
-                except BaseException:
-                    c.error = traceback.format_exc()
+            def done(t: Task, node: Node = node, c: _Child = c) -> None:
+                c.error = t.error
+                c.thread_diverged = getattr(node, "diverged", None) is not None
 
-            c.thread = threading.Thread(target=target, name=c.name, daemon=True)
-            c.thread.start()
+            if self._sched is None:
+                self._sched = Scheduler()
+            task = self._sched.add(c.name, node.body(c.stop), c.stop, done,
+                                   background=role == "logger")  # fmt: skip
+            node.cpu_s = lambda t=task: t.cpu_ns / 1e9  # type: ignore[method-assign]
+            c.task = task
             return c
         c.stderr_path = self.workdir / f"{c.name}.stderr"
         cmd = [
@@ -690,8 +695,8 @@ class Supervisor:
                 except subprocess.TimeoutExpired:
                     c.kill()
                     c.proc.wait(5.0)
-            elif c.thread is not None:
-                c.thread.join(max(0.1, give_up - time.monotonic()))
+            elif c.task is not None:
+                c.task.wait(max(0.1, give_up - time.monotonic()))
         if not started:
             return
         named = {d.name for d in dead}

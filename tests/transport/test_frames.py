@@ -42,6 +42,14 @@ def test_dbc_is_current_and_readable_by_cantools():
     assert len(db.messages) == 4 + 3 * ids.MAX_FOLLOWERS
 
 
+@given(st.integers(0, 0xFFFF), st.binary(max_size=16))
+def test_crc8_table_equals_crccheck(data_id: int, payload: bytes):
+    from crccheck.crc import Crc8SaeJ1850
+
+    want = Crc8SaeJ1850.calc(data_id.to_bytes(2, "little") + payload)
+    assert crc8(data_id, payload) == want
+
+
 def test_crc8_sae_j1850_check_value():
     # The catalogue check value of CRC-8/SAE-J1850 is 0x4B for "123456789"; with a data ID
     # prefix the same routine runs over the ID bytes first.

@@ -1,0 +1,331 @@
+"""How node code waits, and the two ways of running it: alone, or many nodes on one thread.
+
+A node's body is a generator that yields what it waits for (:class:`Sleep`, :class:`Recv`,
+:class:`RecvAny`) and receives the outcome. The body is written once; two drivers run it:
+
+- :func:`drive` performs each wait by blocking (a node alone in its process, ``nvsc node``);
+- :class:`Scheduler` runs many bodies on one thread, cooperatively: it resumes whichever
+  body's wait is satisfied (a frame arrived, a deadline passed) and otherwise sleeps until
+  the earliest deadline. On python-can's ``virtual`` bus every frame is sent by one of the
+  bodies, so between two resumptions nothing can arrive unseen; nodes no longer contend for
+  the GIL as threads do (the reason a threaded virtual-bus run missed most deadlines).
+
+Times are ``time.monotonic_ns()`` of this host.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+import traceback
+from collections.abc import Callable, Generator
+from dataclasses import dataclass, field
+from typing import Any
+
+from nvsc.errors import NvscError
+from transport.base import RawFrame, Transport
+
+
+@dataclass(frozen=True)
+class Sleep:
+    """Wait until monotonic time ``until_ns`` (the outcome is ``None``)."""
+
+    until_ns: int
+
+
+@dataclass(frozen=True)
+class Recv:
+    """The next frame of ``port``, or ``None`` once monotonic time ``until_ns`` has passed
+    (``until_ns=None``: whatever is already there, without waiting)."""
+
+    port: Transport
+    until_ns: int | None
+
+
+@dataclass(frozen=True)
+class RecvAny:
+    """The next frame of any of ``ports`` as ``(side, frame)``, or ``None`` once monotonic
+    time ``until_ns`` has passed."""
+
+    ports: tuple[tuple[str, Transport], ...]
+    until_ns: int
+
+
+Op = Sleep | Recv | RecvAny
+#: A node's body.
+Body = Generator[Op, Any, None]
+
+
+def sleep_until(until_ns: int) -> Generator[Op, Any, int]:
+    """Wait until monotonic ``until_ns``; returns how late the wake-up was (ns)."""
+    if time.monotonic_ns() < until_ns:
+        yield Sleep(until_ns)
+    return max(0, time.monotonic_ns() - until_ns)
+
+
+class _Mux:
+    """Reader threads that put the frames of several ports in one queue (the blocking
+    driver's :class:`RecvAny`)."""
+
+    def __init__(self, ports: tuple[tuple[str, Transport], ...]) -> None:
+        self.ports = ports
+        self.q: queue.SimpleQueue[tuple[str, RawFrame] | BaseException] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._read, args=(side, p), daemon=True) for side, p in ports
+        ]
+        for t in self._threads:
+            t.start()
+
+    def _read(self, side: str, port: Transport) -> None:
+        while not self._stop.is_set():
+            try:
+                f = port.recv(0.05)
+            except NvscError as exc:  # handed to the body, which owns the error
+                self.q.put(exc)
+                return
+            if f is not None:
+                self.q.put((side, f))
+
+    def get(self, until_ns: int) -> tuple[str, RawFrame] | None:
+        left = (until_ns - time.monotonic_ns()) / 1e9
+        try:
+            got = self.q.get(timeout=left) if left > 0 else self.q.get_nowait()
+        except queue.Empty:
+            return None
+        if isinstance(got, BaseException):
+            raise got
+        return got
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(1.0)
+
+
+def drive(body: Body) -> None:
+    """Run ``body`` on this thread, performing each wait by blocking."""
+    muxes: dict[tuple[int, ...], _Mux] = {}
+    value: Any = None
+    error: BaseException | None = None
+    try:
+        while True:
+            try:
+                op = body.throw(error) if error is not None else body.send(value)
+            except StopIteration:
+                return
+            value, error = None, None
+            try:
+                value = _perform(op, muxes)
+            except NvscError as exc:  # raised inside the body, where the wait was
+                error = exc
+    finally:
+        body.close()
+        for m in muxes.values():
+            m.close()
+
+
+def _perform(op: Op, muxes: dict[tuple[int, ...], _Mux]) -> Any:
+    if isinstance(op, Sleep):
+        while (left := op.until_ns - time.monotonic_ns()) > 0:
+            time.sleep(left / 1e9)
+        return None
+    if isinstance(op, Recv):
+        if op.until_ns is None:
+            return op.port.recv(0.0)
+        left = (op.until_ns - time.monotonic_ns()) / 1e9
+        return op.port.recv(left) if left > 0 else None
+    key = tuple(id(p) for _, p in op.ports)
+    mux = muxes.get(key)
+    if mux is None:
+        mux = muxes[key] = _Mux(op.ports)
+    return mux.get(op.until_ns)
+
+
+@dataclass(eq=False)
+class Task:
+    """One body on a :class:`Scheduler`.
+
+    Attributes
+    ----------
+    name
+        The node's name.
+    stop
+        When set, every wait of the body ends at once (a sleep returns, a receive gets
+        ``None``), so that the body sees the request and ends.
+    done
+        The body ended (normally or with ``error``).
+    error
+        The traceback of the exception that ended it, else ``None``.
+    cpu_ns
+        Thread CPU time spent in this body (ns).
+    """
+
+    name: str
+    body: Body
+    stop: threading.Event
+    on_done: Callable[[Task], None] | None = None
+    done: bool = False
+    error: str | None = None
+    cpu_ns: int = 0
+    background: bool = False
+    _op: Op | None = None
+    _started: bool = False
+    _finished: threading.Event = field(default_factory=threading.Event)
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Wait until the body ended; ``False`` on timeout."""
+        return self._finished.wait(timeout_s)
+
+
+@dataclass(frozen=True)
+class _Raise:
+    exc: BaseException
+
+
+#: Frames a body may take in a row before the others get their turn (a flooded endpoint
+#: must not starve the rest of the process).
+BURST = 32
+#: The longest a scheduler sleeps without looking at its bodies' stop events (ns).
+IDLE_NS = 20_000_000
+
+
+class Scheduler:
+    """Runs many bodies on one thread.
+
+    Parameters
+    ----------
+    poll_ns
+        The longest the scheduler sleeps while a body waits for a frame (ns): ``None`` when
+        every frame the bodies wait for is sent by one of them (python-can ``virtual``), so
+        that nothing can arrive while the scheduler sleeps; a few hundred microseconds for
+        transports with other senders (udp_multicast, zenoh), which bounds the added latency.
+    """
+
+    def __init__(self, poll_ns: int | None = None) -> None:
+        self.poll_ns = poll_ns
+        self.tasks: list[Task] = []
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        #: Passes that resumed at least one body, and sleeps (for the benchmarks).
+        self.passes = 0
+        self.sleeps = 0
+
+    def add(
+        self,
+        name: str,
+        body: Body,
+        stop: threading.Event | None = None,
+        on_done: Callable[[Task], None] | None = None,
+        background: bool = False,
+    ) -> Task:
+        """Host ``body``; it starts at the next pass (or when :meth:`start` is called).
+
+        A ``background`` body (the logger) is resumed only in a pass where no other body
+        could be: it never delays a tick's chain of frames, and catches up between ticks.
+        """
+        t = Task(name, body, stop or threading.Event(), on_done, background=background)
+        with self._lock:
+            self.tasks.append(t)
+        return t
+
+    def start(self, name: str = "nodes") -> threading.Thread:
+        """Run the bodies on a new thread until every one has ended."""
+        self._thread = threading.Thread(target=self.run, name=name, daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def run(self) -> None:
+        """Run the bodies on this thread until every one has ended."""
+        while True:
+            with self._lock:
+                live = [t for t in self.tasks if not t.done]
+            if not live:
+                return
+            now = time.monotonic_ns()
+            wake = now + IDLE_NS
+            progressed = False
+            waiting_frames = False
+            for background in (False, True):
+                if background and progressed:
+                    break
+                for t in live:
+                    if t.background != background:
+                        continue
+                    for _ in range(BURST):
+                        ready, value = self._ready(t, now)
+                        if not ready:
+                            break
+                        self._resume(t, value)
+                        progressed = True
+                        now = time.monotonic_ns()
+                        if t.done:
+                            break
+                    if not t.done:
+                        op = t._op
+                        until = getattr(op, "until_ns", None)
+                        if until is not None:
+                            wake = min(wake, until)
+                        if isinstance(op, Recv | RecvAny):
+                            waiting_frames = True
+            if progressed:
+                self.passes += 1
+                continue
+            if waiting_frames and self.poll_ns is not None:
+                wake = min(wake, now + self.poll_ns)
+            left = wake - time.monotonic_ns()
+            if left > 0:
+                self.sleeps += 1
+                time.sleep(left / 1e9)
+
+    def _ready(self, t: Task, now: int) -> tuple[bool, Any]:
+        """Whether ``t`` can be resumed, and with what (a receive's error is raised in the
+        body, where it waited)."""
+        if not t._started:
+            return True, None
+        op = t._op
+        stopped = t.stop.is_set()
+        try:
+            if isinstance(op, Sleep):
+                return (now >= op.until_ns or stopped), None
+            if isinstance(op, Recv):
+                f = op.port.recv(0.0)
+                if f is not None:
+                    return True, f
+                return (op.until_ns is None or now >= op.until_ns or stopped), None
+            assert isinstance(op, RecvAny)
+            for side, port in op.ports:
+                f = port.recv(0.0)
+                if f is not None:
+                    return True, (side, f)
+        except NvscError as exc:
+            return True, _Raise(exc)
+        return (now >= op.until_ns or stopped), None
+
+    def _resume(self, t: Task, value: Any) -> None:
+        c0 = time.thread_time_ns()
+        try:
+            if not t._started:
+                t._started = True
+                t._op = next(t.body)
+            elif isinstance(value, _Raise):
+                t._op = t.body.throw(value.exc)
+            else:
+                t._op = t.body.send(value)
+        except StopIteration:
+            self._end(t, None)
+        except BaseException:  # a node's failure is reported by the supervisor, not here
+            self._end(t, traceback.format_exc())
+        finally:
+            t.cpu_ns += time.thread_time_ns() - c0
+
+    def _end(self, t: Task, error: str | None) -> None:
+        t.done, t.error, t._op = True, error, None
+        t.body.close()
+        t._finished.set()
+        if t.on_done is not None:
+            t.on_done(t)
+
+
+__all__ = ["Body", "Op", "Recv", "RecvAny", "Scheduler", "Sleep", "Task", "drive", "sleep_until"]
