@@ -21,13 +21,15 @@ from nvsc.setup import build_setup
 from scenarios import dump_toml, load_scenario
 
 
-def run(transport: str, iface: str, n: int, seconds: float, speed: float = 1.0) -> dict:
+def run(
+    transport: str, iface: str, n: int, seconds: float, speed: float = 1.0, placement: str = "node"
+) -> dict:
     sets = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]",
             f"platoon.n_followers={n}", "platoon.initial_position_error_m=[]",
             "platoon.initial_velocity_error_mps=[]"]  # fmt: skip
     sc = load_scenario("paper-dos", sets, env={})
     bus = BusSpec.local(transport, iface)
-    sup = Supervisor(build_setup(sc), dump_toml(sc), bus, speed=speed,
+    sup = Supervisor(build_setup(sc), dump_toml(sc), bus, speed=speed, placement=placement,
                      threads=transport == "can" and iface == "virtual")  # fmt: skip
     out = sup.run()
     assert out.merged is not None
@@ -40,6 +42,10 @@ def run(transport: str, iface: str, n: int, seconds: float, speed: float = 1.0) 
         "late_p99_us": max(v["p99"] or 0 for v in b["lateness_us"].values()),
         "load": {k: v["share_of_500kbit"] for k, v in b["bus_load"].items()},
         "collided": out.merged.metrics["collided"],
+        # CPU of the nodes per second of run time (s/s: 1.0 is a whole core).
+        "cpu_per_run_s": sum(b["cpu_s"].values()) / seconds,
+        "procs": len({c.proc.pid for c in sup.children if c.proc is not None}) or 1,
+        "stopped": out.stopped_by is not None,
     }
 
 
@@ -47,20 +53,32 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--sizes", default="5,10,20")
+    ap.add_argument("--speed", type=float, default=1.0)
+    ap.add_argument(
+        "--placements",
+        default="node",
+        help="comma list of --placement values (udp_multicast and zenoh runs)",
+    )
+    ap.add_argument("--cases", default="can/udp_multicast,zenoh,can/virtual")
     a = ap.parse_args()
-    cases = [("can", "udp_multicast"), ("zenoh", ""), ("can", "virtual")]
-    print(f"{'transport':22} {'N':>3} {'p50 us':>8} {'p99 us':>8} {'miss %':>7} "
-          f"{'stale':>6} {'late p99 us':>11} {'CAN load (ctrl/plant)':>22}")  # fmt: skip
+    cases = [tuple([*c.split("/"), ""][:2]) for c in a.cases.split(",")]
+    print(f"{'transport':18} {'placement':9} {'N':>3} {'procs':>5} {'cpu/run s':>9} "
+          f"{'p50 us':>8} {'p99 us':>8} {'miss %':>7} {'stale':>6} {'late p99 us':>11} "
+          f"{'CAN load (ctrl/plant)':>22}")  # fmt: skip
     for transport, iface in cases:
-        for n in (int(s) for s in a.sizes.split(",")):
-            r = run(transport, iface, n, a.seconds)
-            name = f"{transport}/{iface}" if iface else transport
-            load = "/".join(f"{100 * v:.1f}%" for v in r["load"].values())
-            print(f"{name:22} {n:>3} {r['p50_us']:>8} {r['p99_us']:>8} "
-                  f"{100 * r['miss_rate']:>7.3f} {r['stale']:>6} {r['late_p99_us']:>11.0f} "
-                  f"{load:>22}", flush=True)  # fmt: skip
-            if r["miss_rate"] > 0.01:
-                break  # larger platoons only get worse
+        places = ["single"] if iface == "virtual" else a.placements.split(",")
+        for placement in places:
+            for n in (int(s) for s in a.sizes.split(",")):
+                r = run(transport, iface, n, a.seconds, a.speed, placement)
+                name = f"{transport}/{iface}" if iface else transport
+                load = "/".join(f"{100 * v:.1f}%" for v in r["load"].values())
+                print(f"{name:18} {placement:9} {n:>3} {r['procs']:>5} "
+                      f"{r['cpu_per_run_s']:>9.2f} {r['p50_us']!s:>8} {r['p99_us']!s:>8} "
+                      f"{100 * r['miss_rate']:>7.3f} {r['stale']:>6} {r['late_p99_us']:>11.0f} "
+                      f"{load:>22}{'  stopped (runaway)' if r['stopped'] else ''}",
+                      flush=True)  # fmt: skip
+                if r["miss_rate"] > 0.01:
+                    break  # larger platoons only get worse
 
 
 if __name__ == "__main__":

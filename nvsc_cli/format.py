@@ -97,7 +97,8 @@ def check_text(c: dict[str, Any]) -> str:
                 f"{v['tau_s']:.2f}",
                 f"{v['s_i']:.0f}",
                 ", ".join(f"{x:.4g}" for x in v["P_eigenvalues"]),
-                f"{v['are_residual']:.1e}",
+                # Below 1e-12 it is rounding, and differs between BLAS builds: a bound.
+                "< 1e-12" if v["are_residual"] < 1e-12 else f"{v['are_residual']:.1e}",
                 eig,
             ]
         )

@@ -111,7 +111,7 @@ def make_bus(
 
 def _auto_speed(
     scenario: str, sets: tuple[str, ...], seed: int | None, bus: BusSpec, can_interface: str,
-    transport: str, rt_priority: int, quiet: bool, allow_overrun: bool,
+    transport: str, rt_priority: int, quiet: bool, allow_overrun: bool, placement: str = "node",
 ) -> tuple[float, list[Any]]:  # fmt: skip
     """``--speed auto``: the fastest speed whose probe held real time (exit 3 if none did)."""
     from dataclasses import replace
@@ -136,6 +136,7 @@ def _auto_speed(
                         zenoh_listen=bus.zenoh_listen, zenoh_mode=bus.zenoh_mode,
                         zenoh_config=bus.zenoh_config)  # fmt: skip
         sup = Supervisor(psetup, dump_toml(psc), b, speed=sp, rt_priority=rt_priority,
+                         placement=placement,
                          threads=can_interface == "virtual" and transport == "can")  # fmt: skip
         return sup.run(None)
 
@@ -159,6 +160,22 @@ def _print_bus(bus: BusSpec) -> None:
     """Where the run's sides are, before it starts (stderr: stdout stays the result)."""
     for line in bus.describe():
         click.echo(line, err=True)
+
+
+def resolve_placement(placement: str, setup: Any, restart: bool, virtual: bool) -> str:
+    """``--placement auto``: ``side`` (it held real time best, docs/performance.md), or
+    ``node`` when process faults need a process per node; ``single`` on a virtual bus."""
+    if virtual:
+        return "single"
+    if placement != "auto":
+        return placement
+    return "node" if (setup.kills or restart) else "side"
+
+
+def _placements() -> list[str]:
+    from nvsc.runtime.placement import PLACEMENTS
+
+    return list(PLACEMENTS)
 
 
 def register(cli: click.Group) -> None:
@@ -195,12 +212,19 @@ def register(cli: click.Group) -> None:
     @click.option("--allow-overrun", is_flag=True,
                   help="A run that did not hold real time (bus.max_miss_rate) warns instead "
                   "of exiting 3.")  # fmt: skip
+    @click.option("--placement", type=click.Choice(["auto", *_placements()]), default="auto",
+                  show_default=True,
+                  help="Which nodes share a process: node (each its own), vehicle (plant and "
+                  "controller of each vehicle), side (leader and plants; controllers; the "
+                  "proxy and the logger alone), single (all in one); auto: side, or node when "
+                  "[[kills]] or --restart need a process per node. Shared processes run their "
+                  "nodes on one scheduler thread; virtual hosts every node in this process.")  # fmt: skip
     def run(
         scenario: str, sets: tuple[str, ...], seed: int | None, transport: str,
         can_interface: str, can_channel: str | None, can_port: str | None,
         can_bitrate: int | None, zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, speed: float, output: str | None, as_json: bool, keep_journals: str | None,
-        rt_priority: int, restart: bool, allow_overrun: bool,
+        rt_priority: int, restart: bool, allow_overrun: bool, placement: str,
     ) -> None:  # fmt: skip
         """Run SCENARIO as separate leader, plant, controller, DoS-proxy and logger nodes
         that talk only over a bus, and print its metrics and bus figures.
@@ -241,11 +265,15 @@ def register(cli: click.Group) -> None:
         check_zenoh_endpoints(zenoh_connect, zenoh_listen, zenoh_config, zenoh_mode)
         check_can_bus(bus)
         check_output_dir("--keep-journals", keep_journals)  # last: it creates the directory
+        placement = resolve_placement(placement, setup, restart,
+                                      can_interface == "virtual" and transport == "can")  # fmt: skip
+        if not as_json:
+            click.echo(f"placement: {placement}", err=True)
         end_s = setup.n_ticks * setup.period_ns / 1e9
         probes = None
         if speed == "auto":
             speed, probes = _auto_speed(scenario, sets, seed, bus, can_interface, transport,
-                                        rt_priority, as_json, allow_overrun)  # fmt: skip
+                                        rt_priority, as_json, allow_overrun, placement)  # fmt: skip
         progress = None
         bar = None
         if sys.stderr.isatty() and not as_json:
@@ -261,7 +289,7 @@ def register(cli: click.Group) -> None:
             setup, dump_toml(sc), bus, speed=speed, threads=can_interface == "virtual"
             and transport == "can", workdir=Path(keep_journals) if keep_journals else None,
             progress=progress, rt_priority=rt_priority, restart=restart,
-            on_bus=None if as_json else _print_bus,
+            on_bus=None if as_json else _print_bus, placement=placement,
         )  # fmt: skip
         old = install_signal_handlers(sup)
         try:
@@ -280,6 +308,7 @@ def register(cli: click.Group) -> None:
                 "transport": transport,
                 "interface": can_interface if transport == "can" else None,
                 "speed": speed,
+                "placement": placement,
                 "interrupted": out.interrupted,
                 "dead_nodes": dead,
                 "kills": [vars(k) for k in out.kills],
@@ -336,7 +365,9 @@ def register(cli: click.Group) -> None:
             sys.exit(EXIT_DIVERGED)
 
     @cli.command()
-    @click.argument("role", type=click.Choice(["leader", "plant", "controller", "proxy", "logger"]))
+    @click.argument(
+        "role", type=click.Choice(["leader", "plant", "controller", "proxy", "logger", "host"])
+    )
     @scenario_options
     @click.option("--index", type=int, default=0, help="Follower number (plant, controller).")
     @bus_options
@@ -352,6 +383,12 @@ def register(cli: click.Group) -> None:
         show_default=True,
         help="SCHED_FIFO priority of this node (needs CAP_SYS_NICE); 0 = normal.",
     )
+    @click.option("--nodes", default=None, metavar="NAME,...",
+                  help="host: the nodes this process runs, on one scheduler thread (e.g. "
+                  "plant-1,controller-1).")  # fmt: skip
+    @click.option("--journal-dir", type=click.Path(file_okay=False), default=None,
+                  help="host: write each node's journal NAME.mcap (and its exit status "
+                  "NAME.exit) here.")  # fmt: skip
     @click.option("--standby", type=click.Path(dir_okay=False), default=None, hidden=True,
                   help="Warm standby controller: touch this file when ready, then read "
                   '{"index", "t0_ns", "journal"} from stdin and join the run.')  # fmt: skip
@@ -361,9 +398,10 @@ def register(cli: click.Group) -> None:
         can_bitrate: int | None,
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, bus_json: str | None, prefix: str | None, journal: str | None, speed: float,
-        rt_priority: int, standby: str | None,
+        rt_priority: int, nodes: str | None, journal_dir: str | None, standby: str | None,
     ) -> None:  # fmt: skip
-        """Run one node of a bus run (``nvsc run`` starts these itself).
+        """Run one node of a bus run, or with ROLE host several (``nvsc run`` starts these
+        itself, by its --placement).
 
         The node says hello on its side(s) of the bus and starts at the run time zero the
         supervisor broadcasts. SIGTERM stops it with its journal finished.
@@ -381,6 +419,12 @@ def register(cli: click.Group) -> None:
         from scenarios import load_scenario
 
         setup = build_setup(load_scenario(scenario, sets, seed))
+        hosted = _hosted_nodes(nodes, setup.n) if role == "host" else []
+        if role == "host" and journal_dir is None:
+            raise ConfigError("--journal-dir", "", "a host needs a directory for its journals")
+        if role != "host" and (nodes is not None or journal_dir is not None):
+            raise ConfigError("--nodes" if nodes is not None else "--journal-dir", "",
+                              "only for ROLE host")  # fmt: skip
         if standby is not None:
             if role != "controller":
                 raise ConfigError("--standby", "", "only a controller can stand by")
@@ -423,11 +467,83 @@ def register(cli: click.Group) -> None:
         if standby is not None:
             _stand_by(setup, bus, speed, standby, stop, rt_priority)
             return
+        if role == "host":
+            assert journal_dir is not None
+            sys.exit(_host(setup, bus, speed, hosted, Path(journal_dir), stop))
         n = NODES[role](setup, bus, index if role in ("plant", "controller") else 0, journal,
                         speed)  # fmt: skip
         n.run(stop)
         if getattr(n, "diverged", None) is not None:
             sys.exit(EXIT_DIVERGED)  # the supervisor stops the run on this status
+
+
+def _hosted_nodes(spec: str | None, n: int) -> list[tuple[str, int]]:
+    """``--nodes plant-1,controller-1`` as ``(role, index)``; a one-line error otherwise."""
+    from nvsc.runtime.nodes import NODES
+
+    if not spec:
+        raise ConfigError(
+            "--nodes", "", "a host needs the nodes it runs (e.g. plant-1,controller-1)"
+        )
+    out: list[tuple[str, int]] = []
+    for name in (p.strip() for p in spec.split(",")):
+        role, _, idx = name.partition("-")
+        per_vehicle = role in ("plant", "controller")
+        if role not in NODES or per_vehicle != bool(idx):
+            raise ConfigError("--nodes", "", f"{name!r} is no node (known: "
+                              f"{', '.join(NODES)}; plant-I, controller-I for 1 <= I <= {n})")  # fmt: skip
+        i = 0
+        if per_vehicle:
+            if not idx.isdigit() or not 1 <= int(idx) <= n:
+                raise ConfigError("--nodes", "", f"{name!r}: needs 1 <= I <= {n}")
+            i = int(idx)
+        if (role, i) in out:
+            raise ConfigError("--nodes", "", f"{name!r} is named twice")
+        out.append((role, i))
+    return out
+
+
+def _host(
+    setup: Any,
+    bus: BusSpec,
+    speed: float,
+    hosted: list[tuple[str, int]],
+    journal_dir: Path,
+    stop: threading.Event,
+) -> int:
+    """Run ``hosted`` on one scheduler; returns the process's exit status (4: a plant ran
+    away, 1: a node failed; each node's own status is in ``NAME.exit``)."""
+    from nvsc.runtime.nodes import NODES, warm_up
+    from nvsc.runtime.sched import Scheduler, Task
+
+    warm_up(setup)
+    external = bus.transport == "zenoh" or bus.can_interface != "virtual"
+    sched = Scheduler(external=external)
+    status: dict[str, int] = {}
+
+    def done(t: Task, node: Any) -> None:
+        diverged = getattr(node, "diverged", None) is not None
+        status[t.name] = 1 if t.error else (EXIT_DIVERGED if diverged else 0)
+        if t.error:
+            click.echo(f"nvsc node host: {t.name} failed:\n{t.error}", err=True)
+        if diverged:
+            stop.set()  # a runaway ends the run: this host's other nodes stop now
+        (journal_dir / f"{t.name}.exit").write_text(f"{status[t.name]}\n")
+
+    for role, index in hosted:
+        node = NODES[role](setup, bus, index, journal_dir / f"{_node_name(role, index)}.mcap",
+                           speed)  # fmt: skip
+        task = sched.add(node.name, node.body(stop), stop,
+                         lambda t, node=node: done(t, node), background=role == "logger")  # fmt: skip
+        node.cpu_s = lambda t=task: t.cpu_ns / 1e9
+    sched.run()
+    if any(v == EXIT_DIVERGED for v in status.values()):
+        return EXIT_DIVERGED
+    return 1 if any(status.values()) else 0
+
+
+def _node_name(role: str, index: int) -> str:
+    return f"{role}-{index}" if index else role
 
 
 def _stand_by(

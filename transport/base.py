@@ -70,6 +70,16 @@ class Transport(ABC):
             self._closed = True
             self._close()
 
+    def fileno(self) -> int | None:
+        """A file descriptor that becomes readable when a frame may have arrived, for a
+        host that waits on many endpoints at once (``None``: none; see :meth:`set_waker`)."""
+        return None
+
+    def set_waker(self, wake: Callable[[], None] | None) -> bool:
+        """Call ``wake`` (from any thread) whenever a frame arrives; ``False`` if this
+        transport cannot (its frames are then found by polling, or by :meth:`fileno`)."""
+        return False
+
     def send_frame(self, frame: frames.Frame) -> None:
         """Encode ``frame`` with the DBC and send it."""
         self.send(*frames.encode(frame))

@@ -181,6 +181,15 @@ class CanTransport(Transport):
             # Not for this endpoint: the next queued frame may be, even past the timeout.
             discarded += 1
 
+    def fileno(self) -> int | None:
+        if self._vq is not None:
+            return None
+        try:
+            fd = self.bus.fileno()
+        except NotImplementedError:
+            return None
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
     def _next(self, left: float | None) -> can.Message | None:
         if self._vq is None:
             return self.bus.recv(left)

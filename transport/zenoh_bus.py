@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import queue
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -132,6 +133,7 @@ class ZenohTransport(Transport):
         if rx_capacity < 1:
             raise TransportError(f"rx_capacity must be >= 1, got {rx_capacity}")
         self._q: queue.SimpleQueue[RawFrame] = queue.SimpleQueue()
+        self._wake: Callable[[], None] | None = None
         self._cap = rx_capacity
         self._shared = session or open_session(listen or [], connect or [], mode)
         self.session = self._shared.acquire()
@@ -162,6 +164,13 @@ class ZenohTransport(Transport):
                 break
             self.rx_overruns += 1
         self._q.put(RawFrame(can_id, payload, self.now_ns()))
+        wake = self._wake
+        if wake is not None:
+            wake()
+
+    def set_waker(self, wake: Callable[[], None] | None) -> bool:
+        self._wake = wake
+        return True
 
     def send(self, can_id: int, data: bytes) -> None:
         pub = self._pubs.get(can_id)

@@ -15,7 +15,10 @@ Times are ``time.monotonic_ns()`` of this host.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import queue
+import select
 import threading
 import time
 import traceback
@@ -196,14 +199,19 @@ class Scheduler:
 
     Parameters
     ----------
+    external
+        Whether frames can come from outside this scheduler's bodies (udp_multicast, zenoh:
+        other processes and hosts). Then an idle scheduler waits on the endpoints' file
+        descriptors and wakers (:meth:`Transport.fileno`, :meth:`Transport.set_waker`), so a
+        frame wakes it at once; an endpoint with neither is polled every ``poll_ns``.
+        ``False`` (python-can ``virtual``): every frame is sent by one of the bodies, so
+        nothing can arrive while the scheduler sleeps until its next deadline.
     poll_ns
-        The longest the scheduler sleeps while a body waits for a frame (ns): ``None`` when
-        every frame the bodies wait for is sent by one of them (python-can ``virtual``), so
-        that nothing can arrive while the scheduler sleeps; a few hundred microseconds for
-        transports with other senders (udp_multicast, zenoh), which bounds the added latency.
+        Polling period for endpoints that can neither be waited on nor wake the scheduler.
     """
 
-    def __init__(self, poll_ns: int | None = None) -> None:
+    def __init__(self, external: bool = False, poll_ns: int = 1_000_000) -> None:
+        self.external = external
         self.poll_ns = poll_ns
         self.tasks: list[Task] = []
         self._lock = threading.Lock()
@@ -211,6 +219,63 @@ class Scheduler:
         #: Passes that resumed at least one body, and sleeps (for the benchmarks).
         self.passes = 0
         self.sleeps = 0
+        self._fds: dict[int, int | None] = {}  # id(port) -> fd, None: waker or polled
+        self._polled: set[int] = set()
+        self._quiet: set[int] = set()  # ports with nothing to read at this pass's start
+        self._pipe: tuple[int, int] | None = None
+        if external:
+            r, w = os.pipe()
+            os.set_blocking(r, False)
+            os.set_blocking(w, False)
+            self._pipe = (r, w)
+
+    def _wake(self) -> None:
+        assert self._pipe is not None
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.write(self._pipe[1], b"w")
+
+    def _fd_of(self, port: Transport) -> int | None:
+        key = id(port)
+        if key not in self._fds:
+            fd = port.fileno()
+            if fd is None and not port.set_waker(self._wake):
+                self._polled.add(key)
+            self._fds[key] = fd
+        return self._fds[key]
+
+    def _idle(self, until_ns: int, ports: list[Transport]) -> None:
+        """Wait until ``until_ns`` or, with external senders, a frame on ``ports``."""
+        left = until_ns - time.monotonic_ns()
+        if left <= 0:
+            return
+        self.sleeps += 1
+        if self._pipe is None:
+            time.sleep(left / 1e9)
+            return
+        fds = [self._pipe[0]]
+        polled = False
+        for p in ports:
+            fd = self._fd_of(p)
+            if fd is not None:
+                fds.append(fd)
+            elif id(p) in self._polled:
+                polled = True
+        if polled:
+            left = min(left, self.poll_ns)
+        try:
+            select.select(fds, [], [], left / 1e9)
+        except (OSError, ValueError):  # a port closed meanwhile: its body sees it next pass
+            time.sleep(min(left, self.poll_ns) / 1e9)
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.read(self._pipe[0], 4096)
+
+    def close(self) -> None:
+        """Release the wake pipe."""
+        if self._pipe is not None:
+            for fd in self._pipe:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+            self._pipe = None
 
     def add(
         self,
@@ -242,11 +307,14 @@ class Scheduler:
             with self._lock:
                 live = [t for t in self.tasks if not t.done]
             if not live:
+                self.close()
                 return
+            if self._pipe is not None:
+                self._find_quiet(live)
             now = time.monotonic_ns()
             wake = now + IDLE_NS
             progressed = False
-            waiting_frames = False
+            waiting_ports: list[Transport] = []
             for background in (False, True):
                 if background and progressed:
                     break
@@ -267,17 +335,38 @@ class Scheduler:
                         until = getattr(op, "until_ns", None)
                         if until is not None:
                             wake = min(wake, until)
-                        if isinstance(op, Recv | RecvAny):
-                            waiting_frames = True
+                        if isinstance(op, Recv):
+                            waiting_ports.append(op.port)
+                        elif isinstance(op, RecvAny):
+                            waiting_ports.extend(p for _, p in op.ports)
             if progressed:
                 self.passes += 1
                 continue
-            if waiting_frames and self.poll_ns is not None:
-                wake = min(wake, now + self.poll_ns)
-            left = wake - time.monotonic_ns()
-            if left > 0:
-                self.sleeps += 1
-                time.sleep(left / 1e9)
+            self._idle(wake, waiting_ports)
+
+    def _find_quiet(self, live: list[Task]) -> None:
+        """Which waited-on endpoints have nothing to read: one ``select`` for all of them,
+        rather than a receive call each (a udp_multicast poll costs 10 us)."""
+        by_fd: dict[int, int] = {}
+        for t in live:
+            op = t._op
+            ports = (op.port,) if isinstance(op, Recv) else (
+                tuple(p for _, p in op.ports) if isinstance(op, RecvAny) else ())  # fmt: skip
+            for p in ports:
+                fd = self._fd_of(p)
+                if fd is not None:
+                    by_fd[fd] = id(p)
+        self._quiet = set()
+        if not by_fd:
+            return
+        try:
+            readable, _, _ = select.select(list(by_fd), [], [], 0)
+        except (OSError, ValueError):  # a port closed meanwhile: poll them all
+            return
+        self._quiet = {pid for fd, pid in by_fd.items() if fd not in readable}
+
+    def _poll(self, port: Transport) -> RawFrame | None:
+        return None if id(port) in self._quiet else port.recv(0.0)
 
     def _ready(self, t: Task, now: int) -> tuple[bool, Any]:
         """Whether ``t`` can be resumed, and with what (a receive's error is raised in the
@@ -290,13 +379,13 @@ class Scheduler:
             if isinstance(op, Sleep):
                 return (now >= op.until_ns or stopped), None
             if isinstance(op, Recv):
-                f = op.port.recv(0.0)
+                f = self._poll(op.port)
                 if f is not None:
                     return True, f
                 return (op.until_ns is None or now >= op.until_ns or stopped), None
             assert isinstance(op, RecvAny)
             for side, port in op.ports:
-                f = port.recv(0.0)
+                f = self._poll(port)
                 if f is not None:
                     return True, (side, f)
         except NvscError as exc:

@@ -32,6 +32,7 @@ from nvsc.runtime.busspec import BusSpec, free_port
 from nvsc.runtime.journal import JournalData
 from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
 from nvsc.runtime.nodes import NODES, Node, warm_up
+from nvsc.runtime.placement import PLACEMENTS, node_names
 from nvsc.runtime.sched import Scheduler, Task
 from nvsc.setup import RunSetup
 from transport import frames, ids
@@ -119,17 +120,6 @@ class RunOutcome:
     journal_errors: list[str] = field(default_factory=list)
     #: The plant whose runaway stopped the run, and when the supervisor saw it.
     stopped_by: StopRecord | None = None
-
-
-def node_names(setup: RunSetup) -> list[tuple[str, int]]:
-    """Every node of a run: ``(role, index)``."""
-    n = setup.n
-    return (
-        [("leader", 0)]
-        + [("plant", i) for i in range(1, n + 1)]
-        + [("controller", i) for i in range(1, n + 1)]
-        + [("proxy", 0), ("logger", 0)]
-    )
 
 
 def _name(role: str, index: int) -> str:
@@ -224,15 +214,28 @@ class _Child:
         self.ready_path: Path | None = None
         #: A thread node's runaway (a process node says so with its exit status).
         self.thread_diverged = False
+        #: A node in a host process: where the host writes the node's exit status when it
+        #: ends (the process goes on with its other nodes).
+        self.exit_path: Path | None = None
+
+    def _hosted_status(self) -> int | None:
+        if self.exit_path is None:
+            return None
+        try:
+            return int(self.exit_path.read_text().strip())
+        except (OSError, ValueError):
+            return None
 
     def alive(self) -> bool:
         if self.proc is not None:
-            return self.proc.poll() is None
+            return self.proc.poll() is None and self._hosted_status() is None
         return self.task is not None and not self.task.done
 
     def returncode(self) -> int | None:
         if self.proc is not None:
-            return self.proc.poll()
+            rc = self.proc.poll()
+            hosted = self._hosted_status()
+            return hosted if hosted is not None else rc
         if self.alive():
             return None
         return 1 if self.error else (EXIT_DIVERGED if self.thread_diverged else 0)
@@ -295,6 +298,11 @@ class Supervisor:
     keep_journals
         Keep the journals after a run log was written from them (they are always kept if
         the log could not be written: ``nvsc log recover`` merges them).
+    placement
+        Which nodes share a process (:data:`PLACEMENTS`). A kill (``[[kills]]``) kills the
+        process that hosts the node, with every node it hosts; ``--restart`` replaces a
+        controller process, so it needs ``node``. Ignored with ``threads`` (every node is
+        then on one scheduler in this process).
     """
 
     setup: RunSetup
@@ -308,6 +316,7 @@ class Supervisor:
     rt_priority: int = 10
     restart: bool = False
     keep_journals: bool = True
+    placement: str = "node"
     children: list[_Child] = field(default_factory=list)
     _interrupt: threading.Event = field(default_factory=threading.Event)
     _lock: threading.Lock = field(default_factory=threading.Lock)
@@ -322,6 +331,9 @@ class Supervisor:
     _sched: Scheduler | None = None
 
     def __post_init__(self) -> None:
+        if self.placement not in PLACEMENTS:
+            raise ConfigError("--placement", "", f"unknown placement {self.placement!r}; "
+                              f"known: {', '.join(PLACEMENTS)}")  # fmt: skip
         for i, link in enumerate(self.setup.scenario.dos.links):
             if link.receiver:
                 raise ConfigError(
@@ -342,6 +354,9 @@ class Supervisor:
                 "process faults ([[kills]], --restart) need separate node processes: "
                 "use --can-interface udp_multicast or --transport zenoh, not virtual"
             )
+        if self.restart and self.placement != "node":
+            raise RunError(f"--restart replaces a controller's process: it needs --placement "
+                           f"node, not {self.placement}")  # fmt: skip
         if self.workdir is None and log_path is not None:
             # Next to the log, so that a run whose supervisor is killed can be recovered.
             self.workdir = log_path.with_name(log_path.name + ".journals")
@@ -400,8 +415,15 @@ class Supervisor:
         dead: list[DeadNode] = []
         started = False
         try:
-            for role, index in node_names(setup):
-                self.children.append(self._spawn(role, index, toml))
+            if self.threads:
+                for role, index in node_names(setup):
+                    self.children.append(self._spawn(role, index, toml))
+            else:
+                for group in PLACEMENTS[self.placement](setup):
+                    if len(group) == 1:
+                        self.children.append(self._spawn(*group[0], toml))
+                    else:
+                        self.children.extend(self._spawn_host(group, toml))
             if self._sched is not None:
                 self._sched.start()
             if self.restart:
@@ -486,6 +508,7 @@ class Supervisor:
             # how to join a run like it, and a live run can be joined from it.
             "bus": json.loads(self.bus.to_json()),
             "speed": self.speed,
+            "placement": self.placement if not self.threads else "single",
             "dead_nodes": [d.name for d in dead or []],
             "wall_s": wall_s,
             "finished": dead is not None,
@@ -616,6 +639,31 @@ class Supervisor:
                 preexec_fn=_pdeathsig,  # only prctl and a signal mask
             )
         return c
+
+    def _spawn_host(self, group: list[tuple[str, int]], toml: Path) -> list[_Child]:
+        """One host process (``nvsc node host``) for the nodes of ``group``."""
+        assert self.workdir is not None
+        names = [_name(r, i) for r, i in group]
+        host = f"host-{names[0]}"
+        stderr_path = self.workdir / f"{host}.stderr"
+        cmd = [
+            sys.executable, "-m", "nvsc_cli", "node", "host", str(toml),
+            "--nodes", ",".join(names), "--bus-json", self.bus.to_json(),
+            "--journal-dir", str(self.workdir), "--speed", repr(self.speed),
+            "--rt-priority", str(self.rt_priority),
+        ]  # fmt: skip
+        with stderr_path.open("wb") as err:
+            proc = subprocess.Popen(
+                cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
+                env=self._node_env(), start_new_session=True, preexec_fn=_pdeathsig,
+            )  # fmt: skip
+        out = []
+        for role, index in group:
+            c = _Child(role, index)
+            c.proc, c.stderr_path = proc, stderr_path
+            c.exit_path = self.workdir / f"{c.name}.exit"
+            out.append(c)
+        return out
 
     def _await_hellos(self, hellos: _Hellos) -> None:
         want = {(c.role, c.index) for c in self.children}

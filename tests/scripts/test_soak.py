@@ -83,15 +83,20 @@ def _nodes(report: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in report["nodes"].items() if k != "supervisor"}
 
 
-@needs_proc
-def test_the_short_soak_completes_with_every_node_alive(report: dict[str, Any]) -> None:
-    assert report["dead"] == []
+def _require_completed(report: dict[str, Any]) -> None:
+    """Skip a check that needs the whole soak when an overloaded run was stopped early."""
     if not report["completed"]:
         # Only a runaway stops a run early, and only one that did not hold real time may run
         # away here (a CI machine once missed 30 % of the deadlines in this short soak).
         assert report["diverged"] is not None and report["stopped_by"] is not None, report
         assert not report["real_time"]["held"], report["real_time"]
         pytest.skip(f"the overloaded run ran away and was stopped: {report['diverged']}")
+
+
+@needs_proc
+def test_the_short_soak_completes_with_every_node_alive(report: dict[str, Any]) -> None:
+    assert report["dead"] == []
+    _require_completed(report)
     assert report["ticks_logged"] == 2400
     want = {"leader", "proxy", "logger"} | {f"{r}-{i}" for r in ("plant", "controller")
                                             for i in range(1, 6)}  # fmt: skip
@@ -103,6 +108,7 @@ def test_the_short_soak_completes_with_every_node_alive(report: dict[str, Any]) 
 def test_every_nodes_file_descriptors_are_constant_after_the_warm_up(
     report: dict[str, Any],
 ) -> None:
+    _require_completed(report)
     for name, e in _nodes(report).items():
         fds = e["fds"]
         assert fds["samples_missing"] == 0, name
@@ -111,6 +117,7 @@ def test_every_nodes_file_descriptors_are_constant_after_the_warm_up(
 
 @needs_proc
 def test_no_nodes_memory_grows_beyond_a_generous_bound(report: dict[str, Any]) -> None:
+    _require_completed(report)
     for name, e in _nodes(report).items():
         rss = e["rss_kib"]
         assert rss["start"] > 0, name
@@ -120,6 +127,7 @@ def test_no_nodes_memory_grows_beyond_a_generous_bound(report: dict[str, Any]) -
 
 @needs_proc
 def test_misses_are_reported_as_numbers(report: dict[str, Any]) -> None:
+    _require_completed(report)
     ms = report["misses"]
     assert isinstance(ms["count"], int) and 0 <= ms["count"] <= ms["count_all"]
     assert 0 < ms["eligible_commands"] <= 2400 * 5

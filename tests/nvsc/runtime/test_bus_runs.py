@@ -15,10 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nvsc.errors import ConfigError
+from nvsc.errors import ConfigError, NvscError
 from nvsc.mcaplog import iter_messages, read_metadata
 from nvsc.metrics import History, compute_metrics
 from nvsc.runtime.busspec import BusSpec
+from nvsc.runtime.placement import PLACEMENTS, node_names
 from nvsc.runtime.supervisor import RunOutcome, Supervisor
 from nvsc.setup import build_setup
 from nvsc.sim import simulate
@@ -42,12 +43,13 @@ def _run(
     speed: float,
     tmp: Path,
     during=None,
+    placement: str = "node",
 ) -> RunOutcome:
     sc = load_scenario(name, sets, env={})
     setup = build_setup(sc)
     sup = Supervisor(
         setup, dump_toml(sc), bus, speed=speed, threads=bus.can_interface == "virtual"
-        and bus.transport == "can", workdir=tmp / "journals",
+        and bus.transport == "can", workdir=tmp / "journals", placement=placement,
     )  # fmt: skip
     if during is not None:
         threading.Thread(target=during, args=(sup,), daemon=True).start()
@@ -338,6 +340,50 @@ def test_killed_controller_plant_holds_and_run_reports_it(tmp_path: Path) -> Non
     assert read_metadata(out.log_path)["nvsc"]["dead_nodes"] == "controller-3"
     n = sum(1 for _ in iter_messages(out.log_path, ["/vehicle/3/input"]))
     assert n == len(res.t_ns)
+
+
+@pytest.mark.parametrize("placement", [p for p in PLACEMENTS if p != "node"])
+def test_every_placement_runs_the_scenario_as_separate_nodes_do(
+    placement: str, tmp_path: Path
+) -> None:
+    """Nodes sharing a host process keep their own endpoints, receivers and journals: the
+    run is the same run (the node placement is every other bus test)."""
+    sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]")
+    # Speed 0.25: the claim is that a placement does not change the run, which holds where
+    # the machine keeps up (how well each placement keeps up is benchmarks/bench_bus.py's).
+    out = _run("paper-dos", sets, BusSpec.local("can", "udp_multicast"), 0.25, tmp_path,
+               placement=placement)  # fmt: skip
+    _assert_close_to_simulation(out, _sim("paper-dos", sets))
+    assert out.merged is not None
+    setup = build_setup(load_scenario("paper-dos", sets, env={}))
+    names = {f"{r}-{i}" if i else r for r, i in node_names(setup)}
+    assert set(out.merged.journals) == names
+    assert out.merged.bus["deadline_misses"]["rate"] < 0.05
+    for i in range(1, setup.n + 1):
+        acc = out.merged.bus["links"][f"command/{i}"]["accepted"]
+        assert acc > 0.8 * setup.n_ticks, (i, acc)
+
+
+def test_a_kill_in_a_shared_process_kills_every_node_it_hosts(tmp_path: Path) -> None:
+    sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]", "dos.links=[]",
+            'kills=[{node="controller-3", at_s=2.0}]')  # fmt: skip
+    out = _run("paper-dos", sets, BusSpec.local("can", "udp_multicast"), 0.5, tmp_path,
+               placement="vehicle")  # fmt: skip
+    assert [k.node for k in out.kills] == ["controller-3"]
+    assert sorted(d.name for d in out.dead) == ["controller-3", "plant-3"]
+    assert all(d.returncode == -9 for d in out.dead)
+    assert out.merged is not None
+    # The other vehicles' hosts ran to the end.
+    assert out.merged.journals["plant-1"].complete
+    assert out.merged.journals["plant-1"].get("/tick")[-1][1]["k"] == 399
+
+
+def test_restart_needs_the_node_placement(tmp_path: Path) -> None:
+    sc = load_scenario("paper-dos", SHORT, env={})
+    sup = Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("can", "udp_multicast"),
+                     restart=True, placement="vehicle", workdir=tmp_path)  # fmt: skip
+    with pytest.raises(NvscError, match="--placement node"):
+        sup.run(None)
 
 
 def test_one_receiver_state_attacks_are_refused_on_a_bus() -> None:

@@ -1,0 +1,62 @@
+"""``--placement``: which nodes of a bus run share a process.
+
+Each placement returns the run's nodes in groups; a group of one is a node process
+(``nvsc node ROLE``), a larger one a host process (``nvsc node host``) that runs its nodes
+on one scheduler thread (:mod:`nvsc.runtime.sched`), each with its own endpoints, E2E state,
+deadline monitor and journal. (Light on imports: the CLI builds its choice list from here.)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+from nvsc.registry import Registry
+
+if TYPE_CHECKING:
+    from nvsc.setup import RunSetup
+
+
+def node_names(setup: RunSetup) -> list[tuple[str, int]]:
+    """Every node of a run: ``(role, index)``."""
+    n = setup.n
+    return (
+        [("leader", 0)]
+        + [("plant", i) for i in range(1, n + 1)]
+        + [("controller", i) for i in range(1, n + 1)]
+        + [("proxy", 0), ("logger", 0)]
+    )
+
+
+#: Placements by name.
+PLACEMENTS: Registry[Callable[[RunSetup], list[list[tuple[str, int]]]]] = Registry("placement")
+
+
+@PLACEMENTS.register("node")
+def _per_node(setup: RunSetup) -> list[list[tuple[str, int]]]:
+    """Every node its own process."""
+    return [[n] for n in node_names(setup)]
+
+
+@PLACEMENTS.register("vehicle")
+def _per_vehicle(setup: RunSetup) -> list[list[tuple[str, int]]]:
+    """A process per vehicle (its plant and its controller, as an ECU and its car); the
+    leader, the DoS proxy and the logger in their own."""
+    groups: list[list[tuple[str, int]]] = [[("leader", 0)]]
+    groups += [[("plant", i), ("controller", i)] for i in range(1, setup.n + 1)]
+    return [*groups, [("proxy", 0)], [("logger", 0)]]
+
+
+@PLACEMENTS.register("side")
+def _per_side(setup: RunSetup) -> list[list[tuple[str, int]]]:
+    """A process per side of the DoS proxy (leader and plants; controllers), the proxy and
+    the logger in their own."""
+    n = setup.n
+    return [[("leader", 0), *(("plant", i) for i in range(1, n + 1))],
+            [("controller", i) for i in range(1, n + 1)], [("proxy", 0)], [("logger", 0)]]  # fmt: skip
+
+
+@PLACEMENTS.register("single")
+def _single(setup: RunSetup) -> list[list[tuple[str, int]]]:
+    """Every node in one process."""
+    return [node_names(setup)]
