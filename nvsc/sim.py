@@ -20,14 +20,11 @@ from numpy.typing import NDArray
 
 from controllers.nvsc import (
     NvscConfig,
-    NvscController,
-    TickInputs,
     heard_view,
-    neighbour_sums,
     view_sums,
 )
 from nvsc.setup import RunSetup
-from plants.actuation import Actuation, Radar, range_truth
+from nvsc.tick import ControllerTick, PlantTick, Sums
 from plants.deadline import DeadlineMonitor
 from transport import quant
 
@@ -205,16 +202,9 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
         then checked at the control ticks only.
     """
     n, k_ticks, n_sub = setup.n, setup.n_ticks, setup.n_sub
-    h = setup.h_ns * 1e-9
-    period = setup.period_ns * 1e-9
     pc = setup.scenario.plant
-    cfg = setup.design.config
-    ctrl = NvscController(
-        setup.design, period, ring=pc.deadline_periods + 8, u_limits=setup.u_limits
-    )
-    varrho = cfg.varrho
-    alpha_rows = np.ascontiguousarray(setup.topology.alpha[1:])
-    delta = setup.delta
+    core = ControllerTick(setup, range(1, n + 1), quantise=setup.scenario.bus.quantise)
+    plant = PlantTick(setup, range(n))
     attacked = setup.command_attacked()
     blocked = setup.state_blocked()
     blocked_for = setup.state_blocked_for()
@@ -222,12 +212,6 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
     quantise = setup.scenario.bus.quantise
     monitor = DeadlineMonitor.start(
         n, 0, pc.deadline_periods * setup.period_ns, pc.timeout_action, pc.substitute_value_mps2
-    )
-    actuation = None
-    if setup.limits.active or setup.fallback is not None:
-        actuation = Actuation.start(setup.platoon.tau, period, setup.limits, setup.fallback)
-    radar = (
-        Radar.start(setup.radar, setup.radar_noise(range(n))) if setup.radar is not None else None
     )
     lx_full = setup.leader.x
     lx = lx_full[::n_sub][:k_ticks]
@@ -255,8 +239,7 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
 
     x = setup.x_init.copy()
     x_seen = quant.state(x) if quantise else x.copy()
-    state = ctrl.initial_state(x_seen)
-    e_all = np.zeros((n + 1, 3))
+    state = core.initial_state(x_seen)
     u_prev = np.zeros(n)
     # What the controllers last heard from each plant (differs only under a state attack),
     # leader first in the tick record (the leader is never attacked).
@@ -267,8 +250,6 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
     x_heard = np.zeros((n + 1, 3))
     x_heard[1:] = x_seen
     one_receiver = _OneReceiverLinks.start(setup, blocked_for, x_heard) if blocked_for else None
-    own = np.arange(1, n + 1)
-    sub_t = np.arange(n_sub) * h
     p_sub = np.empty((n_sub, n))
     first_neg = np.empty(n, np.int64)
     lengths_ahead = np.ascontiguousarray(setup.lengths[:-1])
@@ -277,14 +258,11 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
     steps = lx_full[1:, 0]
     lead_sub.reshape(-1)[: len(steps)] = steps[: k_ticks * n_sub]
     lead_sub.reshape(-1)[len(steps) :] = lx_full[-1, 0]
-    dist = setup.disturbance
-    zeros_w = np.zeros((n_sub, n))
     div: Divergence | None = None
     k_end = k_ticks
     wall0 = time.perf_counter()
     for k in range(k_ticks):
         x0 = lx_seen[k]
-        own_fresh = None
         if any_blocked or quantise:
             heard = ~blocked[k] if any_blocked else slice(None)
             x_seen[heard] = quant.state(x[heard]) if quantise else x[heard]
@@ -292,37 +270,23 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
             seq_seen[heard] = monitor.last_seq[heard]
             u_prev_seen[heard] = quant.applied(u_prev[heard]) if quantise else u_prev[heard]
             inp = (x_seen, hold_seen, seq_seen, u_prev_seen)
-            if any_blocked:
-                heard_tick[1:][heard] = k
-                heard_tick[0] = k
-                x_heard[1:] = x_seen
-                x_heard[0] = x0
-                view = heard_view(cfg, alpha_rows, own, x_heard, k - heard_tick, period)
-                nbr_e, nbr_ebar = view_sums(view, delta, varrho)
-                own_fresh = view.own_fresh
-                if one_receiver is not None:
-                    inp, nbr_e, nbr_ebar, own_fresh = one_receiver.apply(
-                        k, heard_tick, x_heard, inp, (nbr_e, nbr_ebar, own_fresh)
-                    )
         else:  # the controllers hear exactly the plants: no copies in the common case
             inp = (x, monitor.timed_out, monitor.last_seq, u_prev)
-        if not any_blocked:
-            e_all[1:] = inp[0] - x0 - delta
-            nbr_e, nbr_ebar = neighbour_sums(alpha_rows, e_all, varrho)
-        out = ctrl.step(
-            state,
-            TickInputs(
-                inp[0], x0, lf0_seen[k], nbr_e, nbr_ebar, inp[1], inp[2], inp[3], k, own_fresh
-            ),
-        )
-        u_sent = quant.command(out.u) if quantise else out.u
+        x_heard[0] = x0
+        x_heard[1:] = inp[0]
+        age = None
+        if any_blocked:
+            heard_tick[1:][heard] = k
+            heard_tick[0] = k
+            age = k - heard_tick
+        sums = core.sums(x_heard, age)
+        if one_receiver is not None:
+            inp, sums = one_receiver.apply(k, heard_tick, x_heard, inp, sums)
+        u_sent, out = core.step(state, k, inp[0], lf0_seen[k], sums, inp[1], inp[2], inp[3])
         applied = monitor.update(int(t_ns[k]), ~attacked[k], u_sent, k)
-        if actuation is not None:
-            meas = None
-            if radar is not None:
-                ahead = np.concatenate([lx[k : k + 1], x[:-1]])
-                meas = radar.measure(k, *range_truth(ahead, x, lengths_ahead))
-            applied = actuation.apply(applied, monitor.timed_out, x, meas)
+        if plant.act is not None:
+            ahead = np.concatenate([lx[k : k + 1], x[:-1]])
+            applied = plant.actuate(k, applied, monitor.timed_out, x, ahead)
         xs[k] = x
         u_cmd[k] = u_sent
         u_app[k] = applied
@@ -336,8 +300,7 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
         u_d[k] = out.u_d
         eta_norm[k] = np.sqrt(np.einsum("nlm,nlm->n", state.eta, state.eta))
         if advance is None:
-            w = dist(t_ns[k] * 1e-9 + sub_t) if dist is not None else zeros_w
-            x = setup.platoon.advance(x, applied, w, h, p_sub)
+            x = plant.advance(x, applied, int(t_ns[k]), p_sub)
             # The plant steps of (t_k, t_k+1]; t_k itself closed the period before.
             _step_gaps(lead_sub[k], p_sub, lengths_ahead, gap_min[k], first_neg)
         else:
@@ -425,13 +388,12 @@ class _OneReceiverLinks:
         heard_tick: NDArray[np.int64],
         x_heard: NDArray[np.float64],
         inp: tuple[NDArray[Any], ...],
-        sums: tuple[NDArray[Any], ...],
-    ) -> tuple[
-        tuple[NDArray[Any], ...], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]
-    ]:
-        """The controller inputs ``inp`` and ``(nbr_e, nbr_ebar, own_fresh)`` of the
-        broadcast view, with the rows of the controllers that miss a vehicle replaced."""
-        nbr_e, nbr_ebar, own_fresh = (np.array(a, copy=True) for a in sums)
+        sums: Sums,
+    ) -> tuple[tuple[NDArray[Any], ...], Sums]:
+        """The controller inputs ``inp`` and the sums of the broadcast view, with the rows of
+        the controllers that miss a vehicle replaced."""
+        nbr_e, nbr_ebar, own_fresh = (np.array(a, copy=True)
+                                      for a in (sums.nbr_e, sums.nbr_ebar, sums.own_fresh))  # fmt: skip
         x_in, hold_in, seq_in, u_in = (np.array(a, copy=True) for a in inp)
         rows: dict[int, list[tuple[int, int]]] = {}
         for (r, v), act in self.blocked.items():
@@ -457,4 +419,4 @@ class _OneReceiverLinks:
             ne, neb = view_sums(view, self.delta, self.varrho)
             nbr_e[r - 1], nbr_ebar[r - 1] = ne[0], neb[0]
             own_fresh[r - 1] = view.own_fresh[0]
-        return (x_in, hold_in, seq_in, u_in), nbr_e, nbr_ebar, own_fresh
+        return (x_in, hold_in, seq_in, u_in), Sums(nbr_e, nbr_ebar, own_fresh, sums.x0)

@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers.nvsc import NvscController, TickInputs, heard_view, view_sums
+from controllers.nvsc import NvscController, TickInputs
 from nvsc.errors import NvscError, TransportError
 from nvsc.registry import Registry
 from nvsc.runtime.busspec import BusSpec
@@ -45,7 +45,8 @@ from nvsc.runtime.journal import Journal
 from nvsc.runtime.sched import Body, Op, Recv, RecvAny, drive, sleep_until
 from nvsc.setup import RunSetup
 from nvsc.sim import Divergence, divergence
-from plants.actuation import Actuation, Radar, range_truth
+from nvsc.tick import ControllerTick, PlantTick
+from plants.actuation import range_truth
 from plants.deadline import DeadlineMonitor
 from transport import frames, ids, quant, secoc
 from transport.base import RawFrame, Transport
@@ -307,11 +308,7 @@ class PlantNode(Node):
         i = self.index
         pc = s.scenario.plant
         port = self.ports["plant"]
-        platoon = s.platoon.select([i - 1])
-        dist = s.disturbance.select([i - 1]) if s.disturbance is not None else None
-        h = s.h_ns * 1e-9
-        sub_t = np.arange(s.n_sub) * h
-        zeros_w = np.zeros((s.n_sub, 1))
+        core = PlantTick(s, [i - 1])
         monitor = DeadlineMonitor.start(
             1, 0, pc.deadline_periods * s.period_ns, pc.timeout_action, pc.substitute_value_mps2
         )
@@ -322,12 +319,6 @@ class PlantNode(Node):
         wait_ns = round(s.scenario.bus.command_wait * s.period_ns)
         x = s.x_init[i - 1 : i].copy()
         u_prev = 0.0
-        # What the plant applies after its monitor (limits, fallback), as in the simulation.
-        act = None
-        if s.limits.active or s.fallback is not None:
-            act = Actuation.start(s.platoon.tau[i - 1 : i], s.period_ns * 1e-9, s.limits,
-                                  s.fallback)  # fmt: skip
-        radar = Radar.start(s.radar, s.radar_noise([i - 1])) if s.radar is not None else None
         radar_id = self.radar_id()
         length_ahead = s.lengths[i - 1 : i]
         ahead = s.leader.x[0] if i == 1 else s.x_init[i - 2]
@@ -372,12 +363,8 @@ class PlantNode(Node):
             was = bool(monitor.timed_out[0])
             sm_was = rx.state
             u = rx.tick(t_k)
-            if act is not None:
-                meas = None
-                if radar is not None:
-                    truth = range_truth(ahead_x[None, :], x, length_ahead)
-                    meas = radar.measure(k, *truth)
-                u = float(act.apply(np.array([u]), monitor.timed_out, x, meas)[0])
+            if core.act is not None:  # limits and fallback, as in the simulation
+                u = float(core.actuate(k, np.array([u]), monitor.timed_out, x, ahead_x[None, :])[0])
             if rx.state != sm_was:
                 self.log("/e2e", {"k": k, "source": i, "state": rx.state})
             if rx.counts.conflict > alerts:
@@ -389,8 +376,7 @@ class PlantNode(Node):
             elif was and not now_out:
                 self.log("/event", {"k": k, "kind": "recovered", "t_ns": t_k})
             x_k = x[0].tolist()
-            w = dist(t_k * 1e-9 + sub_t) if dist is not None else zeros_w
-            x = platoon.advance(x, np.array([u]), w, h)
+            x = core.advance(x, np.array([u]), t_k)
             self.log(
                 "/tick",
                 {
@@ -459,17 +445,10 @@ class ControllerNode(Node):
         if self.resume_t0_ns is not None:
             k0 = min(s.n_ticks, max(0, -(-clock.now_run_ns() // self.period_ns)))
             self.log("/resume", {"k": k0})
-        ctrl = NvscController(
-            s.design.select([i - 1]), s.period_ns * 1e-9,
-            ring=s.scenario.plant.deadline_periods + 8, u_limits=s.u_limits,
-        )  # fmt: skip
-        cfg = s.design.config
+        core = ControllerTick(s, [i], quantise=True)  # a Command frame carries 0.01 m/s^2
         x_heard = np.zeros((n + 1, 3))
-        own_ix = np.array([i])
-        alpha = np.ascontiguousarray(s.topology.alpha[i : i + 1])
-        nbrs = sorted({i} | {j for j in range(1, n + 1) if alpha[0, j] > 0})
-        varrho = s.design.config.varrho
-        delta = s.delta
+        alpha = s.topology.alpha[i]
+        nbrs = sorted({i} | {j for j in range(1, n + 1) if alpha[j] > 0})
         wait_ns = round(s.scenario.bus.sensor_wait * s.period_ns)
         e2e = s.scenario.e2e
         key = secoc.load_key(e2e.mac_key_file) if e2e.mac else None
@@ -485,8 +464,7 @@ class ControllerNode(Node):
         f0 = 0.0
         leader_tick = -1
         sm_prev = rxs.states()
-        state = ctrl.initial_state(x_of[i][None, :]) if k0 == 0 else None
-        lo, hi = quant.COMMAND_LIMITS
+        state = core.initial_state(x_of[i][None, :]) if k0 == 0 else None
         want = 1 + len(nbrs)
         k = k0 - 1
         while k + 1 < self.n_ticks:
@@ -534,7 +512,7 @@ class ControllerNode(Node):
                 if own is None or leader_tick < 0:
                     continue  # nothing heard yet: no command rather than one from stale data
                 # Restart state: the observer starts at the heard state, the weights at 0.
-                state = ctrl.initial_state(x_of[i][None, :])
+                state = core.initial_state(x_of[i][None, :])
             # The stale-measurement rule, as in the simulation: ages in periods of the frames
             # used (a source never heard counts from tick 0, its known initial state).
             age = np.zeros(n + 1, np.int64)
@@ -543,24 +521,17 @@ class ControllerNode(Node):
             for j in nbrs:
                 x_heard[j] = x_of[j]
                 age[j] = k - max(heard_k[j], 0)
-            view = heard_view(cfg, alpha, own_ix, x_heard, age, self.period_ns * 1e-9)
-            x0_used = view.x[0]
-            nbr_e, nbr_ebar = view_sums(view, delta, varrho)
             if own is not None and own.valid:
                 last_acc = k - ((k - own.last_seq) % 65536)
             else:
                 last_acc = -1
-            out = ctrl.step(
-                state,
-                TickInputs(
-                    x_of[i][None, :], x0_used, f0, nbr_e, nbr_ebar,
-                    np.array([own.hold if own is not None else False]),
-                    np.array([last_acc], np.int64),
-                    np.array([own.u_applied_mps2 if own is not None else 0.0]), k,
-                    view.own_fresh,
-                ),
+            u_sent, out = core.step(
+                state, k, x_of[i][None, :], f0, core.sums(x_heard, age),
+                np.array([own.hold if own is not None else False]),
+                np.array([last_acc], np.int64),
+                np.array([own.u_applied_mps2 if own is not None else 0.0]),
             )  # fmt: skip
-            u = float(np.clip(out.u[0], lo, hi))
+            u = float(u_sent[0])
             cmd = frames.Command(i, k16, u, k % 16)
             port.send_frame(secoc.authenticate(cmd, key, k) if key is not None else cmd)
             t_sent = time.monotonic_ns()
