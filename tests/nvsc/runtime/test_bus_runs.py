@@ -19,7 +19,7 @@ from nvsc.errors import ConfigError, NvscError
 from nvsc.mcaplog import iter_messages, read_metadata
 from nvsc.metrics import History, compute_metrics
 from nvsc.runtime.busspec import BusSpec
-from nvsc.runtime.placement import PLACEMENTS, node_names
+from nvsc.runtime.placement import node_names
 from nvsc.runtime.supervisor import RunOutcome, Supervisor
 from nvsc.setup import build_setup
 from nvsc.sim import simulate
@@ -342,7 +342,8 @@ def test_killed_controller_plant_holds_and_run_reports_it(tmp_path: Path) -> Non
     assert n == len(res.t_ns)
 
 
-@pytest.mark.parametrize("placement", [p for p in PLACEMENTS if p != "node"])
+# side is nvsc run's default (the CLI's bus tests run it), vehicle the kill test's below.
+@pytest.mark.parametrize("placement", ["single"])
 def test_every_placement_runs_the_scenario_as_separate_nodes_do(
     placement: str, tmp_path: Path
 ) -> None:
