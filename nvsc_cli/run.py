@@ -268,7 +268,12 @@ def register(cli: click.Group) -> None:
         placement = resolve_placement(placement, setup, restart,
                                       can_interface == "virtual" and transport == "can")  # fmt: skip
         if not as_json:
-            click.echo(f"placement: {placement}", err=True)
+            from nvsc.runtime.placement import PLACEMENTS
+
+            procs = len(PLACEMENTS[placement](setup))
+            where = ("every node in this process" if can_interface == "virtual" and transport == "can"
+                     else f"{procs} node process{'es' if procs > 1 else ''}")  # fmt: skip
+            click.echo(f"placement: {placement} ({where})", err=True)
         end_s = setup.n_ticks * setup.period_ns / 1e9
         probes = None
         if speed == "auto":

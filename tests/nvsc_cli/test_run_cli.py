@@ -83,7 +83,7 @@ def test_dead_node_is_named_and_the_run_exits_1(tmp_path) -> None:
     cmd = [
         sys.executable, "-m", "nvsc_cli", "run", "paper-nodos", "--keep-journals", str(jdir),
         "--set", "scenario.duration_s=3", "--set", "metrics.window_s=[1,3]", "--speed", "0.5",
-        "-o", str(tmp_path / "run.mcap"),
+        "-o", str(tmp_path / "run.mcap"), "--placement", "node",
     ]  # fmt: skip
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     victim = None
@@ -203,7 +203,8 @@ def test_a_run_that_ran_away_stops_and_exits_4(tmp_path) -> None:
     assert r.exit_code == 4, (r.stdout, r.stderr)
     assert "DIVERGED: vehicle 2 at 2.400 s" in r.stdout
     err = [ln for ln in r.stderr.splitlines()
-           if "real time not held" not in ln and " side: " not in ln]  # fmt: skip
+           if "real time not held" not in ln and " side: " not in ln
+           and not ln.startswith("placement: ")]  # fmt: skip
     assert "ctrl side: virtual channel nvsc-" in r.stderr  # where the run was, said first
     assert err[0].startswith("run stopped: plant-2 left physical bounds; every node was stopped")
     assert err[-1] == "nvsc: diverged: vehicle 2 at 2.4 s: acceleration -147.4 m/s^2 beyond +-100"
