@@ -115,7 +115,9 @@ def _check_writable(option: str, d: Path) -> None:
 _HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 
 
-def check_zenoh_endpoint(option: str, endpoint: str, listen: bool = False) -> None:
+def check_zenoh_endpoint(
+    option: str, endpoint: str, listen: bool = False, allow_network: bool = False
+) -> None:
     """Refuse a malformed zenoh endpoint, or one that is not on this host.
 
     Accepted: ``PROTOCOL/HOST:PORT`` (tcp, udp, tls, quic, ws) with a loopback host
@@ -146,22 +148,27 @@ def check_zenoh_endpoint(option: str, endpoint: str, listen: bool = False) -> No
     except ValueError as exc:
         raise ConfigError(option, "", f"{endpoint!r}: {host!r} is not an IP address "
                           "or localhost") from exc  # fmt: skip
-    if not ip.is_loopback:
+    if not ip.is_loopback and not allow_network:
         raise ConfigError(option, "", f"{endpoint!r} is not on this host: endpoints must be "
-                          "loopback (127.0.0.1, [::1], localhost)")  # fmt: skip
+                          "loopback (127.0.0.1, [::1], localhost) unless --allow-network "
+                          "says that this run may use the network")  # fmt: skip
 
 
 def check_zenoh_endpoints(
-    connect: Iterable[str], listen: Iterable[str], config: str | None = None, mode: str = "peer"
+    connect: Iterable[str],
+    listen: Iterable[str],
+    config: str | None = None,
+    mode: str = "peer",
+    allow_network: bool = False,
 ) -> None:
     """Check ``--zenoh-connect``/``--zenoh-listen`` and, if given, the ``--zenoh-config``
     file: readable, with loopback endpoints wherever the options do not replace them, and
     multicast scouting off (so that the sessions stay on this host)."""
     connect, listen = list(connect), list(listen)
     for ep in connect:
-        check_zenoh_endpoint("--zenoh-connect", ep)
+        check_zenoh_endpoint("--zenoh-connect", ep, allow_network=allow_network)
     for ep in listen:
-        check_zenoh_endpoint("--zenoh-listen", ep, listen=True)
+        check_zenoh_endpoint("--zenoh-listen", ep, listen=True, allow_network=allow_network)
     if config is None:
         return
     import zenoh
@@ -179,7 +186,8 @@ def check_zenoh_endpoints(
         if isinstance(eps, dict):  # per mode; the default listens on every interface
             eps = eps.get(mode, [])
         for ep in eps or []:
-            check_zenoh_endpoint(f"--zenoh-config {config}: {key}", str(ep), listen=is_listen)
+            check_zenoh_endpoint(f"--zenoh-config {config}: {key}", str(ep), listen=is_listen,
+                                 allow_network=allow_network)  # fmt: skip
     if json.loads(c.get_json("scouting/multicast/enabled")) is not False:
         raise ConfigError(config, "scouting/multicast/enabled", "must be false: multicast "
                           "scouting would leave this host")  # fmt: skip

@@ -212,6 +212,16 @@ def register(cli: click.Group) -> None:
     @click.option("--allow-overrun", is_flag=True,
                   help="A run that did not hold real time (bus.max_miss_rate) warns instead "
                   "of exiting 3.")  # fmt: skip
+    @click.option("--remote", default="", metavar="NAME,...",
+                  help="Nodes started elsewhere (nvsc node on other hosts): not started here; "
+                  "the run starts once they said hello. Their journals go into "
+                  "--keep-journals (or are merged later with nvsc log recover).")  # fmt: skip
+    @click.option("--allow-network", is_flag=True,
+                  help="Let --zenoh-listen/--zenoh-connect name addresses of other hosts "
+                  "(default: loopback only, so that nothing leaves this host).")  # fmt: skip
+    @click.option("--zenoh-prefix", default=None,
+                  help="zenoh key prefix of the run (default: a fresh one), for nodes started "
+                  "elsewhere to join with nvsc node --prefix.")  # fmt: skip
     @click.option("--placement", type=click.Choice(["auto", *_placements()]), default="auto",
                   show_default=True,
                   help="Which nodes share a process: node (each its own), vehicle (plant and "
@@ -224,7 +234,8 @@ def register(cli: click.Group) -> None:
         can_interface: str, can_channel: str | None, can_port: str | None,
         can_bitrate: int | None, zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, speed: float, output: str | None, as_json: bool, keep_journals: str | None,
-        rt_priority: int, restart: bool, allow_overrun: bool, placement: str,
+        rt_priority: int, restart: bool, allow_overrun: bool, remote: str,
+        allow_network: bool, zenoh_prefix: str | None, placement: str,
     ) -> None:  # fmt: skip
         """Run SCENARIO as separate leader, plant, controller, DoS-proxy and logger nodes
         that talk only over a bus, and print its metrics and bus figures.
@@ -260,9 +271,15 @@ def register(cli: click.Group) -> None:
         setup = build_setup(sc)
         bus = make_bus(transport, can_interface, can_channel, can_bitrate,
                        zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config, can_port)  # fmt: skip
+        if zenoh_prefix:
+            from dataclasses import replace
+
+            bus = replace(bus, prefix=zenoh_prefix.strip("/"))
+        remote_nodes = tuple(x.strip() for x in remote.split(",") if x.strip())
         # Before any node starts: these would otherwise fail in the nodes or after the run.
         check_output_file("--output", output)
-        check_zenoh_endpoints(zenoh_connect, zenoh_listen, zenoh_config, zenoh_mode)
+        check_zenoh_endpoints(zenoh_connect, zenoh_listen, zenoh_config, zenoh_mode,
+                              allow_network)  # fmt: skip
         check_can_bus(bus)
         check_output_dir("--keep-journals", keep_journals)  # last: it creates the directory
         placement = resolve_placement(placement, setup, restart,
@@ -294,7 +311,7 @@ def register(cli: click.Group) -> None:
             setup, dump_toml(sc), bus, speed=speed, threads=can_interface == "virtual"
             and transport == "can", workdir=Path(keep_journals) if keep_journals else None,
             progress=progress, rt_priority=rt_priority, restart=restart,
-            on_bus=None if as_json else _print_bus, placement=placement,
+            on_bus=None if as_json else _print_bus, placement=placement, remote=remote_nodes,
         )  # fmt: skip
         old = install_signal_handlers(sup)
         try:
@@ -320,6 +337,8 @@ def register(cli: click.Group) -> None:
                 "restarts": [vars(r) for r in out.restarts],
                 "journal_errors": out.journal_errors,
                 "speed_auto": [vars(p) for p in probes] if probes is not None else None,
+                "remote": list(remote_nodes),
+                "clock_offsets": {h: vars(o) for h, o in out.clock_offsets.items()},
                 "stopped_by": vars(out.stopped_by) if out.stopped_by else None,
                 "wall_s": round(out.wall_s, 3),
                 "bus_spec": json.loads(out.bus.to_json()) if out.bus is not None else None,
@@ -335,6 +354,9 @@ def register(cli: click.Group) -> None:
                 click.echo(bus_text(out.merged.bus))
             if out.log_path is not None:
                 click.echo(f"log written to {out.log_path}")
+            for h, o in sorted(out.clock_offsets.items()):
+                click.echo(f"clock of host {h}: {o.offset_ns / 1e6:+.3f} ms against this one "
+                           f"(within {o.rtt_ns / 2e6:.3f} ms; {o.samples} exchanges)")  # fmt: skip
             for kr in out.kills:
                 click.echo(f"process fault: {kr.node} killed (SIGKILL) at {kr.run_s:.3f} s")
             for r in out.restarts:
@@ -368,6 +390,62 @@ def register(cli: click.Group) -> None:
             exit_if_diverged(out.merged.metrics)
         if out.stopped_by is not None:
             sys.exit(EXIT_DIVERGED)
+
+    @cli.command()
+    @click.option(
+        "--zenoh-listen",
+        multiple=True,
+        metavar="ENDPOINT",
+        required=True,
+        help="Endpoint to listen on (repeatable), e.g. tcp/[fd00::1]:7447.",
+    )
+    @click.option(
+        "--zenoh-connect",
+        multiple=True,
+        metavar="ENDPOINT",
+        help="Another host's router to connect to (repeatable).",
+    )
+    @click.option(
+        "--zenoh-config",
+        type=click.Path(exists=True, dir_okay=False),
+        default=None,
+        help="zenoh configuration file (JSON5).",
+    )
+    @click.option("--name", default=None, help="This host's name in clock offsets "
+                  "(default: the host name).")  # fmt: skip
+    @click.option(
+        "--allow-network",
+        is_flag=True,
+        help="Let the endpoints name addresses of other hosts (default: loopback).",
+    )
+    def router(
+        zenoh_listen: tuple[str, ...],
+        zenoh_connect: tuple[str, ...],
+        zenoh_config: str | None,
+        name: str | None,
+        allow_network: bool,
+    ) -> None:
+        """Run a zenoh router for the nodes of this host, until SIGTERM or Ctrl-C.
+
+        It also answers the supervisor's clock queries (nvsc/clock/NAME), so that a run
+        over several hosts records their clock offsets.
+
+        \b
+        Example (the second host of a run whose supervisor listens on fd00::1):
+          nvsc router --zenoh-listen tcp/[fd00::2]:7447 \\
+              --zenoh-connect tcp/[fd00::1]:7447 --allow-network --name bench-b
+        """
+        import socket
+
+        from nvsc_cli.main import check_zenoh_endpoints
+
+        check_zenoh_endpoints(zenoh_connect, zenoh_listen, zenoh_config, "router", allow_network)
+        stop = threading.Event()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+        host = name or socket.gethostname()
+        click.echo(f"router {host}: listening on {', '.join(zenoh_listen)}", err=True)
+        _router(zenoh_listen, zenoh_connect, host, zenoh_config, stop)
 
     @cli.command()
     @click.argument(
@@ -480,6 +558,28 @@ def register(cli: click.Group) -> None:
         n.run(stop)
         if getattr(n, "diverged", None) is not None:
             sys.exit(EXIT_DIVERGED)  # the supervisor stops the run on this status
+
+
+def _router(
+    listen: tuple[str, ...],
+    connect: tuple[str, ...],
+    name: str,
+    config: str | None,
+    stop: threading.Event,
+) -> None:
+    """A zenoh router that also answers clock queries for host ``name``."""
+    from nvsc.runtime.clocksync import serve_clock
+    from transport.zenoh_bus import open_session
+
+    router = open_session(list(listen), list(connect), "router", config)
+    sess = router.acquire()
+    q = serve_clock(sess, name)
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        q.undeclare()
+        router.release()
 
 
 def _hosted_nodes(spec: str | None, n: int) -> list[tuple[str, int]]:

@@ -222,6 +222,7 @@ class Scheduler:
         self._fds: dict[int, int | None] = {}  # id(port) -> fd, None: waker or polled
         self._polled: set[int] = set()
         self._quiet: set[int] = set()  # ports with nothing to read at this pass's start
+        self._waked: list[Transport] = []
         self._pipe: tuple[int, int] | None = None
         if external:
             r, w = os.pipe()
@@ -230,16 +231,21 @@ class Scheduler:
             self._pipe = (r, w)
 
     def _wake(self) -> None:
-        assert self._pipe is not None
+        pipe = self._pipe  # a transport's thread may call this as the scheduler closes
+        if pipe is None:
+            return
         with contextlib.suppress(BlockingIOError, OSError):
-            os.write(self._pipe[1], b"w")
+            os.write(pipe[1], b"w")
 
     def _fd_of(self, port: Transport) -> int | None:
         key = id(port)
         if key not in self._fds:
             fd = port.fileno()
-            if fd is None and not port.set_waker(self._wake):
-                self._polled.add(key)
+            if fd is None:
+                if port.set_waker(self._wake):
+                    self._waked.append(port)
+                else:
+                    self._polled.add(key)
             self._fds[key] = fd
         return self._fds[key]
 
@@ -270,12 +276,13 @@ class Scheduler:
             os.read(self._pipe[0], 4096)
 
     def close(self) -> None:
-        """Release the wake pipe."""
-        if self._pipe is not None:
-            for fd in self._pipe:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
-            self._pipe = None
+        """Stop the endpoints' wakers. The wake pipe stays open for the life of the process:
+        a transport thread may be inside a wake as this runs, and a closed descriptor's
+        number may already be a journal's."""
+        for p in self._waked:
+            with contextlib.suppress(NvscError):
+                p.set_waker(None)
+        self._waked.clear()
 
     def add(
         self,

@@ -120,6 +120,8 @@ class RunOutcome:
     journal_errors: list[str] = field(default_factory=list)
     #: The plant whose runaway stopped the run, and when the supervisor saw it.
     stopped_by: StopRecord | None = None
+    #: Hosts' clocks against this one's (``nvsc router`` hosts of a zenoh run).
+    clock_offsets: dict[str, Any] = field(default_factory=dict)
 
 
 def _name(role: str, index: int) -> str:
@@ -186,6 +188,11 @@ class _Hellos:
             with self._lock:
                 self.state[key] = max(self.state.get(key, 0), h.state)
 
+    def state_of(self, role: str, index: int) -> int:
+        """The latest state a node announced (-1: never heard)."""
+        with self._lock:
+            return self.state.get((role, index), -1)
+
     def heard(self) -> set[tuple[str, int]]:
         with self._lock:
             return set(self.state)
@@ -217,6 +224,8 @@ class _Child:
         #: A node in a host process: where the host writes the node's exit status when it
         #: ends (the process goes on with its other nodes).
         self.exit_path: Path | None = None
+        #: A node started elsewhere (``nvsc run --remote``): alive until its FINISHED hello.
+        self.remote: _Hellos | None = None
 
     def _hosted_status(self) -> int | None:
         if self.exit_path is None:
@@ -227,11 +236,15 @@ class _Child:
             return None
 
     def alive(self) -> bool:
+        if self.remote is not None:
+            return self.remote.state_of(self.role, self.index) < 2  # 2: FINISHED
         if self.proc is not None:
             return self.proc.poll() is None and self._hosted_status() is None
         return self.task is not None and not self.task.done
 
     def returncode(self) -> int | None:
+        if self.remote is not None:
+            return None if self.alive() else 0
         if self.proc is not None:
             rc = self.proc.poll()
             hosted = self._hosted_status()
@@ -317,6 +330,10 @@ class Supervisor:
     restart: bool = False
     keep_journals: bool = True
     placement: str = "node"
+    #: Nodes started elsewhere (``nvsc node`` on another host, e.g.): not spawned, waited
+    #: for by their hellos, their journals expected in ``workdir`` (``nvsc log recover``
+    #: merges them there after the fact).
+    remote: tuple[str, ...] = ()
     children: list[_Child] = field(default_factory=list)
     _interrupt: threading.Event = field(default_factory=threading.Event)
     _lock: threading.Lock = field(default_factory=threading.Lock)
@@ -329,6 +346,7 @@ class Supervisor:
     _n_standby: int = 0
     _stopped_by: StopRecord | None = None
     _sched: Scheduler | None = None
+    _clock_offsets: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.placement not in PLACEMENTS:
@@ -354,6 +372,16 @@ class Supervisor:
                 "process faults ([[kills]], --restart) need separate node processes: "
                 "use --can-interface udp_multicast or --transport zenoh, not virtual"
             )
+        names = {_name(r, i) for r, i in node_names(self.setup)}
+        bad = [r for r in self.remote if r not in names]
+        if bad:
+            raise RunError(f"--remote: {bad[0]!r} is no node of this run")
+        if self.remote and self.threads:
+            raise RunError("--remote nodes need a bus that reaches other processes, not virtual")
+        killed = {k.node for k in self.setup.kills} & set(self.remote)
+        if killed:
+            raise RunError(f"[[kills]]: {sorted(killed)[0]} is remote: only nodes this "
+                           "supervisor started can be killed")  # fmt: skip
         if self.restart and self.placement != "node":
             raise RunError(f"--restart replaces a controller's process: it needs --placement "
                            f"node, not {self.placement}")  # fmt: skip
@@ -377,10 +405,12 @@ class Supervisor:
                 ep = f"tcp/127.0.0.1:{free_port()}"
                 # The router's threads inherit the scheduling of the thread that starts
                 # them: give them the nodes' priority, or real-time nodes starve them.
+                # --zenoh-listen: the router listens there too (other hosts' routers and
+                # nodes join through it); the nodes here connect to it on loopback.
                 with _realtime(self.rt_priority if not self.threads else 0):
-                    router = open_session([ep], [], "router")
+                    router = open_session([ep, *bus.zenoh_listen], [], "router")
                 router.acquire()
-                bus = replace(bus, zenoh_connect=(ep,), zenoh_mode="client")
+                bus = replace(bus, zenoh_connect=(ep,), zenoh_mode="client", zenoh_listen=())
             self.bus = bus
             if self.on_bus is not None:
                 self.on_bus(bus)
@@ -420,15 +450,25 @@ class Supervisor:
                     self.children.append(self._spawn(role, index, toml))
             else:
                 for group in PLACEMENTS[self.placement](setup):
+                    group = [g for g in group if _name(*g) not in self.remote]
+                    if not group:
+                        continue
                     if len(group) == 1:
                         self.children.append(self._spawn(*group[0], toml))
                     else:
                         self.children.extend(self._spawn_host(group, toml))
+            for name in self.remote:
+                role, _, idx = name.partition("-")
+                c = _Child(role, int(idx or 0))
+                c.remote = hellos
+                self.children.append(c)
             if self._sched is not None:
                 self._sched.start()
             if self.restart:
                 self._standby = self._spawn_standby(toml)
             self._await_hellos(hellos)
+            if self.bus.transport == "zenoh":
+                self._clock_offsets = self._measure_clocks()
             t0 = time.time_ns() + round(START_LEAD_S * 1e9)
             self._t0_ns = t0
             self._toml = toml
@@ -438,10 +478,12 @@ class Supervisor:
                 time.sleep(0.01)
             started = True
             wall0 = time.monotonic()
-            # The supervisor's own endpoints would only add load from here on.
-            hellos.close()
-            for p in ports.values():
-                p.close()
+            # The supervisor's own endpoints would only add load from here on (unless remote
+            # nodes say through them when they are done).
+            if not self.remote:
+                hellos.close()
+                for p in ports.values():
+                    p.close()
             # Kills and hand-overs are on the nodes' time scale: at the nodes' priority, or
             # real-time nodes would delay them by tens of ms on a busy machine.
             with _realtime(self.rt_priority if (self.restart or setup.kills) else 0):
@@ -478,7 +520,7 @@ class Supervisor:
                     shutil.rmtree(wd, ignore_errors=True)
         return RunOutcome(merged, dead, self._interrupt.is_set(), wall, out_path, self.bus,
                           list(self._restarts), list(self._kills), journal_errors,
-                          self._stopped_by)  # fmt: skip
+                          self._stopped_by, dict(self._clock_offsets))  # fmt: skip
 
     def _journal_errors(self, journals: dict[str, JournalData], dead: list[DeadNode]) -> list[str]:
         """What was lost from the journals of nodes that ended normally (a killed or dead
@@ -491,7 +533,10 @@ class Supervisor:
             if c.returncode() != 0 and not c.diverged():
                 continue
             jd = journals.get(c.name)
-            if jd is None:
+            if jd is None and c.remote is not None:
+                out.append(f"{c.name} (remote): its journal is not in {self.workdir} (copy it "
+                           "there and merge with nvsc log recover)")  # fmt: skip
+            elif jd is None:
                 out.append(f"{c.name}: its journal is missing or unreadable")
             elif not jd.complete:
                 n = sum(len(v) for v in jd.topics.values())
@@ -514,7 +559,25 @@ class Supervisor:
             "finished": dead is not None,
             "kills": [vars(k) for k in self._kills],
             "restarts": [vars(r) for r in self._restarts],
+            "remote": list(self.remote),
+            "clock_offsets": {h: vars(o) for h, o in self._clock_offsets.items()},
         }
+
+    def _measure_clocks(self) -> dict[str, Any]:
+        """Offsets of the hosts whose ``nvsc router`` answers (zenoh runs)."""
+        from nvsc.runtime.clocksync import measure_offsets
+        from transport.zenoh_bus import open_session
+
+        conn = list(self.bus.zenoh_connect)
+        try:
+            sess = open_session([], conn, "client", self.bus.zenoh_config or None)
+        except TransportError:
+            return {}
+        sess.acquire()
+        try:
+            return measure_offsets(sess.session)
+        finally:
+            sess.release()
 
     # -- process faults ---------------------------------------------------------------
 
@@ -774,6 +837,8 @@ def run_log_meta(run: dict[str, Any]) -> dict[str, str]:
         "restarts": json.dumps(run.get("restarts", [])),
         "can_id_map": json.dumps(run.get("can_id_map", [])),
         "bus": json.dumps(run.get("bus", {})),
+        "remote": ",".join(run.get("remote", [])),
+        "clock_offsets": json.dumps(run.get("clock_offsets", {})),
     }
 
 
