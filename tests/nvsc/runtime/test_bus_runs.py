@@ -342,29 +342,8 @@ def test_killed_controller_plant_holds_and_run_reports_it(tmp_path: Path) -> Non
     assert n == len(res.t_ns)
 
 
-# side is nvsc run's default (the CLI's bus tests run it), vehicle the kill test's below.
-@pytest.mark.parametrize("placement", ["single"])
-def test_every_placement_runs_the_scenario_as_separate_nodes_do(
-    placement: str, tmp_path: Path
-) -> None:
-    """Nodes sharing a host process keep their own endpoints, receivers and journals: the
-    run is the same run (the node placement is every other bus test)."""
-    sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]")
-    # Speed 0.25: the claim is that a placement does not change the run, which holds where
-    # the machine keeps up (how well each placement keeps up is benchmarks/bench_bus.py's).
-    out = _run("paper-dos", sets, BusSpec.local("can", "udp_multicast"), 0.25, tmp_path,
-               placement=placement)  # fmt: skip
-    _assert_close_to_simulation(out, _sim("paper-dos", sets))
-    assert out.merged is not None
-    setup = build_setup(load_scenario("paper-dos", sets, env={}))
-    names = {f"{r}-{i}" if i else r for r, i in node_names(setup)}
-    assert set(out.merged.journals) == names
-    assert out.merged.bus["deadline_misses"]["rate"] < 0.05
-    for i in range(1, setup.n + 1):
-        acc = out.merged.bus["links"][f"command/{i}"]["accepted"]
-        assert acc > 0.8 * setup.n_ticks, (i, acc)
-
-
+# Placements in the bus tests: side is nvsc run's default (the CLI's bus runs), a host process
+# of six nodes is in test_multihost.py, vehicle is here.
 def test_a_kill_in_a_shared_process_kills_every_node_it_hosts(tmp_path: Path) -> None:
     sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]", "dos.links=[]",
             'kills=[{node="controller-3", at_s=2.0}]')  # fmt: skip
