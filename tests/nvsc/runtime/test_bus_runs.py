@@ -19,7 +19,6 @@ from nvsc.errors import ConfigError, NvscError
 from nvsc.mcaplog import iter_messages, read_metadata
 from nvsc.metrics import History, compute_metrics
 from nvsc.runtime.busspec import BusSpec
-from nvsc.runtime.placement import node_names
 from nvsc.runtime.supervisor import RunOutcome, Supervisor
 from nvsc.setup import build_setup
 from nvsc.sim import simulate
