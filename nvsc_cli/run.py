@@ -639,7 +639,10 @@ def _host(
         node = NODES[role](setup, bus, index, journal_dir / f"{_node_name(role, index)}.mcap",
                            speed)  # fmt: skip
         task = sched.add(node.name, node.body(stop), stop,
-                         lambda t, node=node: done(t, node), background=role == "logger")  # fmt: skip
+                         lambda t, node=node: done(t, node),
+                         # Background only where its buffer is unbounded (virtual): a socket's
+                         # or zenoh's would overflow while it waits, and lose records.
+                         background=role == "logger" and not external)  # fmt: skip
         node.cpu_s = lambda t=task: t.cpu_ns / 1e9
     sched.run()
     if any(v == EXIT_DIVERGED for v in status.values()):
