@@ -162,16 +162,6 @@ def _print_bus(bus: BusSpec) -> None:
         click.echo(line, err=True)
 
 
-def resolve_placement(placement: str, setup: Any, restart: bool, virtual: bool) -> str:
-    """``--placement auto``: ``side`` (it held real time best, docs/performance.md), or
-    ``node`` when process faults need a process per node; ``single`` on a virtual bus."""
-    if virtual:
-        return "single"
-    if placement != "auto":
-        return placement
-    return "node" if (setup.kills or restart) else "side"
-
-
 def _placements() -> list[str]:
     from nvsc.runtime.placement import PLACEMENTS
 
@@ -282,8 +272,10 @@ def register(cli: click.Group) -> None:
                               allow_network)  # fmt: skip
         check_can_bus(bus)
         check_output_dir("--keep-journals", keep_journals)  # last: it creates the directory
-        placement = resolve_placement(placement, setup, restart,
-                                      can_interface == "virtual" and transport == "can")  # fmt: skip
+        from nvsc.runtime.placement import resolve
+
+        placement = resolve(placement, setup, restart,
+                            can_interface == "virtual" and transport == "can")  # fmt: skip
         if not as_json:
             from nvsc.runtime.placement import PLACEMENTS
 

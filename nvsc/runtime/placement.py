@@ -60,3 +60,14 @@ def _per_side(setup: RunSetup) -> list[list[tuple[str, int]]]:
 def _single(setup: RunSetup) -> list[list[tuple[str, int]]]:
     """Every node in one process."""
     return [node_names(setup)]
+
+
+def resolve(placement: str, setup: RunSetup, restart: bool, virtual: bool) -> str:
+    """``auto``: ``side`` (it held real time best, docs/performance.md), or ``node`` when
+    process faults (``[[kills]]``, ``--restart``) need a process per node; ``single`` on
+    python-can's virtual bus (every node in the supervisor's process)."""
+    if virtual:
+        return "single"
+    if placement != "auto":
+        return placement
+    return "node" if (setup.kills or restart) else "side"

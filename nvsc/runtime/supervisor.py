@@ -33,6 +33,7 @@ from nvsc.runtime.journal import JournalData
 from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
 from nvsc.runtime.nodes import NODES, Node, warm_up
 from nvsc.runtime.placement import PLACEMENTS, node_names
+from nvsc.runtime.placement import resolve as resolve_placement
 from nvsc.runtime.sched import Scheduler, Task
 from nvsc.setup import RunSetup
 from transport import frames, ids
@@ -312,7 +313,8 @@ class Supervisor:
         Keep the journals after a run log was written from them (they are always kept if
         the log could not be written: ``nvsc log recover`` merges them).
     placement
-        Which nodes share a process (:data:`PLACEMENTS`). A kill (``[[kills]]``) kills the
+        Which nodes share a process (:data:`PLACEMENTS`, or ``auto``:
+        :func:`nvsc.runtime.placement.resolve`). A kill (``[[kills]]``) kills the
         process that hosts the node, with every node it hosts; ``--restart`` replaces a
         controller process, so it needs ``node``. Ignored with ``threads`` (every node is
         then on one scheduler in this process).
@@ -329,7 +331,7 @@ class Supervisor:
     rt_priority: int = 10
     restart: bool = False
     keep_journals: bool = True
-    placement: str = "node"
+    placement: str = "auto"
     #: Nodes started elsewhere (``nvsc node`` on another host, e.g.): not spawned, waited
     #: for by their hellos, their journals expected in ``workdir`` (``nvsc log recover``
     #: merges them there after the fact).
@@ -349,6 +351,7 @@ class Supervisor:
     _clock_offsets: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        self.placement = resolve_placement(self.placement, self.setup, self.restart, self.threads)
         if self.placement not in PLACEMENTS:
             raise ConfigError("--placement", "", f"unknown placement {self.placement!r}; "
                               f"known: {', '.join(PLACEMENTS)}")  # fmt: skip
@@ -553,7 +556,7 @@ class Supervisor:
             # how to join a run like it, and a live run can be joined from it.
             "bus": json.loads(self.bus.to_json()),
             "speed": self.speed,
-            "placement": self.placement if not self.threads else "single",
+            "placement": self.placement,
             "dead_nodes": [d.name for d in dead or []],
             "wall_s": wall_s,
             "finished": dead is not None,

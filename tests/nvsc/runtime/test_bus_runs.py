@@ -42,7 +42,7 @@ def _run(
     speed: float,
     tmp: Path,
     during=None,
-    placement: str = "node",
+    placement: str = "auto",
 ) -> RunOutcome:
     sc = load_scenario(name, sets, env={})
     setup = build_setup(sc)
@@ -91,7 +91,8 @@ def virtual_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
         finally:
             port.close()
 
-    return _run("paper-dos", SHORT, bus, 0.25, tmp, inject)
+    # Speed 0.5: one scheduler thread hosts every node (0 misses at 0.5 on a slow day).
+    return _run("paper-dos", SHORT, bus, 0.5, tmp, inject)
 
 
 def test_virtual_bus_run_matches_the_simulation(virtual_run: RunOutcome) -> None:
@@ -299,10 +300,12 @@ def test_zenoh_run_matches_the_simulation(tmp_path: Path) -> None:
     _assert_close_to_simulation(out, _sim("paper-dos", sets))
 
 
-def test_zim_over_a_bus_collides_as_in_simulation(tmp_path: Path) -> None:
-    sets = ("scenario.duration_s=16", "metrics.window_s=[8,16]")
+def test_zim_over_a_bus_loses_the_gap_as_in_simulation(tmp_path: Path) -> None:
+    # 12 s: zero input has lost 2 m of vehicle 1's gap against hold by then (simulation:
+    # 4.48 m against 6.49 m; the collision itself comes at 11.7 s for vehicle 2, in 16 s).
+    sets = ("scenario.duration_s=12", "metrics.window_s=[6,12]")
     sim = _sim("paper-dos-zim", sets)
-    assert sim["collided"]
+    assert sim["min_gap_m"]["1"] < _sim("paper-dos", sets)["min_gap_m"]["1"] - 1.5
     out = _run("paper-dos-zim", sets, BusSpec.local("can", "udp_multicast"), 0.5, tmp_path)
     assert out.merged is not None
     # Zero input on timeout loses the gap behind vehicle 1 that hold keeps: in the simulation

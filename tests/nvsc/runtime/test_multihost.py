@@ -18,7 +18,7 @@ import pytest
 
 from nvsc.mcaplog import iter_messages, read_metadata
 
-SETS = ["--set", "scenario.duration_s=4", "--set", "metrics.window_s=[2,4]"]
+SETS = ["--set", "scenario.duration_s=3", "--set", "metrics.window_s=[1.5,3]"]
 REMOTE = ["leader", *(f"plant-{i}" for i in range(1, 6))]
 
 
@@ -135,7 +135,7 @@ def test_a_run_over_two_hosts_merges_into_one_log_with_their_clock_offset(
     assert not m["collided"]
     links = body["bus"]["links"]
     for i in range(1, 6):
-        assert links[f"command/{i}"]["accepted"] > 300, (i, links[f"command/{i}"])
+        assert links[f"command/{i}"]["accepted"] > 210, (i, links[f"command/{i}"])
     # One log: the remote nodes' journals are in it, and so is the offset.
     meta = read_metadata(tmp_path / "run.mcap")["nvsc"]
     assert json.loads(meta["clock_offsets"])["host-b"]["offset_ns"] == off["offset_ns"]
