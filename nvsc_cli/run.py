@@ -497,6 +497,8 @@ def register(cli: click.Group) -> None:
         hosted = _hosted_nodes(nodes, setup.n) if role == "host" else []
         if role == "host" and journal_dir is None:
             raise ConfigError("--journal-dir", "", "a host needs a directory for its journals")
+        if journal_dir is not None and not Path(journal_dir).is_dir():
+            raise ConfigError("--journal-dir", "", f"{journal_dir}: no such directory")
         if role != "host" and (nodes is not None or journal_dir is not None):
             raise ConfigError("--nodes" if nodes is not None else "--journal-dir", "",
                               "only for ROLE host")  # fmt: skip

@@ -59,6 +59,9 @@ SOFTWARE_FILTERED = frozenset({"virtual", "udp_multicast"})
 #: Frames of other traffic a receive discards after its timeout before it gives up (a
 #: poll drains what is queued, but a flood must not hold it for ever).
 MAX_DISCARD = 256
+#: The same for a poll (timeout 0): a poller that gives up with frames queued would take the
+#: queue for empty until its next deadline.
+MAX_DISCARD_POLL = 4096
 
 
 @TRANSPORTS.register("can")
@@ -143,7 +146,7 @@ class CanTransport(Transport):
         discarded = 0
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            if left == 0.0 and discarded > MAX_DISCARD:
+            if left == 0.0 and discarded > (MAX_DISCARD if timeout_s else MAX_DISCARD_POLL):
                 return None
             try:
                 msg = self._next(left)

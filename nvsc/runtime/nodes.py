@@ -24,6 +24,7 @@ Each node writes a journal (:mod:`nvsc.runtime.journal`); the supervisor merges 
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import os
 import resource
@@ -42,7 +43,7 @@ from nvsc.registry import Registry
 from nvsc.runtime.busspec import BusSpec
 from nvsc.runtime.clock import RunClock
 from nvsc.runtime.journal import Journal
-from nvsc.runtime.sched import Body, Op, Recv, RecvAny, drive, sleep_until
+from nvsc.runtime.sched import Body, Op, Recv, RecvAny, Stopped, drive, sleep_until
 from nvsc.setup import RunSetup
 from nvsc.sim import Divergence, divergence
 from nvsc.tick import ControllerTick, PlantTick
@@ -137,11 +138,15 @@ class Node(ABC):
                     round(self.setup.scenario.bus.flush_interval_s * 1e9),
                 )
             self.prepare()
-            self.clock = yield from self.await_start(stop)
+            try:
+                self.clock = yield from self.await_start(stop)
+            except Stopped as exc:
+                raise RunAborted(f"{self.name}: stopped before the start") from exc
             cpu0 = self.cpu_s()
             self.log("/start", {"t0_unix_ns": self.clock.t0_unix_ns,
                                 "t0_mono_ns": self.clock.t0_mono_ns, "speed": self.clock.speed})  # fmt: skip
-            yield from self.main(self.clock, stop)
+            with contextlib.suppress(Stopped):  # asked to stop at a wait: ends there
+                yield from self.main(self.clock, stop)
             cpu = self.cpu_s()
             self.log("/end", {"stopped": stop.is_set(), "cpu_s": cpu, "cpu_run_s": cpu - cpu0,
                               "rx_overruns": sum(t.rx_overruns for t in self.ports.values()),
@@ -267,6 +272,10 @@ def _ahead(
     return np.array([st.p_m, st.v_mps, st.a_mps2]), k  # type: ignore[union-attr]
 
 
+#: Frames a node still takes from its queue once a tick's wait is over (it woke late, or a
+#: flood is queued): enough for every frame a tick brings, not a flood.
+LATE_FRAMES = 64
+
 #: A plant checks its gap for a runaway only against a predecessor state heard within this
 #: many ticks (a killed predecessor's last frame would otherwise look like a crash).
 GAP_CHECK_FRESH_TICKS = 10
@@ -325,86 +334,94 @@ class PlantNode(Node):
         ahead_x = np.array(ahead, dtype=np.float64)
         ahead_k = 0  # the tick at which the predecessor's state was last heard
         alerts = 0  # intrusion alerts of the command link so far
-        for k in range(self.n_ticks):
-            if stop.is_set():
-                break
-            t_k = self.tick_ns(k)
-            late = yield from sleep_until(clock.mono_of(t_k))
-            t_wake = time.monotonic_ns()
-            p, v, a = (float(c) for c in quant.state(x[0]))
-            port.send_pair(frames.VehicleState(i, p, v, a, tag=k % 4),
-                           rx.status(tick=k, u_applied=u_prev))  # fmt: skip
-            t_sent = time.monotonic_ns()
-            cmd = None
-            rx_ns = -1
-            give_up = clock.mono_of(t_k + wait_ns)
-            while cmd is None:
-                f = yield Recv(port, give_up)
-                if f is None:
+        with contextlib.suppress(Stopped):  # a stop ends the loop; the record stays
+            for k in range(self.n_ticks):
+                if stop.is_set():
                     break
-                if f.can_id == radar_id:
-                    ahead_x, ahead_k = _ahead(f, ahead_x, ahead_k, k)
-                    continue
-                cmd = rx.on_frame(f, expect_seq=k)
-                if cmd is not None:
-                    rx_ns = f.t_ns
-            # What is queued already, before the command is applied: a second valid frame
-            # for this tick (a forger's or the genuine one) is an intrusion alert now, not
-            # a tick later (a forger that sends ahead would else keep the genuine frames
-            # queued behind its own). The first accepted command stays the one applied.
-            while cmd is not None and (f := (yield Recv(port, None))) is not None:
-                if f.can_id == radar_id:
-                    ahead_x, ahead_k = _ahead(f, ahead_x, ahead_k, k)
-                else:
-                    pending = rx.pending
-                    rx.on_frame(f, expect_seq=k)
-                    rx.pending = pending
-            t_busy = time.monotonic_ns()
-            was = bool(monitor.timed_out[0])
-            sm_was = rx.state
-            u = rx.tick(t_k)
-            if core.act is not None:  # limits and fallback, as in the simulation
-                u = float(core.actuate(k, np.array([u]), monitor.timed_out, x, ahead_x[None, :])[0])
-            if rx.state != sm_was:
-                self.log("/e2e", {"k": k, "source": i, "state": rx.state})
-            if rx.counts.conflict > alerts:
-                alerts = rx.counts.conflict
-                self.log("/event", {"k": k, "kind": "intrusion", "t_ns": t_k})
-            now_out = bool(monitor.timed_out[0])
-            if now_out and not was:
-                self.log("/event", {"k": k, "kind": "timeout", "t_ns": t_k})
-            elif was and not now_out:
-                self.log("/event", {"k": k, "kind": "recovered", "t_ns": t_k})
-            x_k = x[0].tolist()
-            x = core.advance(x, np.array([u]), t_k)
-            self.log(
-                "/tick",
-                {
-                    "k": k,
-                    "x": x_k,
-                    "rx": cmd is not None,
-                    "u_rx": cmd.u_mps2 if cmd is not None else None,
-                    "rx_mono_ns": rx_ns,
-                    "u_applied": u,
-                    "hold": now_out,
-                    "late_ns": late,
-                    "send_ns": t_sent - t_wake,
-                    "busy_ns": time.monotonic_ns() - t_busy,
-                },
-            )
-            u_prev = u
-            # A runaway ends this plant's run and, through the supervisor, the whole run.
-            # The gap is the one to the predecessor's last state frame (at most a tick old);
-            # the merge checks every gap again from all the plants' states.
-            gap = None
-            if k - ahead_k <= GAP_CHECK_FRESH_TICKS:  # a dead predecessor's last frame: no
-                gap = range_truth(ahead_x[None, :], x, length_ahead)[0]
-            div = divergence(s, t_k, x, np.array([u]), gap, first_vehicle=i)
-            if div is not None:
-                self.diverged = div
-                self.log("/event", {"k": k, "kind": "diverged", "t_ns": t_k,
-                                    "reason": div.reason, "x": x[0].tolist(), "u": u})  # fmt: skip
-                break
+                t_k = self.tick_ns(k)
+                late = yield from sleep_until(clock.mono_of(t_k))
+                t_wake = time.monotonic_ns()
+                p, v, a = (float(c) for c in quant.state(x[0]))
+                port.send_pair(frames.VehicleState(i, p, v, a, tag=k % 4),
+                               rx.status(tick=k, u_applied=u_prev))  # fmt: skip
+                t_sent = time.monotonic_ns()
+                cmd = None
+                rx_ns = -1
+                give_up = clock.mono_of(t_k + wait_ns)
+                n_late = 0
+                while cmd is None:
+                    if time.monotonic_ns() >= give_up:
+                        n_late += 1  # what was queued in time is taken; a flood cannot hold it
+                        if n_late > LATE_FRAMES:
+                            break
+                    f = yield Recv(port, give_up)
+                    if f is None:
+                        break
+                    if f.can_id == radar_id:
+                        ahead_x, ahead_k = _ahead(f, ahead_x, ahead_k, k)
+                    else:
+                        cmd = rx.on_frame(f, expect_seq=k)
+                        if cmd is not None:
+                            rx_ns = f.t_ns
+                # What is queued already, before the command is applied: a second valid frame
+                # for this tick (a forger's or the genuine one) is an intrusion alert now, not
+                # a tick later (a forger that sends ahead would else keep the genuine frames
+                # queued behind its own). The first accepted command stays the one applied.
+                while cmd is not None and (f := (yield Recv(port, None))) is not None:
+                    if f.can_id == radar_id:
+                        ahead_x, ahead_k = _ahead(f, ahead_x, ahead_k, k)
+                    else:
+                        pending = rx.pending
+                        rx.on_frame(f, expect_seq=k)
+                        rx.pending = pending
+                t_busy = time.monotonic_ns()
+                was = bool(monitor.timed_out[0])
+                sm_was = rx.state
+                u = rx.tick(t_k)
+                if core.act is not None:  # limits and fallback, as in the simulation
+                    u = float(
+                        core.actuate(k, np.array([u]), monitor.timed_out, x, ahead_x[None, :])[0]
+                    )
+                if rx.state != sm_was:
+                    self.log("/e2e", {"k": k, "source": i, "state": rx.state})
+                if rx.counts.conflict > alerts:
+                    alerts = rx.counts.conflict
+                    self.log("/event", {"k": k, "kind": "intrusion", "t_ns": t_k})
+                now_out = bool(monitor.timed_out[0])
+                if now_out and not was:
+                    self.log("/event", {"k": k, "kind": "timeout", "t_ns": t_k})
+                elif was and not now_out:
+                    self.log("/event", {"k": k, "kind": "recovered", "t_ns": t_k})
+                x_k = x[0].tolist()
+                x = core.advance(x, np.array([u]), t_k)
+                self.log(
+                    "/tick",
+                    {
+                        "k": k,
+                        "x": x_k,
+                        "rx": cmd is not None,
+                        "u_rx": cmd.u_mps2 if cmd is not None else None,
+                        "rx_mono_ns": rx_ns,
+                        "u_applied": u,
+                        "hold": now_out,
+                        "late_ns": late,
+                        "send_ns": t_sent - t_wake,
+                        "busy_ns": time.monotonic_ns() - t_busy,
+                    },
+                )
+                u_prev = u
+                # A runaway ends this plant's run and, through the supervisor, the whole run.
+                # The gap is the one to the predecessor's last state frame (at most a tick old);
+                # the merge checks every gap again from all the plants' states.
+                gap = None
+                if k - ahead_k <= GAP_CHECK_FRESH_TICKS:  # a dead predecessor's last frame: no
+                    gap = range_truth(ahead_x[None, :], x, length_ahead)[0]
+                div = divergence(s, t_k, x, np.array([u]), gap, first_vehicle=i)
+                if div is not None:
+                    self.diverged = div
+                    self.log("/event", {"k": k, "kind": "diverged", "t_ns": t_k,
+                                        "reason": div.reason, "x": x[0].tolist(), "u": u})  # fmt: skip
+                    break
         self.log("/counts", vars(rx.counts) | {"invalid": rx.counts.invalid, "sm": rx.state})
 
 
@@ -467,99 +484,105 @@ class ControllerNode(Node):
         state = core.initial_state(x_of[i][None, :]) if k0 == 0 else None
         want = 1 + len(nbrs)
         k = k0 - 1
-        while k + 1 < self.n_ticks:
-            k += 1
-            if stop.is_set():
-                break
-            # A controller a whole period late (a restart, a stall) would read each tick's
-            # frames as stale for the one before, for ever: it skips to the current tick.
-            now_k = clock.now_run_ns() // self.period_ns
-            if now_k > k and now_k < self.n_ticks:
-                self.log("/skip", {"from": k, "to": int(now_k)})
-                k = int(now_k)
-            t_k = self.tick_ns(k)
-            late = yield from sleep_until(clock.mono_of(t_k))
-            give_up = clock.mono_of(t_k + wait_ns)
-            k16 = k % 65536
-            fresh: set[int] = set()
-            while len(fresh) < want:
-                f = yield Recv(port, give_up)
-                if f is None:
+        with contextlib.suppress(Stopped):  # a stop ends the loop; the record stays
+            while k + 1 < self.n_ticks:
+                k += 1
+                if stop.is_set():
                     break
-                h = rxs.on_frame(f, k)
-                if h is None:
-                    continue
-                if h.tick == k:
-                    fresh.add(h.source)
-                heard_k[h.source] = h.tick
-                if h.source == 0:
-                    assert isinstance(h.status, frames.LeaderRef)
-                    leader_tick, f0, x0 = h.tick, h.status.f0_mps3, np.array(h.x)
+                # A controller a whole period late (a restart, a stall) would read each tick's
+                # frames as stale for the one before, for ever: it skips to the current tick.
+                now_k = clock.now_run_ns() // self.period_ns
+                if now_k > k and now_k < self.n_ticks:
+                    self.log("/skip", {"from": k, "to": int(now_k)})
+                    k = int(now_k)
+                t_k = self.tick_ns(k)
+                late = yield from sleep_until(clock.mono_of(t_k))
+                give_up = clock.mono_of(t_k + wait_ns)
+                k16 = k % 65536
+                fresh: set[int] = set()
+                n_late = 0
+                while len(fresh) < want:
+                    if time.monotonic_ns() >= give_up:
+                        n_late += 1  # what was queued in time is taken; a flood cannot hold it
+                        if n_late > LATE_FRAMES:
+                            break
+                    f = yield Recv(port, give_up)
+                    if f is None:
+                        break
+                    h = rxs.on_frame(f, k)
+                    if h is None:
+                        continue
+                    if h.tick == k:
+                        fresh.add(h.source)
+                    heard_k[h.source] = h.tick
+                    if h.source == 0:
+                        assert isinstance(h.status, frames.LeaderRef)
+                        leader_tick, f0, x0 = h.tick, h.status.f0_mps3, np.array(h.x)
+                    else:
+                        assert isinstance(h.status, frames.PlantStatus)
+                        status[h.source], x_of[h.source] = h.status, np.array(h.x)
+                rxs.end_period()
+                sm_now = rxs.states()
+                if sm_now != sm_prev:
+                    for j, st_j in sm_now.items():
+                        if st_j != sm_prev[j]:
+                            self.log("/e2e", {"k": k, "source": j, "state": st_j})
+                    sm_prev = sm_now
+                t_c = time.monotonic_ns()
+                stale = [j for j in (0, *nbrs) if j not in fresh]
+                own = status[i]
+                if state is None:
+                    if own is None or leader_tick < 0:
+                        continue  # nothing heard yet: no command rather than one from stale data
+                    # Restart state: the observer starts at the heard state, the weights at 0.
+                    state = core.initial_state(x_of[i][None, :])
+                # The stale-measurement rule, as in the simulation: ages in periods of the frames
+                # used (a source never heard counts from tick 0, its known initial state).
+                age = np.zeros(n + 1, np.int64)
+                x_heard[0] = x0
+                age[0] = k - max(leader_tick, 0)
+                for j in nbrs:
+                    x_heard[j] = x_of[j]
+                    age[j] = k - max(heard_k[j], 0)
+                if own is not None and own.valid:
+                    last_acc = k - ((k - own.last_seq) % 65536)
                 else:
-                    assert isinstance(h.status, frames.PlantStatus)
-                    status[h.source], x_of[h.source] = h.status, np.array(h.x)
-            rxs.end_period()
-            sm_now = rxs.states()
-            if sm_now != sm_prev:
-                for j, st_j in sm_now.items():
-                    if st_j != sm_prev[j]:
-                        self.log("/e2e", {"k": k, "source": j, "state": st_j})
-                sm_prev = sm_now
-            t_c = time.monotonic_ns()
-            stale = [j for j in (0, *nbrs) if j not in fresh]
-            own = status[i]
-            if state is None:
-                if own is None or leader_tick < 0:
-                    continue  # nothing heard yet: no command rather than one from stale data
-                # Restart state: the observer starts at the heard state, the weights at 0.
-                state = core.initial_state(x_of[i][None, :])
-            # The stale-measurement rule, as in the simulation: ages in periods of the frames
-            # used (a source never heard counts from tick 0, its known initial state).
-            age = np.zeros(n + 1, np.int64)
-            x_heard[0] = x0
-            age[0] = k - max(leader_tick, 0)
-            for j in nbrs:
-                x_heard[j] = x_of[j]
-                age[j] = k - max(heard_k[j], 0)
-            if own is not None and own.valid:
-                last_acc = k - ((k - own.last_seq) % 65536)
-            else:
-                last_acc = -1
-            u_sent, out = core.step(
-                state, k, x_of[i][None, :], f0, core.sums(x_heard, age),
-                np.array([own.hold if own is not None else False]),
-                np.array([last_acc], np.int64),
-                np.array([own.u_applied_mps2 if own is not None else 0.0]),
-            )  # fmt: skip
-            u = float(u_sent[0])
-            cmd = frames.Command(i, k16, u, k % 16)
-            port.send_frame(secoc.authenticate(cmd, key, k) if key is not None else cmd)
-            t_sent = time.monotonic_ns()
-            self.log(
-                "/tick",
-                {
-                    "k": k,
-                    "u": u,
-                    "u_raw": float(out.u[0]),
-                    "e": out.e[0].tolist(),
-                    "eo": out.eo[0].tolist(),
-                    "fhat": float(out.fhat[0]),
-                    "uhat": out.uhat[0].tolist(),
-                    "u_d": out.u_d[0].tolist(),
-                    "frozen": bool(out.frozen[0]),
-                    "predicted": bool(out.predicted[0]),
-                    "eta_norm": float(np.sqrt(np.sum(state.eta * state.eta))),
-                    "stale": stale,
-                    # What was used: source, the tick it is of, the state (for the campaign's
-                    # "applied while invalid" check against what the source really sent).
-                    "heard": [[0, heard_k[0], *map(float, x0)]]
-                    + [[j, heard_k[j], *map(float, x_of[j])] for j in nbrs],
-                    "send_mono_ns": t_sent,
-                    "late_ns": late,
-                    "wait_ns": t_c - clock.mono_of(t_k),
-                    "busy_ns": t_sent - t_c,
-                },
-            )
+                    last_acc = -1
+                u_sent, out = core.step(
+                    state, k, x_of[i][None, :], f0, core.sums(x_heard, age),
+                    np.array([own.hold if own is not None else False]),
+                    np.array([last_acc], np.int64),
+                    np.array([own.u_applied_mps2 if own is not None else 0.0]),
+                )  # fmt: skip
+                u = float(u_sent[0])
+                cmd = frames.Command(i, k16, u, k % 16)
+                port.send_frame(secoc.authenticate(cmd, key, k) if key is not None else cmd)
+                t_sent = time.monotonic_ns()
+                self.log(
+                    "/tick",
+                    {
+                        "k": k,
+                        "u": u,
+                        "u_raw": float(out.u[0]),
+                        "e": out.e[0].tolist(),
+                        "eo": out.eo[0].tolist(),
+                        "fhat": float(out.fhat[0]),
+                        "uhat": out.uhat[0].tolist(),
+                        "u_d": out.u_d[0].tolist(),
+                        "frozen": bool(out.frozen[0]),
+                        "predicted": bool(out.predicted[0]),
+                        "eta_norm": float(np.sqrt(np.sum(state.eta * state.eta))),
+                        "stale": stale,
+                        # What was used: source, the tick it is of, the state (for the campaign's
+                        # "applied while invalid" check against what the source really sent).
+                        "heard": [[0, heard_k[0], *map(float, x0)]]
+                        + [[j, heard_k[j], *map(float, x_of[j])] for j in nbrs],
+                        "send_mono_ns": t_sent,
+                        "late_ns": late,
+                        "wait_ns": t_c - clock.mono_of(t_k),
+                        "busy_ns": t_sent - t_c,
+                    },
+                )
         self.log("/counts", {"state": rxs.counts()})
 
 
@@ -622,55 +645,56 @@ class ProxyNode(Node):
                     self.ports[dst].send(cid, held)
 
         next_beat = 0
-        while not stop.is_set():
-            until = time.monotonic_ns() + 50_000_000
-            if heap:
-                until = min(until, heap[0][0])
-            got = self.got((yield self.recv_any(until)))
-            now = time.monotonic_ns()
-            while heap and heap[0][0] <= now:
-                _, _, dst, cid, data = heapq.heappop(heap)
-                emit(dst, cid, data)
-            if now >= next_beat:
-                # A heartbeat, so that the journal shows how far the proxy got even between
-                # drops, and what was written reaches the file in time.
-                next_beat = now + HEARTBEAT_NS
-                self.log("/alive", {"t_run_ns": clock.run_of(now)})
-                if self.journal is not None:
-                    self.journal.maybe_flush()
-            if got is None:
-                if clock.now_run_ns() > end_ns and not heap:
-                    break
-                continue
-            src, f = got
-            dst, allowed = route[src]
-            if f.can_id not in allowed:
-                continue
-            t_run = clock.run_of(f.t_ns)
-            hit = attacked(f.can_id, t_run)
-            if hit is not None:
-                self.dropped[f.can_id] = self.dropped.get(f.can_id, 0) + 1
-                self.log(
-                    "/drop",
-                    {"side": src, "id": f.can_id, "link": hit[0], "vehicle": hit[1],
-                     "t_run_ns": t_run, "data": f.data.hex()},
-                )  # fmt: skip
-                continue
-            if injector is not None:
-                ems = injector.process(f.can_id, f.data, now, t_run)
-                if any(e.altered for e in ems):
-                    self.log("/fault", {"id": f.can_id, "t_run_ns": t_run, "in": f.data.hex(),
-                                        "out": [[e.can_id, e.data.hex(), e.due_ns - now]
-                                                for e in ems]})  # fmt: skip
-                for e in ems:
-                    if e.due_ns <= now:
-                        emit(dst, e.can_id, e.data)
-                    else:
-                        n_pushed += 1
-                        heapq.heappush(heap, (e.due_ns, n_pushed, dst, e.can_id, e.data))
-            else:
-                self.ports[dst].send(f.can_id, f.data)
-            self.forwarded[f.can_id] = self.forwarded.get(f.can_id, 0) + 1
+        with contextlib.suppress(Stopped):  # a stop ends the loop; the record stays
+            while not stop.is_set():
+                until = time.monotonic_ns() + 50_000_000
+                if heap:
+                    until = min(until, heap[0][0])
+                got = self.got((yield self.recv_any(until)))
+                now = time.monotonic_ns()
+                while heap and heap[0][0] <= now:
+                    _, _, dst, cid, data = heapq.heappop(heap)
+                    emit(dst, cid, data)
+                if now >= next_beat:
+                    # A heartbeat, so that the journal shows how far the proxy got even between
+                    # drops, and what was written reaches the file in time.
+                    next_beat = now + HEARTBEAT_NS
+                    self.log("/alive", {"t_run_ns": clock.run_of(now)})
+                    if self.journal is not None:
+                        self.journal.maybe_flush()
+                if got is None:
+                    if clock.now_run_ns() > end_ns and not heap:
+                        break
+                    continue
+                src, f = got
+                dst, allowed = route[src]
+                if f.can_id not in allowed:
+                    continue
+                t_run = clock.run_of(f.t_ns)
+                hit = attacked(f.can_id, t_run)
+                if hit is not None:
+                    self.dropped[f.can_id] = self.dropped.get(f.can_id, 0) + 1
+                    self.log(
+                        "/drop",
+                        {"side": src, "id": f.can_id, "link": hit[0], "vehicle": hit[1],
+                         "t_run_ns": t_run, "data": f.data.hex()},
+                    )  # fmt: skip
+                    continue
+                if injector is not None:
+                    ems = injector.process(f.can_id, f.data, now, t_run)
+                    if any(e.altered for e in ems):
+                        self.log("/fault", {"id": f.can_id, "t_run_ns": t_run, "in": f.data.hex(),
+                                            "out": [[e.can_id, e.data.hex(), e.due_ns - now]
+                                                    for e in ems]})  # fmt: skip
+                    for e in ems:
+                        if e.due_ns <= now:
+                            emit(dst, e.can_id, e.data)
+                        else:
+                            n_pushed += 1
+                            heapq.heappush(heap, (e.due_ns, n_pushed, dst, e.can_id, e.data))
+                else:
+                    self.ports[dst].send(f.can_id, f.data)
+                self.forwarded[f.can_id] = self.forwarded.get(f.can_id, 0) + 1
         self.log(
             "/counts",
             {"forwarded": {str(k): v for k, v in sorted(self.forwarded.items())},
@@ -702,10 +726,11 @@ class LoggerNode(Node):
 
     def main(self, clock: RunClock, stop: threading.Event) -> Body:
         end_ns = self.n_ticks * self.period_ns + self.period_ns
-        while not stop.is_set() and clock.now_run_ns() < end_ns:
-            got = self.got((yield self.recv_any(time.monotonic_ns() + 50_000_000)))
-            if got is not None:
-                self._raw(*got)
+        with contextlib.suppress(Stopped):  # a stop ends the loop; the record stays
+            while not stop.is_set() and clock.now_run_ns() < end_ns:
+                got = self.got((yield self.recv_any(time.monotonic_ns() + 50_000_000)))
+                if got is not None:
+                    self._raw(*got)
         # What is still queued was on the bus before the end (a logger hosted with other
         # nodes records between their ticks, so it may be behind).
         while (got := self.got((yield self.recv_any(time.monotonic_ns())))) is not None:

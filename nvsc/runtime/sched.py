@@ -56,6 +56,13 @@ class RecvAny:
 
 
 Op = Sleep | Recv | RecvAny
+
+
+class Stopped(Exception):
+    """Raised in a body at a wait that would block while its stop is set (the scheduler's
+    way of ending a body at once: it must not run a tick early)."""
+
+
 #: A node's body.
 Body = Generator[Op, Any, None]
 
@@ -85,8 +92,9 @@ class _Mux:
         while not self._stop.is_set():
             try:
                 f = port.recv(0.05)
-            except NvscError as exc:  # handed to the body, which owns the error
-                self.q.put(exc)
+            except BaseException as exc:  # handed to the body, which owns the error
+                if not self._stop.is_set():
+                    self.q.put(exc)
                 return
             if f is not None:
                 self.q.put((side, f))
@@ -138,7 +146,8 @@ def _perform(op: Op, muxes: dict[tuple[int, ...], _Mux]) -> Any:
         if op.until_ns is None:
             return op.port.recv(0.0)
         left = (op.until_ns - time.monotonic_ns()) / 1e9
-        return op.port.recv(left) if left > 0 else None
+        # Late: what is already queued came in time (the scheduler delivers it too).
+        return op.port.recv(max(left, 0.0))
     key = tuple(id(p) for _, p in op.ports)
     mux = muxes.get(key)
     if mux is None:
@@ -174,6 +183,7 @@ class Task:
     cpu_ns: int = 0
     background: bool = False
     _op: Op | None = None
+    _turn: int = 0
     _started: bool = False
     _finished: threading.Event = field(default_factory=threading.Event)
 
@@ -377,27 +387,36 @@ class Scheduler:
 
     def _ready(self, t: Task, now: int) -> tuple[bool, Any]:
         """Whether ``t`` can be resumed, and with what (a receive's error is raised in the
-        body, where it waited)."""
+        body, where it waited; so is :class:`Stopped`, for a wait that would block while the
+        body's stop is set)."""
         if not t._started:
             return True, None
         op = t._op
-        stopped = t.stop.is_set()
         try:
             if isinstance(op, Sleep):
-                return (now >= op.until_ns or stopped), None
+                if now >= op.until_ns:
+                    return True, None
+                return (True, _Raise(Stopped())) if t.stop.is_set() else (False, None)
             if isinstance(op, Recv):
                 f = self._poll(op.port)
                 if f is not None:
                     return True, f
-                return (op.until_ns is None or now >= op.until_ns or stopped), None
+                if op.until_ns is None or now >= op.until_ns:
+                    return True, None
+                return (True, _Raise(Stopped())) if t.stop.is_set() else (False, None)
             assert isinstance(op, RecvAny)
-            for side, port in op.ports:
+            ports = op.ports
+            start = t._turn % len(ports)
+            t._turn += 1  # each side polled first in turn: a flooded side starves no other
+            for side, port in ports[start:] + ports[:start]:
                 f = self._poll(port)
                 if f is not None:
                     return True, (side, f)
         except NvscError as exc:
             return True, _Raise(exc)
-        return (now >= op.until_ns or stopped), None
+        if now >= op.until_ns:
+            return True, None
+        return (True, _Raise(Stopped())) if t.stop.is_set() else (False, None)
 
     def _resume(self, t: Task, value: Any) -> None:
         c0 = time.thread_time_ns()
@@ -417,11 +436,19 @@ class Scheduler:
             t.cpu_ns += time.thread_time_ns() - c0
 
     def _end(self, t: Task, error: str | None) -> None:
-        t.done, t.error, t._op = True, error, None
+        t.error, t._op = error, None
         t.body.close()
-        t._finished.set()
         if t.on_done is not None:
-            t.on_done(t)
+            try:
+                t.on_done(t)
+            except Exception:  # the host's bookkeeping failed: the body's end still counts
+                t.error = (t.error or "") + traceback.format_exc()
+        # Done only now: whoever watches ``done`` sees what ``on_done`` recorded.
+        t.done = True
+        t._finished.set()
 
 
-__all__ = ["Body", "Op", "Recv", "RecvAny", "Scheduler", "Sleep", "Task", "drive", "sleep_until"]
+__all__ = [
+    "Body", "Op", "Recv", "RecvAny", "Scheduler", "Sleep", "Stopped", "Task", "drive",
+    "sleep_until",
+]  # fmt: skip

@@ -718,6 +718,8 @@ class Supervisor:
             "--journal-dir", str(self.workdir), "--speed", repr(self.speed),
             "--rt-priority", str(self.rt_priority),
         ]  # fmt: skip
+        for name in names:  # a kept journal directory's old statuses are not this run's
+            (self.workdir / f"{name}.exit").unlink(missing_ok=True)
         with stderr_path.open("wb") as err:
             proc = subprocess.Popen(
                 cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
@@ -815,6 +817,11 @@ class Supervisor:
             return
         named = {d.name for d in dead}
         for c in self.children:
+            if c.remote is not None and c.alive() and c.name not in named:
+                # Never said it finished: it died, hung, or its last hello was lost.
+                dead.append(DeadNode(c.name, None, ["remote node: no FINISHED hello by the "
+                                                    "end of the run"]))  # fmt: skip
+                continue
             rc = c.returncode()
             if c.role == "standby" or c.replaced:
                 continue

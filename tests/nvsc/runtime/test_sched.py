@@ -13,7 +13,17 @@ import pytest
 
 from nvsc.errors import TransportError
 from nvsc.runtime.busspec import free_port
-from nvsc.runtime.sched import Body, Op, Recv, RecvAny, Scheduler, Sleep, drive, sleep_until
+from nvsc.runtime.sched import (
+    Body,
+    Op,
+    Recv,
+    RecvAny,
+    Scheduler,
+    Sleep,
+    Stopped,
+    drive,
+    sleep_until,
+)
 from transport.base import RawFrame, Transport
 from transport.can_bus import CanTransport
 
@@ -97,27 +107,41 @@ def _on_scheduler(body: Body) -> None:
 
 
 def test_a_stop_request_ends_every_wait_at_once() -> None:
+    """A wait that would block raises :class:`Stopped` in the body (it must not run its next
+    tick early); a poll, or a wait whose deadline is past, still returns what is there."""
     ch = _channel()
-    a = CanTransport("virtual", ch)
+    a, tx = CanTransport("virtual", ch), CanTransport("virtual", ch)
     stop = threading.Event()
     seen: list[str] = []
 
     def sleeper() -> Body:
-        yield Sleep(time.monotonic_ns() + FAR_NS)
-        seen.append("slept")
+        try:
+            yield Sleep(time.monotonic_ns() + FAR_NS)
+            seen.append("slept")
+        except Stopped:
+            seen.append("sleep stopped")
 
     def waiter() -> Body:
-        f = yield Recv(a, time.monotonic_ns() + FAR_NS)
-        seen.append(f"recv {f}")
+        try:
+            yield Recv(a, time.monotonic_ns() + FAR_NS)
+            seen.append("received")
+        except Stopped:
+            seen.append("recv stopped")
+        f = yield Recv(a, None)  # a poll after the stop does not raise
+        seen.append(f"then {f}")
 
     s = Scheduler()
     t1 = s.add("sleeper", sleeper(), stop)
     t2 = s.add("waiter", waiter(), stop)
     s.start()
+    while s.sleeps == 0:  # both bodies are waiting
+        time.sleep(0.001)
     stop.set()
     assert t1.wait(30) and t2.wait(30)
-    assert sorted(seen) == ["recv None", "slept"]
+    assert sorted(seen) == ["recv stopped", "sleep stopped", "then None"]
+    assert t1.error is None and t2.error is None
     a.close()
+    tx.close()
 
 
 class _Broken(Transport):
