@@ -331,6 +331,7 @@ def register(cli: click.Group) -> None:
                 "speed_auto": [vars(p) for p in probes] if probes is not None else None,
                 "remote": list(remote_nodes),
                 "clock_offsets": {h: vars(o) for h, o in out.clock_offsets.items()},
+                "foreign_hellos": out.foreign_hellos,
                 "stopped_by": vars(out.stopped_by) if out.stopped_by else None,
                 "wall_s": round(out.wall_s, 3),
                 "bus_spec": json.loads(out.bus.to_json()) if out.bus is not None else None,
@@ -346,6 +347,9 @@ def register(cli: click.Group) -> None:
                 click.echo(bus_text(out.merged.bus))
             if out.log_path is not None:
                 click.echo(f"log written to {out.log_path}")
+            if out.foreign_hellos:
+                names = ", ".join(f"{k} x{v}" for k, v in sorted(out.foreign_hellos.items()))
+                click.echo(f"hellos not from this run's nodes (ignored): {names}", err=True)
             for h, o in sorted(out.clock_offsets.items()):
                 click.echo(f"clock of host {h}: {o.offset_ns / 1e6:+.3f} ms against this one "
                            f"(within {o.rtt_ns / 2e6:.3f} ms; {o.samples} exchanges)")  # fmt: skip

@@ -59,6 +59,8 @@ HELLO_PERIOD_S = 0.1
 HEARTBEAT_NS = 50_000_000
 #: How long a node waits for ``RunStart`` before giving up (s).
 START_TIMEOUT_S = 180.0
+#: A ``RunStart`` whose run time zero is further than this from now is ignored (ns).
+START_WINDOW_NS = 60_000_000_000
 READY, RUNNING, FINISHED = 0, 1, 2
 
 NODES: Registry[type[Node]] = Registry("node role")
@@ -108,6 +110,8 @@ class Node(ABC):
         self.ports: dict[str, Transport] = {}
         self.journal: Journal | None = None
         self.clock: RunClock | None = None
+        #: RunStart frames ignored while waiting (undecodable, or an implausible time zero).
+        self.ignored_starts = 0
 
     @property
     def name(self) -> str:
@@ -144,7 +148,8 @@ class Node(ABC):
                 raise RunAborted(f"{self.name}: stopped before the start") from exc
             cpu0 = self.cpu_s()
             self.log("/start", {"t0_unix_ns": self.clock.t0_unix_ns,
-                                "t0_mono_ns": self.clock.t0_mono_ns, "speed": self.clock.speed})  # fmt: skip
+                                "t0_mono_ns": self.clock.t0_mono_ns, "speed": self.clock.speed,
+                                "ignored_starts": self.ignored_starts})  # fmt: skip
             with contextlib.suppress(Stopped):  # asked to stop at a wait: ends there
                 yield from self.main(self.clock, stop)
             cpu = self.cpu_s()
@@ -205,8 +210,17 @@ class Node(ABC):
                 continue
             side, f = got
             if side == start_side and f.can_id == ids.RUN_START.can_id():
-                start = frames.decode(f.can_id, f.data)
+                try:
+                    start = frames.decode(f.can_id, f.data)
+                except NvscError:
+                    self.ignored_starts += 1
+                    continue
                 assert isinstance(start, frames.RunStart)
+                if abs(start.t0_ns - time.time_ns()) > START_WINDOW_NS:
+                    # Not the supervisor's (it starts a run half a second ahead): a forger's
+                    # or another run's; hosts' clocks differ by far less.
+                    self.ignored_starts += 1
+                    continue
                 self.on_start_frame(f)
                 return RunClock.start(start.t0_ns, self.speed)
             self.on_early_frame(side, f)

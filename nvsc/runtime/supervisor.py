@@ -123,6 +123,8 @@ class RunOutcome:
     stopped_by: StopRecord | None = None
     #: Hosts' clocks against this one's (``nvsc router`` hosts of a zenoh run).
     clock_offsets: dict[str, Any] = field(default_factory=dict)
+    #: Hellos before the start that were no node of this run's (name -> frames).
+    foreign_hellos: dict[str, int] = field(default_factory=dict)
 
 
 def _name(role: str, index: int) -> str:
@@ -163,6 +165,12 @@ class _Hellos:
     def __init__(self, ports: dict[str, Transport]) -> None:
         self.ports = ports
         self.state: dict[tuple[str, int], int] = {}
+        #: Hellos that are not a node of this run, or that carry another process's id (a
+        #: forger's, or a stray process's): they make no node ready. Key -> frames.
+        self.foreign: dict[str, int] = {}
+        #: What each node's process id is, modulo 256 (a hello carries that), where known.
+        self._pid_byte: dict[tuple[str, int], int] = {}
+        self._known: set[tuple[str, int]] | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._threads = [
@@ -185,9 +193,23 @@ class _Hellos:
             except NvscError:
                 continue
             assert isinstance(h, frames.NodeHello)
-            key = (frames.ROLE_NAMES.get(h.role, "?"), h.index)
+            role = frames.ROLE_NAMES.get(h.role)
+            key = (role or f"role{h.role}", h.index)
             with self._lock:
+                want_pid = self._pid_byte.get(key)
+                if (role is None or (self._known is not None and key not in self._known)
+                        or (want_pid is not None and h.pid != want_pid)):  # fmt: skip
+                    name = _name(*key) + ("" if want_pid is None or h.pid == want_pid
+                                          else f" (pid byte {h.pid}, not {want_pid})")  # fmt: skip
+                    self.foreign[name] = self.foreign.get(name, 0) + 1
+                    continue
                 self.state[key] = max(self.state.get(key, 0), h.state)
+
+    def expect(self, nodes: set[tuple[str, int]], pid_bytes: dict[tuple[str, int], int]) -> None:
+        """The run's nodes, and the process id (mod 256) of those this supervisor started."""
+        with self._lock:
+            self._known = set(nodes)
+            self._pid_byte = dict(pid_bytes)
 
     def state_of(self, role: str, index: int) -> int:
         """The latest state a node announced (-1: never heard)."""
@@ -465,6 +487,9 @@ class Supervisor:
                 c = _Child(role, int(idx or 0))
                 c.remote = hellos
                 self.children.append(c)
+            hellos.expect({(c.role, c.index) for c in self.children},
+                          {(c.role, c.index): c.proc.pid % 256 for c in self.children
+                           if c.proc is not None})  # fmt: skip
             if self._sched is not None:
                 self._sched.start()
             if self.restart:
@@ -523,7 +548,8 @@ class Supervisor:
                     shutil.rmtree(wd, ignore_errors=True)
         return RunOutcome(merged, dead, self._interrupt.is_set(), wall, out_path, self.bus,
                           list(self._restarts), list(self._kills), journal_errors,
-                          self._stopped_by, dict(self._clock_offsets))  # fmt: skip
+                          self._stopped_by, dict(self._clock_offsets),
+                          dict(hellos.foreign))  # fmt: skip
 
     def _journal_errors(self, journals: dict[str, JournalData], dead: list[DeadNode]) -> list[str]:
         """What was lost from the journals of nodes that ended normally (a killed or dead

@@ -475,3 +475,72 @@ def test_a_forger_with_the_crc_and_a_guessed_counter_is_detected_and_held_off(
     assert hold.sum() >= ATTACK_TICKS // 2, int(hold.sum())
     kinds = [e["kind"] for _, e in j["plant-2"].get("/event")]
     assert "intrusion" in kinds
+
+
+def _pid_bytes_of(workdir: str, node: str) -> list[int]:
+    """Process id (mod 256) of the process that runs ``node`` of the run in ``workdir``."""
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            args = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        text = [a.decode(errors="replace") for a in args]
+        if any(workdir in a for a in text) and any(node in a.split(",") for a in text):
+            return [int(d.name) % 256]
+    return []
+
+
+def test_forged_hellos_and_start_frames_are_ignored_and_named(tmp_path: Path) -> None:
+    """Before the start a forger on the plant side announces a node the run does not have,
+    announces plant 1 from another process, and sends a start an hour away: the run starts
+    at the supervisor's time zero, with every genuine node, and names what it ignored."""
+    sets = ("scenario.duration_s=3", "metrics.window_s=[1.5,3]")
+    sc = load_scenario("paper-dos", sets, env={})
+    setup = build_setup(sc)
+    started = threading.Event()
+    sent = {"n": 0}
+    genuine_pid: list[int] = []  # plant 1's pid byte, read off the bus: the forger's differs
+
+    def forge(bus: BusSpec) -> None:
+        def run() -> None:
+            port = open_transport("can", **bus.can_config("plant"))
+            try:
+                while not started.is_set() and sent["n"] < 2000:
+                    if not genuine_pid:  # as an attacker on this host would: from /proc
+                        genuine_pid.extend(_pid_bytes_of(str(tmp_path / "journals"), "plant-1"))
+                    port.send_frame(frames.NodeHello(frames.ROLES["plant"], 9, 0, 1))
+                    if genuine_pid:
+                        forged = (genuine_pid[0] + 1) % 256
+                        port.send_frame(frames.NodeHello(frames.ROLES["plant"], 1, 0, forged))
+                    port.send_frame(frames.RunStart(time.time_ns() + 3600 * 10**9))
+                    sent["n"] += 1
+                    f = port.recv(0.05)
+                    while f is not None:
+                        if f.can_id == ids.RUN_START.can_id():
+                            st = frames.decode(f.can_id, f.data)
+                            if abs(st.t0_ns - time.time_ns()) < 10**10:  # type: ignore[union-attr]
+                                started.set()
+                        f = port.recv(0.0)
+            finally:
+                port.close()
+
+        threading.Thread(target=run, daemon=True).start()
+
+    sup = Supervisor(setup, dump_toml(sc), BusSpec.local("can", "udp_multicast"), speed=0.5,
+                     workdir=tmp_path / "journals", on_bus=forge)  # fmt: skip
+    out = sup.run(tmp_path / "run.mcap")
+    assert started.is_set() and sent["n"] > 0
+    assert out.merged is not None and not out.dead and not out.journal_errors
+    assert out.foreign_hellos.get("plant-9", 0) > 0
+    # Plant 1's genuine hellos made it ready; the forged ones (another process id) did not.
+    forged = (genuine_pid[0] + 1) % 256
+    assert f"plant-1 (pid byte {forged}, not {genuine_pid[0]})" in out.foreign_hellos
+    starts = [jd.get("/start")[0][1] for name, jd in out.merged.journals.items()
+              if name.startswith("plant")]  # fmt: skip
+    assert all(s["ignored_starts"] >= 1 for s in starts), starts
+    # They started at the supervisor's time zero, not an hour from now.
+    assert len({s["t0_unix_ns"] for s in starts}) == 1
+    assert abs(starts[0]["t0_unix_ns"] - time.time_ns()) < 600 * 10**9
+    assert not out.merged.metrics["collided"]
