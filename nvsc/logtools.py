@@ -100,6 +100,9 @@ def log_info(path: str | Path) -> dict[str, Any]:
         "dead_nodes": [d for d in nv.get("dead_nodes", "").split(",") if d],
         # Bus runs: "held", or "not held: ..." (bus.max_miss_rate); None for simulations.
         "real_time": nv.get("real_time"),
+        # Bus runs: which nodes shared a process, and other hosts' clocks (multi-host runs).
+        "placement": nv.get("placement") or None,
+        "clock_offsets": json.loads(nv["clock_offsets"]) if nv.get("clock_offsets") else {},
         "start_s": round((t0 or 0) / NS, 6),
         "end_s": round((t1 or 0) / NS, 6),
         "duration_s": round(duration, 6),

@@ -22,6 +22,11 @@ def _info_text(i: dict) -> str:
         rt = i["real_time"]
         why = rt.removeprefix("not held: ")
         head.append("real time  held" if rt == "held" else f"real time  NOT HELD: {why}")
+    if i.get("placement"):
+        head.append(f"placement  {i['placement']}")
+    for h, o in sorted((i.get("clock_offsets") or {}).items()):
+        head.append(f"clock      host {h}: {o['offset_ns'] / 1e6:+.3f} ms "
+                    f"(within {o['rtt_ns'] / 2e6:.3f} ms)")  # fmt: skip
     if not i["summary_present"]:
         head.append("summary    missing (an unfinished file): counted by reading it through")
     rows = [

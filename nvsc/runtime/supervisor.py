@@ -874,6 +874,7 @@ def run_log_meta(run: dict[str, Any]) -> dict[str, str]:
         "can_id_map": json.dumps(run.get("can_id_map", [])),
         "bus": json.dumps(run.get("bus", {})),
         "remote": ",".join(run.get("remote", [])),
+        "placement": str(run.get("placement", "")),
         "clock_offsets": json.dumps(run.get("clock_offsets", {})),
     }
 
