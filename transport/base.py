@@ -70,6 +70,10 @@ class Transport(ABC):
             self._closed = True
             self._close()
 
+    #: Whether frames this endpoint does not read pile up without bound (python-can's
+    #: virtual queues); a socket's buffer is bounded and drops the oldest instead.
+    rx_unbounded: bool = False
+
     def fileno(self) -> int | None:
         """A file descriptor that becomes readable when a frame may have arrived, for a
         host that waits on many endpoints at once (``None``: none; see :meth:`set_waker`)."""

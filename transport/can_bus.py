@@ -125,6 +125,7 @@ class CanTransport(Transport):
         # must drop, every frame of it).
         vq = getattr(self.bus, "queue", None) if interface == "virtual" else None
         self._vq: queue.Queue[can.Message] | None = vq if isinstance(vq, queue.Queue) else None
+        self.rx_unbounded = interface == "virtual"
         # Software filtering of udp_multicast/virtual happens in python-can after the
         # unpacking; a set lookup here is as cheap and covers interfaces that ignore filters.
         self._filters = None if not sw_filters else {f["can_id"] for f in sw_filters}  # wire ids

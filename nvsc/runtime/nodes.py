@@ -265,6 +265,12 @@ class LeaderNode(Node):
             if stop.is_set():
                 return
             late = yield from sleep_until(clock.mono_of(self.tick_ns(k)))
+            if port.rx_unbounded:
+                # The leader reads nothing after the start, but hears every frame of its side:
+                # where nothing bounds that queue, it is emptied (at most a tick's worth late).
+                for _ in range(1024):
+                    if (yield Recv(port, None)) is None:
+                        break
             t_send = time.monotonic_ns()
             p, v, a = (float(c) for c in np.clip(x0[k], quant.STATE_LO, quant.STATE_HI))
             port.send_pair(
