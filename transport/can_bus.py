@@ -35,8 +35,8 @@ class _Message(can.Message):
     """A :class:`can.Message` whose deep copy is a plain copy with its own payload.
 
     python-can's ``virtual`` bus deep-copies every frame once per receiver; the generic
-    ``deepcopy`` of the payload (a ``bytearray`` through ``__reduce_ex__``) made that 30 us a
-    copy, 7 ms of every 10 ms period for the paper's platoon, so a virtual-bus run could not
+    ``deepcopy`` of the payload (a ``bytearray`` through ``__reduce_ex__``) made that 37 us a
+    copy under the profiler, a fifth of a 5-follower virtual-bus run's time, so it could not
     hold real time. The copy made here is equal field by field.
     """
 

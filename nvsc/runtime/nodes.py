@@ -296,6 +296,21 @@ def _ahead(
 #: flood is queued): enough for every frame a tick brings, not a flood.
 LATE_FRAMES = 64
 
+
+class _LateBudget:
+    """How many frames a tick's wait still takes once its deadline ``give_up`` (monotonic
+    ns) is past: what was queued in time is taken, a flood cannot hold the tick."""
+
+    def __init__(self, give_up: int) -> None:
+        self.give_up, self.n = give_up, 0
+
+    def spent(self) -> bool:
+        if time.monotonic_ns() < self.give_up:
+            return False
+        self.n += 1
+        return self.n > LATE_FRAMES
+
+
 #: A plant checks its gap for a runaway only against a predecessor state heard within this
 #: many ticks (a killed predecessor's last frame would otherwise look like a crash).
 GAP_CHECK_FRESH_TICKS = 10
@@ -349,7 +364,6 @@ class PlantNode(Node):
         x = s.x_init[i - 1 : i].copy()
         u_prev = 0.0
         radar_id = self.radar_id()
-        length_ahead = s.lengths[i - 1 : i]
         ahead = s.leader.x[0] if i == 1 else s.x_init[i - 2]
         ahead_x = np.array(ahead, dtype=np.float64)
         ahead_k = 0  # the tick at which the predecessor's state was last heard
@@ -368,12 +382,8 @@ class PlantNode(Node):
                 cmd = None
                 rx_ns = -1
                 give_up = clock.mono_of(t_k + wait_ns)
-                n_late = 0
-                while cmd is None:
-                    if time.monotonic_ns() >= give_up:
-                        n_late += 1  # what was queued in time is taken; a flood cannot hold it
-                        if n_late > LATE_FRAMES:
-                            break
+                budget = _LateBudget(give_up)
+                while cmd is None and not budget.spent():
                     f = yield Recv(port, give_up)
                     if f is None:
                         break
@@ -435,7 +445,7 @@ class PlantNode(Node):
                 # the merge checks every gap again from all the plants' states.
                 gap = None
                 if k - ahead_k <= GAP_CHECK_FRESH_TICKS:  # a dead predecessor's last frame: no
-                    gap = range_truth(ahead_x[None, :], x, length_ahead)[0]
+                    gap = range_truth(ahead_x[None, :], x, core.lengths_ahead)[0]
                 div = divergence(s, t_k, x, np.array([u]), gap, first_vehicle=i)
                 if div is not None:
                     self.diverged = div
@@ -520,12 +530,8 @@ class ControllerNode(Node):
                 give_up = clock.mono_of(t_k + wait_ns)
                 k16 = k % 65536
                 fresh: set[int] = set()
-                n_late = 0
-                while len(fresh) < want:
-                    if time.monotonic_ns() >= give_up:
-                        n_late += 1  # what was queued in time is taken; a flood cannot hold it
-                        if n_late > LATE_FRAMES:
-                            break
+                budget = _LateBudget(give_up)
+                while len(fresh) < want and not budget.spent():
                     f = yield Recv(port, give_up)
                     if f is None:
                         break

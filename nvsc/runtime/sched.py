@@ -229,6 +229,8 @@ class Scheduler:
         #: Passes that resumed at least one body, and sleeps (for the benchmarks).
         self.passes = 0
         self.sleeps = 0
+        #: Set the first time every body waits and the scheduler sleeps.
+        self.went_idle = threading.Event()
         self._fds: dict[int, int | None] = {}  # id(port) -> fd, None: waker or polled
         self._polled: set[int] = set()
         self._quiet: set[int] = set()  # ports with nothing to read at this pass's start
@@ -265,6 +267,7 @@ class Scheduler:
         if left <= 0:
             return
         self.sleeps += 1
+        self.went_idle.set()
         if self._pipe is None:
             time.sleep(left / 1e9)
             return

@@ -134,8 +134,7 @@ def test_a_stop_request_ends_every_wait_at_once() -> None:
     t1 = s.add("sleeper", sleeper(), stop)
     t2 = s.add("waiter", waiter(), stop)
     s.start()
-    while s.sleeps == 0:  # both bodies are waiting
-        time.sleep(0.001)
+    assert s.went_idle.wait(30)  # both bodies are waiting
     stop.set()
     assert t1.wait(30) and t2.wait(30)
     assert sorted(seen) == ["recv stopped", "sleep stopped", "then None"]
@@ -231,8 +230,7 @@ def test_an_external_scheduler_wakes_for_a_udp_multicast_frame() -> None:
     s = Scheduler(external=True)
     task = s.add("rx", body())
     s.start()
-    while s.sleeps == 0:  # the scheduler went idle: the frame must wake it
-        time.sleep(0.001)
+    assert s.went_idle.wait(30)  # the scheduler went idle: the frame must wake it
     tx.send(0x123, b"\x01")
     assert task.wait(FAR_NS / 2e9)
     assert got[0] is not None and got[0].can_id == 0x123
