@@ -40,7 +40,8 @@ def run(
         "miss_rate": b["deadline_misses"]["rate"],
         "stale": sum(b["stale_controller_ticks"].values()),
         "late_p99_us": max(v["p99"] or 0 for v in b["lateness_us"].values()),
-        "load": {k: v["share_of_500kbit"] for k, v in b["bus_load"].items()},
+        # The busiest channel of each side (the whole side when it is one channel).
+        "load": {k: v.get("busiest", v)["share_of_500kbit"] for k, v in b["bus_load"].items()},
         "collided": out.merged.metrics["collided"],
         # CPU of the nodes per second of run time (s/s: 1.0 is a whole core).
         "cpu_per_run_s": sum(b["cpu_s"].values()) / seconds,
@@ -64,7 +65,7 @@ def main() -> None:
     cases = [tuple([*c.split("/"), ""][:2]) for c in a.cases.split(",")]
     print(f"{'transport':18} {'placement':9} {'N':>3} {'procs':>5} {'cpu/run s':>9} "
           f"{'p50 us':>8} {'p99 us':>8} {'miss %':>7} {'stale':>6} {'late p99 us':>11} "
-          f"{'CAN load (ctrl/plant)':>22}")  # fmt: skip
+          f"{'busiest channel load (ctrl/plant)':>34}")  # fmt: skip
     for transport, iface in cases:
         places = ["single"] if iface == "virtual" else a.placements.split(",")
         for placement in places:
@@ -75,7 +76,7 @@ def main() -> None:
                 print(f"{name:18} {placement:9} {n:>3} {r['procs']:>5} "
                       f"{r['cpu_per_run_s']:>9.2f} {r['p50_us']!s:>8} {r['p99_us']!s:>8} "
                       f"{100 * r['miss_rate']:>7.3f} {r['stale']:>6} {r['late_p99_us']:>11.0f} "
-                      f"{load:>22}{'  stopped (runaway)' if r['stopped'] else ''}",
+                      f"{load:>34}{'  stopped (runaway)' if r['stopped'] else ''}",
                       flush=True)  # fmt: skip
                 if r["miss_rate"] > 0.01:
                     break  # larger platoons only get worse

@@ -57,6 +57,11 @@ def _obj(props: dict[str, Any], title: str, desc: str) -> dict[str, Any]:
     }
 
 
+def _optional(schema: dict[str, Any], *names: str) -> dict[str, Any]:
+    schema["required"] = [r for r in schema["required"] if r not in names]
+    return schema
+
+
 def _num(desc: str) -> dict[str, str]:
     return {"type": "number", "description": desc}
 
@@ -152,15 +157,26 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "description": "The SPEC 10 metrics of the run (see docs/metrics).",
         "type": "object",
     },
-    "nvsc.RawFrame": _obj(
-        {
-            "side": {"type": "string", "description": "ctrl or plant side of the DoS proxy"},
-            "id": {"type": "integer", "description": "CAN identifier"},
-            "data": {"type": "string", "description": "payload, hex"},
-            "t_mono_ns": {"type": "integer", "description": "receive time, logger's clock (ns)"},
-        },
-        "nvsc.RawFrame",
-        "One frame as the logger received it (bus runs only).",
+    "nvsc.RawFrame": _optional(
+        _obj(
+            {
+                "side": {"type": "string", "description": "ctrl or plant side of the DoS proxy"},
+                "channel": {
+                    "type": "string",
+                    "description": "channel it was on (bus.layout "
+                    "per-vehicle: ctrl/<v> or plant/<v>; shared: the side)",
+                },
+                "id": {"type": "integer", "description": "CAN identifier (nvsc's)"},
+                "data": {"type": "string", "description": "payload, hex"},
+                "t_mono_ns": {
+                    "type": "integer",
+                    "description": "receive time, logger's clock (ns)",
+                },
+            },
+            "nvsc.RawFrame",
+            "One frame as the logger received it (bus runs only).",
+        ),
+        "channel",  # logs of earlier versions do not have it
     ),
     "nvsc.Drop": _obj(
         {

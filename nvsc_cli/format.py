@@ -192,10 +192,15 @@ def bus_text(b: dict[str, Any]) -> str:
     if worst is not None:
         out.append(f"wake-up lateness: worst p99 {worst[1]:.0f} us ({worst[0]})")
     for side, ld in b.get("bus_load", {}).items():
-        out.append(
-            f"{side} side: {ld['frames']} frames, CAN load {100 * ld['share_of_500kbit']:.1f} % "
-            "of 500 kbit/s"
-        )
+        top = ld.get("busiest")
+        if ld.get("channels", 1) > 1 and top is not None:
+            out.append(
+                f"{side} side: {ld['frames']} frames on {ld['channels']} channels, busiest "
+                f"{top['channel']} at {100 * top['share_of_500kbit']:.1f} % CAN load of 500 kbit/s"
+            )
+        else:
+            out.append(f"{side} side: {ld['frames']} frames, CAN load "
+                       f"{100 * ld['share_of_500kbit']:.1f} % of 500 kbit/s")  # fmt: skip
     alerts = {name: lk["conflict"] for name, lk in b["links"].items() if lk.get("conflict")}
     if alerts:
         out.append("INTRUSION ALERTS (two different valid frames for one tick: a sender other "

@@ -198,11 +198,10 @@ def check_can_bus(bus: BusSpec) -> None:
     interface or a missing channel is one line now, not dead nodes later."""
     if bus.transport != "can" or bus.can_interface in ("udp_multicast", "virtual"):
         return  # fresh groups or buses of this run
-    from nvsc.runtime.busspec import SIDES
     from transport.base import open_transport
 
-    for side in SIDES:
-        open_transport("can", **bus.can_config(side)).close()
+    for channel in bus.channels():
+        open_transport("can", **bus.can_config(channel)).close()
 
 
 def exit_if_diverged(metrics: dict[str, Any]) -> None:

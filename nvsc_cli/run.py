@@ -31,12 +31,16 @@ def bus_options(fn: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--can-interface", default="udp_multicast", show_default=True,
                      help="python-can interface: udp_multicast (processes on this host), "
                      "virtual (threads of one process), socketcan, or any other."),
-        click.option("--can-channel", default=None, metavar="CTRL,PLANT",
-                     help="Channels of the controller and plant sides (e.g. vcan0,vcan1; "
-                     "udp_multicast: two ff11:: groups); default: fresh ones for "
-                     "udp_multicast and virtual."),
-        click.option("--can-port", default=None, metavar="CTRL,PLANT",
-                     help="udp_multicast: the UDP ports of the two sides; default: free ones."),
+        click.option("--can-channel", default=None, metavar="CHANNELS",
+                     help="python-can channels, comma-separated: bus.layout shared: CTRL,PLANT "
+                     "(e.g. vcan0,vcan1; udp_multicast: two ff11:: groups); per-vehicle: one "
+                     "per channel (ctrl/0..N, then plant/0..N), or for udp_multicast one or "
+                     "two ff11:: groups (each channel on a port of its own); default: fresh "
+                     "ones for udp_multicast and virtual."),
+        click.option("--can-port", default=None, metavar="PORTS",
+                     help="udp_multicast: the UDP ports of the channels (shared: CTRL,PLANT; "
+                     "per-vehicle: one per channel, or the first of consecutive ones); "
+                     "default: free ones."),
         click.option("--can-bitrate", type=click.IntRange(min=1), default=None,
                      help="Bitrate for real buses."),
         click.option("--zenoh-connect", multiple=True, metavar="ENDPOINT",
@@ -76,7 +80,7 @@ def make_bus(
             zenoh_config=zenoh_config or "",
         )  # fmt: skip
     opts = {"bitrate": can_bitrate} if can_bitrate else {}
-    ports = None
+    ports: tuple[int, ...] | None = None
     if can_port is not None:
         if can_interface != "udp_multicast":
             raise ConfigError("--can-port", "", "only udp_multicast has ports")
@@ -84,29 +88,41 @@ def make_bus(
             ports = tuple(int(p) for p in can_port.split(","))
         except ValueError:
             ports = ()
-        if len(ports) != 2 or not all(1 <= p <= 65535 for p in ports) or ports[0] == ports[1]:
-            raise ConfigError("--can-port", "", f"expected two ports CTRL,PLANT, got {can_port!r}")
+        if not ports or not all(1 <= p <= 65535 for p in ports) or len(set(ports)) != len(ports):
+            raise ConfigError("--can-port", "", f"expected distinct ports (shared: CTRL,PLANT), "
+                              f"got {can_port!r}")  # fmt: skip
+    bus = BusSpec.local("can", can_interface) if can_channel is None or can_interface in (
+        "udp_multicast", "virtual") else BusSpec("can", can_interface)  # fmt: skip
     if can_channel is not None:
         parts = tuple(p.strip() for p in can_channel.split(","))
-        if len(parts) != 2 or not all(parts):
-            raise ConfigError("--can-channel", "", f"expected CTRL,PLANT, got {can_channel!r}")
-        if parts[0] == parts[1]:
-            raise ConfigError(
-                "--can-channel", "", f"the two sides need two channels, got {can_channel!r}"
-            )
+        if not all(parts):
+            raise ConfigError("--can-channel", "", f"an empty channel in {can_channel!r}")
+        if len(set(parts)) != len(parts):
+            raise ConfigError("--can-channel", "", f"every channel needs its own name, got "
+                              f"{can_channel!r}")  # fmt: skip
         if can_interface == "udp_multicast":
             bad = [p for p in parts if not p.lower().startswith("ff11:")]
             if bad:
                 raise ConfigError("--can-channel", "", f"{bad[0]!r} is not an interface-local "
                                   "IPv6 group (ff11::/16): frames must stay on this host")  # fmt: skip
-            fresh = BusSpec.local("can", "udp_multicast")
-            return replace(fresh, can_channels=(parts[0], parts[1]),
-                           can_ports=ports or fresh.can_ports, can_options=opts)  # fmt: skip
-        return BusSpec("can", can_interface, (parts[0], parts[1]), can_options=opts)
-    bus = BusSpec.local("can", can_interface)
+        bus = replace(bus, can_channels=parts)
     if ports is not None:
-        bus = replace(bus, can_ports=ports)
+        bus = replace(bus, can_ports=ports, fixed_ports=True)
     return replace(bus, can_options=opts)
+
+
+def lay_out(bus: BusSpec, setup: Any) -> BusSpec:
+    """``bus`` laid out for the run of ``setup`` (``bus.layout``): a channel list or port
+    list that does not fit is a one-line error naming the option."""
+    from nvsc.errors import TransportError
+
+    try:
+        return bus.for_run(setup.scenario.bus.layout, setup.n)
+    except TransportError as exc:
+        if not str(exc).startswith("--"):
+            raise
+        opt, _, why = str(exc).partition(": ")
+        raise ConfigError(opt, "", why) from exc
 
 
 def _auto_speed(
@@ -265,6 +281,7 @@ def register(cli: click.Group) -> None:
             from dataclasses import replace
 
             bus = replace(bus, prefix=zenoh_prefix.strip("/"))
+        bus = lay_out(bus, setup)
         remote_nodes = tuple(x.strip() for x in remote.split(",") if x.strip())
         # Before any node starts: these would otherwise fail in the nodes or after the run.
         check_output_file("--output", output)
@@ -515,15 +532,16 @@ def register(cli: click.Group) -> None:
             bus = BusSpec.from_json(bus_json)
         else:
             if can_channel is None and transport == "can":
-                raise ConfigError("--can-channel", "", "a node needs the run's CTRL,PLANT channels")
+                raise ConfigError("--can-channel", "", "a node needs the run's channels "
+                                  "(nvsc run prints them)")  # fmt: skip
             if can_port is None and transport == "can" and can_interface == "udp_multicast":
                 raise ConfigError("--can-port", "", "a udp_multicast node needs the run's "
-                                  "CTRL,PLANT ports (nvsc run prints them)")  # fmt: skip
+                                  "ports (nvsc run prints them)")  # fmt: skip
             bus = make_bus(transport, can_interface, can_channel, can_bitrate,
                            zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config, can_port)  # fmt: skip
             if prefix:
                 bus = replace(bus, prefix=prefix)
-            bus = bus.with_dbc(setup.scenario.bus.dbc)  # as the supervisor does for its nodes
+            bus = lay_out(bus.with_dbc(setup.scenario.bus.dbc), setup)  # as the supervisor does
         if rt_priority and standby is None:  # a standby loads at normal priority
             import os
 
@@ -666,7 +684,7 @@ def _stand_by(
     warm_up(setup)
     # Load the transport's code now (python-can's interface modules, zenoh's session), not
     # when the run needs this controller; and keep what warm-up made out of the collector.
-    for t in bus.open_sides(ControllerNode.sides).values():
+    for t in bus.open_sides((bus.channel("ctrl", 0),)).values():
         t.close()
     import gc
 

@@ -374,6 +374,10 @@ class DosCfg:
     gamma1: float = fld(1.0, "Lemma 1: gamma_1i", lo=0.0, lo_open=True)
 
 
+#: ``bus.layout`` values (docs/runtime.md "Layouts").
+BUS_LAYOUTS = ("per-vehicle", "shared")
+
+
 @dataclass(frozen=True)
 class BusCfg:
     """``[bus]``: the bus run's timing within a control period and the simulation's model of it.
@@ -411,6 +415,12 @@ class BusCfg:
     flush_interval_s: float = fld(
         0.1, "node journals are flushed at least this often: the most a killed node loses (s)",
         lo=0.0, lo_open=True, hi=10.0,
+    )  # fmt: skip
+    layout: str = fld(
+        "per-vehicle", "bus runs: per-vehicle channels (a vehicle's command and state broadcast "
+        "on channels of its own, so a channel's load does not grow with the platoon) or one "
+        "shared channel per side of the DoS proxy (every frame on it; CAN: <= 32 followers)",
+        choices=BUS_LAYOUTS,
     )  # fmt: skip
     dbc: str = fld(
         "", "CAN only: a DBC that moves nvsc's frames to other identifiers (same layouts; "

@@ -150,6 +150,7 @@ def fault_row(out: RunOutcome, setup: RunSetup, link: str) -> dict[str, Any]:
                                                  "sm_rejected": lk.get("sm_rejected", 0),
                                                  "late": lk.get("late", 0)}  # fmt: skip
     load = b.get("bus_load", {}).get("plant" if link == "command" else "ctrl", {})
+    load = load.get("busiest", load)  # the attacked vehicle's channel, per-vehicle
     return {
         "injected": injected,
         "detected": lk.get("invalid", 0) + lk.get("stale", 0),

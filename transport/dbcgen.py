@@ -104,9 +104,13 @@ def _fmt(x: float) -> str:
     return f"{x:.10g}"
 
 
+def _id(kind: FrameKind, vehicle: int) -> int:
+    return kind.base_id if vehicle == 0 else kind.can_id(vehicle)
+
+
 def _message(kind: FrameKind, vehicle: int) -> list[str]:
     name = kind.message_name(vehicle)
-    out = [f"BO_ {kind.can_id(vehicle)} {name}: {kind.dlc} {kind.sender}"]
+    out = [f"BO_ {_id(kind, vehicle)} {name}: {kind.dlc} {kind.sender}"]
     for s in LAYOUTS[kind.name]:
         lo, hi = limits(s)
         sign = "-" if s.signed else "+"
@@ -131,17 +135,24 @@ def render() -> str:
     ]
     msgs: list[tuple[FrameKind, int]] = []
     for kind in KINDS:
-        vs = range(1, MAX_FOLLOWERS + 1) if kind.per_vehicle else [0]
+        # Vehicle 0: the message of a vehicle's own channels (per-vehicle layout).
+        vs = range(0, MAX_FOLLOWERS + 1) if kind.per_vehicle else [0]
         msgs += [(kind, v) for v in vs]
     for kind, v in msgs:
         lines += [*_message(kind, v), ""]
     lines.append('BA_DEF_ BO_ "GenMsgCycleTime" INT 0 65535;')
     lines.append('BA_DEF_DEF_ "GenMsgCycleTime" 0;')
     for kind, v in msgs:
-        lines.append(f'BA_ "GenMsgCycleTime" BO_ {kind.can_id(v)} {kind.cycle_ms};')
+        lines.append(f'BA_ "GenMsgCycleTime" BO_ {_id(kind, v)} {kind.cycle_ms};')
+    for kind, v in msgs:
+        if kind.per_vehicle and v == 0:
+            lines.append(
+                f"CM_ BO_ {_id(kind, v)} \"{kind.name} on a vehicle's own channel "
+                f'(bus.layout per-vehicle): every vehicle uses this identifier";'
+            )
     for kind, v in msgs:
         for s in LAYOUTS[kind.name]:
-            lines.append(f'CM_ SG_ {kind.can_id(v)} {s.name} "{s.comment}";')
+            lines.append(f'CM_ SG_ {_id(kind, v)} {s.name} "{s.comment}";')
     return "\n".join(lines) + "\n"
 
 

@@ -34,6 +34,13 @@ def database() -> Database:
     return cantools.database.load_file(str(DBC_PATH), strict=True)
 
 
+def _codec(kind: ids.FrameKind, can_id: int) -> Any:
+    """The cantools message that lays out a frame of ``kind``: per-vehicle kinds share one
+    layout, the message of a vehicle's own channel (so followers beyond the DBC's shared-bus
+    list encode too)."""
+    return database().get_message_by_frame_id(kind.base_id if kind.per_vehicle else can_id)
+
+
 class CrcError(FrameError):
     """A command frame whose CRC does not match its data ID and payload."""
 
@@ -154,7 +161,7 @@ def encode(frame: Frame, companion: bytes | None = None) -> tuple[int, bytes]:
     name = kind.message_name(vehicle)
     try:
         can_id = kind.can_id(vehicle)
-        msg = database().get_message_by_frame_id(can_id)
+        msg = _codec(kind, can_id)
         sig = _signals(frame)
         if kind.name in ids.CRC_BYTE:
             sig["crc"] = 0
@@ -199,7 +206,7 @@ def decode(can_id: int, data: bytes, companion: bytes | None = None) -> Frame:
         want = _crc_of(kind, vehicle, bytes(data), companion or b"")
         if data[i] != want:
             raise CrcError(f"{name} (0x{can_id:03X}): CRC 0x{data[i]:02X}, expected 0x{want:02X}")
-    msg = database().get_message_by_frame_id(can_id)
+    msg = _codec(kind, can_id)
     try:
         sig = msg.decode(bytes(data), decode_choices=False, scaling=True)
     except cantools.database.errors.DecodeError as exc:

@@ -1,16 +1,24 @@
 """The one map of CAN identifiers, DBC message names, E2E data IDs and zenoh key expressions.
 
 Every frame kind has a base identifier; per-vehicle kinds add the follower number
-(1-based) to it. The DBC file (``transport/nvsc.dbc``, generated from this module by
-``python -m transport.dbcgen``) lists every message up to :data:`MAX_FOLLOWERS`.
+(1-based) to it: that is nvsc's identifier of a frame (what nodes, logs and E2E data IDs use),
+for followers up to :data:`MAX_VEHICLE`. The DBC file (``transport/nvsc.dbc``, generated from
+this module by ``python -m transport.dbcgen``) lists every message up to
+:data:`MAX_FOLLOWERS`, and the per-vehicle kinds at their base identifier: the frames of a
+vehicle's own channels (``bus.layout = "per-vehicle"``), where every vehicle's frames use the
+same identifiers (:func:`channel_id_map`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-#: Largest platoon the DBC describes (11-bit identifiers leave room for 127).
+#: Largest platoon whose frames can share one CAN segment (``bus.layout = "shared"``): the
+#: DBC lists their messages one by one.
 MAX_FOLLOWERS = 32
+#: Largest follower number nvsc's identifiers hold (base identifier + vehicle stays below the
+#: next kind's base): the limit of a per-vehicle run, whose channels reuse identifiers.
+MAX_VEHICLE = 127
 
 
 @dataclass(frozen=True)
@@ -45,13 +53,13 @@ class FrameKind:
 
     def can_id(self, vehicle: int = 0) -> int:
         """The CAN identifier for ``vehicle`` (ignored for leader frames)."""
-        if self.per_vehicle and not 1 <= vehicle <= MAX_FOLLOWERS:
-            raise ValueError(f"vehicle must be 1..{MAX_FOLLOWERS}, got {vehicle}")
+        if self.per_vehicle and not 1 <= vehicle <= MAX_VEHICLE:
+            raise ValueError(f"vehicle must be 1..{MAX_VEHICLE}, got {vehicle}")
         return self.base_id + (vehicle if self.per_vehicle else 0)
 
     def message_name(self, vehicle: int = 0) -> str:
-        """The DBC message name for ``vehicle``."""
-        return f"{self.name}_{vehicle}" if self.per_vehicle else self.name
+        """The DBC message name for ``vehicle`` (0: the per-vehicle channels' message)."""
+        return f"{self.name}_{vehicle}" if self.per_vehicle and vehicle else self.name
 
     def key(self, prefix: str, vehicle: int = 0) -> str:
         """The zenoh key expression under ``prefix`` for ``vehicle``."""
@@ -88,7 +96,7 @@ def lookup(can_id: int) -> tuple[FrameKind, int]:
     for kind in KINDS:
         if kind.per_vehicle:
             v = can_id - kind.base_id
-            if 1 <= v <= MAX_FOLLOWERS:
+            if 1 <= v <= MAX_VEHICLE:
                 return kind, v
         elif can_id == kind.base_id:
             return kind, 0
@@ -119,6 +127,16 @@ def parse_raw_key(prefix: str, key: str) -> int | None:
         return int(key[len(head) :], 16)
     except ValueError:
         return None
+
+
+def channel_id_map(vehicle: int) -> dict[int, int]:
+    """nvsc identifier -> identifier on the wire of ``vehicle``'s own channels (per-vehicle
+    layout): its frames go at their kind's base identifier, as every other vehicle's do on
+    theirs (the E2E data IDs stay nvsc's, so a frame copied to another vehicle's channel
+    fails its CRC). Empty for the leader's channels (0), whose identifiers are their own."""
+    if vehicle == 0:
+        return {}
+    return {k.can_id(vehicle): k.base_id for k in KINDS if k.per_vehicle}
 
 
 def e2e_data_id(vehicle: int, kind: FrameKind = COMMAND) -> int:

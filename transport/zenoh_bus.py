@@ -6,6 +6,7 @@ by default), so a session only ever talks to the peers or router it is told abou
 
 from __future__ import annotations
 
+import functools
 import json
 import queue
 import threading
@@ -79,12 +80,17 @@ def open_session(
         raise TransportError(f"cannot open zenoh session ({listen=}, {connect=}): {exc}") from exc
 
 
-def _key_map(prefix: str) -> dict[str, int]:
-    out = {}
+@functools.cache
+def _suffixes() -> tuple[tuple[str, int], ...]:
+    out = []
     for kind in ids.KINDS:
-        for v in range(1, ids.MAX_FOLLOWERS + 1) if kind.per_vehicle else [0]:
-            out[kind.key(prefix, v)] = kind.can_id(v)
-    return out
+        for v in range(1, ids.MAX_VEHICLE + 1) if kind.per_vehicle else [0]:
+            out.append((kind.zenoh_key.format(i=v), kind.can_id(v)))
+    return tuple(out)
+
+
+def _key_map(prefix: str) -> dict[str, int]:
+    return {f"{prefix}/{k}": i for k, i in _suffixes()}
 
 
 @TRANSPORTS.register("zenoh")

@@ -243,14 +243,27 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
     load: dict[str, Any] = {}
     if raw is not None:
         dur_s = setup.n_ticks * setup.period_ns / 1e9
-        for side in ("ctrl", "plant"):
-            recs = [r for _, r in raw.get("/raw") if r["side"] == side]
-            bits = sum(can_frame_bits(len(r["data"]) // 2) for r in recs)
+        # A CAN segment's load is its channel's: per side the total, the number of channels
+        # and the busiest one (bus.layout per-vehicle: it does not grow with the platoon).
+        per: dict[str, dict[str, list[int]]] = {"ctrl": {}, "plant": {}}
+        for _, r in raw.get("/raw"):
+            side = r["side"]
+            if side in per:
+                c = per[side].setdefault(r.get("channel", side), [0, 0])
+                c[0] += 1
+                c[1] += can_frame_bits(len(r["data"]) // 2)
+        for side, chans in per.items():
+            frames_n = sum(c[0] for c in chans.values())
+            bits = sum(c[1] for c in chans.values())
+            top = max(chans.items(), key=lambda kv: (kv[1][1], kv[0]), default=(side, [0, 0]))
             load[side] = {
-                "frames": len(recs),
+                "frames": frames_n,
                 "bits_per_s": round(bits / dur_s, 1),
                 "share_of_500kbit": round(bits / dur_s / 500_000, 4),
-            }
+                "channels": max(1, len(chans)),
+                "busiest": {"channel": top[0], "frames": top[1][0],
+                            "share_of_500kbit": round(top[1][1] / dur_s / 500_000, 4)},
+            }  # fmt: skip
     bus: dict[str, Any] = {
         "links": links,
         "latency_us": _pct(lat, 1e-3),

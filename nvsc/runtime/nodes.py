@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 from controllers.nvsc import NvscController, TickInputs
 from nvsc.errors import NvscError, TransportError
 from nvsc.registry import Registry
-from nvsc.runtime.busspec import BusSpec
+from nvsc.runtime.busspec import BusSpec, side_of, vehicle_of
 from nvsc.runtime.clock import RunClock
 from nvsc.runtime.journal import Journal
 from nvsc.runtime.sched import Body, Op, Recv, RecvAny, Stopped, drive, sleep_until
@@ -88,9 +88,6 @@ class Node(ABC):
     """
 
     role: ClassVar[str]
-    sides: ClassVar[tuple[str, ...]]
-    #: The side whose ``RunStart`` the node waits for.
-    start_side: ClassVar[str] = ""
 
     def __init__(
         self,
@@ -108,6 +105,9 @@ class Node(ABC):
         self.period_ns = setup.period_ns
         self.n_ticks = setup.n_ticks
         self.ports: dict[str, Transport] = {}
+        #: The channel whose ``RunStart`` the node waits for (the first of :meth:`channels`).
+        self.start_channel = ""
+        self._hello_ports: list[Transport] = []
         self.journal: Journal | None = None
         self.clock: RunClock | None = None
         #: RunStart frames ignored while waiting (undecodable, or an implausible time zero).
@@ -134,7 +134,12 @@ class Node(ABC):
         """The node's whole life as a body (:mod:`nvsc.runtime.sched`): open, announce, wait
         for the start, run every tick, close (even on errors)."""
         try:
-            self.ports = self.bus.open_sides(self.sides, self.interest())
+            chans = self.channels()
+            self.start_channel = next(iter(chans))
+            self.ports = self.bus.open_sides(tuple(chans), chans)
+            start = ids.RUN_START.can_id()
+            # Hellos go where the node hears the start (where the supervisor listens too).
+            self._hello_ports = [self.ports[c] for c, w in chans.items() if w is None or start in w]
             if self.journal_path is not None:
                 self.journal = Journal(
                     self.journal_path,
@@ -163,9 +168,15 @@ class Node(ABC):
             for t in self.ports.values():
                 t.close()
 
-    def interest(self) -> dict[str, set[int] | None]:
-        """Identifiers this node receives, per side (``None``: all)."""
-        return {side: {ids.RUN_START.can_id()} for side in self.sides}
+    @abstractmethod
+    def channels(self) -> dict[str, set[int] | None]:
+        """The channels this node joins (names of :meth:`BusSpec.channels`), each with the
+        identifiers it receives there (``None``: all). The first is where it waits for the
+        start, and the start's identifier must be among its own."""
+
+    def ch(self, side: str, vehicle: int = 0) -> str:
+        """The channel of ``vehicle``'s frames on ``side`` (one per side when shared)."""
+        return self.bus.channel(side, vehicle)
 
     def prepare(self) -> None:  # noqa: B027 - an optional hook
         """Hook: work to do before saying hello (load the jitted code, so tick 0 is on time)."""
@@ -173,7 +184,7 @@ class Node(ABC):
     def hello(self, state: int) -> None:
         """Announce this node on each of its sides."""
         f = frames.NodeHello(frames.ROLES[self.role], self.index, state, os.getpid() % 256)
-        for t in self.ports.values():
+        for t in self._hello_ports:
             try:
                 t.send_frame(f)
             except TransportError:
@@ -181,21 +192,21 @@ class Node(ABC):
                     raise
 
     def recv_any(self, until_ns: int) -> Recv | RecvAny:
-        """The wait for the next frame of any of this node's sides (see :meth:`got`)."""
-        if len(self.sides) == 1:
-            return Recv(self.ports[self.sides[0]], until_ns)
-        return RecvAny(tuple((side, self.ports[side]) for side in self.sides), until_ns)
+        """The wait for the next frame of any of this node's channels (see :meth:`got`)."""
+        if len(self.ports) == 1:
+            return Recv(next(iter(self.ports.values())), until_ns)
+        return RecvAny(tuple(self.ports.items()), until_ns)
 
     def got(self, outcome: Any) -> tuple[str, RawFrame] | None:
-        """What a :meth:`recv_any` wait brought, as ``(side, frame)``."""
+        """What a :meth:`recv_any` wait brought, as ``(channel, frame)``."""
         if outcome is None or isinstance(outcome, tuple):
             return outcome
-        return self.sides[0], outcome
+        return next(iter(self.ports)), outcome
 
     def await_start(self, stop: threading.Event) -> Generator[Op, Any, RunClock]:
-        """Send hellos until a ``RunStart`` arrives on the start side; returns the run clock.
-        Other frames meanwhile go to :meth:`on_early_frame`."""
-        start_side = self.start_side or self.sides[0]
+        """Send hellos until a ``RunStart`` arrives on the start channel; returns the run
+        clock. Other frames meanwhile go to :meth:`on_early_frame`."""
+        start_side = self.start_channel
         give_up = time.monotonic_ns() + round(START_TIMEOUT_S * 1e9)
         next_hello = 0
         while not stop.is_set():
@@ -230,7 +241,7 @@ class Node(ABC):
         """Hook: the start frame itself (the logger records it)."""
 
     def on_early_frame(self, side: str, f: RawFrame) -> None:  # noqa: B027 - an optional hook
-        """Hook: a frame received on ``side`` while waiting for the start."""
+        """Hook: a frame received on channel ``side`` while waiting for the start."""
 
     @abstractmethod
     def main(self, clock: RunClock, stop: threading.Event) -> Body:
@@ -254,10 +265,12 @@ class LeaderNode(Node):
     """Sends ``X_0`` and ``f_0`` of the scenario's leader profile at every tick."""
 
     role = "leader"
-    sides = ("plant",)
+
+    def channels(self) -> dict[str, set[int] | None]:
+        return {self.ch("plant", 0): {ids.RUN_START.can_id()}}
 
     def main(self, clock: RunClock, stop: threading.Event) -> Body:
-        port = self.ports["plant"]
+        port = self.ports[self.ch("plant", 0)]
         n_sub = self.setup.n_sub
         x0 = self.setup.leader.x[::n_sub][: self.n_ticks]
         f0 = self.setup.leader.f0[::n_sub][: self.n_ticks]
@@ -321,15 +334,18 @@ class PlantNode(Node):
     """One vehicle: integrates its model, sends its state and status, monitors commands."""
 
     role = "plant"
-    sides = ("plant",)
 
     #: Where this plant left physical bounds (it ended its run there), else ``None``.
     diverged: Divergence | None = None
 
-    def interest(self) -> dict[str, set[int] | None]:
+    def channels(self) -> dict[str, set[int] | None]:
         # The predecessor's state: the range sensor's truth, and the gap a runaway check
         # needs (a plant that ran into the one ahead stops the run like any other runaway).
-        return {"plant": {ids.RUN_START.can_id(), ids.COMMAND.can_id(self.index), self.radar_id()}}
+        i = self.index
+        return _union(
+            (self.ch("plant", i), {ids.RUN_START.can_id(), ids.COMMAND.can_id(i)}),
+            (self.ch("plant", i - 1), {self.radar_id()}),
+        )
 
     def radar_id(self) -> int:
         """The frame the range sensor reads: the predecessor's state on the plant side,
@@ -351,7 +367,7 @@ class PlantNode(Node):
         s = self.setup
         i = self.index
         pc = s.scenario.plant
-        port = self.ports["plant"]
+        port = self.ports[self.ch("plant", i)]
         core = PlantTick(s, [i - 1])
         monitor = DeadlineMonitor.start(
             1, 0, pc.deadline_periods * s.period_ns, pc.timeout_action, pc.substitute_value_mps2
@@ -384,9 +400,10 @@ class PlantNode(Node):
                 give_up = clock.mono_of(t_k + wait_ns)
                 budget = _LateBudget(give_up)
                 while cmd is None and not budget.spent():
-                    f = yield Recv(port, give_up)
-                    if f is None:
+                    got = self.got((yield self.recv_any(give_up)))
+                    if got is None:
                         break
+                    f = got[1]
                     if f.can_id == radar_id:
                         ahead_x, ahead_k = _ahead(f, ahead_x, ahead_k, k)
                     else:
@@ -397,7 +414,11 @@ class PlantNode(Node):
                 # for this tick (a forger's or the genuine one) is an intrusion alert now, not
                 # a tick later (a forger that sends ahead would else keep the genuine frames
                 # queued behind its own). The first accepted command stays the one applied.
-                while cmd is not None and (f := (yield Recv(port, None))) is not None:
+                while (
+                    cmd is not None
+                    and (got := self.got((yield self.recv_any(time.monotonic_ns())))) is not None
+                ):
+                    f = got[1]
                     if f.can_id == radar_id:
                         ahead_x, ahead_k = _ahead(f, ahead_x, ahead_k, k)
                     else:
@@ -460,14 +481,17 @@ class ControllerNode(Node):
     """The NVSC controller of one vehicle, on the controller side of the proxy."""
 
     role = "controller"
-    sides = ("ctrl",)
 
-    def interest(self) -> dict[str, set[int] | None]:
-        alpha = self.setup.topology.alpha[self.index]
-        nbrs = {self.index} | {j for j in range(1, self.setup.n + 1) if alpha[j] > 0}
-        want = {ids.RUN_START.can_id(), ids.LEADER_STATE.can_id(), ids.LEADER_REF.can_id()}
-        want |= {k.can_id(j) for k in (ids.VEHICLE_STATE, ids.PLANT_STATUS) for j in nbrs}
-        return {"ctrl": want}
+    def channels(self) -> dict[str, set[int] | None]:
+        i = self.index
+        alpha = self.setup.topology.alpha[i]
+        others = [j for j in range(1, self.setup.n + 1) if alpha[j] > 0 and j != i]
+        pair = (ids.VEHICLE_STATE, ids.PLANT_STATUS)
+        return _union(
+            (self.ch("ctrl", i), {ids.RUN_START.can_id()} | {k.can_id(i) for k in pair}),
+            (self.ch("ctrl", 0), {ids.LEADER_STATE.can_id(), ids.LEADER_REF.can_id()}),
+            *((self.ch("ctrl", j), {k.can_id(j) for k in pair}) for j in others),
+        )
 
     #: Run time zero (Unix ns) of a run this controller joins late (a restart), else None.
     resume_t0_ns: int | None = None
@@ -486,7 +510,7 @@ class ControllerNode(Node):
         s = self.setup
         i = self.index
         n = s.n
-        port = self.ports["ctrl"]
+        port = self.ports[self.ch("ctrl", i)]
         # A restarted controller starts at the next tick, from what it hears then.
         k0 = 0
         if self.resume_t0_ns is not None:
@@ -532,10 +556,10 @@ class ControllerNode(Node):
                 fresh: set[int] = set()
                 budget = _LateBudget(give_up)
                 while len(fresh) < want and not budget.spent():
-                    f = yield Recv(port, give_up)
-                    if f is None:
+                    got = self.got((yield self.recv_any(give_up)))
+                    if got is None:
                         break
-                    h = rxs.on_frame(f, k)
+                    h = rxs.on_frame(got[1], k)
                     if h is None:
                         continue
                     if h.tick == k:
@@ -622,12 +646,18 @@ class ProxyNode(Node):
     """
 
     role = "proxy"
-    sides = ("ctrl", "plant")
 
-    def interest(self) -> dict[str, set[int] | None]:
-        start = ids.RUN_START.can_id()
-        ctrl = {k.can_id(v) for k in ids.TO_PLANT for v in _vehicles(self.setup)}
-        return {"ctrl": ctrl | {start}, "plant": _to_controller_ids(self.setup) | {start}}
+    def channels(self) -> dict[str, set[int] | None]:
+        start = {ids.RUN_START.can_id()}
+        s = self.setup
+        plant = [(self.ch("plant", 0), {k.can_id() for k in ids.TO_CONTROLLER
+                                        if not k.per_vehicle})]  # fmt: skip
+        plant += [(self.ch("plant", v), {k.can_id(v) for k in ids.TO_CONTROLLER if k.per_vehicle})
+                  for v in _vehicles(s)]  # fmt: skip
+        ctrl = [(self.ch("ctrl", 0), set())]
+        ctrl += [(self.ch("ctrl", v), {k.can_id(v) for k in ids.TO_PLANT}) for v in _vehicles(s)]
+        # The start on every channel: a channel it only sends on then filters all the rest.
+        return _union(*((c, w | start) for c, w in plant + ctrl))
 
     def main(self, clock: RunClock, stop: threading.Event) -> Body:
         s = self.setup
@@ -636,10 +666,20 @@ class ProxyNode(Node):
             w = np.asarray(link.schedule.windows_ns, np.int64).reshape(-1, 2)
             key = (link.link, link.vehicle)
             windows[key] = np.concatenate([windows[key], w]) if key in windows else w
-        route: dict[str, tuple[str, set[int]]] = {
-            "ctrl": ("plant", {k.can_id(v) for k in ids.TO_PLANT for v in _vehicles(s)}),
-            "plant": ("ctrl", _to_controller_ids(s)),
-        }
+        start = ids.RUN_START.can_id()
+        # What each channel may bring, and which channel of the other side takes it: the
+        # counterpart of the frame's vehicle (its identifier says which).
+        allowed = {c: (w or set()) - {start} for c, w in self.channels().items()}
+        other = {"ctrl": "plant", "plant": "ctrl"}
+
+        def dst_of(src: str, cid: int) -> str:
+            try:
+                v = ids.lookup(cid)[1]
+            except KeyError:  # not an nvsc frame (a flood's junk): the source's counterpart
+                v = vehicle_of(src)
+            dst = self.ch(other[side_of(src)], v)
+            return dst if dst in self.ports else self.ch(other[side_of(src)], vehicle_of(src))
+
         self.forwarded: dict[int, int] = {}
         self.dropped: dict[int, int] = {}
         end_ns = s.n_ticks * s.period_ns + s.period_ns
@@ -693,16 +733,16 @@ class ProxyNode(Node):
                         break
                     continue
                 src, f = got
-                dst, allowed = route[src]
-                if f.can_id not in allowed:
+                if f.can_id not in allowed[src]:
                     continue
+                dst = dst_of(src, f.can_id)
                 t_run = clock.run_of(f.t_ns)
                 hit = attacked(f.can_id, t_run)
                 if hit is not None:
                     self.dropped[f.can_id] = self.dropped.get(f.can_id, 0) + 1
                     self.log(
                         "/drop",
-                        {"side": src, "id": f.can_id, "link": hit[0], "vehicle": hit[1],
+                        {"side": side_of(src), "id": f.can_id, "link": hit[0], "vehicle": hit[1],
                          "t_run_ns": t_run, "data": f.data.hex()},
                     )  # fmt: skip
                     continue
@@ -713,11 +753,12 @@ class ProxyNode(Node):
                                             "out": [[e.can_id, e.data.hex(), e.due_ns - now]
                                                     for e in ems]})  # fmt: skip
                     for e in ems:
+                        to = dst_of(src, e.can_id)
                         if e.due_ns <= now:
-                            emit(dst, e.can_id, e.data)
+                            emit(to, e.can_id, e.data)
                         else:
                             n_pushed += 1
-                            heapq.heappush(heap, (e.due_ns, n_pushed, dst, e.can_id, e.data))
+                            heapq.heappush(heap, (e.due_ns, n_pushed, to, e.can_id, e.data))
                 else:
                     self.ports[dst].send(f.can_id, f.data)
                 self.forwarded[f.can_id] = self.forwarded.get(f.can_id, 0) + 1
@@ -734,21 +775,21 @@ class LoggerNode(Node):
     """Records every frame on both sides of the proxy, with its receive time."""
 
     role = "logger"
-    sides = ("ctrl", "plant")
-    start_side = "plant"
 
-    def interest(self) -> dict[str, set[int] | None]:
-        return {"ctrl": None, "plant": None}
+    def channels(self) -> dict[str, set[int] | None]:
+        first = self.ch("plant", 0)  # where it waits for the start
+        return {first: None} | {c: None for c in self.bus.channels() if c != first}
 
     def on_start_frame(self, f: RawFrame) -> None:
-        self._raw("plant", f)
+        self._raw(self.start_channel, f)
 
     def on_early_frame(self, side: str, f: RawFrame) -> None:
         self._raw(side, f)
 
-    def _raw(self, side: str, f: RawFrame) -> None:
+    def _raw(self, channel: str, f: RawFrame) -> None:
         if self.journal is not None:
-            self.journal.write("/raw", f.t_ns, {"side": side, "id": f.can_id, "data": f.data.hex()})
+            self.journal.write("/raw", f.t_ns, {"side": side_of(channel), "channel": channel,
+                                                "id": f.can_id, "data": f.data.hex()})  # fmt: skip
 
     def main(self, clock: RunClock, stop: threading.Event) -> Body:
         end_ns = self.n_ticks * self.period_ns + self.period_ns
@@ -804,11 +845,14 @@ def _vehicles(s: RunSetup) -> range:
     return range(1, s.n + 1)
 
 
-def _to_controller_ids(s: RunSetup) -> set[int]:
-    out = set()
-    for kind in ids.TO_CONTROLLER:
-        if kind.per_vehicle:
-            out |= {kind.can_id(v) for v in _vehicles(s)}
+def _union(*pairs: tuple[str, set[int] | None]) -> dict[str, set[int] | None]:
+    """Channels and their identifiers, in order, a channel named twice taking both sets (the
+    shared layout puts every vehicle on one)."""
+    out: dict[str, set[int] | None] = {}
+    for c, w in pairs:
+        if c in out:
+            have = out[c]
+            out[c] = None if have is None or w is None else have | w
         else:
-            out.add(kind.can_id())
+            out[c] = None if w is None else set(w)
     return out

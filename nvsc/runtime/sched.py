@@ -115,9 +115,59 @@ class _Mux:
             t.join(1.0)
 
 
+class _Select:
+    """The blocking driver's :class:`RecvAny` without reader threads: every endpoint has a
+    file descriptor (udp_multicast) or a waker (zenoh), so one wait covers them all and each
+    is read on this thread, in turn (the one after the last that gave a frame first)."""
+
+    def __init__(self, ports: tuple[tuple[str, Transport], ...]) -> None:
+        self.ports = ports
+        self.fds = [p.fileno() for _, p in ports]
+        self.event = threading.Event()
+        self._next = 0
+        self._waked: list[Transport] = []
+        if not all(fd is not None for fd in self.fds):
+            for _, p in ports:
+                if not p.set_waker(self.event.set):
+                    self.close()
+                    raise ValueError("an endpoint can neither be selected nor wake")
+                self._waked.append(p)
+
+    def _poll(self) -> tuple[str, RawFrame] | None:
+        k = len(self.ports)
+        for j in range(k):
+            i = (self._next + j) % k
+            side, p = self.ports[i]
+            f = p.recv(0.0)
+            if f is not None:
+                self._next = (i + 1) % k
+                return side, f
+        return None
+
+    def get(self, until_ns: int) -> tuple[str, RawFrame] | None:
+        while True:
+            if self._waked:
+                self.event.clear()  # before the poll: a frame after it sets it again
+            got = self._poll()
+            left = until_ns - time.monotonic_ns()
+            if got is not None or left <= 0:
+                return got
+            if self._waked:
+                self.event.wait(left / 1e9)
+            else:
+                with contextlib.suppress(InterruptedError):
+                    select.select(self.fds, [], [], left / 1e9)
+
+    def close(self) -> None:
+        for p in self._waked:
+            with contextlib.suppress(NvscError):
+                p.set_waker(None)
+        self._waked.clear()
+
+
 def drive(body: Body) -> None:
     """Run ``body`` on this thread, performing each wait by blocking."""
-    muxes: dict[tuple[int, ...], _Mux] = {}
+    muxes: dict[tuple[int, ...], _Mux | _Select] = {}
     value: Any = None
     error: BaseException | None = None
     try:
@@ -137,7 +187,7 @@ def drive(body: Body) -> None:
             m.close()
 
 
-def _perform(op: Op, muxes: dict[tuple[int, ...], _Mux]) -> Any:
+def _perform(op: Op, muxes: dict[tuple[int, ...], _Mux | _Select]) -> Any:
     if isinstance(op, Sleep):
         while (left := op.until_ns - time.monotonic_ns()) > 0:
             time.sleep(left / 1e9)
@@ -151,7 +201,11 @@ def _perform(op: Op, muxes: dict[tuple[int, ...], _Mux]) -> Any:
     key = tuple(id(p) for _, p in op.ports)
     mux = muxes.get(key)
     if mux is None:
-        mux = muxes[key] = _Mux(op.ports)
+        try:
+            mux = _Select(op.ports)
+        except ValueError:  # e.g. python-can virtual: a reader thread per endpoint
+            mux = _Mux(op.ports)
+        muxes[key] = mux
     return mux.get(op.until_ns)
 
 

@@ -422,7 +422,14 @@ class Supervisor:
         except OSError as exc:
             raise RunError(f"{self.workdir}: cannot create: {exc.strerror}") from exc
         router = None
-        bus = self.bus.with_dbc(self.setup.scenario.bus.dbc)
+        try:
+            bus = self.bus.with_dbc(self.setup.scenario.bus.dbc).for_run(
+                self.setup.scenario.bus.layout, self.setup.n
+            )
+        except NvscError:
+            if tmp is not None:
+                tmp.cleanup()
+            raise
         try:
             if bus.transport == "zenoh" and not bus.zenoh_connect and not bus.zenoh_config:
                 from transport.zenoh_bus import open_session
@@ -459,7 +466,8 @@ class Supervisor:
         gc.collect()
         gc.freeze()
         hid = {ids.NODE_HELLO.can_id()}
-        ports = self.bus.open_sides(("ctrl", "plant"), {"ctrl": hid, "plant": hid})
+        chans = self.bus.channels()
+        ports = self.bus.open_sides(chans, dict.fromkeys(chans, hid))
         hellos = _Hellos(ports)
         old_switch = sys.getswitchinterval()
         if self.threads:

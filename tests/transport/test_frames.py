@@ -27,7 +27,7 @@ from transport.frames import (
     encode_pair,
 )
 
-vehicles = st.integers(1, ids.MAX_FOLLOWERS)
+vehicles = st.integers(1, ids.MAX_VEHICLE)
 pos = st.floats(-500_000, 500_000)
 vel = st.floats(-65, 65)
 acc = st.floats(-32, 32)
@@ -39,7 +39,7 @@ def test_dbc_is_current_and_readable_by_cantools():
     db = cantools.database.load_file(str(DBC_PATH))
     m = db.get_message_by_name("Command_5")
     assert m.frame_id == ids.COMMAND.can_id(5) and m.length == 8 and m.cycle_time == 10
-    assert len(db.messages) == 4 + 3 * ids.MAX_FOLLOWERS
+    assert len(db.messages) == 4 + 3 * (ids.MAX_FOLLOWERS + 1)  # + the per-vehicle channels'
 
 
 @given(st.integers(0, 0xFFFF), st.binary(max_size=16))
@@ -149,8 +149,12 @@ def test_strict_errors_name_the_frame():
     cid, data = encode(VehicleState(1, 0.0, 0.0, 0.0))
     with pytest.raises(FrameError, match=r"VehicleState_1 \(0x201\): length 7, expected 8"):
         decode(cid, data[:7])
-    with pytest.raises(FrameError):
-        encode(VehicleState(ids.MAX_FOLLOWERS + 1, 0.0, 0.0, 0.0))
+    with pytest.raises(FrameError, match="VehicleState_128"):
+        encode(VehicleState(ids.MAX_VEHICLE + 1, 0.0, 0.0, 0.0))
+    # Beyond the DBC's shared-bus list: laid out as the per-vehicle channels' message.
+    cid, data = encode(VehicleState(ids.MAX_FOLLOWERS + 1, 1.5, 0.0, 0.0))
+    assert cid == ids.VEHICLE_STATE.base_id + ids.MAX_FOLLOWERS + 1
+    assert decode(cid, data) == VehicleState(ids.MAX_FOLLOWERS + 1, 1.5, 0.0, 0.0)
 
 
 def test_alive_counter_states():
@@ -177,5 +181,5 @@ def test_zenoh_keys_and_ids_come_from_one_map():
         k.can_id(v)
         for k in ids.KINDS
         for v in (range(1, ids.MAX_FOLLOWERS + 1) if k.per_vehicle else [0])
-    }
+    } | {k.base_id for k in ids.KINDS if k.per_vehicle}  # the per-vehicle channels' messages
     assert len(seen) == len(database().messages)
