@@ -5,7 +5,8 @@
 - the largest platoon each sustains in real time (misses < 0.1 % and no late node);
 - the CAN bus load of the default scenario as a share of 500 kbit/s.
 
-Usage: python benchmarks/bench_bus.py [--seconds 10] [--sizes 5,10,20]
+Usage: python benchmarks/bench_bus.py [--seconds 10] [--sizes 5,10,20] [--layouts per-vehicle,shared]
+[--placements node,side] [--cases can/udp_multicast,zenoh,can/virtual]
 """
 
 from __future__ import annotations
@@ -22,11 +23,12 @@ from scenarios import dump_toml, load_scenario
 
 
 def run(
-    transport: str, iface: str, n: int, seconds: float, speed: float = 1.0, placement: str = "node"
-) -> dict:
+    transport: str, iface: str, n: int, seconds: float, speed: float = 1.0, placement: str = "node",
+    layout: str = "per-vehicle",
+) -> dict:  # fmt: skip
     sets = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]",
             f"platoon.n_followers={n}", "platoon.initial_position_error_m=[]",
-            "platoon.initial_velocity_error_mps=[]"]  # fmt: skip
+            "platoon.initial_velocity_error_mps=[]", f'bus.layout="{layout}"']  # fmt: skip
     sc = load_scenario("paper-dos", sets, env={})
     bus = BusSpec.local(transport, iface)
     sup = Supervisor(build_setup(sc), dump_toml(sc), bus, speed=speed, placement=placement,
@@ -61,19 +63,20 @@ def main() -> None:
         help="comma list of --placement values (udp_multicast and zenoh runs)",
     )
     ap.add_argument("--cases", default="can/udp_multicast,zenoh,can/virtual")
+    ap.add_argument("--layouts", default="per-vehicle", help="comma list of bus.layout values")
     a = ap.parse_args()
     cases = [tuple([*c.split("/"), ""][:2]) for c in a.cases.split(",")]
-    print(f"{'transport':18} {'placement':9} {'N':>3} {'procs':>5} {'cpu/run s':>9} "
+    print(f"{'transport':18} {'layout':11} {'placement':9} {'N':>3} {'procs':>5} {'cpu/run s':>9} "
           f"{'p50 us':>8} {'p99 us':>8} {'miss %':>7} {'stale':>6} {'late p99 us':>11} "
           f"{'busiest channel load (ctrl/plant)':>34}")  # fmt: skip
     for transport, iface in cases:
         places = ["single"] if iface == "virtual" else a.placements.split(",")
-        for placement in places:
+        for layout, placement in ((lay, p) for lay in a.layouts.split(",") for p in places):
             for n in (int(s) for s in a.sizes.split(",")):
-                r = run(transport, iface, n, a.seconds, a.speed, placement)
+                r = run(transport, iface, n, a.seconds, a.speed, placement, layout)
                 name = f"{transport}/{iface}" if iface else transport
                 load = "/".join(f"{100 * v:.1f}%" for v in r["load"].values())
-                print(f"{name:18} {placement:9} {n:>3} {r['procs']:>5} "
+                print(f"{name:18} {layout:11} {placement:9} {n:>3} {r['procs']:>5} "
                       f"{r['cpu_per_run_s']:>9.2f} {r['p50_us']!s:>8} {r['p99_us']!s:>8} "
                       f"{100 * r['miss_rate']:>7.3f} {r['stale']:>6} {r['late_p99_us']:>11.0f} "
                       f"{load:>34}{'  stopped (runaway)' if r['stopped'] else ''}",

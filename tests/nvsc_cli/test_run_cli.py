@@ -20,8 +20,8 @@ def invoke(*args: str):
     [
         (("run", "paper-dos", "--can-channel", "vcan0"), "--can-channel"),
         (("run", "paper-dos", "--can-channel", "ff02::1,ff11::2"), "ff11::/16"),
-        (("run", "paper-dos", "--can-port", "5000"), "--can-port"),
-        (("run", "paper-dos", "--can-port", "5000,5000"), "two ports"),
+        (("run", "paper-dos", "--set", "bus.layout=shared", "--can-port", "5000"), "CTRL,PLANT"),
+        (("run", "paper-dos", "--can-port", "5000,5000"), "distinct ports"),
         (("run", "paper-dos", "--can-interface", "virtual", "--can-port", "1,2"), "only udp"),
         (
             ("node", "plant", "paper-dos", "--index", "1", "--can-channel", "ff11::1,ff11::2"),
@@ -140,7 +140,7 @@ def test_a_run_on_the_identifiers_of_a_dbc_override(tmp_path) -> None:
 
     dbc = _moved_dbc(tmp_path, {"Command_1": 0x401, "VehicleState_2": 0x0F2})
     sc = load_scenario("paper-nodos", ["scenario.duration_s=1.5", "metrics.window_s=[0.5,1.5]",
-                                       f'bus.dbc="{dbc}"'], env={})  # fmt: skip
+                                       f'bus.dbc="{dbc}"', 'bus.layout="shared"'], env={})  # fmt: skip
     bus = BusSpec.local("can", "virtual")
     seen: dict[str, set[int]] = {"ctrl": set(), "plant": set()}
     stop = threading.Event()
@@ -204,8 +204,8 @@ def test_a_run_that_ran_away_stops_and_exits_4(tmp_path) -> None:
     assert "DIVERGED: vehicle 2 at 2.400 s" in r.stdout
     err = [ln for ln in r.stderr.splitlines()
            if "real time not held" not in ln and " side: " not in ln
-           and not ln.startswith("placement: ")]  # fmt: skip
-    assert "ctrl side: virtual channel nvsc-" in r.stderr  # where the run was, said first
+           and not ln.startswith(("placement: ", "layout: "))]  # fmt: skip
+    assert "ctrl side: virtual channels nvsc-" in r.stderr  # where the run was, said first
     assert err[0].startswith("run stopped: plant-2 left physical bounds; every node was stopped")
     assert err[-1] == "nvsc: diverged: vehicle 2 at 2.4 s: acceleration -147.4 m/s^2 beyond +-100"
 

@@ -68,11 +68,11 @@ def _assert_close_to_simulation(out: RunOutcome, sim: dict) -> None:
 def virtual_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
     """paper-dos on python-can's virtual bus, with bad frames injected on the plant side."""
     tmp = tmp_path_factory.mktemp("virtual")
-    bus = BusSpec.local("can", "virtual")
+    bus = BusSpec.local("can", "virtual").for_run("per-vehicle", 5)
     cid = ids.COMMAND.can_id(2)
 
     def inject(sup: Supervisor) -> None:
-        port = open_transport("can", **bus.can_config("plant"))
+        port = open_transport("can", **bus.can_config("plant/2"))  # vehicle 2's channel
         try:
             good: list[bytes] = []
             t_end = time.monotonic() + 60
@@ -162,17 +162,17 @@ def test_injected_bad_frames_are_counted_and_never_applied(virtual_run: RunOutco
 @pytest.fixture(scope="module")
 def udp_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
     """paper-dos over udp_multicast, joined by an outside attacker: python-can's own
-    ``can.Bus`` on the plant side's group (as ``nvsc run`` prints it), not through the proxy,
-    sending forged, replayed, repeated and flooded commands, and a datagram that does not
-    unpack on each side."""
+    ``can.Bus`` on vehicle 2's plant-side channel (its group and port as ``nvsc run`` prints
+    them), not through the proxy, sending forged, replayed, repeated and flooded commands,
+    and a datagram that does not unpack on every channel."""
     import can
     import msgpack
 
-    bus = BusSpec.local("can", "udp_multicast")
-    cid = ids.COMMAND.can_id(2)
+    bus = BusSpec.local("can", "udp_multicast").for_run("per-vehicle", 5)
+    cid = ids.COMMAND.base_id  # on the wire of every vehicle's channel (nvsc's: Command_2)
 
     def attack(sup: Supervisor) -> None:
-        cfg = bus.can_config("plant")
+        cfg = bus.can_config("plant/2")
         with can.Bus(interface=cfg["interface"], channel=cfg["channel"], port=cfg["port"],
                      hop_limit=0) as b:  # fmt: skip
             good: list[bytes] = []
@@ -200,11 +200,11 @@ def udp_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
             # side: it once stopped every node that heard it.
             bad_dgram = msgpack.packb({"arbitration_id": 0x800, "is_extended_id": False,
                                        "data": b"\0" * 8, "timestamp": 0.0}, use_bin_type=True)  # fmt: skip
-            b._multicast.send(bad_dgram)
-            c = bus.can_config("ctrl")
-            with can.Bus(interface=c["interface"], channel=c["channel"], port=c["port"],
-                         hop_limit=0) as b2:  # fmt: skip
-                b2._multicast.send(bad_dgram)
+            for ch in bus.channels():
+                c = bus.can_config(ch)
+                with can.Bus(interface=c["interface"], channel=c["channel"], port=c["port"],
+                             hop_limit=0) as b2:  # fmt: skip
+                    b2._multicast.send(bad_dgram)
 
     return _run("paper-dos", SHORT, bus, 0.5, tmp_path_factory.mktemp("udp"), attack)
 
@@ -236,8 +236,8 @@ def test_udp_multicast_run_matches_the_simulation(udp_run: RunOutcome) -> None:
 
 def test_udp_multicast_groups_stay_on_this_host() -> None:
     b = BusSpec.local("can", "udp_multicast")
-    for side in ("ctrl", "plant"):
-        cfg = b.can_config(side)
+    for side in b.channels() + b.for_run("per-vehicle", 5).channels():
+        cfg = b.for_run("shared" if "/" not in side else "per-vehicle", 5).can_config(side)
         assert cfg["channel"].startswith("ff11:") and cfg["hop_limit"] == 0
     assert BusSpec.local("can", "udp_multicast").can_channels != b.can_channels
 
@@ -432,12 +432,13 @@ def test_a_forger_with_the_crc_and_a_guessed_counter_is_detected_and_held_off(
 
     from transport.receiver import ATTACK_TICKS
 
-    bus = BusSpec.local("can", "udp_multicast")
+    bus = BusSpec.local("can", "udp_multicast").for_run("per-vehicle", 5)
     cid = ids.COMMAND.can_id(2)
+    wire = ids.COMMAND.base_id  # vehicle 2's channel carries it at the channels' identifier
     forged_seqs: list[int] = []
 
     def forge(sup: Supervisor) -> None:
-        cfg = bus.can_config("plant")
+        cfg = bus.can_config("plant/2")
         with can.Bus(interface=cfg["interface"], channel=cfg["channel"], port=cfg["port"],
                      hop_limit=0) as b:  # fmt: skip
             seen = 0
@@ -446,7 +447,7 @@ def test_a_forger_with_the_crc_and_a_guessed_counter_is_detected_and_held_off(
                 m = b.recv(0.5)
                 # python-can loops this endpoint's own frames back (channel None): answer
                 # only the run's frames (its endpoints tag theirs).
-                if m is None or m.arbitration_id != cid or m.channel is None:
+                if m is None or m.arbitration_id != wire or m.channel is None:
                     continue
                 seen += 1
                 if seen < 150:  # into the run (about 1.5 s)
@@ -454,7 +455,7 @@ def test_a_forger_with_the_crc_and_a_guessed_counter_is_detected_and_held_off(
                 c = frames.decode(cid, bytes(m.data))
                 assert isinstance(c, frames.Command)
                 f = frames.Command(2, (c.seq + 1) % 65536, c.u_mps2 + 20.0, (c.alive + 1) % 16)
-                b.send(can.Message(arbitration_id=cid, data=frames.encode(f)[1],
+                b.send(can.Message(arbitration_id=wire, data=frames.encode(f)[1],
                                    is_extended_id=False))  # fmt: skip
                 forged_seqs.append(f.seq)
 
@@ -493,7 +494,7 @@ def _pid_bytes_of(workdir: str, node: str) -> list[int]:
 
 
 def test_forged_hellos_and_start_frames_are_ignored_and_named(tmp_path: Path) -> None:
-    """Before the start a forger on the plant side announces a node the run does not have,
+    """Before the start a forger on plant 1's channel announces a node the run does not have,
     announces plant 1 from another process, and sends a start an hour away: the run starts
     at the supervisor's time zero, with every genuine node, and names what it ignored."""
     sets = ("scenario.duration_s=3", "metrics.window_s=[1.5,3]")
@@ -505,7 +506,7 @@ def test_forged_hellos_and_start_frames_are_ignored_and_named(tmp_path: Path) ->
 
     def forge(bus: BusSpec) -> None:
         def run() -> None:
-            port = open_transport("can", **bus.can_config("plant"))
+            port = open_transport("can", **bus.can_config(bus.channel("plant", 1)))
             try:
                 while not started.is_set() and sent["n"] < 2000:
                     if not genuine_pid:  # as an attacker on this host would: from /proc
@@ -539,8 +540,31 @@ def test_forged_hellos_and_start_frames_are_ignored_and_named(tmp_path: Path) ->
     assert f"plant-1 (pid byte {forged}, not {genuine_pid[0]})" in out.foreign_hellos
     starts = [jd.get("/start")[0][1] for name, jd in out.merged.journals.items()
               if name.startswith("plant")]  # fmt: skip
-    assert all(s["ignored_starts"] >= 1 for s in starts), starts
+    # The forger was on plant 1's channel (per-vehicle): plant 1 heard and ignored its starts.
+    assert out.merged.journals["plant-1"].get("/start")[0][1]["ignored_starts"] >= 1, starts
     # They started at the supervisor's time zero, not an hour from now.
     assert len({s["t0_unix_ns"] for s in starts}) == 1
     assert abs(starts[0]["t0_unix_ns"] - time.time_ns()) < 600 * 10**9
     assert not out.merged.metrics["collided"]
+
+
+def test_per_vehicle_channels_carry_their_vehicles_frames_only(udp_run: RunOutcome) -> None:
+    """bus.layout per-vehicle: each channel carries one vehicle's command and broadcast (3
+    frames a period), not the platoon's, and the nodes heard their channels only."""
+    assert udp_run.merged is not None
+    n_ticks = udp_run.merged.result.setup.n_ticks
+    control = {ids.NODE_HELLO.can_id(), ids.RUN_START.can_id()}
+    for _, r in udp_run.merged.journals["logger"].get("/raw"):
+        side, _, v = r["channel"].partition("/")
+        assert side == r["side"]
+        if r["id"] in control:
+            continue
+        kind, of = ids.lookup(r["id"])
+        assert of == int(v), r  # the leader's frames (vehicle 0) on the leader's channels
+        assert int(v) > 0 or kind in (ids.LEADER_STATE, ids.LEADER_REF), r
+    load = udp_run.merged.bus["bus_load"]
+    for side in ("ctrl", "plant"):
+        assert load[side]["channels"] == 6, load
+    # ctrl/v: Command_v and the broadcast of v, 3 a period, and the run-control frames.
+    top = load["ctrl"]["busiest"]
+    assert 3 * n_ticks * 0.95 <= top["frames"] <= 3 * n_ticks + 100, top

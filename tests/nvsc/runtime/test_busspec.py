@@ -1,0 +1,81 @@
+"""BusSpec: the channels of each layout, how they are named, and the identifiers on them."""
+
+from __future__ import annotations
+
+import pytest
+
+from nvsc.errors import TransportError
+from nvsc.runtime.busspec import LAYOUTS, BusSpec, side_of, vehicle_of
+from scenarios.schema import BusCfg
+from transport import ids
+from transport.base import open_transport
+
+
+def test_layout_choices_are_the_scenario_schemas():
+    assert LAYOUTS == BusCfg.__dataclass_fields__["layout"].metadata["choices"]
+    assert BusCfg().layout == "per-vehicle"
+
+
+def test_channels_per_layout():
+    shared = BusSpec.local("can", "udp_multicast").for_run("shared", 20)
+    assert shared.channels() == ("ctrl", "plant")
+    assert shared.channel("ctrl", 3) == "ctrl"
+    pv = BusSpec.local("can", "udp_multicast").for_run("per-vehicle", 3)
+    assert pv.channels() == tuple(f"{s}/{v}" for s in ("ctrl", "plant") for v in range(4))
+    assert pv.channel("plant", 2) == "plant/2"
+    assert [side_of(c) for c in pv.channels()] == ["ctrl"] * 4 + ["plant"] * 4
+    assert [vehicle_of(c) for c in pv.channels()] == [0, 1, 2, 3] * 2
+    # udp_multicast: one group per side, a port per channel, consecutive (a node started by
+    # hand names the first), all distinct.
+    assert len(set(pv.can_channels[:4])) == 1 and len(set(pv.can_channels[4:])) == 1
+    assert list(pv.can_ports) == list(range(pv.can_ports[0], pv.can_ports[0] + 8))
+    # Laying out again changes nothing (the supervisor does it after the CLI).
+    assert pv.for_run("per-vehicle", 3) == pv
+    assert BusSpec.from_json(pv.to_json()) == pv
+
+
+def test_per_vehicle_channels_reuse_identifiers_on_the_wire():
+    pv = BusSpec.local("can", "udp_multicast").for_run("per-vehicle", 40)
+    for v in (1, 7, 40):
+        m = pv.can_config(f"ctrl/{v}")["id_map"]
+        assert m == {k.can_id(v): k.base_id for k in ids.KINDS if k.per_vehicle}
+    assert "id_map" not in pv.can_config("plant/0")  # the leader's identifiers are its own
+    # A bus.dbc override that moves the channels' Command moves it on every vehicle's.
+    moved = BusSpec(**{**vars(pv), "can_id_map": ((ids.COMMAND.base_id, 0x123),)})
+    assert moved.can_config("plant/9")["id_map"][ids.COMMAND.can_id(9)] == 0x123
+
+
+def test_frames_on_a_per_vehicle_channel_carry_the_base_identifier():
+    """What a python-can tool on vehicle 2's channel sees: the DBC's per-vehicle-channel
+    messages; what the endpoint delivers: nvsc's identifiers of vehicle 2."""
+    pv = BusSpec.local("can", "virtual").for_run("per-vehicle", 3)
+    cfg = pv.can_config("plant/2")
+    import can
+
+    with open_transport("can", **cfg) as port, can.Bus(interface="virtual",
+                                                       channel=cfg["channel"]) as tool:  # fmt: skip
+        port.send(ids.COMMAND.can_id(2), bytes(8))
+        msg = tool.recv(1.0)
+        assert msg is not None and msg.arbitration_id == ids.COMMAND.base_id
+        tool.send(can.Message(arbitration_id=ids.VEHICLE_STATE.base_id, data=bytes(8),
+                              is_extended_id=False))  # fmt: skip
+        got = port.recv(1.0)
+        assert got is not None and got.can_id == ids.VEHICLE_STATE.can_id(2)
+
+
+def test_layouts_refuse_what_does_not_fit():
+    with pytest.raises(TransportError, match="at most 32 followers"):
+        BusSpec.local("can", "udp_multicast").for_run("shared", 33)
+    BusSpec.local("zenoh").for_run("shared", 33)  # keys carry the vehicle
+    with pytest.raises(TransportError, match="at most 127"):
+        BusSpec.local("can", "udp_multicast").for_run("per-vehicle", 128)
+    with pytest.raises(TransportError, match="bus.layout 'ring'"):
+        BusSpec.local("zenoh").for_run("ring", 3)
+    with pytest.raises(TransportError, match="8 channels"):
+        BusSpec("can", "socketcan", ("vcan0", "vcan1")).for_run("per-vehicle", 3)
+    fixed = BusSpec(**{**vars(BusSpec.local("can", "udp_multicast")), "can_ports": (40000, 40001),
+                       "fixed_ports": True})  # fmt: skip
+    with pytest.raises(TransportError, match="8 channels need 8 ports"):
+        fixed.for_run("per-vehicle", 3)
+    first = BusSpec(**{**vars(fixed), "can_ports": (40000,)}).for_run("per-vehicle", 3)
+    assert first.can_ports == tuple(range(40000, 40008))
