@@ -69,7 +69,7 @@ def test_layouts_refuse_what_does_not_fit():
     BusSpec.local("zenoh").for_run("shared", 33)  # keys carry the vehicle
     with pytest.raises(TransportError, match="at most 127"):
         BusSpec.local("can", "udp_multicast").for_run("per-vehicle", 128)
-    with pytest.raises(TransportError, match="bus.layout 'ring'"):
+    with pytest.raises(TransportError, match=r"bus\.layout 'ring'"):
         BusSpec.local("zenoh").for_run("ring", 3)
     with pytest.raises(TransportError, match="8 channels"):
         BusSpec("can", "socketcan", ("vcan0", "vcan1")).for_run("per-vehicle", 3)
