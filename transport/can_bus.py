@@ -9,11 +9,14 @@ group (``ff11::/16``) with ``hop_limit = 0``, so no frame leaves the machine.
 from __future__ import annotations
 
 import queue
+import select
+import socket
 import time
 import uuid
 from typing import Any
 
 import can
+import msgpack
 
 from nvsc.errors import TransportError
 from transport.base import TRANSPORTS, RawFrame, Transport
@@ -133,9 +136,33 @@ class CanTransport(Transport):
         # receive_own_messages=False there); the packed message carries its channel field,
         # so each endpoint tags what it sends and drops its own echoes.
         self._tag = f"nvsc-{uuid.uuid4().hex}" if interface == "udp_multicast" else None
+        # udp_multicast: frames are read and written on python-can's socket directly, in its
+        # wire format (a msgpack map of can.Message's fields). Its generic path (select,
+        # recvmsg, unpack, can.Message with checks, BusABC.recv) cost 35 us a frame here and
+        # every frame is read by several nodes; this one takes a third of that. Where
+        # python-can's internals are not as expected, its own path is used.
+        mc = getattr(self.bus, "_multicast", None)
+        sock = getattr(mc, "_socket", None)
+        dest = getattr(mc, "_send_destination", None)
+        self._udp: tuple[socket.socket, Any, int] | None = None
+        if interface == "udp_multicast" and isinstance(sock, socket.socket) and dest:
+            self._udp = (sock, dest, int(getattr(mc, "max_buffer", 4096)))
 
     def send(self, can_id: int, data: bytes) -> None:
         wire = self._to_wire.get(can_id, can_id) if self._to_wire else can_id
+        if self._udp is not None:
+            sock, dest, _ = self._udp
+            packed = msgpack.packb(
+                {"timestamp": 0.0, "arbitration_id": wire, "is_extended_id": False,
+                 "is_remote_frame": False, "is_error_frame": False, "channel": self._tag,
+                 "dlc": len(data), "data": bytes(data), "is_fd": False, "bitrate_switch": False,
+                 "error_state_indicator": False}, use_bin_type=True,
+            )  # fmt: skip
+            try:
+                sock.sendto(packed, dest)
+            except OSError as exc:
+                raise TransportError(f"CAN send of 0x{can_id:03X} failed: {exc}") from exc
+            return
         msg = _Message(arbitration_id=wire, data=data, is_extended_id=False, channel=self._tag)
         try:
             self.bus.send(msg)
@@ -143,6 +170,8 @@ class CanTransport(Transport):
             raise TransportError(f"CAN send of 0x{can_id:03X} failed: {exc}") from exc
 
     def recv(self, timeout_s: float | None = None) -> RawFrame | None:
+        if self._udp is not None:
+            return self._recv_udp(timeout_s)
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         discarded = 0
         while True:
@@ -184,6 +213,56 @@ class CanTransport(Transport):
                     return RawFrame(can_id, bytes(msg.data), self._arrival_ns(msg))
             # Not for this endpoint: the next queued frame may be, even past the timeout.
             discarded += 1
+
+    def _recv_udp(self, timeout_s: float | None) -> RawFrame | None:
+        """:meth:`recv` on python-can's udp_multicast socket, with the checks python-can's
+        ``unpack_message(check=True)`` makes of what nvsc accepts (a classic 11-bit frame)."""
+        assert self._udp is not None
+        sock, _, bufsize = self._udp
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        discarded = 0
+        while True:
+            try:
+                dgram = sock.recv(bufsize, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return None
+                try:
+                    select.select([sock], [], [], left)
+                except InterruptedError:
+                    pass
+                except (OSError, ValueError) as exc:
+                    raise TransportError(f"CAN receive failed: {exc}") from exc
+                continue
+            except OSError as exc:
+                raise TransportError(f"CAN receive failed: {exc}") from exc
+            now = time.monotonic_ns()
+            try:
+                d = msgpack.unpackb(dgram, raw=False)
+                aid, data = d["arbitration_id"], d["data"]
+                ok = (isinstance(aid, int) and isinstance(data, bytes) and 0 <= aid <= 0x7FF
+                      and len(data) <= 8 and d.get("dlc", len(data)) == len(data)
+                      and not (d.get("is_extended_id") or d.get("is_remote_frame")
+                               or d.get("is_error_frame") or d.get("is_fd")))  # fmt: skip
+            except (ValueError, TypeError, KeyError, AttributeError, msgpack.UnpackException):
+                # a datagram that does not unpack to a frame: foreign, counted, dropped
+                ok = False
+            if not ok:
+                self.rx_malformed += 1
+            elif d.get("channel") != self._tag and (self._filters is None or aid in self._filters):
+                if not self._to_wire:
+                    return RawFrame(aid, data, now)
+                own = self._from_wire.get(aid)
+                if own is not None:
+                    return RawFrame(own, data, now)
+                if aid not in self._to_wire:
+                    return RawFrame(aid, data, now)
+            discarded += 1
+            if discarded > (MAX_DISCARD if timeout_s else MAX_DISCARD_POLL) and (
+                deadline is not None and time.monotonic() >= deadline
+            ):
+                return None
 
     def fileno(self) -> int | None:
         if self._vq is not None:

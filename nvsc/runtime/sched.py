@@ -118,22 +118,27 @@ class _Mux:
 class _Select:
     """The blocking driver's :class:`RecvAny` without reader threads: every endpoint has a
     file descriptor (udp_multicast) or a waker (zenoh), so one wait covers them all and each
-    is read on this thread, in turn (the one after the last that gave a frame first)."""
+    is read on this thread. With descriptors, only the endpoints the last ``select`` found
+    readable are read (a node on many channels would otherwise try every one per frame),
+    one frame each in turn."""
 
     def __init__(self, ports: tuple[tuple[str, Transport], ...]) -> None:
         self.ports = ports
-        self.fds = [p.fileno() for _, p in ports]
+        fds = [p.fileno() for _, p in ports]
+        self.by_fd = {fd: sp for fd, sp in zip(fds, ports, strict=True) if fd is not None}
+        self.fds = list(self.by_fd)
         self.event = threading.Event()
+        self._ready: list[tuple[str, Transport]] = []
         self._next = 0
         self._waked: list[Transport] = []
-        if not all(fd is not None for fd in self.fds):
+        if len(self.by_fd) != len(ports):
             for _, p in ports:
                 if not p.set_waker(self.event.set):
                     self.close()
                     raise ValueError("an endpoint can neither be selected nor wake")
                 self._waked.append(p)
 
-    def _poll(self) -> tuple[str, RawFrame] | None:
+    def _poll_all(self) -> tuple[str, RawFrame] | None:
         k = len(self.ports)
         for j in range(k):
             i = (self._next + j) % k
@@ -145,18 +150,31 @@ class _Select:
         return None
 
     def get(self, until_ns: int) -> tuple[str, RawFrame] | None:
-        while True:
-            if self._waked:
+        if self._waked:
+            while True:
                 self.event.clear()  # before the poll: a frame after it sets it again
-            got = self._poll()
-            left = until_ns - time.monotonic_ns()
-            if got is not None or left <= 0:
-                return got
-            if self._waked:
+                got = self._poll_all()
+                left = until_ns - time.monotonic_ns()
+                if got is not None or left <= 0:
+                    return got
                 self.event.wait(left / 1e9)
-            else:
-                with contextlib.suppress(InterruptedError):
-                    select.select(self.fds, [], [], left / 1e9)
+        while True:
+            while self._ready:
+                side, p = self._ready.pop(0)
+                f = p.recv(0.0)
+                if f is not None:
+                    self._ready.append((side, p))  # it may hold more: after the others
+                    return side, f
+            left = max(0, until_ns - time.monotonic_ns())
+            try:
+                r, _, _ = select.select(self.fds, [], [], left / 1e9)
+            except InterruptedError:
+                continue
+            if not r:
+                if left <= 0:
+                    return None
+                continue
+            self._ready = [self.by_fd[fd] for fd in r]
 
     def close(self) -> None:
         for p in self._waked:
