@@ -137,3 +137,27 @@ def test_zenoh_foreign_keys_and_oversize_payloads_are_counted() -> None:
         foreign.close()
         rx.close()
         tx.close()
+
+
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(st.integers(0, 0x7FF), st.binary(max_size=8))
+def test_python_can_and_nvsc_endpoints_read_each_others_frames(udp, can_id: int, data: bytes):  # type: ignore[no-untyped-def]
+    """nvsc's endpoints read and write python-can's udp_multicast socket themselves: what one
+    sends, the other reads, identifier and payload alike."""
+    rx, tx, foreign = udp
+    while foreign.recv(0.0) is not None:  # what earlier tests left
+        pass
+    while rx.recv(0.0) is not None:
+        pass
+    tx.send(can_id, data)
+    m = foreign.recv(2.0)
+    assert m is not None and (m.arbitration_id, bytes(m.data)) == (can_id, data)
+    assert not m.is_extended_id and not m.is_fd and not m.is_remote_frame
+    mine = rx.recv(2.0)  # tx's frame reaches the other nvsc endpoint too
+    assert mine is not None and (mine.can_id, mine.data) == (can_id, data)
+    foreign.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+    got = rx.recv(2.0)
+    assert got is not None and (got.can_id, got.data) == (can_id, data)
+    assert rx.recv(0.0) is None
