@@ -147,8 +147,12 @@ def test_python_can_and_nvsc_endpoints_read_each_others_frames(udp, can_id: int,
     """nvsc's endpoints read and write python-can's udp_multicast socket themselves: what one
     sends, the other reads, identifier and payload alike."""
     rx, tx, foreign = udp
-    while foreign.recv(0.0) is not None:  # what earlier tests left
-        pass
+    while True:  # what earlier tests left (their junk is junk to python-can too)
+        try:
+            if foreign.recv(0.0) is None:
+                break
+        except can.CanOperationError:
+            continue
     while rx.recv(0.0) is not None:
         pass
     tx.send(can_id, data)
