@@ -375,7 +375,7 @@ class DosCfg:
 
 
 #: ``bus.layout`` values (docs/runtime.md "Layouts").
-BUS_LAYOUTS = ("per-vehicle", "shared")
+BUS_LAYOUTS = ("auto", "per-vehicle", "shared")
 
 
 @dataclass(frozen=True)
@@ -417,9 +417,11 @@ class BusCfg:
         lo=0.0, lo_open=True, hi=10.0,
     )  # fmt: skip
     layout: str = fld(
-        "per-vehicle", "bus runs: per-vehicle channels (a vehicle's command and state broadcast "
-        "on channels of its own, so a channel's load does not grow with the platoon) or one "
-        "shared channel per side of the DoS proxy (every frame on it; CAN: <= 32 followers)",
+        "auto", "bus runs: per-vehicle channels (a vehicle's command and state broadcast on "
+        "channels of its own, so a channel's load does not grow with the platoon), one shared "
+        "channel per side of the DoS proxy (every frame on it; CAN: <= 32 followers), or auto: "
+        "per-vehicle on CAN, shared on zenoh (whose per-key subscriptions already give a node "
+        "only its frames)",
         choices=BUS_LAYOUTS,
     )  # fmt: skip
     dbc: str = fld(

@@ -182,6 +182,10 @@ class BusSpec:
 
         if layout not in LAYOUTS:
             raise TransportError(f"bus.layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
+        if layout == "auto":
+            # zenoh: a node subscribes to its keys alone in either layout, and the per-vehicle
+            # channels' extra endpoints cost real time (docs/performance.md "Layouts").
+            layout = "shared" if self.transport == "zenoh" else "per-vehicle"
         if layout == "shared" and self.transport == "can" and n > MAX_FOLLOWERS:
             raise TransportError(
                 f"bus.layout = shared carries at most {MAX_FOLLOWERS} followers on one CAN "

@@ -13,7 +13,10 @@ from transport.base import open_transport
 
 def test_layout_choices_are_the_scenario_schemas():
     assert LAYOUTS == BusCfg.__dataclass_fields__["layout"].metadata["choices"]
-    assert BusCfg().layout == "per-vehicle"
+    assert BusCfg().layout == "auto"
+    # auto: per-vehicle channels on CAN, the shared key space on zenoh.
+    assert BusSpec.local("can", "udp_multicast").for_run("auto", 3).layout == "per-vehicle"
+    assert BusSpec.local("zenoh").for_run("auto", 3).layout == "shared"
 
 
 def test_channels_per_layout():
