@@ -172,6 +172,10 @@ class CanTransport(Transport):
     def recv(self, timeout_s: float | None = None) -> RawFrame | None:
         if self._udp is not None:
             return self._recv_udp(timeout_s)
+        if timeout_s == 0.0 and self._vq is not None and not self._vq.queue:
+            # A poll of an empty virtual endpoint (a host polls every waiting node's, every
+            # pass): the queue's deque says so without its lock.
+            return None
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         discarded = 0
         while True:

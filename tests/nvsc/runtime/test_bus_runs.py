@@ -306,7 +306,8 @@ def test_zim_over_a_bus_loses_the_gap_as_in_simulation(tmp_path: Path) -> None:
     sets = ("scenario.duration_s=12", "metrics.window_s=[6,12]")
     sim = _sim("paper-dos-zim", sets)
     assert sim["min_gap_m"]["1"] < _sim("paper-dos", sets)["min_gap_m"]["1"] - 1.5
-    out = _run("paper-dos-zim", sets, BusSpec.local("can", "udp_multicast"), 0.5, tmp_path)
+    # Speed 1: a late frame is one more zero-input period, which only loses more of the gap.
+    out = _run("paper-dos-zim", sets, BusSpec.local("can", "udp_multicast"), 1.0, tmp_path)
     assert out.merged is not None
     # Zero input on timeout loses the gap behind vehicle 1 that hold keeps: in the simulation
     # 4.48 m against hold's 6.49 m of 7 m, and vehicle 2 collides at 11.7 s. A bus run, whose
@@ -568,3 +569,27 @@ def test_per_vehicle_channels_carry_their_vehicles_frames_only(udp_run: RunOutco
     # ctrl/v: Command_v and the broadcast of v, 3 a period, and the run-control frames.
     top = load["ctrl"]["busiest"]
     assert 3 * n_ticks * 0.95 <= top["frames"] <= 3 * n_ticks + 100, top
+
+
+def test_a_platoon_beyond_the_dbcs_32_followers_runs_on_per_vehicle_channels(
+    tmp_path: Path,
+) -> None:
+    """33 followers: the shared CAN layout cannot carry them (its DBC lists 32); per-vehicle
+    channels reuse the identifiers, so the run goes and tracks the quantised simulation."""
+    n = 33
+    sets = ("scenario.duration_s=0.4", "metrics.window_s=[0.2,0.4]", f"platoon.n_followers={n}",
+            "platoon.initial_position_error_m=[]", "platoon.initial_velocity_error_mps=[]",
+            "timing.check_sampling=false")  # fmt: skip
+    # Speed 0.1: 67 nodes on one scheduler thread (python-can virtual) need the time.
+    out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 0.1, tmp_path)
+    assert out.merged is not None and not out.dead, out.dead
+    assert out.merged.bus["bus_load"]["plant"]["channels"] == n + 1
+    heard = out.merged.bus["links"][f"command/{n}"]
+    assert heard["accepted"] >= 0.9 * heard["sent"] > 0, heard
+    sim = simulate(build_setup(load_scenario("paper-nodos", (*sets, "bus.quantise=true"), env={})))
+    # Exact until the first late frame (a shared machine may bring one early, on 67 nodes of
+    # one thread), close after it.
+    k = _first_miss(out)
+    res = out.merged.result
+    assert np.abs(res.x[:k] - sim.x[:k]).max(initial=0.0) < 1e-9
+    assert np.abs(res.x[:, :, 0] - sim.x[:, :, 0]).max() < 0.01
