@@ -11,6 +11,7 @@ from __future__ import annotations
 import queue
 import select
 import socket
+import struct
 import time
 import uuid
 from typing import Any
@@ -56,6 +57,10 @@ class _Message(can.Message):
                                                      self.error_state_indicator)  # fmt: skip
         return c
 
+
+#: ``SO_TIMESTAMPNS`` (Linux; python-can's udp_multicast sets it) and its ``struct timespec``.
+_SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@ll")
 
 #: python-can interfaces whose filters are applied in Python after a frame was received.
 SOFTWARE_FILTERED = frozenset({"virtual", "udp_multicast"})
@@ -147,6 +152,12 @@ class CanTransport(Transport):
         self._udp: tuple[socket.socket, Any, int] | None = None
         if interface == "udp_multicast" and isinstance(sock, socket.socket) and dest:
             self._udp = (sock, dest, int(getattr(mc, "max_buffer", 4096)))
+        # The kernel's receive time of each datagram (SO_TIMESTAMPNS, which python-can turns
+        # on): a frame's arrival, however late a busy node reads it (the DoS proxy judges a
+        # frame by it, the latency figures start from it).
+        self._stamp = 0
+        if self._udp is not None and getattr(mc, "timestamp_nanosecond", False):
+            self._stamp = int(getattr(mc, "received_ancillary_buffer_size", 0))
 
     def send(self, can_id: int, data: bytes) -> None:
         wire = self._to_wire.get(can_id, can_id) if self._to_wire else can_id
@@ -227,7 +238,10 @@ class CanTransport(Transport):
         discarded = 0
         while True:
             try:
-                dgram = sock.recv(bufsize, socket.MSG_DONTWAIT)
+                if self._stamp:
+                    dgram, anc, _, _ = sock.recvmsg(bufsize, self._stamp, socket.MSG_DONTWAIT)
+                else:
+                    dgram, anc = sock.recv(bufsize, socket.MSG_DONTWAIT), []
             except BlockingIOError:
                 left = None if deadline is None else deadline - time.monotonic()
                 if left is not None and left <= 0:
@@ -242,6 +256,12 @@ class CanTransport(Transport):
             except OSError as exc:
                 raise TransportError(f"CAN receive failed: {exc}") from exc
             now = time.monotonic_ns()
+            if anc:
+                level, kind, stamp = anc[0]
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(stamp) == 16:
+                    sec, ns = _TIMESPEC.unpack(stamp)
+                    # Wall clock to this host's monotonic one; never later than now.
+                    now = min(now, now - (time.time_ns() - (sec * 1_000_000_000 + ns)))
             try:
                 d = msgpack.unpackb(dgram, raw=False)
                 aid, data = d["arbitration_id"], d["data"]

@@ -148,6 +148,16 @@ def _realtime(priority: int) -> Iterator[None]:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
+def _priority_of(role: str, priority: int) -> int:
+    """The real-time priority of a node process: the logger's is below the control path's
+    (still above normal processes). It only records, from socket buffers that hold what
+    comes meanwhile and with each frame's kernel receive time, so in the burst at every
+    tick's start the leader, plants, proxy and controllers run first."""
+    if role == "logger" and priority > 1:
+        return max(1, priority // 2)
+    return priority
+
+
 def _pdeathsig() -> None:  # pragma: no cover - runs in the child before exec
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -725,7 +735,7 @@ class Supervisor:
             sys.executable, "-m", "nvsc_cli", "node", role, str(toml),
             "--index", str(index), "--bus-json", self.bus.to_json(),
             "--journal", str(journal), "--speed", repr(self.speed),
-            "--rt-priority", str(self.rt_priority),
+            "--rt-priority", str(_priority_of(role, self.rt_priority)),
         ]  # fmt: skip
         env = self._node_env()
         with c.stderr_path.open("wb") as err:

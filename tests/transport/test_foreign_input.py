@@ -165,3 +165,18 @@ def test_python_can_and_nvsc_endpoints_read_each_others_frames(udp, can_id: int,
     got = rx.recv(2.0)
     assert got is not None and (got.can_id, got.data) == (can_id, data)
     assert rx.recv(0.0) is None
+
+
+def test_a_udp_frame_carries_its_arrival_time_not_its_read_time(udp) -> None:  # type: ignore[no-untyped-def]
+    """The kernel's receive stamp: a node that reads late (a busy host) still sees when the
+    frame came, so the DoS proxy judges it by that and latency starts there."""
+    rx, tx, _ = udp
+    while rx.recv(0.0) is not None:
+        pass
+    t_send = time.monotonic_ns()
+    tx.send(*GOOD)
+    time.sleep(0.05)  # not a wait for anything: the reader is late on purpose
+    t_read = time.monotonic_ns()
+    f = rx.recv(1.0)
+    assert f is not None and (f.can_id, f.data) == GOOD
+    assert t_send - 1_000_000 <= f.t_ns <= t_read, (f.t_ns - t_send, t_read - t_send)
