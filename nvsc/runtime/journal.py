@@ -157,6 +157,19 @@ class JournalData:
         return self.topics.get(topic, [])
 
 
+def raw_frames(jd: JournalData) -> list[tuple[int, dict[str, Any]]]:
+    """The logger's frames ``(receive time ns, {side, channel, id, data})`` in time order: its
+    ``/raw_batch`` records (many frames each, ``[t_ns, channel, id, hex]``), and ``/raw``
+    records (a frame each, as journals of earlier versions have them)."""
+    out = list(jd.get("/raw"))
+    for _, rec in jd.get("/raw_batch"):
+        for t, ch, cid, data in rec["frames"]:
+            out.append((int(t), {"side": ch.partition("/")[0], "channel": ch, "id": int(cid),
+                                 "data": data}))  # fmt: skip
+    out.sort(key=lambda tr: tr[0])
+    return out
+
+
 def read_journal(path: str | Path) -> JournalData:
     """Read a journal, finished or not: every complete chunk of a killed writer is kept."""
     try:

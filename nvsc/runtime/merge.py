@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from nvsc.errors import LogError
 from nvsc.mcaplog import RunLogWriter, write_simulation
 from nvsc.metrics import History, compute_metrics, gaps
-from nvsc.runtime.journal import JournalData, read_journal
+from nvsc.runtime.journal import JournalData, raw_frames, read_journal
 from nvsc.setup import RunSetup
 from nvsc.sim import Divergence, SimResult, divergence
 from transport import frames, ids
@@ -246,7 +246,7 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
         # A CAN segment's load is its channel's: per side the total, the number of channels
         # and the busiest one (bus.layout per-vehicle: it does not grow with the platoon).
         per: dict[str, dict[str, list[int]]] = {"ctrl": {}, "plant": {}}
-        for _, r in raw.get("/raw"):
+        for _, r in raw_frames(raw):
             side = r["side"]
             if side in per:
                 c = per[side].setdefault(r.get("channel", side), [0, 0])
@@ -346,7 +346,7 @@ def write_run_log(path: Path, merged: Merged, scenario_toml: str, meta: dict[str
         if logger is not None and "logger" in t0:
             cid = w.channel("/bus/raw", "nvsc.RawFrame")
             z, sp = t0["logger"], speed["logger"]
-            for t, r in logger.get("/raw"):
+            for t, r in raw_frames(logger):
                 run_ns = round((t - z) * sp)
                 if run_ns >= 0:
                     w.write(cid, run_ns, {**r, "t_mono_ns": int(t)})

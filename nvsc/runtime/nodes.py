@@ -782,26 +782,52 @@ class LoggerNode(Node):
 
     def on_start_frame(self, f: RawFrame) -> None:
         self._raw(self.start_channel, f)
+        self._flush_raw()  # what came before the start is journalled at once
 
     def on_early_frame(self, side: str, f: RawFrame) -> None:
         self._raw(side, f)
 
+    #: Frames per ``/raw_batch`` record, and the most time its first frame waits (ns): a
+    #: journal record per frame cost the logger more than receiving the frame.
+    BATCH_FRAMES = 256
+    BATCH_NS = 20_000_000
+    _batch: list[list[Any]] | None = None
+
     def _raw(self, channel: str, f: RawFrame) -> None:
-        if self.journal is not None:
-            self.journal.write("/raw", f.t_ns, {"side": side_of(channel), "channel": channel,
-                                                "id": f.can_id, "data": f.data.hex()})  # fmt: skip
+        if self.journal is None:
+            return
+        if self._batch is None:
+            self._batch = []
+        self._batch.append([f.t_ns, channel, f.can_id, f.data.hex()])
+        if len(self._batch) >= self.BATCH_FRAMES:
+            self._flush_raw()
+
+    def _flush_raw(self, now_ns: int | None = None) -> None:
+        """Journal the frames batched so far (all of them, or only if the first has waited
+        :attr:`BATCH_NS` by ``now_ns``)."""
+        b = self._batch
+        if not b or self.journal is None:
+            return
+        if now_ns is not None and now_ns - b[0][0] < self.BATCH_NS:
+            return
+        self.journal.write("/raw_batch", b[0][0], {"frames": b})
+        self._batch = []
 
     def main(self, clock: RunClock, stop: threading.Event) -> Body:
         end_ns = self.n_ticks * self.period_ns + self.period_ns
-        with contextlib.suppress(Stopped):  # a stop ends the loop; the record stays
-            while not stop.is_set() and clock.now_run_ns() < end_ns:
-                got = self.got((yield self.recv_any(time.monotonic_ns() + 50_000_000)))
-                if got is not None:
-                    self._raw(*got)
-        # What is still queued was on the bus before the end (a logger hosted with other
-        # nodes records between their ticks, so it may be behind).
-        while (got := self.got((yield self.recv_any(time.monotonic_ns())))) is not None:
-            self._raw(*got)
+        try:
+            with contextlib.suppress(Stopped):  # a stop ends the loop; the record stays
+                while not stop.is_set() and clock.now_run_ns() < end_ns:
+                    got = self.got((yield self.recv_any(time.monotonic_ns() + self.BATCH_NS)))
+                    if got is not None:
+                        self._raw(*got)
+                    self._flush_raw(time.monotonic_ns())
+            # What is still queued was on the bus before the end (a logger hosted with other
+            # nodes records between their ticks, so it may be behind).
+            while (got := self.got((yield self.recv_any(time.monotonic_ns())))) is not None:
+                self._raw(*got)
+        finally:
+            self._flush_raw()
 
 
 def warm_up(setup: RunSetup) -> None:

@@ -19,6 +19,7 @@ from nvsc.errors import ConfigError, NvscError
 from nvsc.mcaplog import iter_messages, read_metadata
 from nvsc.metrics import History, compute_metrics
 from nvsc.runtime.busspec import BusSpec
+from nvsc.runtime.journal import raw_frames
 from nvsc.runtime.supervisor import RunOutcome, Supervisor
 from nvsc.setup import build_setup
 from nvsc.sim import simulate
@@ -266,7 +267,7 @@ def test_proxy_drops_follow_the_schedule(udp_run: RunOutcome) -> None:
     logger = udp_run.merged.journals["logger"]
     t0 = logger.get("/start")[0][1]["t0_mono_ns"]
     speed = logger.get("/start")[0][1]["speed"]
-    for t, r in logger.get("/raw"):
+    for t, r in raw_frames(logger):
         if r["side"] == "plant" and r["id"] == ids.COMMAND.can_id(1):
             cmd = frames.decode(r["id"], bytes.fromhex(r["data"]))
             k_t = cmd.seq * setup.period_ns
@@ -555,7 +556,7 @@ def test_per_vehicle_channels_carry_their_vehicles_frames_only(udp_run: RunOutco
     assert udp_run.merged is not None
     n_ticks = udp_run.merged.result.setup.n_ticks
     control = {ids.NODE_HELLO.can_id(), ids.RUN_START.can_id()}
-    for _, r in udp_run.merged.journals["logger"].get("/raw"):
+    for _, r in raw_frames(udp_run.merged.journals["logger"]):
         side, _, v = r["channel"].partition("/")
         assert side == r["side"]
         if r["id"] in control:
