@@ -41,6 +41,30 @@ def _codec(kind: ids.FrameKind, can_id: int) -> Any:
     return database().get_message_by_frame_id(kind.base_id if kind.per_vehicle else can_id)
 
 
+@cache
+def _field(kind_name: str, signal: str) -> tuple[int, int]:
+    """``(start bit, length)`` of an unsigned little-endian signal of a kind, from the DBC."""
+    kind = next(k for k in ids.KINDS if k.name == kind_name)
+    sig = database().get_message_by_frame_id(kind.base_id).get_signal_by_name(signal)
+    if sig.byte_order != "little_endian" or sig.is_signed or sig.scale != 1 or sig.offset:
+        raise FrameError(f"{kind_name}.{signal} is not a plain unsigned little-endian signal")
+    return sig.start, sig.length
+
+
+def peek_tick(can_id: int, data: bytes) -> int | None:
+    """The ``tick`` signal of a ``LeaderRef`` or ``PlantStatus`` payload, unchecked (what a
+    receiver needs to find the state frame it pairs with before it checks the pair); ``None``
+    for another frame or a wrong length."""
+    try:
+        kind, _ = ids.lookup(can_id)
+    except KeyError:
+        return None
+    if kind not in ids.PAIRS or len(data) != kind.dlc:
+        return None
+    start, length = _field(kind.name, "tick")
+    return (int.from_bytes(data, "little") >> start) & ((1 << length) - 1)
+
+
 class CrcError(FrameError):
     """A command frame whose CRC does not match its data ID and payload."""
 

@@ -378,12 +378,13 @@ class StateReceiver:
         j = self._status_ids.get(raw.can_id)
         if j is None:
             return None
-        head = self.links[j].decode(raw.can_id, raw.data)  # unchecked: which tick it claims
-        if head is None:
+        tick = frames.peek_tick(raw.can_id, raw.data)  # unchecked: which tick it claims
+        if tick is None:
+            self.links[j].error("length")
             return None
-        cand = self._pending[j].get(head.tick % 4)
+        cand = self._pending[j].get(tick % 4)
         if cand is None or not self._recent(raw.t_ns, cand[0]):
-            self._waiting[j][head.tick % 4] = raw  # its state may still come
+            self._waiting[j][tick % 4] = raw  # its state may still come
             return None
         return self._pair(j, raw, cand[1], expect_tick)
 

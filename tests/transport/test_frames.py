@@ -25,6 +25,7 @@ from transport.frames import (
     decode,
     encode,
     encode_pair,
+    peek_tick,
 )
 
 vehicles = st.integers(1, ids.MAX_VEHICLE)
@@ -183,3 +184,13 @@ def test_zenoh_keys_and_ids_come_from_one_map():
         for v in (range(1, ids.MAX_FOLLOWERS + 1) if k.per_vehicle else [0])
     } | {k.base_id for k in ids.KINDS if k.per_vehicle}  # the per-vehicle channels' messages
     assert len(seen) == len(database().messages)
+
+
+@given(vehicles, st.integers(0, 65535), st.booleans())
+def test_peek_tick_reads_what_decode_reads(v: int, tick: int, leader: bool):
+    state = LeaderState(1.0, 2.0, 0.5) if leader else VehicleState(v, 1.0, 2.0, 0.5)
+    status = LeaderRef(0.25, tick, 3) if leader else PlantStatus(v, False, 7, 0.5, tick, True, 3)
+    _, (cid, data) = encode_pair(state, status)
+    assert peek_tick(cid, data) == tick == decode(cid, data).tick
+    assert peek_tick(cid, data[:7]) is None
+    assert peek_tick(ids.COMMAND.can_id(v), bytes(8)) is None
