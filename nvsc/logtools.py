@@ -102,6 +102,7 @@ def log_info(path: str | Path) -> dict[str, Any]:
         "real_time": nv.get("real_time"),
         # Bus runs: which nodes shared a process, and other hosts' clocks (multi-host runs).
         "placement": nv.get("placement") or None,
+        "layout": _layout_of(nv.get("bus", "")),
         "clock_offsets": json.loads(nv["clock_offsets"]) if nv.get("clock_offsets") else {},
         "start_s": round((t0 or 0) / NS, 6),
         "end_s": round((t1 or 0) / NS, 6),
@@ -247,6 +248,20 @@ def _mkdir(out: Path) -> None:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise LogError(f"{out}: cannot create: {exc.strerror or exc}") from exc
+
+
+def _layout_of(bus_json: str) -> dict[str, Any] | None:
+    """A bus run's ``bus.layout`` and its number of channels (from the run's bus spec)."""
+    if not bus_json:
+        return None
+    try:
+        bus = json.loads(bus_json)
+    except ValueError:
+        return None
+    if not isinstance(bus, dict) or "layout" not in bus:
+        return None
+    layout, n = str(bus["layout"]), int(bus.get("n", 0))
+    return {"layout": layout, "channels": 2 if layout == "shared" else 2 * (n + 1)}
 
 
 def raw_frame(path: Path, m: LogMessage) -> tuple[str, int, bytes]:

@@ -24,6 +24,8 @@ def _info_text(i: dict) -> str:
         head.append("real time  held" if rt == "held" else f"real time  NOT HELD: {why}")
     if i.get("placement"):
         head.append(f"placement  {i['placement']}")
+    if i.get("layout"):
+        head.append(f"layout     {i['layout']['layout']} ({i['layout']['channels']} channels)")
     for h, o in sorted((i.get("clock_offsets") or {}).items()):
         head.append(f"clock      host {h}: {o['offset_ns'] / 1e6:+.3f} ms "
                     f"(within {o['rtt_ns'] / 2e6:.3f} ms)")  # fmt: skip
