@@ -256,11 +256,9 @@ def _layout_of(bus_json: str) -> dict[str, Any] | None:
         return None
     try:
         bus = json.loads(bus_json)
-    except ValueError:
-        return None
-    if not isinstance(bus, dict) or "layout" not in bus:
-        return None
-    layout, n = str(bus["layout"]), int(bus.get("n", 0))
+        layout, n = str(bus["layout"]), int(bus.get("n", 0))
+    except (ValueError, TypeError, KeyError, AttributeError):
+        return None  # a log of an earlier version, or damaged metadata: nothing to say
     return {"layout": layout, "channels": 2 if layout == "shared" else 2 * (n + 1)}
 
 

@@ -18,7 +18,7 @@ import cantools
 from cantools.database.can import Database, Message
 
 from nvsc.errors import FrameError
-from transport import frames
+from transport import frames, ids
 from transport.ids import FLOOD_ID
 
 __all__ = ["DbcError", "read_id_map"]
@@ -126,7 +126,14 @@ def read_id_map(path: str | Path) -> dict[int, int]:
         if m.frame_id != mine.frame_id:
             moved[mine.frame_id] = m.frame_id
     on_wire: dict[int, str] = {}
+    named = {m.name for m in db.messages}
+    bases = {k.base_id for k in ids.KINDS if k.per_vehicle}
     for mine in ours.messages:
+        if mine.frame_id in bases and mine.name not in named:
+            # The per-vehicle channels' messages (Command, ...) share no channel with the
+            # leader's frames or with other vehicles' numbered ones: an identifier those
+            # were moved to is no clash with them unless the override names them too.
+            continue
         wire = moved.get(mine.frame_id, mine.frame_id)
         if wire == FLOOD_ID:
             raise DbcError(

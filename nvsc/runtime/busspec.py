@@ -184,8 +184,13 @@ class BusSpec:
             raise TransportError(f"bus.layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
         if layout == "auto":
             # zenoh: a node subscribes to its keys alone in either layout, and the per-vehicle
-            # channels' extra endpoints cost real time (docs/performance.md "Layouts").
-            layout = "shared" if self.transport == "zenoh" else "per-vehicle"
+            # channels' extra endpoints cost real time (docs/performance.md "Layouts"). Two
+            # interfaces named (vcan0,vcan1) or two ports given: the shared layout's sides.
+            two = self.transport == "can" and (
+                (self.can_interface not in ("udp_multicast", "virtual")
+                 and len(self.can_channels) == 2)
+                or (self.fixed_ports and len(self.can_ports) == 2))  # fmt: skip
+            layout = "shared" if self.transport == "zenoh" or two else "per-vehicle"
         if layout == "shared" and self.transport == "can" and n > MAX_FOLLOWERS:
             raise TransportError(
                 f"bus.layout = shared carries at most {MAX_FOLLOWERS} followers on one CAN "
@@ -205,7 +210,11 @@ class BusSpec:
             and layout != "shared"
             and (
                 len(self.can_channels) == 1
-                or (len(self.can_channels) == 2 and self.can_channels[0].endswith("-ctrl"))
+                or (
+                    len(self.can_channels) == 2
+                    and self.can_channels[0].endswith("-ctrl")
+                    and self.can_channels[1] == self.can_channels[0][:-5] + "-plant"
+                )
             )
         ):
             # A name that the channels' names extend (BusSpec.local's, or --can-channel's).
@@ -238,7 +247,8 @@ class BusSpec:
             if len(ports) == 1 and k > 2:
                 first = ports[0]
                 if first + k - 1 > 65535:
-                    raise TransportError(f"--can-port {first}: {k} consecutive ports do not fit")
+                    raise TransportError(f"--can-port: {first} and the {k - 1} ports after it "
+                                         "do not fit below 65536")  # fmt: skip
                 return tuple(range(first, first + k))
             raise TransportError(
                 f"--can-port: {k} channels need {k} ports"
@@ -341,10 +351,12 @@ class BusSpec:
             id_map = channel_id_map(vehicle_of(channel))
         # A per-vehicle channel's frames sit at their kinds' base identifiers, which a
         # bus.dbc override may move in turn.
-        wire = {i: override.get(w, w) for i, w in id_map.items()}
+        # A move of the vehicle's own message (Command_3) wins on its channel; else a move of
+        # the channels' message (Command) applies to every vehicle's.
+        wire = {i: override.get(i, override.get(w, w)) for i, w in id_map.items()}
         slots = set(id_map.values())
         for i, w in override.items():
-            if i not in slots:  # a slot's move applies to the vehicle's frames above
+            if i not in slots:
                 wire.setdefault(i, w)
         wire = {i: w for i, w in wire.items() if i != w}
         if wire:

@@ -164,7 +164,10 @@ class Node(ABC):
             self.hello(FINISHED)
         finally:
             if self.journal is not None:
-                self.journal.close()
+                try:
+                    self.on_close()
+                finally:
+                    self.journal.close()
             for t in self.ports.values():
                 t.close()
 
@@ -177,6 +180,9 @@ class Node(ABC):
     def ch(self, side: str, vehicle: int = 0) -> str:
         """The channel of ``vehicle``'s frames on ``side`` (one per side when shared)."""
         return self.bus.channel(side, vehicle)
+
+    def on_close(self) -> None:  # noqa: B027 - an optional hook
+        """Hook: the last records, just before the journal closes (even after an error)."""
 
     def prepare(self) -> None:  # noqa: B027 - an optional hook
         """Hook: work to do before saying hello (load the jitted code, so tick 0 is on time)."""
@@ -792,12 +798,17 @@ class LoggerNode(Node):
     BATCH_FRAMES = 256
     BATCH_NS = 20_000_000
     _batch: list[list[Any]] | None = None
+    _batch_t0 = 0
+
+    def on_close(self) -> None:
+        self._flush_raw()  # a logger stopped before the start keeps what it heard
 
     def _raw(self, channel: str, f: RawFrame) -> None:
         if self.journal is None:
             return
-        if self._batch is None:
+        if not self._batch:
             self._batch = []
+            self._batch_t0 = time.monotonic_ns()  # its age is the logger's, not the frame's
         self._batch.append([f.t_ns, channel, f.can_id, f.data.hex()])
         if len(self._batch) >= self.BATCH_FRAMES:
             self._flush_raw()
@@ -808,7 +819,7 @@ class LoggerNode(Node):
         b = self._batch
         if not b or self.journal is None:
             return
-        if now_ns is not None and now_ns - b[0][0] < self.BATCH_NS:
+        if now_ns is not None and now_ns - self._batch_t0 < self.BATCH_NS:
             return
         self.journal.write("/raw_batch", b[0][0], {"frames": b})
         self._batch = []

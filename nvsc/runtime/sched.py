@@ -26,7 +26,7 @@ from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
 from typing import Any
 
-from nvsc.errors import NvscError
+from nvsc.errors import NvscError, TransportError
 from transport.base import RawFrame, Transport
 
 
@@ -118,19 +118,23 @@ class _Mux:
 class _Select:
     """The blocking driver's :class:`RecvAny` without reader threads: every endpoint has a
     file descriptor (udp_multicast) or a waker (zenoh), so one wait covers them all and each
-    is read on this thread. With descriptors, only the endpoints the last ``select`` found
-    readable are read (a node on many channels would otherwise try every one per frame),
-    one frame each in turn."""
+    is read on this thread. With descriptors, a ``poll`` says which are readable (no
+    ``FD_SETSIZE`` limit) and only those are read, starting with a different one each time
+    (a flooded channel starves no other); the deadline is checked after every round, so
+    frames an endpoint filters out cannot hold the wait past it."""
 
     def __init__(self, ports: tuple[tuple[str, Transport], ...]) -> None:
         self.ports = ports
         fds = [p.fileno() for _, p in ports]
         self.by_fd = {fd: sp for fd, sp in zip(fds, ports, strict=True) if fd is not None}
-        self.fds = list(self.by_fd)
         self.event = threading.Event()
-        self._ready: list[tuple[str, Transport]] = []
         self._next = 0
         self._waked: list[Transport] = []
+        self._poll = select.poll()
+        for fd in self.by_fd:
+            self._poll.register(fd, select.POLLIN)
+        self._fds = list(self.by_fd)
+        self._fds_small = all(fd < 1024 for fd in self._fds)  # FD_SETSIZE
         if len(self.by_fd) != len(ports):
             for _, p in ports:
                 if not p.set_waker(self.event.set):
@@ -138,43 +142,51 @@ class _Select:
                     raise ValueError("an endpoint can neither be selected nor wake")
                 self._waked.append(p)
 
-    def _poll_all(self) -> tuple[str, RawFrame] | None:
-        k = len(self.ports)
-        for j in range(k):
-            i = (self._next + j) % k
-            side, p = self.ports[i]
+    def _round(self, candidates: list[tuple[str, Transport]]) -> tuple[str, RawFrame] | None:
+        k = len(candidates)
+        if not k:
+            return None
+        start = self._next % k
+        self._next += 1
+        for side, p in candidates[start:] + candidates[:start]:
             f = p.recv(0.0)
             if f is not None:
-                self._next = (i + 1) % k
                 return side, f
         return None
+
+    def _wait(self, timeout_ms: int) -> list[tuple[str, Transport]]:
+        try:
+            return [self.by_fd[fd] for fd, _ in self._poll.poll(timeout_ms)]
+        except InterruptedError:
+            return []
+        except (OSError, ValueError) as exc:
+            raise TransportError(f"waiting for frames failed: {exc}") from exc
 
     def get(self, until_ns: int) -> tuple[str, RawFrame] | None:
         if self._waked:
             while True:
                 self.event.clear()  # before the poll: a frame after it sets it again
-                got = self._poll_all()
+                got = self._round(list(self.ports))
                 left = until_ns - time.monotonic_ns()
                 if got is not None or left <= 0:
                     return got
                 self.event.wait(left / 1e9)
         while True:
-            while self._ready:
-                side, p = self._ready.pop(0)
-                f = p.recv(0.0)
-                if f is not None:
-                    self._ready.append((side, p))  # it may hold more: after the others
-                    return side, f
-            left = max(0, until_ns - time.monotonic_ns())
-            try:
-                r, _, _ = select.select(self.fds, [], [], left / 1e9)
-            except InterruptedError:
-                continue
-            if not r:
-                if left <= 0:
-                    return None
-                continue
-            self._ready = [self.by_fd[fd] for fd in r]
+            got = self._round(self._wait(0))
+            if got is not None:
+                return got
+            left = until_ns - time.monotonic_ns()
+            if left <= 0:
+                return None
+            if self._fds_small:  # select's timeout is in us, poll's in ms
+                try:
+                    select.select(self._fds, [], [], left / 1e9)
+                except InterruptedError:
+                    pass
+                except (OSError, ValueError) as exc:
+                    raise TransportError(f"waiting for frames failed: {exc}") from exc
+            else:
+                self._wait(max(1, -(-left // 1_000_000)))
 
     def close(self) -> None:
         for p in self._waked:

@@ -558,7 +558,10 @@ BAD_OPTIONS: list[tuple[tuple[str, ...], str]] = [
     ),
     ((*RUN, "--can-interface", "virtual", "--can-channel", "a,b"), "12 channels"),
     ((*RUN, "--can-interface", "socketcan", "--can-channel", "c0,c1,c2"), "--can-channel"),
-    ((*RUN, "--can-port", "40000,40001"), "12 channels need 12 ports"),
+    (
+        (*RUN, "--set", "bus.layout=per-vehicle", "--can-port", "40000,40001"),
+        "12 channels need 12 ports",
+    ),
     ((*RUN, "--set", "bus.layout=shared", "--can-port", "40000"), "CTRL,PLANT"),
     (
         (

@@ -207,7 +207,8 @@ def udp_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
                              hop_limit=0) as b2:  # fmt: skip
                     b2._multicast.send(bad_dgram)
 
-    return _run("paper-dos", SHORT, bus, 0.5, tmp_path_factory.mktemp("udp"), attack)
+    # Speed 1: per-vehicle channels and kernel receive stamps hold it (docs/performance.md).
+    return _run("paper-dos", SHORT, bus, 1.0, tmp_path_factory.mktemp("udp"), attack)
 
 
 def test_an_outside_attacker_on_the_bus_gets_nothing_applied(udp_run: RunOutcome) -> None:
@@ -578,11 +579,12 @@ def test_a_platoon_beyond_the_dbcs_32_followers_runs_on_per_vehicle_channels(
     """33 followers: the shared CAN layout cannot carry them (its DBC lists 32); per-vehicle
     channels reuse the identifiers, so the run goes and tracks the quantised simulation."""
     n = 33
-    sets = ("scenario.duration_s=0.4", "metrics.window_s=[0.2,0.4]", f"platoon.n_followers={n}",
+    sets = ("scenario.duration_s=0.3", "metrics.window_s=[0.15,0.3]", f"platoon.n_followers={n}",
             "platoon.initial_position_error_m=[]", "platoon.initial_velocity_error_mps=[]",
             "timing.check_sampling=false")  # fmt: skip
-    # Speed 0.1: 67 nodes on one scheduler thread (python-can virtual) need the time.
-    out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 0.1, tmp_path)
+    # Speed 0.05: 67 nodes on one scheduler thread (python-can virtual) need the time (0.1
+    # was enough alone, not always beside other tests).
+    out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 0.05, tmp_path)
     assert out.merged is not None and not out.dead, out.dead
     assert out.merged.bus["bus_load"]["plant"]["channels"] == n + 1
     heard = out.merged.bus["links"][f"command/{n}"]

@@ -82,3 +82,21 @@ def test_layouts_refuse_what_does_not_fit():
         fixed.for_run("per-vehicle", 3)
     first = BusSpec(**{**vars(fixed), "can_ports": (40000,)}).for_run("per-vehicle", 3)
     assert first.can_ports == tuple(range(40000, 40008))
+
+
+def test_auto_takes_the_shared_sides_when_two_are_named():
+    two = BusSpec("can", "socketcan", ("vcan0", "vcan1")).for_run("auto", 5)
+    assert two.layout == "shared" and two.channels() == ("ctrl", "plant")
+    udp = BusSpec(**{**vars(BusSpec.local("can", "udp_multicast")), "can_ports": (40000, 40001),
+                     "fixed_ports": True}).for_run("auto", 5)  # fmt: skip
+    assert udp.layout == "shared" and udp.can_ports == (40000, 40001)
+    with pytest.raises(TransportError, match="12 channels"):  # two names, not a base: refused
+        BusSpec("can", "virtual", ("x-ctrl", "y")).for_run("per-vehicle", 5)
+
+
+def test_a_dbc_move_of_one_vehicles_message_applies_on_its_channel():
+    pv = BusSpec.local("can", "udp_multicast").for_run("per-vehicle", 3)
+    moved = BusSpec(**{**vars(pv), "can_id_map": ((ids.COMMAND.can_id(1), 0x401),
+                                                   (ids.COMMAND.base_id, 0x123))})  # fmt: skip
+    assert moved.can_config("ctrl/1")["id_map"][ids.COMMAND.can_id(1)] == 0x401
+    assert moved.can_config("ctrl/2")["id_map"][ids.COMMAND.can_id(2)] == 0x123

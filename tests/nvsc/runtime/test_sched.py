@@ -236,3 +236,44 @@ def test_an_external_scheduler_wakes_for_a_udp_multicast_frame() -> None:
     assert got[0] is not None and got[0].can_id == 0x123
     rx.close()
     tx.close()
+
+
+def test_the_blocking_driver_waits_on_udp_endpoints_fairly_and_keeps_its_deadline() -> None:
+    """`nvsc node` on several udp_multicast channels: one poll for all of them, a flooded
+    channel starves no other, and frames an endpoint filters out cannot hold a wait past
+    its deadline."""
+    group = f"ff11::4e56:{uuid.uuid4().hex[:4]}:2"
+    p1, p2 = free_port(), free_port()
+    filt = [{"can_id": 0x300, "can_mask": 0x7FF, "extended": False}]
+    rx1 = CanTransport("udp_multicast", group, port=p1, hop_limit=0, can_filters=filt)
+    rx2 = CanTransport("udp_multicast", group, port=p2, hop_limit=0, can_filters=filt)
+    tx1 = CanTransport("udp_multicast", group, port=p1, hop_limit=0)
+    tx2 = CanTransport("udp_multicast", group, port=p2, hop_limit=0)
+    flooding = threading.Event()
+    stop = threading.Event()
+
+    def flood() -> None:  # junk on channel 1 that rx1 filters out, until told to stop
+        while not stop.is_set():
+            tx1.send(0x001, bytes(8))
+            flooding.set()
+
+    th = threading.Thread(target=flood, daemon=True)
+    th.start()
+    assert flooding.wait(30)
+    got: list[Any] = []
+
+    def body() -> Body:
+        got.append((yield RecvAny((("a", rx1), ("b", rx2)), time.monotonic_ns() + 50_000_000)))
+        tx2.send(0x300, b"\x07")
+        got.append((yield RecvAny((("a", rx1), ("b", rx2)), time.monotonic_ns() + FAR_NS)))
+
+    try:
+        drive(body())
+        assert th.is_alive()  # the deadline ended the first wait while the flood went on
+        assert got[0] is None
+        assert got[1] is not None and got[1][0] == "b" and got[1][1].data == b"\x07"
+    finally:
+        stop.set()
+        th.join(10)
+        for t in (rx1, rx2, tx1, tx2):
+            t.close()
