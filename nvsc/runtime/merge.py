@@ -263,6 +263,9 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
                 "channels": max(1, len(chans)),
                 "busiest": {"channel": top[0], "frames": top[1][0],
                             "share_of_500kbit": round(top[1][1] / dur_s / 500_000, 4)},
+                # Every channel's share: a per-vehicle run's segment by segment.
+                "per_channel": {c: round(v[1] / dur_s / 500_000, 4)
+                                for c, v in sorted(chans.items())},
             }  # fmt: skip
     bus: dict[str, Any] = {
         "links": links,

@@ -568,6 +568,8 @@ def test_per_vehicle_channels_carry_their_vehicles_frames_only(udp_run: RunOutco
     load = udp_run.merged.bus["bus_load"]
     for side in ("ctrl", "plant"):
         assert load[side]["channels"] == 6, load
+        assert sorted(load[side]["per_channel"]) == [f"{side}/{v}" for v in range(6)]
+        assert max(load[side]["per_channel"].values()) == load[side]["busiest"]["share_of_500kbit"]
     # ctrl/v: Command_v and the broadcast of v, 3 a period, and the run-control frames.
     top = load["ctrl"]["busiest"]
     assert 3 * n_ticks * 0.95 <= top["frames"] <= 3 * n_ticks + 100, top
