@@ -390,8 +390,9 @@ class BusCfg:
     """
 
     sensor_wait: float = fld(
-        0.5,
-        "controller's wait for tick-k frames (fraction of period)",
+        0.7,
+        "controller's wait for tick-k frames (fraction of period; 0.7 left 2 of 20 000 "
+        "controller ticks stale in make run, 0.5 left 489; docs/performance.md)",
         lo=0.0,
         lo_open=True,
         hi=1.0,
