@@ -218,16 +218,21 @@ class CanTransport(Transport):
             elif (self._tag is None or msg.channel != self._tag) and (
                 self._filters is None or msg.arbitration_id in self._filters
             ):
-                can_id = msg.arbitration_id
-                if not self._to_wire:
-                    return RawFrame(can_id, bytes(msg.data), self._arrival_ns(msg))
-                own = self._from_wire.get(can_id)
+                own = self._own_id(msg.arbitration_id)
                 if own is not None:
                     return RawFrame(own, bytes(msg.data), self._arrival_ns(msg))
-                if can_id not in self._to_wire:  # else: other traffic on a moved identifier
-                    return RawFrame(can_id, bytes(msg.data), self._arrival_ns(msg))
             # Not for this endpoint: the next queued frame may be, even past the timeout.
             discarded += 1
+
+    def _own_id(self, wire: int) -> int | None:
+        """nvsc's identifier of a frame received at ``wire``; ``None`` for other traffic on
+        an identifier the map moved elsewhere."""
+        if not self._to_wire:
+            return wire
+        own = self._from_wire.get(wire)
+        if own is not None:
+            return own
+        return None if wire in self._to_wire else wire
 
     def _recv_udp(self, timeout_s: float | None) -> RawFrame | None:
         """:meth:`recv` on python-can's udp_multicast socket, with the checks python-can's
@@ -275,13 +280,9 @@ class CanTransport(Transport):
             if not ok:
                 self.rx_malformed += 1
             elif d.get("channel") != self._tag and (self._filters is None or aid in self._filters):
-                if not self._to_wire:
-                    return RawFrame(aid, data, now)
-                own = self._from_wire.get(aid)
+                own = self._own_id(aid)
                 if own is not None:
                     return RawFrame(own, data, now)
-                if aid not in self._to_wire:
-                    return RawFrame(aid, data, now)
             discarded += 1
             if discarded > (MAX_DISCARD if timeout_s else MAX_DISCARD_POLL) and (
                 deadline is not None and time.monotonic() >= deadline

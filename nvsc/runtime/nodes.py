@@ -108,6 +108,7 @@ class Node(ABC):
         #: The channel whose ``RunStart`` the node waits for (the first of :meth:`channels`).
         self.start_channel = ""
         self._hello_ports: list[Transport] = []
+        self._all: tuple[tuple[str, Transport], ...] = ()
         self.journal: Journal | None = None
         self.clock: RunClock | None = None
         #: RunStart frames ignored while waiting (undecodable, or an implausible time zero).
@@ -137,6 +138,7 @@ class Node(ABC):
             chans = self.channels()
             self.start_channel = next(iter(chans))
             self.ports = self.bus.open_sides(tuple(chans), chans)
+            self._all = tuple(self.ports.items())  # what recv_any waits on, built once
             start = ids.RUN_START.can_id()
             # Hellos go where the node hears the start (where the supervisor listens too).
             self._hello_ports = [self.ports[c] for c, w in chans.items() if w is None or start in w]
@@ -199,15 +201,15 @@ class Node(ABC):
 
     def recv_any(self, until_ns: int) -> Recv | RecvAny:
         """The wait for the next frame of any of this node's channels (see :meth:`got`)."""
-        if len(self.ports) == 1:
-            return Recv(next(iter(self.ports.values())), until_ns)
-        return RecvAny(tuple(self.ports.items()), until_ns)
+        if len(self._all) == 1:
+            return Recv(self._all[0][1], until_ns)
+        return RecvAny(self._all, until_ns)
 
     def got(self, outcome: Any) -> tuple[str, RawFrame] | None:
         """What a :meth:`recv_any` wait brought, as ``(channel, frame)``."""
         if outcome is None or isinstance(outcome, tuple):
             return outcome
-        return next(iter(self.ports)), outcome
+        return self._all[0][0], outcome
 
     def await_start(self, stop: threading.Event) -> Generator[Op, Any, RunClock]:
         """Send hellos until a ``RunStart`` arrives on the start channel; returns the run
@@ -678,13 +680,20 @@ class ProxyNode(Node):
         allowed = {c: (w or set()) - {start} for c, w in self.channels().items()}
         other = {"ctrl": "plant", "plant": "ctrl"}
 
+        routes: dict[tuple[str, int], str] = {}  # found once per channel and identifier
+
         def dst_of(src: str, cid: int) -> str:
-            try:
-                v = ids.lookup(cid)[1]
-            except KeyError:  # not an nvsc frame (a flood's junk): the source's counterpart
-                v = vehicle_of(src)
-            dst = self.ch(other[side_of(src)], v)
-            return dst if dst in self.ports else self.ch(other[side_of(src)], vehicle_of(src))
+            dst = routes.get((src, cid))
+            if dst is None:
+                try:
+                    v = ids.lookup(cid)[1]
+                except KeyError:  # not an nvsc frame (a flood's junk): the source's counterpart
+                    v = vehicle_of(src)
+                dst = self.ch(other[side_of(src)], v)
+                if dst not in self.ports:
+                    dst = self.ch(other[side_of(src)], vehicle_of(src))
+                routes[(src, cid)] = dst
+            return dst
 
         self.forwarded: dict[int, int] = {}
         self.dropped: dict[int, int] = {}

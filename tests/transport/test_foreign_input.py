@@ -175,7 +175,9 @@ def test_a_udp_frame_carries_its_arrival_time_not_its_read_time(udp) -> None:  #
         pass
     t_send = time.monotonic_ns()
     tx.send(*GOOD)
-    time.sleep(0.05)  # not a wait for anything: the reader is late on purpose
+    # Not a wait for anything: the reader is late on purpose. The claim below is an order
+    # (the stamp lies between the send and the read), not a speed.
+    time.sleep(0.05)
     t_read = time.monotonic_ns()
     f = rx.recv(1.0)
     assert f is not None and (f.can_id, f.data) == GOOD
