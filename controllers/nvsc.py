@@ -469,7 +469,7 @@ class NvscState:
     x_prev, u_d_prev
         Previous tick's state used (the measurement, its prediction, or the blend between
         them) and virtual disturbance.
-    ring_eta, ring_uhat, ring_seq
+    ring_eta, ring_uhat, ring_ud, ring_seq
         Snapshots of the last ticks by command counter, for the roll-back to ``t_k``.
     stale
         Consecutive ticks up to the last one at which the own state was predicted (its
@@ -504,6 +504,7 @@ class NvscState:
     u_d_prev: NDArray[np.float64]
     ring_eta: NDArray[np.float64]
     ring_uhat: NDArray[np.float64]
+    ring_ud: NDArray[np.float64]
     ring_seq: NDArray[np.int64]
     stale: NDArray[np.int64]
     lump: NDArray[np.float64]
@@ -660,6 +661,7 @@ class NvscController:
             u_d_prev=np.zeros((n, 3)),
             ring_eta=np.zeros((self.ring, n, 3, m)),
             ring_uhat=np.zeros((self.ring, n, 3)),
+            ring_ud=np.zeros((self.ring, n, 3)),
             ring_seq=np.full((self.ring, n), -1, np.int64),
             stale=np.zeros(n, np.int64),
             lump=np.zeros(n),
@@ -694,7 +696,7 @@ class NvscController:
             1.0 / self.k_eta, cfg.leakage, 1.0 / cfg.boundary_layer, self.period_s,
             self.observer_substeps, self._flags,
             state.xhat, state.eta, state.frozen, state.uhat_frozen, state.x_prev,
-            state.u_d_prev, state.ring_eta, state.ring_uhat, state.ring_seq,
+            state.u_d_prev, state.ring_eta, state.ring_uhat, state.ring_ud, state.ring_seq,
             state.stale, state.lump, state.uh_cmd_last, state.u_cmd_prev, state.eo_hold,
             state.x_meas,
             state.ret_off, state.ret_decay, cfg.stale_return_s, self.lump_gain, state.lump_n,
@@ -720,7 +722,7 @@ def _tick(
     own_fresh, u_lo, u_hi,
     a, a0, b, p, s, btp, g_ubar, g_obs, eps_g, delta, centres, inv_scales, k_u, k_o, k_c,
     inv_k_eta, leakage, inv_phi, period, n_obs, flags,
-    xhat, eta, frozen, uhat_frozen, x_prev, u_d_prev, ring_eta, ring_uhat, ring_seq,
+    xhat, eta, frozen, uhat_frozen, x_prev, u_d_prev, ring_eta, ring_uhat, ring_ud, ring_seq,
     stale, lump, uh_cmd_last, u_cmd_prev, eo_hold, x_meas, ret_off, ret_decay, ret_tau,
     lump_gain, lump_n,
     u_out, e_out, eo_out, fhat_out, uhat_out, u_d_out, predicted_out,
@@ -751,6 +753,11 @@ def _tick(
                 if la >= 0 and ring_seq[slot, i] == la:
                     eta[i] = ring_eta[slot, i]
                     uhat_frozen[i] = ring_uhat[slot, i]
+                    # The observer models the input the plant applies: the held command's
+                    # virtual disturbance, not the ones computed since (never applied: with
+                    # them the injection wound up to K_o over a long outage and entered the
+                    # first command after it).
+                    u_d_prev[i] = ring_ud[slot, i]
                 else:
                     for r in range(3):
                         uhat_frozen[i, r] = -k_o[r] * np.tanh(
@@ -908,6 +915,7 @@ def _tick(
         ring_eta[slot, i] = eta[i]
         for r in range(3):
             ring_uhat[slot, i, r] = uh[r]
+            ring_ud[slot, i, r] = u_d_out[i, r]
         if not fr:
             for r in range(3):
                 uh_cmd_last[i, r] = uh[r]
@@ -924,7 +932,8 @@ def _tick(
 
         for r in range(3):
             x_prev[i, r] = xm[r]
-            u_d_prev[i, r] = u_d_out[i, r]
+            if not frozen[i]:  # frozen: the held command's, from the roll-back
+                u_d_prev[i, r] = u_d_out[i, r]
             e_out[i, r] = e[r]
             eo_out[i, r] = eo[r]
             uhat_out[i, r] = uh[r]
