@@ -209,6 +209,22 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "nvsc.PlantEvent",
         "A plant's deadline-monitor event (bus runs only).",
     ),
+    "nvsc.SecurityAlert": _obj(
+        {
+            "k": {"type": "integer", "description": "tick of the receiver that raised it"},
+            "t_ns": {"type": "integer", "description": "run time of that tick (ns)"},
+            "link": {"type": "string", "description": "command/I, state/J (0: the leader)"},
+            "kind": {
+                "type": "string",
+                "description": "conflict (two valid frames for one "
+                "tick), mac (a frame without a valid MAC) or rate (a flood)",
+            },
+            "n": {"type": "integer", "description": "alerts of that kind at that tick"},
+            "receiver": {"type": "string", "description": "node that raised it"},
+        },
+        "nvsc.SecurityAlert",
+        "An intrusion alert of a receiver (bus runs only; docs/security.md).",
+    ),
     "nvsc.BusMetrics": {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": "nvsc.BusMetrics",
@@ -743,6 +759,7 @@ _TOPIC_SCHEMAS = {
     "/bus/raw": "nvsc.RawFrame",
     "/dos/drops": "nvsc.Drop",
     "/plant/events": "nvsc.PlantEvent",
+    "/security/alerts": "nvsc.SecurityAlert",
     "/run/bus": "nvsc.BusMetrics",
 }
 _VEHICLE_TOPIC = re.compile(r"/vehicle/[0-9]+/(state|input|error|estimator)")

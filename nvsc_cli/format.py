@@ -201,10 +201,13 @@ def bus_text(b: dict[str, Any]) -> str:
         else:
             out.append(f"{side} side: {ld['frames']} frames, CAN load "
                        f"{100 * ld['share_of_500kbit']:.1f} % of 500 kbit/s")  # fmt: skip
-    alerts = {name: lk["conflict"] for name, lk in b["links"].items() if lk.get("conflict")}
-    if alerts:
-        out.append("INTRUSION ALERTS (two different valid frames for one tick: a sender other "
-                   "than the link's own): " + ", ".join(f"{k}: {v}" for k, v in alerts.items()))  # fmt: skip
+    sec = b.get("security") or {}
+    if sec.get("alerts"):
+        kinds = ", ".join(f"{k} {v}" for k, v in sec["by_kind"].items())
+        where = ", ".join(f"{k}: {v}" for k, v in sec["by_link"].items())
+        out.append(f"SECURITY ALERTS: {sec['alerts']} ({kinds}; conflict = two different valid "
+                   f"frames for one tick, mac = a frame without a valid MAC, rate = a flood) "
+                   f"on {where}")  # fmt: skip
     rt = b.get("real_time")
     if rt is not None and not rt["held"]:
         out.append(f"REAL TIME NOT HELD: {rt['why']}; these figures are an overloaded "

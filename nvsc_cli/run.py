@@ -485,6 +485,9 @@ def register(cli: click.Group) -> None:
     @click.option("--journal-dir", type=click.Path(file_okay=False), default=None,
                   help="host: write each node's journal NAME.mcap (and its exit status "
                   "NAME.exit) here.")  # fmt: skip
+    @click.option("--keys", type=click.Path(dir_okay=False), default=None,
+                  help="e2e.mac: this node's link keys (a key file nvsc run writes, mode "
+                  "0600); without it a node derives them from e2e.mac_key_file.")  # fmt: skip
     @click.option("--standby", type=click.Path(dir_okay=False), default=None, hidden=True,
                   help="Warm standby controller: touch this file when ready, then read "
                   '{"index", "t0_ns", "journal"} from stdin and join the run.')  # fmt: skip
@@ -494,7 +497,8 @@ def register(cli: click.Group) -> None:
         can_bitrate: int | None,
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, bus_json: str | None, prefix: str | None, journal: str | None, speed: float,
-        rt_priority: int, nodes: str | None, journal_dir: str | None, standby: str | None,
+        rt_priority: int, nodes: str | None, journal_dir: str | None, keys: str | None,
+        standby: str | None,
     ) -> None:  # fmt: skip
         """Run one node of a bus run, or with ROLE host several (``nvsc run`` starts these
         itself, by its --placement).
@@ -514,7 +518,10 @@ def register(cli: click.Group) -> None:
         from nvsc.setup import build_setup
         from scenarios import load_scenario
 
+        from transport.secoc import KeyRing
+
         setup = build_setup(load_scenario(scenario, sets, seed))
+        ring = KeyRing.read(keys) if keys is not None else None
         hosted = _hosted_nodes(nodes, setup.n) if role == "host" else []
         if role == "host" and journal_dir is None:
             raise ConfigError("--journal-dir", "", "a host needs a directory for its journals")
@@ -564,13 +571,14 @@ def register(cli: click.Group) -> None:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
         if standby is not None:
-            _stand_by(setup, bus, speed, standby, stop, rt_priority)
+            _stand_by(setup, bus, speed, standby, stop, rt_priority, ring)
             return
         if role == "host":
             assert journal_dir is not None
-            sys.exit(_host(setup, bus, speed, hosted, Path(journal_dir), stop))
+            sys.exit(_host(setup, bus, speed, hosted, Path(journal_dir), stop, ring))
         n = NODES[role](setup, bus, index if role in ("plant", "controller") else 0, journal,
                         speed)  # fmt: skip
+        n.keys = ring
         n.run(stop)
         if getattr(n, "diverged", None) is not None:
             sys.exit(EXIT_DIVERGED)  # the supervisor stops the run on this status
@@ -631,6 +639,7 @@ def _host(
     hosted: list[tuple[str, int]],
     journal_dir: Path,
     stop: threading.Event,
+    ring: Any = None,
 ) -> int:
     """Run ``hosted`` on one scheduler; returns the process's exit status (4: a plant ran
     away, 1: a node failed; each node's own status is in ``NAME.exit``)."""
@@ -654,6 +663,7 @@ def _host(
     for role, index in hosted:
         node = NODES[role](setup, bus, index, journal_dir / f"{_node_name(role, index)}.mcap",
                            speed)  # fmt: skip
+        node.keys = ring
         task = sched.add(node.name, node.body(stop), stop,
                          lambda t, node=node: done(t, node),
                          # Background only where its buffer is unbounded (virtual): a socket's
@@ -671,7 +681,13 @@ def _node_name(role: str, index: int) -> str:
 
 
 def _stand_by(
-    setup: Any, bus: BusSpec, speed: float, ready: str, stop: threading.Event, rt_priority: int
+    setup: Any,
+    bus: BusSpec,
+    speed: float,
+    ready: str,
+    stop: threading.Event,
+    rt_priority: int,
+    ring: Any = None,
 ) -> None:
     """Warm up, say so, wait for the supervisor's order on stdin, then run as that controller
     (at ``rt_priority`` once warm: its warm-up must not take a core from the running nodes)."""
@@ -703,4 +719,5 @@ def _stand_by(
     order = json.loads(line)
     node = ControllerNode(setup, bus, int(order["index"]), order["journal"], speed)
     node.resume_t0_ns = int(order["t0_ns"])
+    node.keys = ring
     node.run(stop)

@@ -360,6 +360,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as kd:
         key_file = Path(kd) / "mac.key"
         key_file.write_bytes(os.urandom(32))  # a fresh key per campaign, never logged
+        key_file.chmod(0o600)
         if a.only in (None, "faults"):
             t_f = time.time()
             only = set(a.transports.split(",")) if a.transports else None

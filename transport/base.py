@@ -15,7 +15,7 @@ from types import TracebackType
 from typing import Any, ClassVar
 
 from nvsc.registry import Registry
-from transport import frames
+from transport import frames, secoc
 
 
 @dataclass(frozen=True)
@@ -92,10 +92,17 @@ class Transport(ABC):
         self,
         state: frames.LeaderState | frames.VehicleState,
         status: frames.LeaderRef | frames.PlantStatus,
+        key: bytes | None = None,
+        tick: int = 0,
     ) -> None:
-        """Send a state frame and the frame that E2E-protects it, in that order."""
-        for cid, data in frames.encode_pair(state, status):
-            self.send(cid, data)
+        """Send a state frame and the frame that E2E-protects it, in that order; with
+        ``key``, then the pair's authenticator for ``tick`` (the full tick)."""
+        (sid, sdata), (tid, tdata) = frames.encode_pair(state, status)
+        self.send(sid, sdata)
+        self.send(tid, tdata)
+        if key is not None:
+            source = getattr(state, "vehicle", 0)
+            self.send_frame(secoc.authenticate_pair(key, source, tick, sdata, tdata))
 
     def __enter__(self) -> Transport:
         return self

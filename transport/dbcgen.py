@@ -25,12 +25,15 @@ from dataclasses import dataclass
 from transport.ids import (
     COMMAND,
     KINDS,
+    LEADER_AUTH,
     LEADER_REF,
     LEADER_STATE,
     MAX_FOLLOWERS,
     NODE_HELLO,
     PLANT_STATUS,
+    RUN_AUTH,
     RUN_START,
+    VEHICLE_AUTH,
     VEHICLE_STATE,
     FrameKind,
 )
@@ -79,8 +82,56 @@ LAYOUTS: dict[str, tuple[Sig, ...]] = {
         Sig("index", 8, 8, False, 1, "", "follower number (0 for other roles)"),
         Sig("state", 16, 8, False, 1, "", "0 ready, 1 running, 2 finished"),
         Sig("pid", 24, 8, False, 1, "", "process id mod 256 (tells restarts apart)"),
+        Sig(
+            "mac",
+            32,
+            32,
+            False,
+            1,
+            "",
+            "truncated HMAC-SHA256 over data ID and bytes 0..3 "
+            "with the node's hello key (e2e.mac), else 0",
+        ),
     ),
     RUN_START.name: (Sig("t0_ns", 0, 64, False, 1, "ns", "run time zero, Unix time (ns)"),),
+    RUN_AUTH.name: (
+        Sig(
+            "mac",
+            0,
+            64,
+            False,
+            1,
+            "",
+            "truncated HMAC-SHA256 over data ID and RunStart's "
+            "8 bytes with the start key (e2e.mac)",
+        ),
+    ),
+    LEADER_AUTH.name: (
+        Sig("tick", 0, 16, False, 1, "", "tick (mod 65536) of the LeaderState/LeaderRef pair"),
+        Sig(
+            "mac",
+            16,
+            48,
+            False,
+            1,
+            "",
+            "truncated HMAC-SHA256 over data ID, the full tick "
+            "and the pair's 16 bytes with the leader's state key (e2e.mac)",
+        ),
+    ),
+    VEHICLE_AUTH.name: (
+        Sig("tick", 0, 16, False, 1, "", "tick (mod 65536) of the VehicleState/PlantStatus pair"),
+        Sig(
+            "mac",
+            16,
+            48,
+            False,
+            1,
+            "",
+            "truncated HMAC-SHA256 over data ID, the full tick "
+            "and the pair's 16 bytes with the plant's state key (e2e.mac)",
+        ),
+    ),
     COMMAND.name: (
         Sig("crc", 0, 8, False, 1, "", "CRC-8 SAE J1850 over data ID and bytes 1..7"),
         Sig("alive", 8, 4, False, 1, "", "E2E alive counter"),
@@ -114,9 +165,11 @@ def _message(kind: FrameKind, vehicle: int) -> list[str]:
     for s in LAYOUTS[kind.name]:
         lo, hi = limits(s)
         sign = "-" if s.signed else "+"
+        # Raw integers exactly (a 64-bit MAC's maximum does not survive 10 digits).
+        rng = f"{int(lo)}|{int(hi)}" if s.scale == 1 else f"{_fmt(lo)}|{_fmt(hi)}"
         out.append(
             f" SG_ {s.name} : {s.start}|{s.length}@1{sign} ({_fmt(s.scale)},0) "
-            f'[{_fmt(lo)}|{_fmt(hi)}] "{s.unit}" Vector__XXX'
+            f'[{rng}] "{s.unit}" Vector__XXX'
         )
     return out
 

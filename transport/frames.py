@@ -127,12 +127,14 @@ class Command:
 
 @dataclass(frozen=True)
 class NodeHello:
-    """A node's liveness report to the supervisor (role codes in :data:`ROLES`)."""
+    """A node's liveness report to the supervisor (role codes in :data:`ROLES`) and its MAC
+    (0: none)."""
 
     role: int
     index: int
     state: int
     pid: int
+    mac: int = 0
 
 
 @dataclass(frozen=True)
@@ -142,11 +144,38 @@ class RunStart:
     t0_ns: int
 
 
+@dataclass(frozen=True)
+class RunStartAuth:
+    """The MAC of the ``RunStart`` sent just before it (:mod:`transport.secoc`)."""
+
+    mac: int
+
+
+@dataclass(frozen=True)
+class LeaderAuth:
+    """The MAC of the leader's pair of ``tick`` (mod 65536) (:mod:`transport.secoc`)."""
+
+    tick: int
+    mac: int
+
+
+@dataclass(frozen=True)
+class VehicleAuth:
+    """The MAC of follower ``vehicle``'s pair of ``tick`` (mod 65536)."""
+
+    vehicle: int
+    tick: int
+    mac: int
+
+
 #: Role codes of :class:`NodeHello`.
 ROLES = {"leader": 1, "plant": 2, "controller": 3, "proxy": 4, "logger": 5}
 ROLE_NAMES = {v: k for k, v in ROLES.items()}
 
-Frame = LeaderState | LeaderRef | VehicleState | PlantStatus | Command | NodeHello | RunStart
+Frame = (
+    LeaderState | LeaderRef | VehicleState | PlantStatus | Command | NodeHello | RunStart
+    | RunStartAuth | LeaderAuth | VehicleAuth
+)  # fmt: skip
 
 _KIND = {
     LeaderState: ids.LEADER_STATE,
@@ -156,6 +185,9 @@ _KIND = {
     Command: ids.COMMAND,
     NodeHello: ids.NODE_HELLO,
     RunStart: ids.RUN_START,
+    RunStartAuth: ids.RUN_AUTH,
+    LeaderAuth: ids.LEADER_AUTH,
+    VehicleAuth: ids.VEHICLE_AUTH,
 }
 _CLASS = {kind.name: cls for cls, kind in _KIND.items()}
 

@@ -71,24 +71,35 @@ LEADER_REF = FrameKind("LeaderRef", 0x101, False, 8, 10, "Leader", "leader/ref")
 VEHICLE_STATE = FrameKind("VehicleState", 0x200, True, 8, 10, "Plant", "vehicle/{i}/state")
 PLANT_STATUS = FrameKind("PlantStatus", 0x280, True, 8, 10, "Plant", "vehicle/{i}/status")
 COMMAND = FrameKind("Command", 0x300, True, 8, 10, "Controller", "vehicle/{i}/command")
+# SecOC authenticators of the state pairs (``e2e.mac``): a state pair fills its 16 bytes, so
+# its MAC travels in a third frame, sent right after it.
+LEADER_AUTH = FrameKind("LeaderAuth", 0x102, False, 8, 10, "Leader", "leader/auth")
+VEHICLE_AUTH = FrameKind("VehicleAuth", 0x380, True, 8, 10, "Plant", "vehicle/{i}/auth")
 
 # Run control: low identifiers win CAN arbitration. Not forwarded by the DoS proxy.
-NODE_HELLO = FrameKind("NodeHello", 0x010, False, 4, 100, "Node", "control/hello")
+NODE_HELLO = FrameKind("NodeHello", 0x010, False, 8, 100, "Node", "control/hello")
 RUN_START = FrameKind("RunStart", 0x011, False, 8, 0, "Supervisor", "control/start")
+#: The start's authenticator (``e2e.mac``), sent right after it.
+RUN_AUTH = FrameKind("RunStartAuth", 0x012, False, 8, 0, "Supervisor", "control/start_auth")
 
 KINDS: tuple[FrameKind, ...] = (
     NODE_HELLO,
     RUN_START,
+    RUN_AUTH,
     LEADER_STATE,
     LEADER_REF,
+    LEADER_AUTH,
     VEHICLE_STATE,
     PLANT_STATUS,
     COMMAND,
+    VEHICLE_AUTH,
 )
 #: Frames the DoS proxy forwards from the controller side to the plant side.
 TO_PLANT: tuple[FrameKind, ...] = (COMMAND,)
 #: Frames the DoS proxy forwards from the plant side to the controller side.
-TO_CONTROLLER: tuple[FrameKind, ...] = (LEADER_STATE, LEADER_REF, VEHICLE_STATE, PLANT_STATUS)
+TO_CONTROLLER: tuple[FrameKind, ...] = (
+    LEADER_STATE, LEADER_REF, LEADER_AUTH, VEHICLE_STATE, PLANT_STATUS, VEHICLE_AUTH,
+)  # fmt: skip
 
 
 def lookup(can_id: int) -> tuple[FrameKind, int]:
@@ -147,5 +158,7 @@ def e2e_data_id(vehicle: int, kind: FrameKind = COMMAND) -> int:
 #: E2E-protected frames that also protect the state frame sent just before them (the state
 #: fills its 8 bytes): protected kind -> companion kind.
 PAIRS: dict[FrameKind, FrameKind] = {LEADER_REF: LEADER_STATE, PLANT_STATUS: VEHICLE_STATE}
+#: The authenticator frame of each pair (by the kind that closes the pair).
+AUTHS: dict[FrameKind, FrameKind] = {LEADER_REF: LEADER_AUTH, PLANT_STATUS: VEHICLE_AUTH}
 #: Byte that carries the CRC, per protected kind.
 CRC_BYTE: dict[str, int] = {COMMAND.name: 0, LEADER_REF.name: 7, PLANT_STATUS.name: 1}

@@ -48,6 +48,10 @@ SEEN_TICKS = 32
 ATTACK_TICKS = 100
 #: On an alert for tick ``s`` the plant holds the input accepted for tick ``s - 2`` or before.
 ALARM_MARGIN = 2
+#: A link's frames in one period beyond this many periods' worth are a flood (an alert).
+RATE_FACTOR = 4
+#: Alert kinds, as :class:`ReceiverCounts` counts them.
+ALERT_KINDS = ("conflict", "mac", "rate")
 
 
 @dataclass
@@ -71,6 +75,15 @@ class ReceiverCounts:
     conflict: int = 0
     #: Valid frames not used because the link was treated as attacked (``ATTACK_TICKS``).
     quarantined: int = 0
+    #: Intrusion alerts: more frames of the link in one period than its sender sends in
+    #: ``RATE_FACTOR`` periods (a flood of replayed or forged frames; the link is then
+    #: treated as attacked).
+    rate: int = 0
+
+    @property
+    def alerts(self) -> int:
+        """Security alerts: conflicting valid frames, failed MACs, floods."""
+        return self.conflict + self.mac + self.rate
 
     @property
     def invalid(self) -> int:
@@ -168,6 +181,10 @@ class CommandReceiver:
     _attacked_until: int = field(init=False, default=-1)
     #: An alert not yet acted on: the sequence number it concerns.
     _alarm: int | None = field(init=False, default=None)
+    #: Frames of the link since the last tick (the flood check), and the last full tick
+    #: a frame was checked against.
+    _n_frames: int = field(init=False, default=0)
+    _now: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
         self._link = _Link(CounterCheck(self.max_delta), StateMachine(self.sm))
@@ -192,6 +209,9 @@ class CommandReceiver:
         """
         if raw.can_id != self.can_id:
             return None
+        self._n_frames += 1
+        if expect_seq is not None:
+            self._now = expect_seq
         link = self._link
         cmd = link.decode(raw.can_id, raw.data)
         if cmd is None:
@@ -257,6 +277,13 @@ class CommandReceiver:
         cmd = self._pending
         self._pending = None
         self._link.end_period()
+        if self._n_frames > RATE_FACTOR:
+            # A flood: whichever frame came first may be a forger's; treated as a conflict.
+            self._link.counts.rate += 1
+            self._attacked_until = max(self._attacked_until, self._now + ATTACK_TICKS)
+            if cmd is not None:
+                self._alarm = cmd.seq
+        self._n_frames = 0
         was_timed_out = bool(self.monitor.timed_out[0])
         if self._alarm is not None:
             # One of the two frames of that tick was forged, and the one applied may be it:
@@ -315,8 +342,16 @@ class StateReceiver:
     """A controller's receiver of the leader's and some followers' state pairs.
 
     Each source sends its state frame, then the frame that protects the pair (``LeaderRef``,
-    ``PlantStatus``); :meth:`on_frame` returns a :class:`Heard` when such a pair passes
-    every check and the source's state machine is VALID.
+    ``PlantStatus``) and, with ``keys``, the pair's authenticator (``LeaderAuth``,
+    ``VehicleAuth``); :meth:`on_frame` returns a :class:`Heard` when a pair passes every
+    check and the source's state machine is VALID.
+
+    Intrusion detection, per source: a second valid (CRC, MAC if any) pair for a tick with
+    other data (``conflict``), a pair whose MAC never comes or fails (``mac``), more frames in
+    a period than :data:`RATE_FACTOR` periods' worth (``rate``). A conflict or a flood makes
+    the source's link attacked for :data:`ATTACK_TICKS`: its pairs are not used
+    (``quarantined``), so the controller's stale-measurement rule takes over (prediction,
+    adaptation frozen) instead of computing with whichever pair came first.
 
     Parameters
     ----------
@@ -326,6 +361,8 @@ class StateReceiver:
         Largest accepted alive-counter increment.
     sm
         Thresholds of the E2E state machines (one per source).
+    keys
+        Per source (0: the leader), the key of its pairs' MACs; ``None``: pairs carry none.
     """
 
     sources: tuple[int, ...]
@@ -336,19 +373,37 @@ class StateReceiver:
     #: A pair up to this many ticks old is still used if it is newer than the last one (it
     #: came late: the controller computes with the newest genuine state it has).
     max_late: int = 3
+    keys: dict[int, bytes] | None = None
     links: dict[int, _Link] = field(init=False)
 
     def __post_init__(self) -> None:
         self.links = {j: _Link(CounterCheck(self.max_delta), StateMachine(self.sm))
                       for j in (0, *self.sources)}  # fmt: skip
+        if self.keys is not None and set(self.keys) != set(self.links):
+            raise ValueError(f"keys for sources {sorted(self.keys)}, need {sorted(self.links)}")
         self._state_ids = {ids.LEADER_STATE.can_id(): 0}
         self._state_ids |= {ids.VEHICLE_STATE.can_id(j): j for j in self.sources}
         self._status_ids = {ids.LEADER_REF.can_id(): 0}
         self._status_ids |= {ids.PLANT_STATUS.can_id(j): j for j in self.sources}
+        self._auth_ids: dict[int, int] = {}
+        if self.keys is not None:
+            self._auth_ids = {ids.LEADER_AUTH.can_id(): 0}
+            self._auth_ids |= {ids.VEHICLE_AUTH.can_id(j): j for j in self.sources}
         # Per source, the last state frame of each pair tag (tick mod 4), with its time.
         self._pending: dict[int, dict[int, tuple[int, bytes]]] = {j: {} for j in self.links}
         self._last: dict[int, int] = dict.fromkeys(self.links, -1)  # tick last used
         self._waiting: dict[int, dict[int, RawFrame]] = {j: {} for j in self.links}
+        # MACs: checked pairs waiting for their authenticator, and authenticators waiting
+        # for their pair, by source and tick (mod 65536).
+        self._unauth: dict[int, dict[int, list[_Checked]]] = {j: {} for j in self.links}
+        self._auths: dict[int, dict[int, list[int]]] = {j: {} for j in self.links}
+        # Intrusion checks: the data of valid pairs by source and tick, frames this period,
+        # the tick until which a source's link is treated as attacked.
+        self._seen: dict[int, dict[int, set[bytes]]] = {j: {} for j in self.links}
+        self._n_frames: dict[int, int] = dict.fromkeys(self.links, 0)
+        self._attacked_until: dict[int, int] = dict.fromkeys(self.links, -1)
+        self._now = 0
+        self._per_period = 3 if self.keys is not None else 2
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Frames seen per source (``"0"``: the leader), by outcome."""
@@ -359,6 +414,10 @@ class StateReceiver:
         """Each source's state-machine state."""
         return {j: link.sm.state.value for j, link in self.links.items()}
 
+    def attacked(self, source: int, tick: int) -> bool:
+        """Whether ``source``'s link is treated as attacked at ``tick`` (after an alert)."""
+        return tick < self._attacked_until[source]
+
     def on_frame(self, raw: RawFrame, expect_tick: int) -> Heard | None:
         """Check one received frame; a :class:`Heard` when it completes a usable pair.
 
@@ -367,8 +426,10 @@ class StateReceiver:
         each other; a status whose state never comes is lost, one that pairs with a state
         it does not protect (the CRC fails) is an error: never a state of another tick.
         """
+        self._now = expect_tick
         j = self._state_ids.get(raw.can_id)
         if j is not None:
+            self._n_frames[j] += 1
             tag = (raw.data[_TAG_BYTE] >> _TAG_SHIFT) & _TAG_MASK if len(raw.data) == 8 else -1
             self._pending[j][tag] = (raw.t_ns, raw.data)
             waiting = self._waiting[j].pop(tag, None)  # its status came first
@@ -377,7 +438,9 @@ class StateReceiver:
             return self._pair(j, waiting, raw.data, expect_tick)
         j = self._status_ids.get(raw.can_id)
         if j is None:
-            return None
+            j = self._auth_ids.get(raw.can_id)
+            return None if j is None else self._on_auth(j, raw, expect_tick)
+        self._n_frames[j] += 1
         tick = frames.peek_tick(raw.can_id, raw.data)  # unchecked: which tick it claims
         if tick is None:
             self.links[j].error("length")
@@ -401,12 +464,61 @@ class StateReceiver:
             return None
         assert isinstance(st, frames.LeaderRef | frames.PlantStatus)
         assert isinstance(xs, frames.LeaderState | frames.VehicleState)
+        c = _Checked(st, xs, state + raw.data)
+        if self.keys is None:
+            return self._use(j, c, expect_tick)
+        tick = expect_tick - ((expect_tick - st.tick) % 65536)
+        macs = self._auths[j].get(st.tick, [])
+        for mac in macs:
+            if secoc.verify_pair(self.keys[j], j, tick, state, raw.data, mac):
+                macs.remove(mac)
+                return self._use(j, c, expect_tick)
+        # Its authenticator may still come (zenoh delivers each key on its own).
+        self._unauth[j].setdefault(st.tick, []).append(c)
+        return None
+
+    def _on_auth(self, j: int, raw: RawFrame, expect_tick: int) -> Heard | None:
+        """An authenticator of source ``j``: completes a checked pair it authenticates."""
+        assert self.keys is not None
+        self._n_frames[j] += 1
+        link = self.links[j]
+        a = link.decode(raw.can_id, raw.data)
+        if a is None:
+            return None
+        assert isinstance(a, frames.LeaderAuth | frames.VehicleAuth)
+        tick = expect_tick - ((expect_tick - a.tick) % 65536)
+        parked = self._unauth[j].get(a.tick, [])
+        for c in parked:
+            if secoc.verify_pair(self.keys[j], j, tick, c.data[:8], c.data[8:], a.mac):
+                parked.remove(c)
+                return self._use(j, c, expect_tick)
+        macs = self._auths[j].setdefault(a.tick, [])
+        if len(macs) < 2 * RATE_FACTOR:
+            macs.append(a.mac)
+        return None
+
+    def _use(self, j: int, c: _Checked, expect_tick: int) -> Heard | None:
+        """A pair that passed its CRC (and MAC): the intrusion, freshness and E2E checks."""
+        link = self.links[j]
+        st = c.status
         age = (expect_tick - st.tick) % 65536
         tick = expect_tick - age
+        seen = self._seen[j].get(st.tick)
+        if seen is None:
+            self._seen[j][st.tick] = {c.data}
+            while len(self._seen[j]) > SEEN_TICKS:
+                del self._seen[j][next(iter(self._seen[j]))]
+        elif c.data not in seen:  # two valid pairs of one tick: one is not the source's
+            seen.add(c.data)
+            link.counts.conflict += 1
+            self._attacked_until[j] = max(self._attacked_until[j], expect_tick + ATTACK_TICKS)
         # Fresh, or late but newer than what was used: genuine and the newest there is. A
         # replayed or older pair is stale: never used, and it does not move the counter.
         if age > self.max_late or tick <= self._last[j]:
             link.counts.stale += 1
+            return None
+        if self.attacked(j, expect_tick):
+            link.counts.quarantined += 1
             return None
         if not link.result(link.counter_status(st.alive)):
             return None
@@ -414,9 +526,31 @@ class StateReceiver:
         if age:
             link.counts.late += 1
         self._last[j] = tick
+        xs = c.state
         return Heard(j, tick, (xs.p_m, xs.v_mps, xs.a_mps2), st)
 
     def end_period(self) -> None:
-        """Close a control period: a source without a checked pair had no new data."""
-        for link in self.links.values():
+        """Close a control period: a source without a checked pair had no new data; pairs
+        whose authenticator did not come in time failed their MAC; a flood is an alert."""
+        now16 = self._now % 65536
+        for j, link in self.links.items():
+            if self.keys is not None:
+                for t16 in [t for t in self._unauth[j] if (now16 - t) % 65536 > self.max_late]:
+                    for _ in self._unauth[j].pop(t16):
+                        link.error("mac")
+                for t16 in [t for t in self._auths[j] if (now16 - t) % 65536 > self.max_late]:
+                    del self._auths[j][t16]
+            if self._n_frames[j] > RATE_FACTOR * self._per_period:
+                link.counts.rate += 1
+                self._attacked_until[j] = max(self._attacked_until[j], self._now + ATTACK_TICKS)
+            self._n_frames[j] = 0
             link.end_period()
+
+
+@dataclass(frozen=True)
+class _Checked:
+    """A state pair that passed its CRC: the two frames and their 16 bytes."""
+
+    status: frames.LeaderRef | frames.PlantStatus
+    state: frames.LeaderState | frames.VehicleState
+    data: bytes

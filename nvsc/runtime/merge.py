@@ -64,6 +64,9 @@ def _rx_counts(c: dict[str, int] | None) -> dict[str, Any]:
         "stale": c.get("stale", 0),
         "sm_rejected": c.get("sm_rejected", 0),
         "late": c.get("late", 0),
+        "conflict": c.get("conflict", 0),
+        "rate": c.get("rate", 0),
+        "quarantined": c.get("quarantined", 0),
         "invalid_by_reason": {r: c.get(r, 0) for r in REASONS},
     }
 
@@ -222,23 +225,37 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
             "stale": c.get("stale", 0),
             "sm_rejected": c.get("sm_rejected", 0),
             "conflict": c.get("conflict", 0),
+            "rate": c.get("rate", 0),
             "quarantined": c.get("quarantined", 0),
             "invalid_by_reason": {r: c.get(r, 0) for r in REASONS},
         }
-        sid, tid = ids.VEHICLE_STATE.can_id(v), ids.PLANT_STATUS.can_id(v)
+        # A pair is two frames, three with its authenticator (e2e.mac).
+        per_pair = 3 if setup.scenario.e2e.mac else 2
+        sids = [k.can_id(v) for k in (ids.VEHICLE_STATE, ids.PLANT_STATUS, ids.VEHICLE_AUTH)]
         links[f"state/{v}"] = {
-            "sent": 2 * int(np.isfinite(x[:, v - 1, 0]).sum()),
-            "forwarded": fwd.get(sid, 0) + fwd.get(tid, 0),
-            "dropped": drp.get(sid, 0) + drp.get(tid, 0),
+            "sent": per_pair * int(np.isfinite(x[:, v - 1, 0]).sum()),
+            "forwarded": sum(fwd.get(c, 0) for c in sids),
+            "dropped": sum(drp.get(c, 0) for c in sids),
             **_rx_counts(state_counts.get(v)),
         }
     lead = journals.get("leader")
+    lids = [k.can_id() for k in (ids.LEADER_STATE, ids.LEADER_REF, ids.LEADER_AUTH)]
     links["leader"] = {
-        "sent": 2 * len(lead.get("/tick")) if lead else 0,
-        "forwarded": fwd.get(ids.LEADER_STATE.can_id(), 0) + fwd.get(ids.LEADER_REF.can_id(), 0),
+        "sent": per_pair * len(lead.get("/tick")) if lead else 0,
+        "forwarded": sum(fwd.get(c, 0) for c in lids),
         "dropped": 0,
         **_rx_counts(state_counts.get(0)),
     }
+    # Security alerts (docs/security.md): what each receiver raised, by kind and link.
+    alerts = sorted(
+        (r for jd in journals.values() for _, r in jd.get("/alert")),
+        key=lambda r: (r["t_ns"], r["receiver"], r["link"]),
+    )  # fmt: skip
+    by_kind: dict[str, int] = {}
+    by_link: dict[str, int] = {}
+    for r in alerts:
+        by_kind[r["kind"]] = by_kind.get(r["kind"], 0) + int(r["n"])
+        by_link[r["link"]] = by_link.get(r["link"], 0) + int(r["n"])
     raw = journals.get("logger")
     load: dict[str, Any] = {}
     if raw is not None:
@@ -284,6 +301,12 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
             if d["link"] == "command"
         },
         "frames_dropped": len(drops),
+        "security": {
+            "alerts": sum(by_kind.values()),
+            "by_kind": dict(sorted(by_kind.items())),
+            "by_link": dict(sorted(by_link.items())),
+            "first": alerts[0] if alerts else None,
+        },
         "faults": dict(proxy_counts.get("faults", {})),
         "cpu_s": {
             name: round(float(jd.get("/end")[0][1].get("cpu_run_s", 0.0)), 3)
@@ -358,6 +381,10 @@ def write_run_log(path: Path, merged: Merged, scenario_toml: str, meta: dict[str
             cid = w.channel("/dos/drops", "nvsc.Drop")
             for _, r in proxy.get("/drop"):
                 w.write(cid, max(0, int(r["t_run_ns"])), r)
+        al = w.channel("/security/alerts", "nvsc.SecurityAlert")
+        for r in sorted((r for jd in j.values() for _, r in jd.get("/alert")),
+                        key=lambda r: (r["t_ns"], r["receiver"], r["link"])):  # fmt: skip
+            w.write(al, max(0, int(r["t_ns"])), r)
         ev = w.channel("/plant/events", "nvsc.PlantEvent")
         events = sorted(
             ((r["t_ns"], int(jd.meta.get("index", "0")), r)

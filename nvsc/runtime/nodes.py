@@ -52,7 +52,7 @@ from plants.deadline import DeadlineMonitor
 from transport import frames, ids, quant, secoc
 from transport.base import RawFrame, Transport
 from transport.e2e import SmConfig
-from transport.receiver import CommandReceiver, StateReceiver
+from transport.receiver import ALERT_KINDS, CommandReceiver, StateReceiver
 
 HELLO_PERIOD_S = 0.1
 #: The proxy's journal heartbeat (ns).
@@ -111,8 +111,17 @@ class Node(ABC):
         self._all: tuple[tuple[str, Transport], ...] = ()
         self.journal: Journal | None = None
         self.clock: RunClock | None = None
-        #: RunStart frames ignored while waiting (undecodable, or an implausible time zero).
+        #: RunStart frames ignored while waiting (undecodable, an implausible time zero, or
+        #: without a valid MAC when ``e2e.mac``).
         self.ignored_starts = 0
+        #: The link keys this node may use (``e2e.mac``): given by its host (the supervisor's
+        #: key file), else derived from the run key when first needed.
+        self.keys: secoc.KeyRing | None = None
+        #: Security alerts journalled so far, per link and kind.
+        self._alerts: dict[tuple[str, str], int] = {}
+        # Start frames and authenticators seen while waiting (the last few of each).
+        self._starts: list[bytes] = []
+        self._start_auths: list[frames.RunStartAuth] = []
 
     @property
     def name(self) -> str:
@@ -136,6 +145,11 @@ class Node(ABC):
         for the start, run every tick, close (even on errors)."""
         try:
             chans = self.channels()
+            start_ids = {ids.RUN_START.can_id()}
+            if self.mac:  # the start's authenticator comes where the start does
+                chans = {c: (w if w is None or not w & start_ids else w | {ids.RUN_AUTH.can_id()})
+                         for c, w in chans.items()}  # fmt: skip
+                self._load_keys()
             self.start_channel = next(iter(chans))
             self.ports = self.bus.open_sides(tuple(chans), chans)
             self._all = tuple(self.ports.items())  # what recv_any waits on, built once
@@ -183,6 +197,42 @@ class Node(ABC):
         """The channel of ``vehicle``'s frames on ``side`` (one per side when shared)."""
         return self.bus.channel(side, vehicle)
 
+    @property
+    def mac(self) -> bool:
+        """Whether the run authenticates its frames (``e2e.mac``)."""
+        return self.setup.scenario.e2e.mac
+
+    def links(self) -> set[str]:
+        """The links whose keys this node needs (:mod:`transport.secoc` names): its hellos,
+        the start, and what it sends or checks."""
+        return {secoc.hello_link(self.role, self.index), secoc.START_LINK}
+
+    def _load_keys(self) -> None:
+        if self.keys is None:  # alone (``nvsc node`` without --keys): from the run key
+            run_key = secoc.load_key(self.setup.scenario.e2e.mac_key_file)
+            self.keys = secoc.KeyRing.from_run_key(run_key)
+        # Only this node's keys stay (a missing one fails here, before the start).
+        self.keys = self.keys.restrict(self.links())
+
+    def key_of(self, link: str) -> bytes | None:
+        """The key of ``link`` (``None`` without ``e2e.mac``)."""
+        if not self.mac:
+            return None
+        if self.keys is None:
+            self._load_keys()
+        assert self.keys is not None
+        return self.keys.key(link)
+
+    def log_alerts(self, k: int, link: str, counts: Any) -> None:
+        """Journal the security alerts a receiver's counts (``ReceiverCounts``) gained."""
+        for kind in ALERT_KINDS:
+            n = int(getattr(counts, kind))
+            was = self._alerts.get((link, kind), 0)
+            if n > was:
+                self._alerts[(link, kind)] = n
+                self.log("/alert", {"k": k, "t_ns": self.tick_ns(k), "link": link,
+                                    "kind": kind, "n": n - was, "receiver": self.name})  # fmt: skip
+
     def on_close(self) -> None:  # noqa: B027 - an optional hook
         """Hook: the last records, just before the journal closes (even after an error)."""
 
@@ -192,6 +242,9 @@ class Node(ABC):
     def hello(self, state: int) -> None:
         """Announce this node on each of its sides."""
         f = frames.NodeHello(frames.ROLES[self.role], self.index, state, os.getpid() % 256)
+        key = self.key_of(secoc.hello_link(self.role, self.index))
+        if key is not None:
+            f = secoc.authenticate_hello(key, f)
         for t in self._hello_ports:
             try:
                 t.send_frame(f)
@@ -228,22 +281,49 @@ class Node(ABC):
             if got is None:
                 continue
             side, f = got
-            if side == start_side and f.can_id == ids.RUN_START.can_id():
-                try:
-                    start = frames.decode(f.can_id, f.data)
-                except NvscError:
-                    self.ignored_starts += 1
-                    continue
-                assert isinstance(start, frames.RunStart)
-                if abs(start.t0_ns - time.time_ns()) > START_WINDOW_NS:
-                    # Not the supervisor's (it starts a run half a second ahead): a forger's
-                    # or another run's; hosts' clocks differ by far less.
-                    self.ignored_starts += 1
-                    continue
-                self.on_start_frame(f)
-                return RunClock.start(start.t0_ns, self.speed)
+            if side == start_side and f.can_id in (ids.RUN_START.can_id(), ids.RUN_AUTH.can_id()):
+                t0 = self._start_of(f)
+                if t0 is not None:
+                    self.on_start_frame(f)
+                    return RunClock.start(t0, self.speed)
+                continue
             self.on_early_frame(side, f)
         raise RunAborted(f"{self.name}: stopped before the start")
+
+    def _start_of(self, f: RawFrame) -> int | None:
+        """Run time zero (Unix ns) once ``f`` completes a valid start (a ``RunStart``, and
+        with ``e2e.mac`` its authenticator), else ``None`` (a forged or implausible one
+        counts in :attr:`ignored_starts`)."""
+        try:
+            fr = frames.decode(f.can_id, f.data)
+        except NvscError:
+            self.ignored_starts += 1
+            return None
+        if isinstance(fr, frames.RunStart):
+            if abs(fr.t0_ns - time.time_ns()) > START_WINDOW_NS:
+                # Not the supervisor's (it starts a run half a second ahead): a forger's or
+                # another run's; hosts' clocks differ by far less.
+                self.ignored_starts += 1
+                return None
+            if not self.mac:
+                return fr.t0_ns
+            self._starts = [*self._starts[-7:], f.data]
+        elif isinstance(fr, frames.RunStartAuth) and self.mac:
+            self._start_auths = [*self._start_auths[-7:], fr]
+        else:
+            return None
+        key = self.key_of(secoc.START_LINK)
+        assert key is not None
+        for data in self._starts:
+            for auth in self._start_auths:
+                if secoc.verify_start(key, data, auth):
+                    self.ignored_starts += sum(d != data for d in self._starts)  # unverified
+                    return int.from_bytes(data, "little")
+        if isinstance(fr, frames.RunStartAuth) or self._start_auths:
+            # An authenticator that matches no start (or a start none matches, once one
+            # came): somebody without the key.
+            self.ignored_starts += 1
+        return None
 
     def on_start_frame(self, f: RawFrame) -> None:  # noqa: B027 - an optional hook
         """Hook: the start frame itself (the logger records it)."""
@@ -277,8 +357,12 @@ class LeaderNode(Node):
     def channels(self) -> dict[str, set[int] | None]:
         return {self.ch("plant", 0): {ids.RUN_START.can_id()}}
 
+    def links(self) -> set[str]:
+        return super().links() | {secoc.state_link(0)}
+
     def main(self, clock: RunClock, stop: threading.Event) -> Body:
         port = self.ports[self.ch("plant", 0)]
+        key = self.key_of(secoc.state_link(0))
         n_sub = self.setup.n_sub
         x0 = self.setup.leader.x[::n_sub][: self.n_ticks]
         f0 = self.setup.leader.f0[::n_sub][: self.n_ticks]
@@ -297,6 +381,8 @@ class LeaderNode(Node):
             port.send_pair(
                 frames.LeaderState(p, v, a, tag=k % 4),
                 frames.LeaderRef(quant.f0(float(f0[k])), k % 65536, alive=k % 16),
+                key,
+                k,
             )
             self.log("/tick", {"k": k, "late_ns": late, "busy_ns": time.monotonic_ns() - t_send})
 
@@ -355,6 +441,9 @@ class PlantNode(Node):
             (self.ch("plant", i - 1), {self.radar_id()}),
         )
 
+    def links(self) -> set[str]:
+        return super().links() | {secoc.command_link(self.index), secoc.state_link(self.index)}
+
     def radar_id(self) -> int:
         """The frame the range sensor reads: the predecessor's state on the plant side,
         which the DoS proxy never touches (it stands for physics, not communication)."""
@@ -380,8 +469,8 @@ class PlantNode(Node):
         monitor = DeadlineMonitor.start(
             1, 0, pc.deadline_periods * s.period_ns, pc.timeout_action, pc.substitute_value_mps2
         )
-        e2e = s.scenario.e2e
-        key = secoc.load_key(e2e.mac_key_file) if e2e.mac else None
+        key = self.key_of(secoc.command_link(i))
+        state_key = self.key_of(secoc.state_link(i))
         rx = CommandReceiver(i, monitor, max_delta_of(s), sm_config(s), key)
         self.receiver = rx
         wait_ns = round(s.scenario.bus.command_wait * s.period_ns)
@@ -401,7 +490,7 @@ class PlantNode(Node):
                 t_wake = time.monotonic_ns()
                 p, v, a = (float(c) for c in quant.state(x[0]))
                 port.send_pair(frames.VehicleState(i, p, v, a, tag=k % 4),
-                               rx.status(tick=k, u_applied=u_prev))  # fmt: skip
+                               rx.status(tick=k, u_applied=u_prev), state_key, k)  # fmt: skip
                 t_sent = time.monotonic_ns()
                 cmd = None
                 rx_ns = -1
@@ -443,9 +532,10 @@ class PlantNode(Node):
                     )
                 if rx.state != sm_was:
                     self.log("/e2e", {"k": k, "source": i, "state": rx.state})
-                if rx.counts.conflict > alerts:
-                    alerts = rx.counts.conflict
+                if rx.counts.alerts > alerts:
+                    alerts = rx.counts.alerts
                     self.log("/event", {"k": k, "kind": "intrusion", "t_ns": t_k})
+                    self.log_alerts(k, secoc.command_link(i), rx.counts)
                 now_out = bool(monitor.timed_out[0])
                 if now_out and not was:
                     self.log("/event", {"k": k, "kind": "timeout", "t_ns": t_k})
@@ -494,12 +584,27 @@ class ControllerNode(Node):
         i = self.index
         alpha = self.setup.topology.alpha[i]
         others = [j for j in range(1, self.setup.n + 1) if alpha[j] > 0 and j != i]
-        pair = (ids.VEHICLE_STATE, ids.PLANT_STATUS)
+        pair: tuple[ids.FrameKind, ...] = (ids.VEHICLE_STATE, ids.PLANT_STATUS)
+        lead = {ids.LEADER_STATE.can_id(), ids.LEADER_REF.can_id()}
+        if self.mac:
+            pair += (ids.VEHICLE_AUTH,)
+            lead.add(ids.LEADER_AUTH.can_id())
         return _union(
             (self.ch("ctrl", i), {ids.RUN_START.can_id()} | {k.can_id(i) for k in pair}),
-            (self.ch("ctrl", 0), {ids.LEADER_STATE.can_id(), ids.LEADER_REF.can_id()}),
+            (self.ch("ctrl", 0), lead),
             *((self.ch("ctrl", j), {k.can_id(j) for k in pair}) for j in others),
         )
+
+    def listens_to(self) -> list[int]:
+        """The sources whose states this controller uses: the leader (0), itself and its
+        neighbours."""
+        i, n = self.index, self.setup.n
+        alpha = self.setup.topology.alpha[i]
+        return [0, *sorted({i} | {j for j in range(1, n + 1) if alpha[j] > 0})]
+
+    def links(self) -> set[str]:
+        return (super().links() | {secoc.command_link(self.index)}
+                | {secoc.state_link(j) for j in self.listens_to()})  # fmt: skip
 
     #: Run time zero (Unix ns) of a run this controller joins late (a restart), else None.
     resume_t0_ns: int | None = None
@@ -529,12 +634,15 @@ class ControllerNode(Node):
         alpha = s.topology.alpha[i]
         nbrs = sorted({i} | {j for j in range(1, n + 1) if alpha[j] > 0})
         wait_ns = round(s.scenario.bus.sensor_wait * s.period_ns)
-        e2e = s.scenario.e2e
-        key = secoc.load_key(e2e.mac_key_file) if e2e.mac else None
+        key = self.key_of(secoc.command_link(i))
+        state_keys = None
+        if self.mac:
+            state_keys = {j: self.key_of(secoc.state_link(j)) for j in self.listens_to()}
         # A state frame pairs with its status only if they came within a period (wall time).
         rxs = StateReceiver(tuple(nbrs), max_delta_of(s), sm_config(s),
                             max_age_ns=round(self.period_ns / clock.speed),
-                            max_late=max_delta_of(s))  # fmt: skip
+                            max_late=max_delta_of(s), keys=state_keys)  # type: ignore[arg-type]  # fmt: skip
+        n_alerts = 0
         # Last states heard; the plants' initial states are known from the scenario.
         x_of = {j: quant.state(s.x_init[j - 1]) for j in nbrs}
         heard_k = dict.fromkeys([0, *nbrs], -1)
@@ -580,6 +688,11 @@ class ControllerNode(Node):
                         assert isinstance(h.status, frames.PlantStatus)
                         status[h.source], x_of[h.source] = h.status, np.array(h.x)
                 rxs.end_period()
+                alerts_now = sum(link.counts.alerts for link in rxs.links.values())
+                if alerts_now > n_alerts:
+                    n_alerts = alerts_now
+                    for j, link in rxs.links.items():
+                        self.log_alerts(k, secoc.state_link(j), link.counts)
                 sm_now = rxs.states()
                 if sm_now != sm_prev:
                     for j, st_j in sm_now.items():
@@ -702,7 +815,7 @@ class ProxyNode(Node):
         def attacked(cid: int, t_run: int) -> tuple[str, int] | None:
             kind, v = ids.lookup(cid)
             link = "command" if kind is ids.COMMAND else "state"
-            if kind in (ids.LEADER_STATE, ids.LEADER_REF):
+            if kind in (ids.LEADER_STATE, ids.LEADER_REF, ids.LEADER_AUTH):
                 return None
             w = windows.get((link, v))
             if w is None or not len(w):

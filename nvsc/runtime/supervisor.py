@@ -36,7 +36,7 @@ from nvsc.runtime.placement import PLACEMENTS, node_names
 from nvsc.runtime.placement import resolve as resolve_placement
 from nvsc.runtime.sched import Scheduler, Task
 from nvsc.setup import RunSetup
-from transport import frames, ids
+from transport import frames, ids, secoc
 from transport.base import Transport
 
 #: How long to wait for every node's first hello (s); the first start compiles the JIT.
@@ -172,8 +172,9 @@ def _pdeathsig() -> None:  # pragma: no cover - runs in the child before exec
 class _Hellos:
     """Collects ``NodeHello`` frames from the supervisor's endpoints."""
 
-    def __init__(self, ports: dict[str, Transport]) -> None:
+    def __init__(self, ports: dict[str, Transport], ring: secoc.KeyRing | None = None) -> None:
         self.ports = ports
+        self.ring = ring
         self.state: dict[tuple[str, int], int] = {}
         #: Hellos that are not a node of this run, or that carry another process's id (a
         #: forger's, or a stray process's): they make no node ready. Key -> frames.
@@ -205,6 +206,12 @@ class _Hellos:
             assert isinstance(h, frames.NodeHello)
             role = frames.ROLE_NAMES.get(h.role)
             key = (role or f"role{h.role}", h.index)
+            if self.ring is not None and (role is None or not secoc.verify_hello(
+                    self.ring.key(secoc.hello_link(role, h.index)), h)):  # fmt: skip
+                name = f"{_name(*key)} (no valid MAC)"
+                with self._lock:
+                    self.foreign[name] = self.foreign.get(name, 0) + 1
+                continue
             with self._lock:
                 want_pid = self._pid_byte.get(key)
                 if (role is None or (self._known is not None and key not in self._known)
@@ -475,10 +482,40 @@ class Supervisor:
         # cyclic GC pause the node threads for tens of ms: freeze it out of the collector.
         gc.collect()
         gc.freeze()
+        self._ring = None
+        self._keydir = None
+        if setup.scenario.e2e.mac:
+            # The run key stays here; every node process gets only its links' keys, in a
+            # file of its own in a private directory removed with the run.
+            self._ring = secoc.KeyRing.from_run_key(
+                secoc.load_key(setup.scenario.e2e.mac_key_file)
+            )  # fmt: skip
+            self._keydir = Path(tempfile.mkdtemp(prefix="nvsc-keys-"))
+        try:
+            return self._run_keyed(log_path, toml)
+        finally:
+            if self._keydir is not None:
+                shutil.rmtree(self._keydir, ignore_errors=True)
+
+    def _key_args(self, name: str, nodes: list[tuple[str, int]]) -> list[str]:
+        """``--keys FILE`` for a process hosting ``nodes`` (``e2e.mac``), else nothing."""
+        if self._ring is None or self._keydir is None:
+            return []
+        links: set[str] = set()
+        for role, index in nodes:
+            links |= NODES[role](self.setup, self.bus, index).links()
+        path = self._keydir / f"{name}.keys"
+        self._ring.restrict(links).write(path)
+        return ["--keys", str(path)]
+
+    def _run_keyed(self, log_path: Path | None, toml: Path) -> RunOutcome:
+        assert self.workdir is not None
+        setup = self.setup
+        wd = self.workdir
         hid = {ids.NODE_HELLO.can_id()}
         chans = self.bus.channels()
         ports = self.bus.open_sides(chans, dict.fromkeys(chans, hid))
-        hellos = _Hellos(ports)
+        hellos = _Hellos(ports, self._ring)
         old_switch = sys.getswitchinterval()
         if self.threads:
             # Nodes that wait on a bus must get the GIL back within a fraction of a period,
@@ -518,9 +555,15 @@ class Supervisor:
             t0 = time.time_ns() + round(START_LEAD_S * 1e9)
             self._t0_ns = t0
             self._toml = toml
+            start = frames.RunStart(t0)
+            auth = None
+            if self._ring is not None:
+                auth = secoc.start_auth(self._ring.key(secoc.START_LINK), frames.encode(start)[1])
             for _ in range(3):
                 for p in ports.values():
-                    p.send_frame(frames.RunStart(t0))
+                    p.send_frame(start)
+                    if auth is not None:
+                        p.send_frame(auth)
                 time.sleep(0.01)
             started = True
             wall0 = time.monotonic()
@@ -640,6 +683,8 @@ class Supervisor:
             sys.executable, "-m", "nvsc_cli", "node", "controller", str(toml), "--standby",
             str(ready), "--bus-json", self.bus.to_json(), "--speed", repr(self.speed),
             "--rt-priority", str(self.rt_priority),
+            # It may stand in for any controller.
+            *self._key_args(c.name, [("controller", i) for i in range(1, self.setup.n + 1)]),
         ]  # fmt: skip
         with c.stderr_path.open("wb") as err:
             c.proc = subprocess.Popen(
@@ -718,6 +763,8 @@ class Supervisor:
         journal = self.workdir / f"{c.name}.mcap"
         if self.threads:
             node = NODES[role](self.setup, self.bus, index, journal, self.speed)
+            if self._ring is not None:
+                node.keys = self._ring.restrict(node.links())
 
             def done(t: Task, node: Node = node, c: _Child = c) -> None:
                 c.error = t.error
@@ -736,6 +783,7 @@ class Supervisor:
             "--index", str(index), "--bus-json", self.bus.to_json(),
             "--journal", str(journal), "--speed", repr(self.speed),
             "--rt-priority", str(_priority_of(role, self.rt_priority)),
+            *self._key_args(c.name, [(role, index)]),
         ]  # fmt: skip
         env = self._node_env()
         with c.stderr_path.open("wb") as err:
@@ -760,7 +808,7 @@ class Supervisor:
             sys.executable, "-m", "nvsc_cli", "node", "host", str(toml),
             "--nodes", ",".join(names), "--bus-json", self.bus.to_json(),
             "--journal-dir", str(self.workdir), "--speed", repr(self.speed),
-            "--rt-priority", str(self.rt_priority),
+            "--rt-priority", str(self.rt_priority), *self._key_args(host, group),
         ]  # fmt: skip
         for name in names:  # a kept journal directory's old statuses are not this run's
             (self.workdir / f"{name}.exit").unlink(missing_ok=True)

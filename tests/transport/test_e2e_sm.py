@@ -198,6 +198,9 @@ def test_key_file_errors_name_the_file(tmp_path):
 
     short = tmp_path / "k"
     short.write_bytes(b"x" * 15)
+    with pytest.raises(ConfigError, match=r"k: e2e.mac_key_file: mode 0644: other users can"):
+        secoc.load_key(short)
+    short.chmod(0o600)
     with pytest.raises(ConfigError, match="15 bytes; needs >= 16"):
         secoc.load_key(short)
     with pytest.raises(ConfigError, match="cannot read"):

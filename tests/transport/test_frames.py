@@ -40,7 +40,8 @@ def test_dbc_is_current_and_readable_by_cantools():
     db = cantools.database.load_file(str(DBC_PATH))
     m = db.get_message_by_name("Command_5")
     assert m.frame_id == ids.COMMAND.can_id(5) and m.length == 8 and m.cycle_time == 10
-    assert len(db.messages) == 4 + 3 * (ids.MAX_FOLLOWERS + 1)  # + the per-vehicle channels'
+    # Run control (3), leader (3), per vehicle 4 kinds for every follower and a channel's.
+    assert len(db.messages) == 6 + 4 * (ids.MAX_FOLLOWERS + 1)
 
 
 @given(st.integers(0, 0xFFFF), st.binary(max_size=16))

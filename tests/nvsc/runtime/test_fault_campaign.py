@@ -75,6 +75,7 @@ STATE_B = ['mode="forge", forge="counter"', 'mode="forge", forge="data_id"',
 def key_file(tmp_path: Path) -> str:
     f = tmp_path / "mac.key"
     f.write_bytes(os.urandom(32))
+    f.chmod(0o600)  # a key other users can read is refused
     return str(f)
 
 
