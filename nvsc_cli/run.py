@@ -517,7 +517,6 @@ def register(cli: click.Group) -> None:
         from nvsc.runtime.nodes import NODES
         from nvsc.setup import build_setup
         from scenarios import load_scenario
-
         from transport.secoc import KeyRing
 
         setup = build_setup(load_scenario(scenario, sets, seed))
