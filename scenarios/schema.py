@@ -340,7 +340,7 @@ class KillCfg:
 
 @dataclass(frozen=True)
 class E2eCfg:
-    """``[e2e]``: the receivers' E2E state machine (AUTOSAR E2E_SM) and the command MAC.
+    """``[e2e]``: the receivers' E2E state machine (AUTOSAR E2E_SM) and the MACs.
 
     Every command receiver (a plant) and every state receiver (a controller, per source)
     keeps the statuses of its last ``window_size`` checks (one per frame, or "no new data"
@@ -356,9 +356,14 @@ class E2eCfg:
     max_error_valid: int = fld(1, "stay VALID: errors allowed", lo=0, hi=64)
     min_ok_invalid: int = fld(1, "INVALID -> VALID: good frames needed", lo=1, hi=64)
     max_error_invalid: int = fld(0, "INVALID -> VALID: errors allowed", lo=0, hi=64)
-    mac: bool = fld(False, "authenticate commands with a truncated HMAC-SHA256 (16 bits)")
+    mac: bool = fld(
+        False, "authenticate every frame that steers the loop: commands (16-bit MAC), state "
+        "pairs (48-bit, in a third frame), hellos and the start (docs/security.md)",
+    )  # fmt: skip
     mac_key_file: str = fld(
-        "", "file holding the MAC key (>= 16 bytes; never logged); relative to the scenario"
+        "",
+        "file holding the run key (>= 16 bytes, mode 0600; never logged), from which each "
+        "link's key is derived; relative to the scenario",
     )
 
 

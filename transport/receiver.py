@@ -217,6 +217,13 @@ class CommandReceiver:
         if cmd is None:
             return None
         assert isinstance(cmd, frames.Command)
+        # The MAC first, for the tick the frame claims (its full value from the plant's):
+        # whatever fails it came from somebody without the key, for this tick or another.
+        if self.mac_key is not None and not secoc.verify(
+            cmd, raw.data, self.mac_key, self._full_tick(cmd.seq, expect_seq)
+        ):
+            link.error("mac")
+            return None
         self._check_conflict(cmd, raw.data, expect_seq)
         # Freshness before the counter: a replayed or late frame must not move the counter,
         # or it could make the next genuine frame look out of sequence.
@@ -225,11 +232,6 @@ class CommandReceiver:
             return None
         if self.attacked(cmd.seq if expect_seq is None else expect_seq):
             link.counts.quarantined += 1
-            return None
-        if self.mac_key is not None and not secoc.verify(
-            cmd, raw.data, self.mac_key, cmd.seq if expect_seq is None else expect_seq
-        ):
-            link.error("mac")
             return None
         if not link.result(link.counter_status(cmd.alive)):
             return None
@@ -253,13 +255,19 @@ class CommandReceiver:
         """Whether the link is treated as attacked at ``tick`` (after an intrusion alert)."""
         return tick < self._attacked_until
 
+    @staticmethod
+    def _full_tick(seq: int, expect_seq: int | None) -> int:
+        """The full tick of sequence number ``seq``, nearest at or before ``expect_seq``; a
+        frame for a later tick (sent ahead) is taken as within half the counter's range."""
+        if expect_seq is None:
+            return seq
+        d = (seq - expect_seq) % 65536
+        return expect_seq + d if d < 32768 else expect_seq - (65536 - d)
+
     def _check_conflict(self, cmd: frames.Command, data: bytes, expect_seq: int | None) -> None:
-        """Count an intrusion alert if another valid frame of this tick carried other data."""
-        tick = cmd.seq
-        if expect_seq is not None:  # the frame's full tick, for the MAC's freshness
-            tick = expect_seq - ((expect_seq - cmd.seq) % 65536)
-        if self.mac_key is not None and not secoc.verify(cmd, data, self.mac_key, tick):
-            return  # not authentic: counted as such where it matters, no alert
+        """Count an intrusion alert if another valid (authentic) frame of this tick carried
+        other data."""
+        tick = self._full_tick(cmd.seq, expect_seq)
         seen = self._seen.get(cmd.seq)
         if seen is None:
             self._seen[cmd.seq] = {data}

@@ -598,3 +598,89 @@ def test_a_platoon_beyond_the_dbcs_32_followers_runs_on_per_vehicle_channels(
     res = out.merged.result
     assert np.abs(res.x[:k] - sim.x[:k]).max(initial=0.0) < 1e-9
     assert np.abs(res.x[:, :, 0] - sim.x[:, :, 0]).max() < 0.01
+
+
+def test_with_the_mac_no_forged_command_or_state_pair_is_applied(tmp_path: Path) -> None:
+    """e2e.mac on, udp_multicast: an outside sender without the keys (python-can's own
+    can.Bus on vehicle 2's controller-side channel) answers each of vehicle 2's genuine
+    pairs with a forged pair for the next tick (5 m ahead, CRC from the DBC, counter right,
+    a made-up authenticator) and each genuine command with a forged one (+20 m/s^2, CRC and
+    counter right). None is applied, every one raises an alert, nobody collides."""
+    import can
+
+    key_file = tmp_path / "run.key"
+    key_file.write_bytes(bytes(range(32)))
+    key_file.chmod(0o600)
+    bus = BusSpec.local("can", "udp_multicast").for_run("per-vehicle", 5)
+    wire_status, wire_cmd = ids.PLANT_STATUS.base_id, ids.COMMAND.base_id
+    sent = {"pairs": 0, "commands": 0}
+
+    def forge(sup: Supervisor) -> None:
+        ctrl, plant = bus.can_config("ctrl/2"), bus.can_config("plant/2")
+        with (can.Bus(interface="udp_multicast", channel=ctrl["channel"], port=ctrl["port"],
+                      hop_limit=0) as bc,
+              can.Bus(interface="udp_multicast", channel=plant["channel"], port=plant["port"],
+                      hop_limit=0) as bp):  # fmt: skip
+            t_end = time.monotonic() + 90
+            last_state: bytes | None = None
+            while min(sent.values()) < 30 and time.monotonic() < t_end:
+                for b in (bc, bp):
+                    m = b.recv(0.01)
+                    if m is None or m.channel is None:  # its own frames, looped back
+                        continue
+                    if b is bc and m.arbitration_id == ids.VEHICLE_STATE.base_id:
+                        last_state = bytes(m.data)
+                    elif b is bc and m.arbitration_id == wire_status and last_state:
+                        st = frames.decode(ids.PLANT_STATUS.can_id(2), bytes(m.data), last_state)
+                        xs = frames.decode(ids.VEHICLE_STATE.can_id(2), last_state)
+                        assert isinstance(st, frames.PlantStatus)
+                        assert isinstance(xs, frames.VehicleState)
+                        t = (st.tick + 1) % 65536
+                        fake = frames.VehicleState(2, xs.p_m + 5.0, xs.v_mps, xs.a_mps2,
+                                                   tag=t % 4)  # fmt: skip
+                        fst = frames.PlantStatus(2, st.hold, st.last_seq, st.u_applied_mps2,
+                                                 tick=t, valid=st.valid, alive=(st.alive + 1) % 16)  # fmt: skip
+                        (_, d1), (_, d2) = frames.encode_pair(fake, fst)
+                        _, d3 = frames.encode(frames.VehicleAuth(2, t, 0x123456789ABC))
+                        for wid, d in ((ids.VEHICLE_STATE.base_id, d1), (wire_status, d2),
+                                       (ids.VEHICLE_AUTH.base_id, d3)):  # fmt: skip
+                            bc.send(can.Message(arbitration_id=wid, data=d, is_extended_id=False))
+                        sent["pairs"] += 1
+                    elif b is bp and m.arbitration_id == wire_cmd:
+                        c = frames.decode(ids.COMMAND.can_id(2), bytes(m.data))
+                        assert isinstance(c, frames.Command)
+                        f = frames.Command(2, (c.seq + 1) % 65536, c.u_mps2 + 20.0,
+                                           (c.alive + 1) % 16, mac=c.mac)  # fmt: skip
+                        bp.send(can.Message(arbitration_id=wire_cmd, data=frames.encode(f)[1],
+                                            is_extended_id=False))  # fmt: skip
+                        sent["commands"] += 1
+
+    sets = (*SHORT, "e2e.mac=true", f'e2e.mac_key_file="{key_file}"')
+    out = _run("paper-dos", sets, bus, 0.5, tmp_path, forge)
+    assert out.merged is not None and not out.dead, out.dead
+    assert min(sent.values()) >= 30, sent
+    b = out.merged.bus
+    m = out.merged.metrics
+    assert not m["collided"] and m["diverged"] is None
+    # Every forgery failed its MAC and raised an alert, at the plant and at both listeners.
+    assert b["links"]["command/2"]["invalid_by_reason"]["mac"] >= sent["commands"] - 2
+    assert b["links"]["state/2"]["invalid_by_reason"]["mac"] >= 2 * (sent["pairs"] - 2)
+    assert b["security"]["by_kind"].get("mac", 0) >= sent["commands"] + sent["pairs"] - 4
+    assert set(b["security"]["by_link"]) == {"command/2", "state/2"}, b["security"]
+    # Nothing forged was applied: the plant applied the controller's commands only, and the
+    # controllers computed with vehicle 2's true positions only.
+    j = out.merged.journals
+    u_sent = {r["k"]: r["u"] for _, r in j["controller-2"].get("/tick")}
+    wrong = [r["k"] for _, r in j["plant-2"].get("/tick") if r["rx"]
+             and abs(r["u_rx"] - float(quant.command(np.array(u_sent[r["k"]])))) > 1e-9]  # fmt: skip
+    assert not wrong
+    p_true = {r["k"]: r["x"][0] for _, r in j["plant-2"].get("/tick")}
+    for node in ("controller-2", "controller-3"):
+        used = [(h[1], h[2]) for _, r in j[node].get("/tick") for h in r["heard"] if h[0] == 2]
+        bad = [(k, p) for k, p in used if k in p_true and abs(p - p_true[k]) > 0.01]
+        assert not bad, (node, bad[:5])
+    # The alerts are in the log, on their channel.
+    alerts = [
+        msg for msg in iter_messages(tmp_path / "run.mcap") if msg.topic == "/security/alerts"
+    ]
+    assert alerts and {a.data["link"] for a in alerts} == {"command/2", "state/2"}
