@@ -49,7 +49,7 @@ ATTACK_TICKS = 100
 #: On an alert for tick ``s`` the plant holds the input accepted for tick ``s - 2`` or before.
 ALARM_MARGIN = 2
 #: A link's frames in one period beyond this many periods' worth are a flood (an alert).
-RATE_FACTOR = 4
+RATE_FACTOR = 8
 #: Alert kinds, as :class:`ReceiverCounts` counts them.
 ALERT_KINDS = ("conflict", "mac", "rate")
 
@@ -118,6 +118,12 @@ class _Link:
         """Count a frame rejected for ``reason`` (a :class:`ReceiverCounts` field): an error."""
         setattr(self.counts, reason, getattr(self.counts, reason) + 1)
         self.result(CheckStatus.ERROR)
+
+    def forged(self) -> None:
+        """Count a frame that failed its MAC. As SecOC does before E2E, it is dropped before
+        the state machine: somebody without the key can raise alerts, not take the link
+        down (its frames never reach the E2E check)."""
+        self.counts.mac += 1
 
     def decode(self, can_id: int, data: bytes, companion: bytes | None = None) -> Any:
         """The decoded frame, or ``None`` with the error counted (CRC, or length/range)."""
@@ -222,7 +228,7 @@ class CommandReceiver:
         if self.mac_key is not None and not secoc.verify(
             cmd, raw.data, self.mac_key, self._full_tick(cmd.seq, expect_seq)
         ):
-            link.error("mac")
+            link.forged()
             return None
         self._check_conflict(cmd, raw.data, expect_seq)
         # Freshness before the counter: a replayed or late frame must not move the counter,
@@ -545,7 +551,7 @@ class StateReceiver:
             if self.keys is not None:
                 for t16 in [t for t in self._unauth[j] if (now16 - t) % 65536 > self.max_late]:
                     for _ in self._unauth[j].pop(t16):
-                        link.error("mac")
+                        link.forged()
                 for t16 in [t for t in self._auths[j] if (now16 - t) % 65536 > self.max_late]:
                     del self._auths[j][t16]
             if self._n_frames[j] > RATE_FACTOR * self._per_period:

@@ -183,10 +183,13 @@ def test_command_receiver_with_mac_rejects_e2e_valid_forgeries():
         for c in (fake, real):
             rx.on_frame(RawFrame(cid, frames.encode(c)[1], 0), expect_seq=k)
         applied.append(rx.tick(k * P))
-    # Two genuine commands pass; then the MAC failures put the link INVALID and the plant
-    # holds: a forger the MAC stops can still deny service, never command.
-    assert (rx.counts.mac, rx.counts.accepted, rx.counts.sm_rejected) == (20, 2, 18)
-    assert applied[:2] == [-1.0, -1.0] and all(u != 3.0 for u in applied)
+    # Every genuine command passes: a frame that fails its MAC is dropped before the E2E
+    # state machine (as SecOC does), so a forger without the key raises alerts (20) but
+    # neither commands nor takes the link down. (Counted as E2E errors, they once put the
+    # link INVALID after two ticks and the plant held: a denial of service by forgery.)
+    assert (rx.counts.mac, rx.counts.accepted, rx.counts.sm_rejected) == (20, 20, 0)
+    assert rx.counts.alerts == 20 and rx.state == "valid"
+    assert applied == [-1.0] * 20
     # Without the key the same forgeries are applied: E2E alone cannot tell them apart.
     plain = CommandReceiver(2, DeadlineMonitor.start(1, 0, 3 * P, "hold"))
     plain.on_frame(RawFrame(cid, frames.encode(frames.Command(2, 0, 3.0, 0, 1))[1], 0), 0)

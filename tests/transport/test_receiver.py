@@ -100,7 +100,7 @@ def test_two_different_valid_commands_for_one_tick_raise_an_alert() -> None:
     assert r.counts.conflict == 1
 
 
-def test_a_forgery_failing_its_mac_raises_no_alert() -> None:
+def test_a_forgery_failing_its_mac_is_a_mac_alert_not_a_conflict() -> None:
     from transport import secoc
 
     key = bytes(range(32))
@@ -109,7 +109,21 @@ def test_a_forgery_failing_its_mac_raises_no_alert() -> None:
     assert r.on_frame(raw(secoc.authenticate(good, key, 0)), expect_seq=0) is not None
     forged = frames.Command(2, 0, 20.0, 0)
     assert r.on_frame(raw(secoc.authenticate(forged, bytes(32), 0)), expect_seq=0) is None
-    assert r.counts.mac == 1 and r.counts.conflict == 0
+    assert r.counts.mac == 1 and r.counts.conflict == 0 and r.counts.alerts == 1
+    # A forgery for another tick fails its MAC too (for the tick it claims), not as stale.
+    ahead = frames.Command(2, 1, 20.0, 1)
+    assert r.on_frame(raw(secoc.authenticate(ahead, bytes(32), 1)), expect_seq=0) is None
+    assert r.counts.mac == 2 and r.counts.stale == 0
+
+
+def test_a_flood_of_a_links_frames_is_a_rate_alert_and_the_link_is_held() -> None:
+    r = receiver()
+    first = frames.Command(2, 0, 1.0, 0)
+    assert r.on_frame(raw(first), expect_seq=0) is not None
+    for _ in range(20):  # replays of the genuine frame: stale or repeated, never applied
+        r.on_frame(raw(first), expect_seq=0)
+    r.tick(0)
+    assert r.counts.rate == 1 and r.attacked(1) and not r.attacked(ATTACK_TICKS)
 
 
 def test_an_alert_makes_the_plant_hold_the_last_trusted_input() -> None:

@@ -1,0 +1,167 @@
+"""SecOC keys and MACs: per-link keys from one run key (HKDF), key files only their owner
+reads, the authenticators of state pairs, hellos and starts; and the state receiver's use of
+them and its intrusion alerts."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from nvsc.errors import ConfigError
+from transport import frames, ids, secoc
+from transport.base import RawFrame
+from transport.receiver import ATTACK_TICKS, RATE_FACTOR, StateReceiver
+
+RUN_KEY = bytes(range(32))
+
+
+def test_hkdf_matches_rfc5869_test_case_1() -> None:
+    # RFC 5869 A.1 through the same primitive derive() uses (salt and info differ there).
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives.kdf.hkdf import HKDF
+
+    okm = HKDF(hashes.SHA256(), 42, bytes(range(13)), bytes(range(0xF0, 0xFA))).derive(
+        b"\x0b" * 22
+    )  # fmt: skip
+    assert okm.hex().startswith("3cb25f25faacd57a90434f64d0362f2a2d2d0a90cf1a5a4c5db02d56ecc4c5bf")
+
+
+def test_every_link_has_its_own_key() -> None:
+    links = [secoc.command_link(1), secoc.command_link(2), secoc.state_link(0),
+             secoc.state_link(1), secoc.hello_link("plant", 1), secoc.START_LINK]  # fmt: skip
+    keys = [secoc.derive(RUN_KEY, link) for link in links]
+    assert len(set(keys)) == len(keys) and all(len(k) == 16 for k in keys)
+    assert secoc.derive(bytes(32), links[0]) != keys[0]
+
+
+def test_a_restricted_ring_has_only_its_links_and_never_shows_a_key(tmp_path: Path) -> None:
+    ring = secoc.KeyRing.from_run_key(RUN_KEY).restrict(["command/2", "state/2"])
+    assert ring.key("command/2") == secoc.derive(RUN_KEY, "command/2")
+    with pytest.raises(ConfigError, match="command/3: this node was given no key"):
+        ring.key("command/3")
+    path = tmp_path / "node.keys"
+    ring.write(path)
+    assert path.stat().st_mode & 0o777 == 0o600
+    assert secoc.KeyRing.read(path).keys == ring.keys
+    assert RUN_KEY.hex() not in path.read_text()  # the run key never leaves the supervisor
+    assert ring.key("state/2").hex() not in repr(ring)
+
+
+def test_key_files_others_can_read_are_refused(tmp_path: Path) -> None:
+    path = tmp_path / "node.keys"
+    secoc.KeyRing.from_run_key(RUN_KEY).restrict(["start"]).write(path)
+    path.chmod(0o640)
+    with pytest.raises(ConfigError, match="mode 0640: other users can read it"):
+        secoc.KeyRing.read(path)
+    path.chmod(0o600)
+    path.write_text("{}")
+    with pytest.raises(ConfigError, match="not a key file"):
+        secoc.KeyRing.read(path)
+
+
+@given(st.integers(0, 3), st.integers(0, 255), st.integers(0, 2), st.integers(0, 255))
+def test_hello_macs_round_trip_and_bind_every_field(role: int, index: int, state: int, pid: int):
+    key = secoc.derive(RUN_KEY, "hello/plant/1")
+    h = secoc.authenticate_hello(key, frames.NodeHello(role + 1, index, state, pid))
+    assert secoc.verify_hello(key, frames.decode(*frames.encode(h)))  # type: ignore[arg-type]
+    assert not secoc.verify_hello(key, frames.NodeHello(role + 1, index, (state + 1) % 3, pid, h.mac))
+    assert not secoc.verify_hello(secoc.derive(RUN_KEY, "hello/plant/2"), h)
+
+
+def test_start_auth_binds_the_time_zero() -> None:
+    key = secoc.derive(RUN_KEY, secoc.START_LINK)
+    data = frames.encode(frames.RunStart(1_800_000_000_000_000_000))[1]
+    auth = secoc.start_auth(key, data)
+    assert secoc.verify_start(key, data, auth)
+    other = frames.encode(frames.RunStart(1_800_000_000_000_000_001))[1]
+    assert not secoc.verify_start(key, other, auth)
+
+
+# -- the state receiver ------------------------------------------------------------------
+
+
+def _pair(source: int, k: int, p: float, key: bytes | None) -> list[RawFrame]:
+    if source == 0:
+        state: frames.LeaderState | frames.VehicleState = frames.LeaderState(p, 20.0, 0.5, k % 4)
+        status: frames.LeaderRef | frames.PlantStatus = frames.LeaderRef(0.1, k, k % 16)
+    else:
+        state = frames.VehicleState(source, p, 20.0, 0.5, k % 4)
+        status = frames.PlantStatus(source, False, k, 0.5, tick=k, alive=k % 16)
+    (a, da), (b, db) = frames.encode_pair(state, status)
+    out = [RawFrame(a, da, k), RawFrame(b, db, k)]
+    if key is not None:
+        out.append(RawFrame(*frames.encode(secoc.authenticate_pair(key, source, k, da, db)), k))
+    return out
+
+
+def _keys() -> dict[int, bytes]:
+    return {j: secoc.derive(RUN_KEY, secoc.state_link(j)) for j in (0, 2)}
+
+
+@pytest.mark.parametrize("order", list(itertools.permutations(range(3))))
+def test_an_authentic_pair_is_used_in_any_arrival_order(order: tuple[int, ...]) -> None:
+    rx = StateReceiver((2,), keys=_keys())
+    triple = _pair(2, 5, 10.0, _keys()[2])
+    got = [rx.on_frame(triple[i], 5) for i in order]
+    assert got[:2] == [None, None] and got[2] is not None and got[2].x[0] == 10.0
+    assert rx.links[2].counts.accepted == 1 and rx.links[2].counts.alerts == 0
+
+
+def test_with_keys_a_forged_pair_is_never_used_and_raises_mac_alerts() -> None:
+    keys = _keys()
+    rx = StateReceiver((2,), keys=keys)
+    used = []
+    for k in range(10):
+        # The forger's pair first (CRC and counter right, its own key), then the genuine one.
+        for f in _pair(2, k, 99.0, bytes(16)) + _pair(2, k, 10.0 + k, keys[2]):
+            h = rx.on_frame(f, k)
+            if h is not None:
+                used.append(h.x[0])
+        rx.end_period()
+    for k in range(10, 15):
+        rx.end_period()  # the parked forgeries age out as MAC failures
+        rx._now = k
+    assert used == [10.0 + k for k in range(10)]
+    c = rx.links[2].counts
+    assert c.mac == 10 and c.conflict == 0 and c.accepted == 10
+
+
+def test_without_keys_two_valid_pairs_for_a_tick_are_a_conflict_and_quarantine() -> None:
+    rx = StateReceiver((2,))
+    assert rx.on_frame(_pair(2, 0, 10.0, None)[0], 0) is None
+    h = rx.on_frame(_pair(2, 0, 10.0, None)[1], 0)
+    assert h is not None
+    rx.end_period()
+    forged, genuine = _pair(2, 1, 99.0, None), _pair(2, 1, 10.2, None)
+    used = [rx.on_frame(f, 1) for f in forged + genuine]
+    assert used[1] is not None and used[1].x[0] == 99.0  # the first valid one won, once
+    assert used[3] is None and rx.links[2].counts.conflict == 1
+    rx.end_period()
+    # Attacked: the source's pairs are not used (the controller predicts) for ATTACK_TICKS.
+    for k in range(2, 6):
+        assert all(rx.on_frame(f, k) is None for f in _pair(2, k, 10.0 + k / 10, None))
+        rx.end_period()
+    assert rx.links[2].counts.quarantined == 4 and rx.attacked(2, 1 + ATTACK_TICKS - 1)
+    assert not rx.attacked(2, 1 + ATTACK_TICKS)
+
+
+def test_a_flood_on_a_state_link_is_a_rate_alert() -> None:
+    rx = StateReceiver((2,), keys=_keys())
+    triple = _pair(2, 0, 10.0, _keys()[2])
+    for _ in range(RATE_FACTOR * 3 + 1):
+        rx.on_frame(triple[0], 0)
+    rx.end_period()
+    assert rx.links[2].counts.rate == 1 and rx.attacked(2, 1)
+    assert rx.links[0].counts.rate == 0
+
+
+def test_authenticators_are_laid_out_by_the_dbc() -> None:
+    db = frames.database()
+    assert db.get_message_by_frame_id(ids.VEHICLE_AUTH.base_id).length == 8
+    assert db.get_message_by_name("VehicleAuth_3").frame_id == ids.VEHICLE_AUTH.can_id(3)
+    a = frames.VehicleAuth(3, 65535, 2**48 - 1)
+    assert frames.decode(*frames.encode(a)) == a
