@@ -104,8 +104,12 @@ def test_command_faults_b_with_the_mac_on_the_in_process_bus(tmp_path: Path, key
     assert c3["conflict"] == 0, c3
     assert lk["command/4"]["invalid_by_reason"]["crc"] >= 90
     assert lk["command/5"]["invalid_by_reason"]["mac"] >= 90  # valid CRC, counter, sequence
-    # The receivers distrust the attacked links: good frames are not used there either.
-    assert all(lk[f"command/{v}"]["sm_rejected"] > 0 for v in (1, 2, 4, 5))
+    # The receivers distrust the links with E2E errors: good frames are not used there
+    # either. A frame that fails its MAC is dropped before the state machine (as SecOC
+    # does): an alert, never an E2E error, so it cannot take the link down.
+    assert all(lk[f"command/{v}"]["sm_rejected"] > 0 for v in (1, 2, 4)), lk
+    assert lk["command/5"]["sm_rejected"] == 0, lk["command/5"]
+    assert out.merged.bus["security"]["by_link"].get("command/5", 0) >= 90
 
 
 def test_state_faults_on_the_in_process_bus(tmp_path: Path) -> None:
@@ -125,8 +129,12 @@ def test_state_faults_on_the_in_process_bus(tmp_path: Path) -> None:
     out, setup = run(tmp_path / "b", [faults("state", STATE_B)])
     check_nothing_invalid_used(out, setup, collision_free=False)
     lk = out.merged.bus["links"]
-    # The forged pair follows the genuine one: not newer than what was used, so stale.
-    assert lk["state/1"]["stale"] + lk["state/1"]["invalid_by_reason"]["wrong_sequence"] >= 90
+    # The forged pair follows the genuine one (valid CRC, another counter, the same tick):
+    # two valid pairs for one tick are an intrusion alert, and the link is then treated as
+    # attacked: its pairs are not used (the controllers predict) until the alerts stop.
+    s1 = lk["state/1"]
+    assert s1["conflict"] >= 1 and s1["quarantined"] >= 90, s1
+    assert out.merged.bus["security"]["by_link"].get("state/1", 0) >= 1
     assert lk["state/2"]["invalid_by_reason"]["crc"] >= 90
 
 
@@ -143,4 +151,6 @@ def test_faults_of_every_kind_in_a_multi_process_run(tmp_path: Path, key_file: s
     assert lk["command/1"]["invalid_by_reason"]["crc"] >= 90
     assert lk["command/2"]["invalid_by_reason"]["mac"] >= 90
     assert lk["state/3"]["invalid"] + lk["state/3"]["stale"] >= 90
-    assert lk["state/4"]["stale"] + lk["state/4"]["invalid_by_reason"]["wrong_sequence"] >= 90
+    # With the MAC the forged pair (another counter) matches no authenticator: a MAC
+    # failure at each controller that listens to vehicle 4, never a conflict.
+    assert lk["state/4"]["invalid_by_reason"]["mac"] >= 90 and lk["state/4"]["conflict"] == 0

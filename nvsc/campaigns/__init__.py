@@ -1,0 +1,1 @@
+"""Measurement campaigns over whole runs (docs/security.md)."""
