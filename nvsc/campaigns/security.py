@@ -475,3 +475,105 @@ def campaign(transports: tuple[str, ...] = ("can", "zenoh"),
                     continue
                 wd = Path(d) / f"{transport}-{i}"
                 yield run_attack(transport, attack, key_file, wd)
+
+
+INTRO = """# Security
+
+What an attacker on the bus can do to a run, what stops it, and what it costs. Every figure
+below is measured by `OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/security.py` (about
+{minutes:.0f} minutes), which rewrites this file; the commit it ran at and the date are at the end.
+
+## Attacker models
+
+- **On the bus, without keys.** Anybody who can reach the run's udp_multicast groups
+  (interface-local `ff11::` groups: a process on this host) or its zenoh router can read
+  every frame and send any. The campaign's attacker is such a process: python-can's own
+  `can.Bus` on vehicle 2's channels, or a zenoh session of its own on the router; it builds
+  frames from the DBC as any tool could, reacts to vehicle 2's genuine frames and answers
+  them with forgeries for the next tick (CRC computed, counter and sequence guessed right).
+- **With a node's key.** A compromised node's key file: controller 3's, which holds the keys
+  of the links controller 3 sends or receives (its commands, the leader's and vehicles 2 and
+  3's state pairs, its hello, the start), never the run key.
+- **A compromised controller** (out of scope of the MACs): it holds its own link's key, so
+  its commands are authentic. Nothing on the bus tells a bad command from a good one; what
+  bounds it is on the plant (`plant.accel_limits_mps2`, `plant.jerk_limit_mps3`, and the
+  followers' own controllers, which see its vehicle's real state).
+
+## What each protection stops
+
+| protection | stops | where |
+| --- | --- | --- |
+| E2E CRC-8 and alive counter (AUTOSAR E2E_SM) | corruption, truncation, repetition, counter jumps | every command and state pair (docs/frames.md) |
+| freshness (the tick a frame is for) | replays, late frames (`stale`) | receivers |
+| SecOC MAC per link (`e2e.mac`) | any frame built without the link's key: commands (16 bits), state pairs (48 bits, in a third frame `LeaderAuth`/`VehicleAuth_i`), hellos (32 bits), the start (64 bits, `RunStartAuth`) | `transport/secoc.py` |
+| a key per link (HKDF-SHA256 of the run key), a key file per node process | a node's keys forging another node's commands or hellos | the supervisor writes `--keys` files (0600, in a private directory removed after the run) |
+| intrusion detection (`conflict`, `mac`, `rate`) | using whichever of two valid frames came first; floods | receivers; `/security/alerts`, the run summary's `SECURITY ALERTS` line, `bus.security` in `--json` |
+| quarantine after a conflict or a flood | acting on a link that two senders claim | the plant holds (commands), the controller predicts (states, its stale-measurement rule) for 100 ticks |
+| endpoints that count what they cannot unpack | one datagram killing a node | `rx_malformed` per node |
+| refused key files | a key other users can read | `e2e.mac_key_file`, `--keys`: mode 0600 or a one-line error |
+
+A frame that fails its MAC is dropped before the E2E state machine, as SecOC does before
+E2E: the forger raises alerts but cannot take the link down (counted as E2E errors, keyless
+forgeries once put a command link INVALID after two ticks and the plant held: a denial of
+service by forgery). Symmetric MACs have one limit the campaign measures: a receiver shares
+its link's key with the sender, so controller 3, which checks vehicle 2's pairs, can also
+make them; the conflict check then sees two valid pairs for a tick and quarantines the
+link. Signatures (Ed25519: 64 bytes a frame) or TESLA-style delayed keys would close it at
+a cost a classic CAN frame does not carry.
+"""
+
+
+def _row_md(r: Row) -> str:
+    outcome = "collision" if r.collided else f"no collision, min gap {r.min_gap_m:.2f} m"
+    outcome += f", misses {100 * r.misses:.2f} %" + ("" if r.exit_ok else ", NOT OK")
+    alerts = f"{r.alerts} ({r.alert_kinds})" if r.alerts else "0"
+    cells = [r.attack.label + (f" [{r.attack.key_of}]" if r.attack.key_of else ""),
+             str(r.sent), r.counted or "-", r.applied, alerts, outcome, r.extra or "-"]  # fmt: skip
+    return "| " + " | ".join(cells) + " |"
+
+
+def report(rows: list[Row], micro: dict[str, float], minutes: float, commit: str) -> str:
+    """docs/security.md from the campaign's rows."""
+    out = [INTRO.format(minutes=minutes)]
+    out.append("## Campaign\n")
+    out.append(
+        f"paper-dos, {RUN_S:.0f} s at speed {SPEED}, vehicle 2 attacked from {WARM_FRAMES} of "
+        f"its frames on (about {WARM_FRAMES / 100:.1f} s) for up to {ATTACK_FRAMES} forgeries "
+        "(one per genuine frame); the DoS schedule of paper-dos runs meanwhile on vehicle 1. "
+        '"counted" is the attacked link\'s receive figures (command/2 at plant 2; state/2 '
+        'summed over the controllers that listen to it, 2 and 3); "applied" counts commands '
+        "plant 2 applied that controller 2 did not send, and state-ticks at which a controller "
+        "computed with a vehicle-2 position more than 1 cm from the plant's.\n"
+    )
+    for transport, title in (("can", "CAN (udp_multicast, per-vehicle channels)"),
+                             ("zenoh", "zenoh (router on loopback, shared keys)")):  # fmt: skip
+        sel = [r for r in rows if r.transport == transport]
+        if not sel:
+            continue
+        out.append(f"### {title}\n")
+        out.append("| attack | sent | counted | applied | alerts | outcome | other |")
+        out.append("| --- | --- | --- | --- | --- | --- | --- |")
+        out += [_row_md(r) for r in sel]
+        out.append("")
+    out.append("## What the MACs cost\n")
+    out.append(
+        "Baseline runs of the campaign (no attack), MAC off and on: CPU of all nodes "
+        "(cores, per second of wall time) and the busiest channel's CAN load.\n"
+    )
+    out.append("| transport | MAC | frames per state pair | CPU (cores) | busiest channel load |")
+    out.append("| --- | --- | --- | --- | --- |")
+    for r in rows:
+        if r.attack.kind == "none":
+            load = f"{100 * r.busiest_load:.1f} %" if r.transport == "can" else "-"
+            out.append(f"| {r.transport} | {'on' if r.attack.mac else 'off'} | "
+                       f"{r.per_pair_frames} | {r.cpu_cores:.2f} | {load} |")  # fmt: skip
+    out.append("")
+    out.append("One MAC operation on this machine (median of 2000, microseconds):\n")
+    out += [f"- {k}: {v} us" for k, v in micro.items()]
+    out.append("")
+    out.append(
+        "A vehicle's channel carries its command, state and status frames and, with the "
+        "MAC, the pair's authenticator: 4 frames a period instead of 3.\n"
+    )
+    out.append(f"Measured at commit {commit} on {time.strftime('%Y-%m-%d')}.\n")
+    return "\n".join(out)

@@ -68,7 +68,9 @@ def test_hello_macs_round_trip_and_bind_every_field(role: int, index: int, state
     key = secoc.derive(RUN_KEY, "hello/plant/1")
     h = secoc.authenticate_hello(key, frames.NodeHello(role + 1, index, state, pid))
     assert secoc.verify_hello(key, frames.decode(*frames.encode(h)))  # type: ignore[arg-type]
-    assert not secoc.verify_hello(key, frames.NodeHello(role + 1, index, (state + 1) % 3, pid, h.mac))
+    assert not secoc.verify_hello(
+        key, frames.NodeHello(role + 1, index, (state + 1) % 3, pid, h.mac)
+    )
     assert not secoc.verify_hello(secoc.derive(RUN_KEY, "hello/plant/2"), h)
 
 

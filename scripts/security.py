@@ -1,0 +1,41 @@
+"""Regenerate docs/security.md: every attack of the security campaign on CAN and zenoh.
+
+OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/security.py [--only KIND,...]
+    [--transports can,zenoh] [-o docs/security.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from nvsc.campaigns.security import campaign, mac_micro_us, report
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", default=None, help="attack kinds (e.g. forge_state,replay)")
+    ap.add_argument("--transports", default="can,zenoh")
+    ap.add_argument("-o", "--output", default="docs/security.md")
+    a = ap.parse_args()
+    t0 = time.monotonic()
+    only = set(a.only.split(",")) if a.only else None
+    rows = []
+    for r in campaign(tuple(a.transports.split(",")), only):
+        print(f"{r.transport:6} {r.attack.label:60} sent {r.sent:4} applied {r.applied:22} "
+              f"alerts {r.alerts:4} collided {r.collided}", file=sys.stderr, flush=True)  # fmt: skip
+        rows.append(r)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True, check=False).stdout.strip() or "unknown"  # fmt: skip
+    Path(a.output).write_text(report(rows, mac_micro_us(), (time.monotonic() - t0) / 60, commit))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
