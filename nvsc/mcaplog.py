@@ -216,8 +216,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "link": {"type": "string", "description": "command/I, state/J (0: the leader)"},
             "kind": {
                 "type": "string",
-                "description": "conflict (two valid frames for one "
-                "tick), mac (a frame without a valid MAC) or rate (a flood)",
+                "description": "conflict (two valid frames for one tick), mac (a frame "
+                "without a valid MAC), rate (a flood) or unknown (an identifier no node of the "
+                "run sends on that channel; link CHANNEL:0xID, raised by the logger)",
             },
             "n": {"type": "integer", "description": "alerts of that kind at that tick"},
             "receiver": {"type": "string", "description": "node that raised it"},

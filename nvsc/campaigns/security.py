@@ -507,7 +507,7 @@ below is measured by `OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/security.p
 | freshness (the tick a frame is for) | replays, late frames (`stale`) | receivers |
 | SecOC MAC per link (`e2e.mac`) | any frame built without the link's key: commands (16 bits), state pairs (48 bits, in a third frame `LeaderAuth`/`VehicleAuth_i`), hellos (32 bits), the start (64 bits, `RunStartAuth`) | `transport/secoc.py` |
 | a key per link (HKDF-SHA256 of the run key), a key file per node process | a node's keys forging another node's commands or hellos | the supervisor writes `--keys` files (0600, in a private directory removed after the run) |
-| intrusion detection (`conflict`, `mac`, `rate`) | using whichever of two valid frames came first; floods | receivers; `/security/alerts`, the run summary's `SECURITY ALERTS` line, `bus.security` in `--json` |
+| intrusion detection (`conflict`, `mac`, `rate`; `unknown`) | using whichever of two valid frames came first; floods; frames of identifiers no node of the run sends on a channel (the logger hears every channel) | receivers, the logger; `/security/alerts`, the run summary's `SECURITY ALERTS` line, `bus.security` in `--json` |
 | quarantine after a conflict or a flood | acting on a link that two senders claim | the plant holds (commands), the controller predicts (states, its stale-measurement rule) for 100 ticks |
 | endpoints that count what they cannot unpack | one datagram killing a node | `rx_malformed` per node |
 | refused key files | a key other users can read | `e2e.mac_key_file`, `--keys`: mode 0600 or a one-line error |

@@ -946,20 +946,64 @@ class LoggerNode(Node):
         self.journal.write("/raw_batch", b[0][0], {"frames": b})
         self._batch = []
 
+    def known_ids(self) -> dict[str, frozenset[int]]:
+        """Per channel, the identifiers some node of this run sends there: the logger hears
+        every channel, so it is where a frame from an unknown sender shows (an alert)."""
+        s = self.setup
+        control = {k.can_id() for k in (ids.NODE_HELLO, ids.RUN_START, ids.RUN_AUTH)}
+        if any(f.mode == "flood" for f in s.faults):
+            control.add(ids.FLOOD_ID)  # the proxy's own junk
+        lead = {k.can_id() for k in ids.KINDS if k.sender == "Leader"}
+        per = [k for k in ids.KINDS if k.per_vehicle]
+        out = {}
+        for c in self.bus.channels():
+            v = vehicle_of(c)
+            if self.bus.layout == "per-vehicle":
+                mine = lead if v == 0 else {k.can_id(v) for k in per}
+            else:
+                mine = lead | {k.can_id(j) for k in per for j in _vehicles(s)}
+            out[c] = frozenset(mine | control)
+        return out
+
     def main(self, clock: RunClock, stop: threading.Event) -> Body:
         end_ns = self.n_ticks * self.period_ns + self.period_ns
+        known = self.known_ids()
+        unknown: dict[tuple[str, int], int] = {}
+        logged: dict[tuple[str, int], int] = {}
+        next_alert = 0
+
+        def alert_unknown() -> None:
+            k = max(0, clock.now_run_ns() // self.period_ns)
+            for key, n in unknown.items():
+                if n > logged.get(key, 0):
+                    self.log("/alert", {"k": int(k), "t_ns": int(k) * self.period_ns,
+                                        "link": f"{key[0]}:0x{key[1]:03X}", "kind": "unknown",
+                                        "n": n - logged.get(key, 0), "receiver": self.name})  # fmt: skip
+                    logged[key] = n
+
         try:
             with contextlib.suppress(Stopped):  # a stop ends the loop; the record stays
                 while not stop.is_set() and clock.now_run_ns() < end_ns:
                     got = self.got((yield self.recv_any(time.monotonic_ns() + self.BATCH_NS)))
                     if got is not None:
+                        if got[1].can_id not in known[got[0]]:
+                            key = (got[0], got[1].can_id)
+                            unknown[key] = unknown.get(key, 0) + 1
                         self._raw(*got)
-                    self._flush_raw(time.monotonic_ns())
+                    now = time.monotonic_ns()
+                    if unknown and now >= next_alert:  # at most one record per id and 20 ms
+                        alert_unknown()
+                        next_alert = now + self.BATCH_NS
+                    self._flush_raw(now)
             # What is still queued was on the bus before the end (a logger hosted with other
             # nodes records between their ticks, so it may be behind).
             while (got := self.got((yield self.recv_any(time.monotonic_ns())))) is not None:
+                if got[1].can_id not in known[got[0]]:
+                    key = (got[0], got[1].can_id)
+                    unknown[key] = unknown.get(key, 0) + 1
                 self._raw(*got)
         finally:
+            alert_unknown()
             self._flush_raw()
 
 

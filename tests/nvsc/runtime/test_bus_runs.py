@@ -89,6 +89,9 @@ def virtual_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
             port.send(cid, good[-1][:4])  # truncated
             port.send(cid, good[0])  # replayed: an old, CRC-valid frame
             port.send(cid, good[-1])  # repeated: the same counter again
+            # Identifiers no node sends on vehicle 2's channel: vehicle 5's command, 0x7FF.
+            port.send(ids.COMMAND.can_id(5), good[-1])
+            port.send(0x7FF, bytes(8))
         finally:
             port.close()
 
@@ -147,6 +150,15 @@ def _first_miss(out: RunOutcome) -> int:
                 first = min(first, r["k"])
                 break
     return first
+
+
+def test_frames_of_unknown_senders_raise_alerts_at_the_logger(virtual_run: RunOutcome) -> None:
+    assert virtual_run.merged is not None
+    sec = virtual_run.merged.bus["security"]
+    assert sec["by_link"].get(f"plant/2:0x{ids.COMMAND.can_id(5):03X}") == 1, sec
+    assert sec["by_link"].get("plant/2:0x7FF") == 1, sec
+    # Everything the run's own nodes sent is known: no other unknown alert.
+    assert sec["by_kind"].get("unknown") == 2, sec
 
 
 def test_injected_bad_frames_are_counted_and_never_applied(virtual_run: RunOutcome) -> None:
@@ -549,6 +561,56 @@ def test_forged_hellos_and_start_frames_are_ignored_and_named(tmp_path: Path) ->
     assert len({s["t0_unix_ns"] for s in starts}) == 1
     assert abs(starts[0]["t0_unix_ns"] - time.time_ns()) < 600 * 10**9
     assert not out.merged.metrics["collided"]
+
+
+def test_with_the_mac_a_plausible_forged_start_and_hello_are_refused(tmp_path: Path) -> None:
+    """e2e.mac: the forger sends plant 1's hello with the right process id byte but no MAC,
+    and a start 2 s ahead (within the plausible window) with a made-up authenticator: the
+    hello makes nothing ready and is named, the start is ignored, the run starts at the
+    supervisor's time zero."""
+    key_file = tmp_path / "run.key"
+    key_file.write_bytes(bytes(range(1, 33)))
+    key_file.chmod(0o600)
+    sets = ("scenario.duration_s=3", "metrics.window_s=[1.5,3]", "e2e.mac=true",
+            f'e2e.mac_key_file="{key_file}"')  # fmt: skip
+    sc = load_scenario("paper-dos", sets, env={})
+    setup = build_setup(sc)
+    started = threading.Event()
+    forged_t0: list[int] = []
+
+    def forge(bus: BusSpec) -> None:
+        def run() -> None:
+            port = open_transport("can", **bus.can_config(bus.channel("plant", 1)))
+            try:
+                while not started.is_set() and len(forged_t0) < 2000:
+                    pid = _pid_bytes_of(str(tmp_path / "journals"), "plant-1")
+                    if pid:
+                        port.send_frame(frames.NodeHello(frames.ROLES["plant"], 1, 0, pid[0]))
+                    t0 = time.time_ns() + 2 * 10**9
+                    port.send_frame(frames.RunStart(t0))
+                    port.send_frame(frames.RunStartAuth(0xDEADBEEF))
+                    forged_t0.append(t0)
+                    f = port.recv(0.05)
+                    while f is not None:
+                        if f.can_id == ids.RUN_AUTH.can_id():
+                            started.set()  # the supervisor's start went out
+                        f = port.recv(0.0)
+            finally:
+                port.close()
+
+        threading.Thread(target=run, daemon=True).start()
+
+    sup = Supervisor(setup, dump_toml(sc), BusSpec.local("can", "udp_multicast"), speed=0.5,
+                     workdir=tmp_path / "journals", on_bus=forge)  # fmt: skip
+    out = sup.run(tmp_path / "run.mcap")
+    assert started.is_set() and forged_t0
+    assert out.merged is not None and not out.dead and not out.journal_errors
+    assert out.foreign_hellos.get("plant-1 (no valid MAC)", 0) > 0, out.foreign_hellos
+    st = out.merged.journals["plant-1"].get("/start")[0][1]
+    assert st["ignored_starts"] >= 1
+    assert min(abs(st["t0_unix_ns"] - t) for t in forged_t0) > 0  # not a forged time zero
+    starts = {jd.get("/start")[0][1]["t0_unix_ns"] for jd in out.merged.journals.values()}
+    assert len(starts) == 1 and not out.merged.metrics["collided"]
 
 
 def test_per_vehicle_channels_carry_their_vehicles_frames_only(udp_run: RunOutcome) -> None:

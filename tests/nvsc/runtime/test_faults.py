@@ -134,6 +134,14 @@ def test_state_link_faults_never_reach_a_controller(spec: str) -> None:
     c = rx.counts()["1"]
     assert inj.counts, spec
     outside = [k for k in range(90, 220) if not 100 <= k < 200]
+    if 'forge="counter"' in spec:
+        # A valid CRC with another counter for the same tick: two valid pairs for one tick,
+        # an intrusion alert each; the link is then attacked until ATTACK_TICKS after the
+        # last one, so nothing after the window is used within this test either.
+        assert c["conflict"] >= 90 and set(range(90, 100)) <= set(used), (spec, c)
+        # (The genuine pair of the first disputed tick came first and was used.)
+        assert not [k for k in used if k > 100], (spec, used)
+        return
     assert set(outside) - {200, 201, 202} <= set(used), (spec, c)  # untouched outside
     if "flood" in spec or "duplicate" in spec:  # copies are repeated, not errors
         assert c["crc"] + c["wrong_sequence"] + c["length"] == 0 and len(used) == 130, (spec, c)
