@@ -746,3 +746,14 @@ def test_with_the_mac_no_forged_command_or_state_pair_is_applied(tmp_path: Path)
         msg for msg in iter_messages(tmp_path / "run.mcap") if msg.topic == "/security/alerts"
     ]
     assert alerts and {a.data["link"] for a in alerts} == {"command/2", "state/2"}
+    # No key is in the log or a journal, raw or as hex.
+    from transport import secoc
+
+    run_key = key_file.read_bytes()
+    secrets_ = [run_key] + [secoc.derive(run_key, link) for link in
+                            ("command/2", "state/2", "state/0", "start", "hello/plant/2")]  # fmt: skip
+    for f in [tmp_path / "run.mcap", *(tmp_path / "journals").glob("*")]:
+        if f.is_file():
+            blob = f.read_bytes()
+            for k in secrets_:
+                assert k not in blob and k.hex().encode() not in blob, f
