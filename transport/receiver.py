@@ -416,6 +416,10 @@ class StateReceiver:
         self._seen: dict[int, dict[int, set[bytes]]] = {j: {} for j in self.links}
         self._n_frames: dict[int, int] = dict.fromkeys(self.links, 0)
         self._attacked_until: dict[int, int] = dict.fromkeys(self.links, -1)
+        # Pairs used, by source and tick (the last SEEN_TICKS), and the roll-backs a
+        # conflict asks for: the newest pair used from before the disputed ticks.
+        self._used: dict[int, dict[int, Heard]] = {j: {} for j in self.links}
+        self._rollback: dict[int, Heard | None] = {}
         self._now = 0
         self._per_period = 3 if self.keys is not None else 2
 
@@ -526,6 +530,13 @@ class StateReceiver:
             seen.add(c.data)
             link.counts.conflict += 1
             self._attacked_until[j] = max(self._attacked_until[j], expect_tick + ATTACK_TICKS)
+            # The pair used for a disputed tick may be the forger's (it came first): what was
+            # used from ALARM_MARGIN ticks before it on is dropped, as a plant drops commands.
+            used = self._used[j]
+            for t in [t for t in used if t > tick - ALARM_MARGIN]:
+                del used[t]
+            self._rollback[j] = used[max(used)] if used else None
+            self._last[j] = max(used) if used else -1
         # Fresh, or late but newer than what was used: genuine and the newest there is. A
         # replayed or older pair is stale: never used, and it does not move the counter.
         if age > self.max_late or tick <= self._last[j]:
@@ -541,7 +552,19 @@ class StateReceiver:
             link.counts.late += 1
         self._last[j] = tick
         xs = c.state
-        return Heard(j, tick, (xs.p_m, xs.v_mps, xs.a_mps2), st)
+        h = Heard(j, tick, (xs.p_m, xs.v_mps, xs.a_mps2), st)
+        used = self._used[j]
+        used[tick] = h
+        while len(used) > SEEN_TICKS:
+            del used[next(iter(used))]
+        return h
+
+    def take_rollbacks(self) -> dict[int, Heard | None]:
+        """Sources whose used pairs a conflict retracted since the last call, each with the
+        newest pair used before the disputed ticks (``None``: none; the receiver then counts
+        from the source's known initial state)."""
+        out, self._rollback = self._rollback, {}
+        return out
 
     def end_period(self) -> None:
         """Close a control period: a source without a checked pair had no new data; pairs

@@ -653,6 +653,16 @@ class ControllerNode(Node):
         sm_prev = rxs.states()
         state = core.initial_state(x_of[i][None, :]) if k0 == 0 else None
         want = 1 + len(nbrs)
+
+        def hear(h: Any, leader_tick: int, f0: float, x0: Any) -> tuple[int, float, Any]:
+            """Take the pair ``h`` as the source's newest state."""
+            heard_k[h.source] = h.tick
+            if h.source == 0:
+                assert isinstance(h.status, frames.LeaderRef)
+                return h.tick, h.status.f0_mps3, np.array(h.x)
+            assert isinstance(h.status, frames.PlantStatus)
+            status[h.source], x_of[h.source] = h.status, np.array(h.x)
+            return leader_tick, f0, x0
         k = k0 - 1
         with contextlib.suppress(Stopped):  # a stop ends the loop; the record stays
             while k + 1 < self.n_ticks:
@@ -680,13 +690,31 @@ class ControllerNode(Node):
                         continue
                     if h.tick == k:
                         fresh.add(h.source)
-                    heard_k[h.source] = h.tick
-                    if h.source == 0:
-                        assert isinstance(h.status, frames.LeaderRef)
-                        leader_tick, f0, x0 = h.tick, h.status.f0_mps3, np.array(h.x)
+                    leader_tick, f0, x0 = hear(h, leader_tick, f0, x0)
+                # What is queued already, before computing: a second valid pair for this tick
+                # (the genuine one behind a forger's) is an intrusion alert now, not a tick
+                # later.
+                while (got := self.got((yield self.recv_any(time.monotonic_ns())))) is not None:
+                    h = rxs.on_frame(got[1], k)
+                    if h is not None:
+                        if h.tick == k:
+                            fresh.add(h.source)
+                        leader_tick, f0, x0 = hear(h, leader_tick, f0, x0)
+                    if budget.spent():
+                        break
+                for j, h in rxs.take_rollbacks().items():
+                    # A conflict retracted what was used from before it: back to the newest
+                    # trusted pair, or the source's known initial state; the stale-measurement
+                    # rule predicts from there while the link is attacked.
+                    fresh.discard(j)
+                    if h is not None:
+                        leader_tick, f0, x0 = hear(h, leader_tick, f0, x0)
+                    elif j == 0:
+                        leader_tick, f0, x0 = -1, 0.0, quant.state(s.leader.x[0])
+                        heard_k[0] = -1
                     else:
-                        assert isinstance(h.status, frames.PlantStatus)
-                        status[h.source], x_of[h.source] = h.status, np.array(h.x)
+                        heard_k[j], status[j] = -1, None
+                        x_of[j] = quant.state(s.x_init[j - 1])
                 rxs.end_period()
                 alerts_now = sum(link.counts.alerts for link in rxs.links.values())
                 if alerts_now > n_alerts:

@@ -142,12 +142,16 @@ def test_without_keys_two_valid_pairs_for_a_tick_are_a_conflict_and_quarantine()
     used = [rx.on_frame(f, 1) for f in forged + genuine]
     assert used[1] is not None and used[1].x[0] == 99.0  # the first valid one won, once
     assert used[3] is None and rx.links[2].counts.conflict == 1
+    # What was used from ALARM_MARGIN ticks before the disputed one is retracted: here
+    # everything, so the controller goes back to the source's known initial state.
+    assert rx.take_rollbacks() == {2: None} and rx.take_rollbacks() == {}
     rx.end_period()
     # Attacked: the source's pairs are not used (the controller predicts) for ATTACK_TICKS.
     for k in range(2, 6):
         assert all(rx.on_frame(f, k) is None for f in _pair(2, k, 10.0 + k / 10, None))
         rx.end_period()
-    assert rx.links[2].counts.quarantined == 4 and rx.attacked(2, 1 + ATTACK_TICKS - 1)
+    # The genuine pair of tick 1 (behind the forgery) and those of ticks 2-5: not used.
+    assert rx.links[2].counts.quarantined == 5 and rx.attacked(2, 1 + ATTACK_TICKS - 1)
     assert not rx.attacked(2, 1 + ATTACK_TICKS)
 
 
