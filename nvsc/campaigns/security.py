@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from nvsc.errors import NvscError
 from nvsc.runtime.busspec import BusSpec
 from nvsc.runtime.supervisor import RunOutcome, Supervisor
 from nvsc.setup import build_setup
@@ -334,6 +335,8 @@ class Row:
     cpu_cores: float
     busiest_load: float
     per_pair_frames: int
+    #: Why the run gave no result (it failed), else "".
+    failed: str = ""
 
 
 def _applied(out: RunOutcome) -> tuple[int, int]:
@@ -393,6 +396,9 @@ def run_attack(transport: str, attack: Attack, key_file: Path, workdir: Path) ->
     sup = Supervisor(setup, dump_toml(sc), spec, speed=SPEED, workdir=workdir, on_bus=on_bus)
     try:
         out = sup.run()
+    except NvscError as exc:  # the attack broke the run: that is the row's result
+        return Row(transport, attack, tally.sent, "-", "-", 0, "", False, float("nan"), 0.0,
+                   False, "", 0.0, 0.0, 3 if attack.mac else 2, failed=str(exc))  # fmt: skip
     finally:
         stop.set()
         for t in threads:
@@ -400,7 +406,10 @@ def run_attack(transport: str, attack: Attack, key_file: Path, workdir: Path) ->
         for f in foreigns:
             with contextlib.suppress(Exception):  # the attacker's endpoint, whatever it did
                 f.close()
-    assert out.merged is not None, out.dead
+    if out.merged is None:
+        return Row(transport, attack, tally.sent, "-", "-", 0, "", False, float("nan"), 0.0,
+                   False, "", 0.0, 0.0, 3 if attack.mac else 2,
+                   failed="no result: " + ", ".join(d.name for d in out.dead))  # fmt: skip
     b = out.merged.bus
     m = out.merged.metrics
     link = b["links"]["state/2" if attack.kind == "forge_state" else "command/2"]
@@ -524,8 +533,11 @@ a cost a classic CAN frame does not carry.
 
 
 def _row_md(r: Row) -> str:
-    outcome = "collision" if r.collided else f"no collision, min gap {r.min_gap_m:.2f} m"
-    outcome += f", misses {100 * r.misses:.2f} %" + ("" if r.exit_ok else ", NOT OK")
+    if r.failed:
+        outcome = f"**run failed**: {r.failed}"
+    else:
+        outcome = "**collision**" if r.collided else f"no collision, min gap {r.min_gap_m:.2f} m"
+        outcome += f", misses {100 * r.misses:.2f} %" + ("" if r.exit_ok else ", NOT OK")
     alerts = f"{r.alerts} ({r.alert_kinds})" if r.alerts else "0"
     cells = [r.attack.label + (f" [{r.attack.key_of}]" if r.attack.key_of else ""),
              str(r.sent), r.counted or "-", r.applied, alerts, outcome, r.extra or "-"]  # fmt: skip

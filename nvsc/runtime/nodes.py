@@ -663,6 +663,7 @@ class ControllerNode(Node):
             assert isinstance(h.status, frames.PlantStatus)
             status[h.source], x_of[h.source] = h.status, np.array(h.x)
             return leader_tick, f0, x0
+
         k = k0 - 1
         with contextlib.suppress(Stopped):  # a stop ends the loop; the record stays
             while k + 1 < self.n_ticks:
