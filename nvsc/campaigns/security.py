@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from nvsc.errors import NvscError
+from nvsc.errors import FrameError, NvscError
 from nvsc.runtime.busspec import BusSpec
 from nvsc.runtime.supervisor import RunOutcome, Supervisor
 from nvsc.setup import build_setup
@@ -262,8 +262,11 @@ def attacker(
             seen += 1
             if seen < WARM_FRAMES:
                 continue
-            st = frames.decode(tid, data, last_state)
-            xs = frames.decode(sid, last_state)
+            try:  # a state and status of different ticks (one was lost): wait for a pair
+                st = frames.decode(tid, data, last_state)
+                xs = frames.decode(sid, last_state)
+            except FrameError:
+                continue
             assert isinstance(st, frames.PlantStatus) and isinstance(xs, frames.VehicleState)
             t = st.tick + 1
             fake = frames.VehicleState(VEHICLE, xs.p_m + 5.0, xs.v_mps, xs.a_mps2, tag=t % 4)
