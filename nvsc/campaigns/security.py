@@ -84,7 +84,8 @@ class Foreign:
     """A foreign endpoint on the run's bus: receives the attacked vehicle's frames, sends
     frames by nvsc identifier (on its channel's wire identifier, or its zenoh key)."""
 
-    def recv(self, timeout_s: float) -> tuple[int, bytes] | None:
+    def recv(self, timeout_s: float) -> tuple[str, int, bytes] | None:
+        """``(side, nvsc identifier, payload)`` of the next frame another endpoint sent."""
         raise NotImplementedError
 
     def send(self, can_id: int, data: bytes, side: str) -> None:
@@ -115,13 +116,14 @@ class ForeignCan(Foreign):
         self._wire = ids.channel_id_map(VEHICLE) if self.per_vehicle else {}
         self._from_wire = {w: c for c, w in self._wire.items()}
 
-    def recv(self, timeout_s: float) -> tuple[int, bytes] | None:
+    def recv(self, timeout_s: float) -> tuple[str, int, bytes] | None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            for b in self.buses.values():
+            for side, b in self.buses.items():
                 m = b.recv(0.002)
                 if m is not None and m.channel is not None:  # not its own, looped back
-                    return self._from_wire.get(m.arbitration_id, m.arbitration_id), bytes(m.data)
+                    cid = self._from_wire.get(m.arbitration_id, m.arbitration_id)
+                    return side, cid, bytes(m.data)
         return None
 
     def send(self, can_id: int, data: bytes, side: str) -> None:
@@ -165,23 +167,25 @@ class ForeignZenoh(Foreign):
         conf.insert_json5("scouting/gossip/enabled", "false")
         self.session = zenoh.open(conf)
         self.prefix = bus.prefix
-        self._q: queue.Queue[tuple[int, bytes]] = queue.Queue()
-        keys: dict[str, int] = {}
+        self._q: queue.Queue[tuple[str, int, bytes]] = queue.Queue()
+        keys: dict[str, tuple[str, int]] = {}
         for side in ("ctrl", "plant"):
             for kind in ids.KINDS:
                 v = VEHICLE if kind.per_vehicle else 0
-                keys[kind.key(f"{self.prefix}/{side}", v)] = kind.can_id(v)
+                keys[kind.key(f"{self.prefix}/{side}", v)] = (side, kind.can_id(v))
         self._keys = keys
 
         def on(sample: Any) -> None:
-            cid = keys.get(str(sample.key_expr))
-            if cid is not None:
-                self._q.put((cid, bytes(sample.payload.to_bytes())))
+            where = keys.get(str(sample.key_expr))
+            # (Its own puts come back too: the attacker reads each kind on the side it
+            # does not write.)
+            if where is not None:
+                self._q.put((*where, bytes(sample.payload.to_bytes())))
 
         self._subs = [self.session.declare_subscriber(f"{self.prefix}/{side}/**", on)
                       for side in ("ctrl", "plant")]  # fmt: skip
 
-    def recv(self, timeout_s: float) -> tuple[int, bytes] | None:
+    def recv(self, timeout_s: float) -> tuple[str, int, bytes] | None:
         import queue
 
         try:
@@ -190,8 +194,10 @@ class ForeignZenoh(Foreign):
             return None
 
     def send(self, can_id: int, data: bytes, side: str) -> None:
-        kind, v = ids.lookup(can_id)
-        self.session.put(kind.key(f"{self.prefix}/{side}", v), data)
+        kind, v = ids.lookup(can_id) if can_id in _NVSC_IDS else (None, 0)
+        key = (kind.key(f"{self.prefix}/{side}", v) if kind is not None
+               else ids.raw_key(f"{self.prefix}/{side}", can_id))  # fmt: skip
+        self.session.put(key, data)
 
     def send_raw(self, side: str) -> None:
         base = f"{self.prefix}/{side}"
@@ -203,6 +209,10 @@ class ForeignZenoh(Foreign):
         for s in self._subs:
             s.undeclare()
         self.session.close()
+
+
+_NVSC_IDS = frozenset(k.can_id(v) for k in ids.KINDS
+                      for v in (range(1, ids.MAX_VEHICLE + 1) if k.per_vehicle else [0]))  # fmt: skip
 
 
 @dataclass
@@ -229,17 +239,15 @@ def attacker(
     seen = 0
     last_state: bytes | None = None
     captured: list[bytes] = []
-    t_end = time.monotonic() + 120
-    while not stop.is_set() and time.monotonic() < t_end and tally.sent < ATTACK_FRAMES:
-        got = foreign.recv(0.05)
-        if got is None:
-            continue
-        cid, data = got
+
+    def react(cid: int, data: bytes) -> bool:
+        """Answer one genuine frame; True when the attack is over."""
+        nonlocal seen, last_state
         if attack.kind in ("replay", "crc", "forge_command") and cid == cmd_id:
             seen += 1
             captured.append(data)
             if seen < WARM_FRAMES:
-                continue
+                return False
             c = frames.decode(cmd_id, data)
             assert isinstance(c, frames.Command)
             if attack.kind == "replay":
@@ -249,8 +257,9 @@ def attacker(
                 bad[0] ^= 0x5A
                 out = bytes(bad)
             else:
-                f = frames.Command(VEHICLE, (c.seq + 1) % 65536, c.u_mps2 + 20.0,
-                                   (c.alive + 1) % 16, rng.randrange(65536))  # fmt: skip
+                u = min(c.u_mps2 + 20.0, 327.0)
+                f = frames.Command(VEHICLE, (c.seq + 1) % 65536, u, (c.alive + 1) % 16,
+                                   rng.randrange(65536))  # fmt: skip
                 if key is not None:  # an insider's key of another link
                     f = secoc.authenticate(f, key, c.seq + 1)
                 out = frames.encode(f)[1]
@@ -261,45 +270,59 @@ def attacker(
         elif attack.kind == "forge_state" and cid == tid and last_state is not None:
             seen += 1
             if seen < WARM_FRAMES:
-                continue
-            try:  # a state and status of different ticks (one was lost): wait for a pair
-                st = frames.decode(tid, data, last_state)
-                xs = frames.decode(sid, last_state)
-            except FrameError:
-                continue
+                return False
+            st = frames.decode(tid, data, last_state)
+            xs = frames.decode(sid, last_state)
             assert isinstance(st, frames.PlantStatus) and isinstance(xs, frames.VehicleState)
             t = st.tick + 1
             fake = frames.VehicleState(VEHICLE, xs.p_m + 5.0, xs.v_mps, xs.a_mps2, tag=t % 4)
             fst = frames.PlantStatus(VEHICLE, st.hold, st.last_seq, st.u_applied_mps2,
                                      tick=t % 65536, valid=st.valid, alive=t % 16)  # fmt: skip
             (_, d1), (_, d2) = frames.encode_pair(fake, fst)
-            foreign.send(sid, d1, "ctrl")
-            foreign.send(tid, d2, "ctrl")
             if key is not None:
                 auth = secoc.authenticate_pair(key, VEHICLE, t, d1, d2)
             else:
                 auth = frames.VehicleAuth(VEHICLE, t % 65536, rng.randrange(2**48))
-            foreign.send(ids.VEHICLE_AUTH.can_id(VEHICLE), frames.encode(auth)[1], "ctrl")
+            for cid_out, d in ((sid, d1), (tid, d2),
+                               (ids.VEHICLE_AUTH.can_id(VEHICLE), frames.encode(auth)[1])):  # fmt: skip
+                foreign.send(cid_out, d, "ctrl")
             tally.sent += 1
         elif attack.kind == "flood" and cid == cmd_id:
             seen += 1
             if seen < WARM_FRAMES:
-                continue
+                return False
             t_flood = time.monotonic() + 2.0 / SPEED
             while time.monotonic() < t_flood and not stop.is_set():
                 for side in ("plant", "ctrl"):
-                    foreign.send(rng.choice([cmd_id, sid, tid, 0x7FF, 0x123]), rng.randbytes(
-                        rng.randrange(9)), side)  # fmt: skip
+                    junk_id = rng.choice([cmd_id, sid, tid, 0x7FF, 0x123])
+                    foreign.send(junk_id, rng.randbytes(rng.randrange(9)), side)
                     tally.sent += 1
                 time.sleep(0.0002)
-            return
+            return True
         elif attack.kind == "malformed" and cid == cmd_id:
             seen += 1
             if seen == WARM_FRAMES:
                 for side in ("plant", "ctrl"):
                     foreign.send_raw(side)
                     tally.sent += 1
+                return True
+        return tally.sent >= ATTACK_FRAMES
+
+    t_end = time.monotonic() + 120
+    while not stop.is_set() and time.monotonic() < t_end:
+        got = foreign.recv(0.05)
+        if got is None:
+            continue
+        side, cid, data = got
+        # Genuine frames where their senders put them: commands on the controller side,
+        # states on the plant side (the other side's copies are the proxy's).
+        if (cid == cmd_id) != (side == "ctrl"):
+            continue
+        try:
+            if react(cid, data):
                 return
+        except FrameError:  # not decodable (a state and status of two ticks): the next one
+            continue
 
 
 def control_forger(foreign: Foreign, tally: Tally, stop: threading.Event) -> None:
