@@ -217,7 +217,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "kind": {
                 "type": "string",
                 "description": "conflict (two valid frames for one tick), mac (a frame "
-                "without a valid MAC), rate (a flood) or unknown (an identifier no node of the "
+                "without a valid MAC), rate (a flood), implausible (a state its source cannot "
+                "have reached) or unknown (an identifier no node of the "
                 "run sends on that channel; link CHANNEL:0xID, raised by the logger)",
             },
             "n": {"type": "integer", "description": "alerts of that kind at that tick"},

@@ -206,7 +206,8 @@ def bus_text(b: dict[str, Any]) -> str:
         kinds = ", ".join(f"{k} {v}" for k, v in sec["by_kind"].items())
         where = ", ".join(f"{k}: {v}" for k, v in sec["by_link"].items())
         out.append(f"SECURITY ALERTS: {sec['alerts']} ({kinds}; conflict = two different valid "
-                   f"frames for one tick, mac = a frame without a valid MAC, rate = a flood, unknown = "
+                   f"frames for one tick, mac = a frame without a valid MAC, rate = a flood, implausible = "
+                   f"a state its source cannot have reached, unknown = "
                    f"an identifier no node of the run sends on that channel) "
                    f"on {where}")  # fmt: skip
     rt = b.get("real_time")

@@ -51,7 +51,13 @@ ALARM_MARGIN = 2
 #: A link's frames in one period beyond this many periods' worth are a flood (an alert).
 RATE_FACTOR = 8
 #: Alert kinds, as :class:`ReceiverCounts` counts them.
-ALERT_KINDS = ("conflict", "mac", "rate")
+ALERT_KINDS = ("conflict", "mac", "rate", "implausible")
+#: A state is plausible if it is within this acceleration change (m/s^2, beyond the
+#: divergence bound of any healthy run) and the frames' quantisation of the last used state
+#: extrapolated: a forged jump of metres in a period is not; a vehicle's motion always is.
+PLAUSIBLE_ACCEL = 100.0
+PLAUSIBLE_POS_M = 0.05
+PLAUSIBLE_VEL_MPS = 0.05
 
 
 @dataclass
@@ -79,11 +85,14 @@ class ReceiverCounts:
     #: ``RATE_FACTOR`` periods (a flood of replayed or forged frames; the link is then
     #: treated as attacked).
     rate: int = 0
+    #: Intrusion alerts: valid state pairs that the source cannot have sent, a position or
+    #: velocity its last used state cannot reach in the time between (:data:`PLAUSIBLE_ACCEL`).
+    implausible: int = 0
 
     @property
     def alerts(self) -> int:
-        """Security alerts: conflicting valid frames, failed MACs, floods."""
-        return self.conflict + self.mac + self.rate
+        """Security alerts: conflicting valid frames, failed MACs, floods, impossible states."""
+        return self.conflict + self.mac + self.rate + self.implausible
 
     @property
     def invalid(self) -> int:
@@ -388,6 +397,8 @@ class StateReceiver:
     #: came late: the controller computes with the newest genuine state it has).
     max_late: int = 3
     keys: dict[int, bytes] | None = None
+    #: Control period (s) for the plausibility check; ``None``: no check.
+    period_s: float | None = None
     links: dict[int, _Link] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -515,12 +526,32 @@ class StateReceiver:
             macs.append(a.mac)
         return None
 
+    def _plausible(self, j: int, tick: int, xs: frames.LeaderState | frames.VehicleState) -> bool:
+        """Whether the newest pair used of source ``j`` can have moved to ``xs`` by ``tick``."""
+        used = self._used[j]
+        if self.period_s is None or not used:
+            return True
+        last = used[max(used)]
+        dt = (tick - last.tick) * self.period_s
+        if dt <= 0:
+            return True  # a late pair: the freshness check decides
+        p, v, a = last.x
+        slack = 0.5 * PLAUSIBLE_ACCEL * dt * dt
+        return (abs(xs.p_m - (p + v * dt + 0.5 * a * dt * dt)) <= PLAUSIBLE_POS_M + slack
+                and abs(xs.v_mps - (v + a * dt)) <= PLAUSIBLE_VEL_MPS + PLAUSIBLE_ACCEL * dt)  # fmt: skip
+
     def _use(self, j: int, c: _Checked, expect_tick: int) -> Heard | None:
         """A pair that passed its CRC (and MAC): the intrusion, freshness and E2E checks."""
         link = self.links[j]
         st = c.status
         age = (expect_tick - st.tick) % 65536
         tick = expect_tick - age
+        if not self._plausible(j, tick, c.state):
+            # Valid for E2E (and the MAC), yet not a state the source can have reached: a
+            # forgery. Dropped before the conflict check, so the genuine pair of the tick is
+            # used and the link is not taken down.
+            link.counts.implausible += 1
+            return None
         seen = self._seen[j].get(st.tick)
         if seen is None:
             self._seen[j][st.tick] = {c.data}

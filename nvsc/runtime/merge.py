@@ -66,6 +66,7 @@ def _rx_counts(c: dict[str, int] | None) -> dict[str, Any]:
         "late": c.get("late", 0),
         "conflict": c.get("conflict", 0),
         "rate": c.get("rate", 0),
+        "implausible": c.get("implausible", 0),
         "quarantined": c.get("quarantined", 0),
         "invalid_by_reason": {r: c.get(r, 0) for r in REASONS},
     }

@@ -641,7 +641,8 @@ class ControllerNode(Node):
         # A state frame pairs with its status only if they came within a period (wall time).
         rxs = StateReceiver(tuple(nbrs), max_delta_of(s), sm_config(s),
                             max_age_ns=round(self.period_ns / clock.speed),
-                            max_late=max_delta_of(s), keys=state_keys)  # type: ignore[arg-type]  # fmt: skip
+                            max_late=max_delta_of(s), keys=state_keys,  # type: ignore[arg-type]
+                            period_s=s.period_ns * 1e-9)  # fmt: skip
         n_alerts = 0
         # Last states heard; the plants' initial states are known from the scenario.
         x_of = {j: quant.state(s.x_init[j - 1]) for j in nbrs}

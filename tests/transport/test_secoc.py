@@ -171,3 +171,21 @@ def test_authenticators_are_laid_out_by_the_dbc() -> None:
     assert db.get_message_by_name("VehicleAuth_3").frame_id == ids.VEHICLE_AUTH.can_id(3)
     a = frames.VehicleAuth(3, 65535, 2**48 - 1)
     assert frames.decode(*frames.encode(a)) == a
+
+
+def test_a_valid_pair_its_source_cannot_have_reached_is_dropped_not_a_conflict() -> None:
+    rx = StateReceiver((2,), period_s=0.01)
+    used = []
+    for k in range(6):
+        # Vehicle 2 at 20 m/s; from tick 2 a forger's valid pair 5 m ahead comes first.
+        frames_k = _pair(2, k, 10.0 + 0.2 * k, None)
+        if k >= 2:
+            frames_k = _pair(2, k, 15.0 + 0.2 * k, None) + frames_k
+        for f in frames_k:
+            h = rx.on_frame(f, k)
+            if h is not None:
+                used.append(round(h.x[0], 3))
+        rx.end_period()
+    assert used == [round(10.0 + 0.2 * k, 3) for k in range(6)]
+    c = rx.links[2].counts
+    assert (c.implausible, c.conflict, c.quarantined) == (4, 0, 0) and c.alerts == 4
