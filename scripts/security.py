@@ -15,7 +15,7 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from nvsc.campaigns.security import campaign, mac_micro_us, report
+from nvsc.campaigns.security import campaign, mac_micro_us, report, rows_from_json, rows_to_json
 
 
 def main() -> int:
@@ -23,14 +23,22 @@ def main() -> int:
     ap.add_argument("--only", default=None, help="attack kinds (e.g. forge_state,replay)")
     ap.add_argument("--transports", default="can,zenoh")
     ap.add_argument("-o", "--output", default="docs/security.md")
+    ap.add_argument("--rows", default=None, help="also keep the measured rows here (JSON)")
+    ap.add_argument("--from-rows", default=None, help="render these rows, measure nothing")
     a = ap.parse_args()
     t0 = time.monotonic()
     only = set(a.only.split(",")) if a.only else None
     rows = []
-    for r in campaign(tuple(a.transports.split(",")), only):
-        print(f"{r.transport:6} {r.attack.label:60} sent {r.sent:4} applied {r.applied:22} "
-              f"alerts {r.alerts:4} collided {r.collided}", file=sys.stderr, flush=True)  # fmt: skip
-        rows.append(r)
+    if a.from_rows:
+        rows, minutes = rows_from_json(Path(a.from_rows).read_text())
+        t0 -= minutes * 60
+    else:
+        for r in campaign(tuple(a.transports.split(",")), only):
+            print(f"{r.transport:6} {r.attack.label:60} sent {r.sent:4} applied {r.applied:22} "
+                  f"alerts {r.alerts:4} collided {r.collided}", file=sys.stderr, flush=True)  # fmt: skip
+            rows.append(r)
+        if a.rows:
+            Path(a.rows).write_text(rows_to_json(rows, (time.monotonic() - t0) / 60))
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True, check=False).stdout.strip() or "unknown"  # fmt: skip
     Path(a.output).write_text(report(rows, mac_micro_us(), (time.monotonic() - t0) / 60, commit))

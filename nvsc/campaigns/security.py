@@ -15,7 +15,9 @@ the plant did not have), the alerts, and the outcome.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
+import json
 import os
 import random
 import tempfile
@@ -495,6 +497,18 @@ def mac_micro_us() -> dict[str, float]:
             ts.append(time.perf_counter_ns() - t)
         out[name] = round(float(np.median(ts)) / 1e3, 2)
     return out
+
+
+def rows_to_json(rows: list[Row], minutes: float) -> str:
+    """The measured rows as JSON (to render the report again without measuring)."""
+    return json.dumps({"minutes": minutes, "rows": [dataclasses.asdict(r) for r in rows]})
+
+
+def rows_from_json(text: str) -> tuple[list[Row], float]:
+    """Inverse of :func:`rows_to_json`."""
+    d = json.loads(text)
+    rows = [Row(**{**r, "attack": Attack(**r["attack"])}) for r in d["rows"]]
+    return rows, float(d["minutes"])
 
 
 def campaign(transports: tuple[str, ...] = ("can", "zenoh"),
