@@ -90,6 +90,11 @@ class ReceiverCounts:
     implausible: int = 0
 
     @property
+    def rejected(self) -> int:
+        """Frames of the link that arrived and were not used, for whatever reason."""
+        return self.invalid + self.stale + self.sm_rejected + self.quarantined
+
+    @property
     def alerts(self) -> int:
         """Security alerts: conflicting valid frames, failed MACs, floods, impossible states."""
         return self.conflict + self.mac + self.rate + self.implausible

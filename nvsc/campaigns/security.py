@@ -584,6 +584,32 @@ def _row_md(r: Row) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+def _n_applied(r: Row) -> int:
+    return sum(int(w) for w in r.applied.replace(",", " ").split() if w.isdigit())
+
+
+def _findings(rows: list[Row]) -> list[str]:
+    """What the rows say, in sentences made from them."""
+    out = ["### What this shows\n"]
+    forging = [r for r in rows if r.attack.kind in ("forge_command", "forge_state")]
+    for mac in (True, False):
+        sel = [r for r in forging if r.attack.mac == mac and not r.failed]
+        if sel:
+            out.append(
+                f"- MAC {'on' if mac else 'off'}: {sum(r.sent for r in sel)} forged commands "
+                f"and state pairs (with CRC and counter right{', some with an insider key' if mac else ''}) "
+                f"over {len(sel)} runs; applied {sum(_n_applied(r) for r in sel)}; alerts "
+                f"{sum(r.alerts for r in sel)}; collisions {sum(r.collided for r in sel)}."
+            )
+    bad = [r for r in rows if r.collided or r.failed or (_n_applied(r) and r.attack.kind != "none")]
+    for r in bad:
+        what = (f"run failed ({r.failed})" if r.failed else
+                ("collision" if r.collided else "no collision") + f", {r.applied} applied")  # fmt: skip
+        out.append(f"- {r.transport}, {r.attack.label}: {what}.")
+    out.append("")
+    return out
+
+
 def report(rows: list[Row], micro: dict[str, float], minutes: float, commit: str) -> str:
     """docs/security.md from the campaign's rows."""
     out = [INTRO.format(minutes=minutes)]
@@ -607,6 +633,7 @@ def report(rows: list[Row], micro: dict[str, float], minutes: float, commit: str
         out.append("| --- | --- | --- | --- | --- | --- | --- |")
         out += [_row_md(r) for r in sel]
         out.append("")
+    out += _findings(rows)
     out.append("## What the MACs cost\n")
     out.append(
         "Baseline runs of the campaign (no attack), MAC off and on: CPU of all nodes "

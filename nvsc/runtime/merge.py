@@ -98,6 +98,7 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
     u_app = np.full((k_all, n), nan)
     hold = np.zeros((k_all, n), np.bool_)
     rx = np.zeros((k_all, n), np.bool_)
+    rejected = np.zeros((k_all, n), np.bool_)
     rx_mono = np.full((k_all, n), -1, np.int64)
     send_mono = np.full((k_all, n), -1, np.int64)
     dropped = np.zeros((k_all, n), np.bool_)
@@ -129,6 +130,7 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
                     u_app[k, i - 1] = r["u_applied"]
                     hold[k, i - 1] = r["hold"]
                     rx[k, i - 1] = r["rx"]
+                    rejected[k, i - 1] = r.get("rejected", False)
                     rx_mono[k, i - 1] = r["rx_mono_ns"]
             for _, r in j.get("/counts"):
                 counts[f"command/{i}"] = {k: int(v) for k, v in r.items() if k != "sm"}
@@ -209,7 +211,9 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
     # Bus figures.
     lat = (rx_mono - send_mono)[(rx_mono > 0) & (send_mono > 0)]
     # A miss: the controller sent command k, the proxy let it through, the plant lacked it.
-    miss = has_ctrl & ~dropped & ~rx
+    # Not a miss: a tick at which the link's frames came and were refused (an attack on the
+    # frames, not a late bus).
+    miss = has_ctrl & ~dropped & ~rx & ~rejected
     miss[k_ok:] = False
     links: dict[str, Any] = {}
     fwd = {int(k): v for k, v in proxy_counts.get("forwarded", {}).items()}
@@ -292,6 +296,8 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
             "count": int(miss.sum()),
             "rate": round(float(miss.sum() / max(1, has_ctrl[:k_ok].sum())), 6),
             "per_vehicle": {str(v + 1): int(miss[:, v].sum()) for v in range(n)},
+            # Ticks whose frames came but were refused (not counted as misses).
+            "refused_ticks": int((has_ctrl & ~dropped & ~rx & rejected)[:k_ok].sum()),
         },
         "stale_controller_ticks": {str(v + 1): int(stale_ticks[v]) for v in range(n)},
         "skipped_controller_ticks": {str(v + 1): int(skipped[v]) for v in range(n)},

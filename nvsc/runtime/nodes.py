@@ -494,6 +494,7 @@ class PlantNode(Node):
                 t_sent = time.monotonic_ns()
                 cmd = None
                 rx_ns = -1
+                rejected0 = rx.counts.rejected
                 give_up = clock.mono_of(t_k + wait_ns)
                 budget = _LateBudget(give_up)
                 while cmd is None and not budget.spent():
@@ -549,6 +550,9 @@ class PlantNode(Node):
                         "k": k,
                         "x": x_k,
                         "rx": cmd is not None,
+                        # Frames of the link came but none was used (corrupted, forged,
+                        # replayed, distrusted): the attack's doing, not a deadline miss.
+                        "rejected": cmd is None and rx.counts.rejected > rejected0,
                         "u_rx": cmd.u_mps2 if cmd is not None else None,
                         "rx_mono_ns": rx_ns,
                         "u_applied": u,
