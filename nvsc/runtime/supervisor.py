@@ -595,6 +595,19 @@ class Supervisor:
         journal_errors = self._journal_errors(journals, dead) if started else []
         merged = None
         out_path = None
+        if started:
+            # Every node must have run on the supervisor's time zero: one that took another
+            # start (a forger's, when starts carry no MAC) ran another run.
+            t0s = {name: int(jd.get("/start")[0][1]["t0_unix_ns"])
+                   for name, jd in journals.items() if jd.get("/start")}  # fmt: skip
+            off = sorted(n for n, t in t0s.items() if t != self._t0_ns)
+            if off:
+                dt = (t0s[off[0]] - self._t0_ns) / 1e9
+                raise RunError(
+                    f"a forged RunStart: {', '.join(off)} started at another time zero than "
+                    f"the supervisor's ({dt:+.3f} s); the run is void (e2e.mac authenticates "
+                    "the start)"
+                )
         if started and any(j.get("/tick") for j in journals.values()):
             merged = merge_run(setup, journals, wall)
             merged.bus["process_faults"] = {

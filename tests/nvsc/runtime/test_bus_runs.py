@@ -563,6 +563,36 @@ def test_forged_hellos_and_start_frames_are_ignored_and_named(tmp_path: Path) ->
     assert not out.merged.metrics["collided"]
 
 
+def test_without_the_mac_a_plausible_forged_start_voids_the_run_by_name(tmp_path: Path) -> None:
+    """No MAC: a start 1 s ahead on plant 1's channel, before the supervisor's, is taken by
+    plant 1; the run then refuses its figures and says why, in one line."""
+    sc = load_scenario("paper-dos", ("scenario.duration_s=3", "metrics.window_s=[1.5,3]"),
+                       env={})  # fmt: skip
+    done = threading.Event()
+
+    def forge(bus: BusSpec) -> None:
+        def run() -> None:
+            port = open_transport("can", **bus.can_config(bus.channel("plant", 1)))
+            try:
+                while not done.is_set():  # until the run ends
+                    port.send_frame(frames.RunStart(time.time_ns() + 10**9))
+                    port.recv(0.02)  # (what it hears does not matter)
+            finally:
+                port.close()
+
+        threading.Thread(target=run, daemon=True).start()
+
+    sup = Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("can", "udp_multicast"),
+                     speed=0.5, workdir=tmp_path / "journals", on_bus=forge)  # fmt: skip
+    try:
+        with pytest.raises(
+            NvscError, match=r"a forged RunStart: plant-1 started at another time zero.*e2e\.mac"
+        ):
+            sup.run(tmp_path / "run.mcap")
+    finally:
+        done.set()
+
+
 def test_with_the_mac_a_plausible_forged_start_and_hello_are_refused(tmp_path: Path) -> None:
     """e2e.mac: the forger sends plant 1's hello with the right process id byte but no MAC,
     and a start 2 s ahead (within the plausible window) with a made-up authenticator: the
