@@ -59,6 +59,17 @@ STATE = (
 )
 #: The state frame's half of the pair check: which tick (mod 4) it belongs to.
 PAIR_TAG = Sig("tag", 30, 2, False, 1, "", "tick mod 4: the status or ref frame it pairs with")
+
+
+def _auth_layout(pair: str, whose: str) -> tuple[Sig, ...]:
+    """A state pair's authenticator: the pair's tick and its MAC (:mod:`transport.secoc`)."""
+    return (
+        Sig("tick", 0, 16, False, 1, "", f"tick (mod 65536) of the {pair} pair"),
+        Sig("mac", 16, 48, False, 1, "", "truncated HMAC-SHA256 over data ID, the full tick "
+            f"and the pair's 16 bytes with the {whose} state key (e2e.mac)"),
+    )  # fmt: skip
+
+
 LAYOUTS: dict[str, tuple[Sig, ...]] = {
     LEADER_STATE.name: (*STATE, PAIR_TAG),
     LEADER_REF.name: (
@@ -106,32 +117,8 @@ LAYOUTS: dict[str, tuple[Sig, ...]] = {
             "8 bytes with the start key (e2e.mac)",
         ),
     ),
-    LEADER_AUTH.name: (
-        Sig("tick", 0, 16, False, 1, "", "tick (mod 65536) of the LeaderState/LeaderRef pair"),
-        Sig(
-            "mac",
-            16,
-            48,
-            False,
-            1,
-            "",
-            "truncated HMAC-SHA256 over data ID, the full tick "
-            "and the pair's 16 bytes with the leader's state key (e2e.mac)",
-        ),
-    ),
-    VEHICLE_AUTH.name: (
-        Sig("tick", 0, 16, False, 1, "", "tick (mod 65536) of the VehicleState/PlantStatus pair"),
-        Sig(
-            "mac",
-            16,
-            48,
-            False,
-            1,
-            "",
-            "truncated HMAC-SHA256 over data ID, the full tick "
-            "and the pair's 16 bytes with the plant's state key (e2e.mac)",
-        ),
-    ),
+    LEADER_AUTH.name: _auth_layout("LeaderState/LeaderRef", "leader's"),
+    VEHICLE_AUTH.name: _auth_layout("VehicleState/PlantStatus", "plant's"),
     COMMAND.name: (
         Sig("crc", 0, 8, False, 1, "", "CRC-8 SAE J1850 over data ID and bytes 1..7"),
         Sig("alive", 8, 4, False, 1, "", "E2E alive counter"),
