@@ -29,8 +29,10 @@ def main() -> int:
     t0 = time.monotonic()
     only = set(a.only.split(",")) if a.only else None
     rows = []
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True, check=False).stdout.strip() or "unknown"  # fmt: skip
     if a.from_rows:
-        rows, minutes = rows_from_json(Path(a.from_rows).read_text())
+        rows, minutes, commit = rows_from_json(Path(a.from_rows).read_text())
         t0 -= minutes * 60
     else:
         for r in campaign(tuple(a.transports.split(",")), only):
@@ -38,9 +40,7 @@ def main() -> int:
                   f"alerts {r.alerts:4} collided {r.collided}", file=sys.stderr, flush=True)  # fmt: skip
             rows.append(r)
         if a.rows:
-            Path(a.rows).write_text(rows_to_json(rows, (time.monotonic() - t0) / 60))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True, check=False).stdout.strip() or "unknown"  # fmt: skip
+            Path(a.rows).write_text(rows_to_json(rows, (time.monotonic() - t0) / 60, commit))
     Path(a.output).write_text(report(rows, mac_micro_us(), (time.monotonic() - t0) / 60, commit))
     return 0
 

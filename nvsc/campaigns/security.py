@@ -483,7 +483,9 @@ def mac_micro_us() -> dict[str, float]:
     (_, sd), (_, td) = frames.encode_pair(frames.VehicleState(2, 1.0, 2.0, 0.1, 3),
                                           frames.PlantStatus(2, False, 3, 0.1, tick=3))  # fmt: skip
     ops: dict[str, Callable[[], object]] = {
-        "command MAC (sign)": lambda: secoc.authenticate(cmd, key, 7),
+        "command MAC (sign; with the two cantools encodes it takes)": lambda: secoc.authenticate(
+            cmd, key, 7
+        ),
         "command MAC (verify)": lambda: secoc.verify(c, cdata, key, 7),  # type: ignore[arg-type]
         "pair MAC (sign or verify)": lambda: secoc.pair_mac(key, 2, 3, sd, td),
         "HKDF (one link key)": lambda: secoc.derive(key, "command/2"),
@@ -499,16 +501,17 @@ def mac_micro_us() -> dict[str, float]:
     return out
 
 
-def rows_to_json(rows: list[Row], minutes: float) -> str:
+def rows_to_json(rows: list[Row], minutes: float, commit: str) -> str:
     """The measured rows as JSON (to render the report again without measuring)."""
-    return json.dumps({"minutes": minutes, "rows": [dataclasses.asdict(r) for r in rows]})
+    return json.dumps({"minutes": minutes, "commit": commit,
+                       "rows": [dataclasses.asdict(r) for r in rows]})  # fmt: skip
 
 
-def rows_from_json(text: str) -> tuple[list[Row], float]:
-    """Inverse of :func:`rows_to_json`."""
+def rows_from_json(text: str) -> tuple[list[Row], float, str]:
+    """Inverse of :func:`rows_to_json`: rows, minutes, the commit they were measured at."""
     d = json.loads(text)
     rows = [Row(**{**r, "attack": Attack(**r["attack"])}) for r in d["rows"]]
-    return rows, float(d["minutes"])
+    return rows, float(d["minutes"]), str(d["commit"])
 
 
 def campaign(transports: tuple[str, ...] = ("can", "zenoh"),
