@@ -747,7 +747,8 @@ def test_with_the_mac_no_forged_command_or_state_pair_is_applied(tmp_path: Path)
                                             is_extended_id=False))  # fmt: skip
                         sent["commands"] += 1
 
-    sets = (*SHORT, "e2e.mac=true", f'e2e.mac_key_file="{key_file}"')
+    sets = ("scenario.duration_s=3", "metrics.window_s=[1.5,3]", "e2e.mac=true",
+            f'e2e.mac_key_file="{key_file}"')  # fmt: skip
     out = _run("paper-dos", sets, bus, 0.5, tmp_path, forge)
     assert out.merged is not None and not out.dead, out.dead
     assert min(sent.values()) >= 30, sent
