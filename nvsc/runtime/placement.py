@@ -8,6 +8,7 @@ deadline monitor and journal. (Light on imports: the CLI builds its choice list 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -54,6 +55,20 @@ def _per_side(setup: RunSetup) -> list[list[tuple[str, int]]]:
     n = setup.n
     return [[("leader", 0), *(("plant", i) for i in range(1, n + 1))],
             [("controller", i) for i in range(1, n + 1)], [("proxy", 0)], [("logger", 0)]]  # fmt: skip
+
+
+@PLACEMENTS.register("cores")
+def _per_core(setup: RunSetup) -> list[list[tuple[str, int]]]:
+    """As ``side``, with each side's vehicles split over one host per core (in runs of
+    consecutive vehicles; the leader with the first plants): no vehicle waits for a whole
+    side's round of one thread. The proxy and the logger in their own."""
+    n = setup.n
+    k = max(1, min(n, os.cpu_count() or 1))
+    runs = [range(1 + j * n // k, 1 + (j + 1) * n // k) for j in range(k)]
+    plants = [[("plant", i) for i in r] for r in runs]
+    plants[0].insert(0, ("leader", 0))
+    ctrls = [[("controller", i) for i in r] for r in runs]
+    return [*plants, *ctrls, [("proxy", 0)], [("logger", 0)]]
 
 
 @PLACEMENTS.register("single")

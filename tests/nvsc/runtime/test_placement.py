@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from nvsc.runtime.placement import PLACEMENTS, node_names
@@ -30,3 +32,10 @@ def test_what_each_placement_puts_together() -> None:
     side = PLACEMENTS["side"](setup)
     assert [("controller", i) for i in range(1, n + 1)] in side and len(side) == 4
     assert len(PLACEMENTS["single"](setup)) == 1
+    cores = PLACEMENTS["cores"](setup)
+    c = min(n, os.cpu_count() or 1)
+    assert len(cores) == 2 * c + 2 and cores[0][0] == ("leader", 0)
+    # Consecutive vehicles per host, each side split alike.
+    plants = [[i for r, i in g if r == "plant"] for g in cores[:c]]
+    assert [i for g in plants for i in g] == list(range(1, n + 1))
+    assert all(g == list(range(g[0], g[-1] + 1)) for g in plants)
