@@ -308,10 +308,43 @@ def test_run_log_is_a_readable_nvsc_log(udp_run: RunOutcome) -> None:
         assert t in topics, t
 
 
-def test_zenoh_run_matches_the_simulation(tmp_path: Path) -> None:
+def test_zenoh_run_matches_the_simulation_whatever_a_foreign_session_puts(tmp_path: Path) -> None:
+    """A foreign zenoh session on the run's router puts, once the run's frames flow, what no
+    endpoint can read on each side (a foreign key, a 64-byte payload on a frame's key, an
+    empty one): no node dies, each endpoint that got it counts it, the run is the
+    simulation's."""
+    from nvsc.campaigns.security import ForeignZenoh
+
     sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]")
-    out = _run("paper-dos", sets, BusSpec.local("zenoh"), 0.25, tmp_path)
+    sc = load_scenario("paper-dos", sets, env={})
+    put = threading.Event()
+    foreign: list[ForeignZenoh] = []
+
+    def junk(bus: BusSpec) -> None:
+        def run() -> None:
+            f = ForeignZenoh(bus)
+            foreign.append(f)
+            while not put.is_set():
+                if f.recv(0.5) is not None:  # the run is on: its frames flow
+                    f.send_raw("ctrl")
+                    f.send_raw("plant")
+                    put.set()
+
+        threading.Thread(target=run, daemon=True).start()
+
+    sup = Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("zenoh"), speed=0.25,
+                     workdir=tmp_path / "journals", on_bus=junk)  # fmt: skip
+    try:
+        out = sup.run(tmp_path / "run.mcap")
+    finally:
+        put.set()
+        for f in foreign:
+            f.close()
+    assert put.is_set()
     _assert_close_to_simulation(out, _sim("paper-dos", sets))
+    assert out.merged is not None
+    malformed = out.merged.bus["rx_malformed"]
+    assert sum(malformed.values()) >= 2, malformed  # at least the logger's, both sides
 
 
 def test_zim_over_a_bus_loses_the_gap_as_in_simulation(tmp_path: Path) -> None:
