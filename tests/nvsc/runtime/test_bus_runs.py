@@ -324,8 +324,10 @@ def test_zenoh_run_matches_the_simulation_whatever_a_foreign_session_puts(tmp_pa
         def run() -> None:
             f = ForeignZenoh(bus)
             foreign.append(f)
+            state = ids.VEHICLE_STATE.can_id(2)
             while not put.is_set():
-                if f.recv(0.5) is not None:  # the run is on: its frames flow
+                got = f.recv(0.5)
+                if got is not None and got[1] == state:  # the run is on (not just hellos)
                     f.send_raw("ctrl")
                     f.send_raw("plant")
                     put.set()
@@ -599,7 +601,7 @@ def test_forged_hellos_and_start_frames_are_ignored_and_named(tmp_path: Path) ->
 def test_without_the_mac_a_plausible_forged_start_voids_the_run_by_name(tmp_path: Path) -> None:
     """No MAC: a start 1 s ahead on plant 1's channel, before the supervisor's, is taken by
     plant 1; the run then refuses its figures and says why, in one line."""
-    sc = load_scenario("paper-dos", ("scenario.duration_s=3", "metrics.window_s=[1.5,3]"),
+    sc = load_scenario("paper-dos", ("scenario.duration_s=2", "metrics.window_s=[1,2]"),
                        env={})  # fmt: skip
     done = threading.Event()
 
@@ -634,7 +636,7 @@ def test_with_the_mac_a_plausible_forged_start_and_hello_are_refused(tmp_path: P
     key_file = tmp_path / "run.key"
     key_file.write_bytes(bytes(range(1, 33)))
     key_file.chmod(0o600)
-    sets = ("scenario.duration_s=3", "metrics.window_s=[1.5,3]", "e2e.mac=true",
+    sets = ("scenario.duration_s=2", "metrics.window_s=[1,2]", "e2e.mac=true",
             f'e2e.mac_key_file="{key_file}"')  # fmt: skip
     sc = load_scenario("paper-dos", sets, env={})
     setup = build_setup(sc)
