@@ -351,5 +351,5 @@ def register(cli: click.Group) -> None:
         from nvsc.report import write_report
         from nvsc_cli.main import check_output_file
 
-        check_output_file("--output", output)  # before the figures are drawn
+        check_output_file("--output", output, paths)  # before the figures are drawn
         click.echo(str(write_report(list(paths), output)))

@@ -14,7 +14,7 @@ import math
 import re
 import sys
 import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
@@ -79,14 +79,27 @@ class FiniteFloat(click.FloatRange):
 # Checks of options that would otherwise fail late: after the work, or in node processes.
 
 
-def check_output_file(option: str, path: str | None) -> None:
+def check_output_file(option: str, path: str | None, inputs: Sequence[str] = ()) -> None:
     """Refuse an output file whose directory cannot be written (checked by creating and
-    removing a temporary file there)."""
+    removing a temporary file there), or that is one of the command's ``inputs`` (writing
+    it would destroy what the command reads)."""
     if path is None:
         return
     if not path:
         raise ConfigError(option, "", "an empty path")
-    _check_writable(option, Path(path).parent)
+    out = Path(path)
+    for src in inputs:
+        p = Path(src)
+        if not p.is_file():  # a built-in scenario's name, say: no file to destroy
+            continue
+        try:
+            same = out.resolve() == p.resolve() or (out.exists() and out.samefile(p))
+        except OSError:
+            same = False
+        if same:
+            raise ConfigError(option, "", f"{path} is an input of this command: "
+                              "writing it would destroy it")  # fmt: skip
+    _check_writable(option, out.parent)
 
 
 def check_output_dir(option: str, path: str | None) -> None:
@@ -306,7 +319,7 @@ def simulate(
     from nvsc_cli.format import metrics_text
     from scenarios import dump_toml, load_scenario
 
-    check_output_file("--output", output)
+    check_output_file("--output", output, [scenario])
     sc = load_scenario(scenario, sets, seed)
     setup = build_setup(sc)
     res = run(setup)

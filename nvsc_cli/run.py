@@ -284,7 +284,7 @@ def register(cli: click.Group) -> None:
         bus = lay_out(bus, setup)
         remote_nodes = tuple(x.strip() for x in remote.split(",") if x.strip())
         # Before any node starts: these would otherwise fail in the nodes or after the run.
-        check_output_file("--output", output)
+        check_output_file("--output", output, [scenario])
         check_zenoh_endpoints(zenoh_connect, zenoh_listen, zenoh_config, zenoh_mode,
                               allow_network)  # fmt: skip
         check_can_bus(bus)

@@ -735,3 +735,24 @@ def test_bus_dbc_is_resolved_and_checked_where_it_is_given(tmp_path: Path) -> No
     (tmp_path / "bin.dbc").write_bytes(bytes(range(256)))
     r = invoke("scenarios", "show", "paper-dos", "--set", f"bus.dbc={tmp_path / 'bin.dbc'}")
     assert_one_line_error(r, "bus.dbc", "binary")
+
+
+def test_an_output_that_is_an_input_is_refused_and_left_intact(
+    logs: dict[str, Any], tmp_path: Path
+) -> None:
+    scen = tmp_path / "s.toml"
+    scen.write_text(dump_toml(load_scenario("paper-nodos", env={})))
+    before = scen.read_bytes()
+    for args in (["simulate", str(scen), "-o", str(scen)],
+                 ["simulate", str(scen), "-o", str(tmp_path / "." / "s.toml")]):  # fmt: skip
+        r = invoke(*args)
+        assert_one_line_error(r, "--output", "is an input of this command")
+        assert scen.read_bytes() == before
+    log = tmp_path / "r.mcap"
+    log.write_bytes(Path(logs["sim"]).read_bytes())
+    r = invoke("report", str(log), "-o", str(log))
+    assert_one_line_error(r, "--output", "is an input of this command")
+    assert log.read_bytes() == Path(logs["sim"]).read_bytes()
+    # A built-in scenario's name is no file: an output of that name is fine.
+    r = invoke("simulate", "paper-nodos", "-o", str(tmp_path / "paper-nodos"))
+    assert r.exit_code == 0, r.output
