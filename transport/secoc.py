@@ -57,7 +57,6 @@ from transport.frames import (
 )
 from transport.ids import e2e_data_id
 
-MAC_BYTES = 2
 PAIR_MAC_BITS = 48
 HELLO_MAC_BITS = 32
 START_MAC_BITS = 64

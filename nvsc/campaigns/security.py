@@ -24,7 +24,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -108,14 +108,11 @@ class ForeignCan(Foreign):
         import can
 
         self._can = can
-        self.buses = {}
-        for side in ("ctrl", "plant"):
-            cfg = bus.can_config(bus.channel(side, VEHICLE))
-            self.buses[side] = can.Bus(interface="udp_multicast", channel=cfg["channel"],
-                                       port=cfg["port"], hop_limit=0)  # fmt: skip
-        self.per_vehicle = bus.layout == "per-vehicle"
-        self.cfg = {side: bus.can_config(bus.channel(side, VEHICLE)) for side in self.buses}
-        self._wire = ids.channel_id_map(VEHICLE) if self.per_vehicle else {}
+        self.cfg = {side: bus.can_config(bus.channel(side, VEHICLE)) for side in ("ctrl", "plant")}
+        self.buses = {side: can.Bus(interface="udp_multicast", channel=c["channel"],
+                                    port=c["port"], hop_limit=0)
+                      for side, c in self.cfg.items()}  # fmt: skip
+        self._wire = ids.channel_id_map(VEHICLE) if bus.layout == "per-vehicle" else {}
         self._from_wire = {w: c for c, w in self._wire.items()}
 
     def recv(self, timeout_s: float) -> tuple[str, int, bytes] | None:
@@ -175,7 +172,6 @@ class ForeignZenoh(Foreign):
             for kind in ids.KINDS:
                 v = VEHICLE if kind.per_vehicle else 0
                 keys[kind.key(f"{self.prefix}/{side}", v)] = (side, kind.can_id(v))
-        self._keys = keys
 
         def on(sample: Any) -> None:
             where = keys.get(str(sample.key_expr))
@@ -196,9 +192,11 @@ class ForeignZenoh(Foreign):
             return None
 
     def send(self, can_id: int, data: bytes, side: str) -> None:
-        kind, v = ids.lookup(can_id) if can_id in _NVSC_IDS else (None, 0)
-        key = (kind.key(f"{self.prefix}/{side}", v) if kind is not None
-               else ids.raw_key(f"{self.prefix}/{side}", can_id))  # fmt: skip
+        try:
+            kind, v = ids.lookup(can_id)
+            key = kind.key(f"{self.prefix}/{side}", v)
+        except KeyError:  # no nvsc frame: the key of a raw identifier
+            key = ids.raw_key(f"{self.prefix}/{side}", can_id)
         self.session.put(key, data)
 
     def send_raw(self, side: str) -> None:
@@ -213,16 +211,11 @@ class ForeignZenoh(Foreign):
         self.session.close()
 
 
-_NVSC_IDS = frozenset(k.can_id(v) for k in ids.KINDS
-                      for v in (range(1, ids.MAX_VEHICLE + 1) if k.per_vehicle else [0]))  # fmt: skip
-
-
 @dataclass
 class Tally:
     """What the attacker sent."""
 
     sent: int = 0
-    notes: list[str] = field(default_factory=list)
 
 
 def _insider_key(attack: Attack, key_file: Path) -> bytes | None:

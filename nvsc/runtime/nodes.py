@@ -586,8 +586,7 @@ class ControllerNode(Node):
 
     def channels(self) -> dict[str, set[int] | None]:
         i = self.index
-        alpha = self.setup.topology.alpha[i]
-        others = [j for j in range(1, self.setup.n + 1) if alpha[j] > 0 and j != i]
+        others = [j for j in self.listens_to()[1:] if j != i]
         pair: tuple[ids.FrameKind, ...] = (ids.VEHICLE_STATE, ids.PLANT_STATUS)
         lead = {ids.LEADER_STATE.can_id(), ids.LEADER_REF.can_id()}
         if self.mac:
@@ -635,13 +634,12 @@ class ControllerNode(Node):
             self.log("/resume", {"k": k0})
         core = ControllerTick(s, [i], quantise=True)  # a Command frame carries 0.01 m/s^2
         x_heard = np.zeros((n + 1, 3))
-        alpha = s.topology.alpha[i]
-        nbrs = sorted({i} | {j for j in range(1, n + 1) if alpha[j] > 0})
+        nbrs = self.listens_to()[1:]
         wait_ns = round(s.scenario.bus.sensor_wait * s.period_ns)
         key = self.key_of(secoc.command_link(i))
         state_keys = None
         if self.mac:
-            state_keys = {j: self.key_of(secoc.state_link(j)) for j in self.listens_to()}
+            state_keys = {j: self.key_of(secoc.state_link(j)) for j in (0, *nbrs)}
         # A state frame pairs with its status only if they came within a period (wall time).
         rxs = StateReceiver(tuple(nbrs), max_delta_of(s), sm_config(s),
                             max_age_ns=round(self.period_ns / clock.speed),
@@ -1006,6 +1004,12 @@ class LoggerNode(Node):
         logged: dict[tuple[str, int], int] = {}
         next_alert = 0
 
+        def take(got: tuple[str, RawFrame]) -> None:
+            if got[1].can_id not in known[got[0]]:
+                key = (got[0], got[1].can_id)
+                unknown[key] = unknown.get(key, 0) + 1
+            self._raw(*got)
+
         def alert_unknown() -> None:
             k = max(0, clock.now_run_ns() // self.period_ns)
             for key, n in unknown.items():
@@ -1020,10 +1024,7 @@ class LoggerNode(Node):
                 while not stop.is_set() and clock.now_run_ns() < end_ns:
                     got = self.got((yield self.recv_any(time.monotonic_ns() + self.BATCH_NS)))
                     if got is not None:
-                        if got[1].can_id not in known[got[0]]:
-                            key = (got[0], got[1].can_id)
-                            unknown[key] = unknown.get(key, 0) + 1
-                        self._raw(*got)
+                        take(got)
                     now = time.monotonic_ns()
                     if unknown and now >= next_alert:  # at most one record per id and 20 ms
                         alert_unknown()
@@ -1032,10 +1033,7 @@ class LoggerNode(Node):
             # What is still queued was on the bus before the end (a logger hosted with other
             # nodes records between their ticks, so it may be behind).
             while (got := self.got((yield self.recv_any(time.monotonic_ns())))) is not None:
-                if got[1].can_id not in known[got[0]]:
-                    key = (got[0], got[1].can_id)
-                    unknown[key] = unknown.get(key, 0) + 1
-                self._raw(*got)
+                take(got)
         finally:
             alert_unknown()
             self._flush_raw()

@@ -748,7 +748,7 @@ def test_with_the_mac_no_forged_command_or_state_pair_is_applied(tmp_path: Path)
                       hop_limit=0) as bc,
               can.Bus(interface="udp_multicast", channel=plant["channel"], port=plant["port"],
                       hop_limit=0) as bp):  # fmt: skip
-            t_end = time.monotonic() + 90
+            t_end = time.monotonic() + 90  # a bound against hanging, not a claim of speed
             last_state: bytes | None = None
             while min(sent.values()) < 30 and time.monotonic() < t_end:
                 for b in (bc, bp):
