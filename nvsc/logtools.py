@@ -26,6 +26,7 @@ from nvsc.mcaplog import (
     is_finished,
     iter_messages,
     metadata_json,
+    metrics_of_message,
     read_metadata,
     read_summary,
 )
@@ -89,7 +90,8 @@ def log_info(path: str | Path) -> dict[str, Any]:
     else:
         windows = [m.data for m in iter_messages(p, ["/dos/windows"], truncated_ok=True)]
         events = [m.data for m in iter_messages(p, ["/plant/events"], truncated_ok=True)]
-        metrics = _last(p, "/run/metrics", truncated_ok=True) or {}
+        last = _last(p, "/run/metrics", truncated_ok=True)
+        metrics = {} if last is None else metrics_of_message(last)
     nv = meta["nvsc"]
     return {
         "file": str(p),
@@ -400,9 +402,10 @@ def rerun(path: str | Path) -> dict[str, Any]:
     toml = meta.get("scenario", {}).get("toml")
     if not toml:
         raise LogError(f"{p}: no embedded scenario (metadata 'scenario')")
-    recorded = _last(p, "/run/metrics")
-    if recorded is None:
+    last = _last(p, "/run/metrics")
+    if last is None:
         raise LogError(f"{p}: no recorded metrics (/run/metrics): an unfinished log?")
+    recorded = metrics_of_message(last)
     try:
         with tempfile.TemporaryDirectory() as d:
             f = Path(d) / "scenario.toml"
@@ -489,7 +492,7 @@ def _sim_frames(m: LogMessage, k: int, sides: tuple[str, ...]) -> Iterator[tuple
     elif m.topic.endswith("/state"):
         x = quant.state(np_array([d["p_m"], d["v_mps"], d["a_mps2"]]))
         yield (m.log_time_ns, *frames.encode(frames.VehicleState(d["vehicle"], *map(float, x))))
-    elif "plant" in sides and not d["dropped"] and d["u_cmd_mps2"] is not None:
+    elif "plant" in sides and not d["dropped"] and d.get("u_cmd_mps2") is not None:
         u = float(quant.command(np_array([d["u_cmd_mps2"]]))[0])
         cmd = frames.Command(d["vehicle"], d["seq"] % 65536, u, d["seq"] % 16)
         yield (m.log_time_ns, *frames.encode(cmd))

@@ -8,7 +8,9 @@ requested name.
 from __future__ import annotations
 
 import functools
+import heapq
 import json
+import operator
 import os
 import re
 import stat
@@ -31,6 +33,7 @@ from mcap.writer import CompressionType, Writer
 
 from nvsc import __version__
 from nvsc.errors import LogError
+from nvsc.foxglove import derived_schema, without_nulls
 
 if TYPE_CHECKING:
     from nvsc.sim import SimResult
@@ -97,20 +100,23 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "nvsc.VehicleState",
         "Follower state X_i sampled at a control tick.",
     ),
-    "nvsc.VehicleInput": _obj(
-        {
-            "vehicle": {"type": "integer", "description": "follower number, 1-based"},
-            "seq": {"type": "integer", "description": "command counter (tick index)"},
-            "u_cmd_mps2": {
-                "type": ["number", "null"],
-                "description": "command computed by the controller (m/s^2); null if none",
+    "nvsc.VehicleInput": _optional(
+        _obj(
+            {
+                "vehicle": {"type": "integer", "description": "follower number, 1-based"},
+                "seq": {"type": "integer", "description": "command counter (tick index)"},
+                "u_cmd_mps2": _num(
+                    "command computed by the controller (m/s^2); absent at ticks no controller "
+                    "journalled (a bus run's dead or late controller)"
+                ),
+                "u_applied_mps2": _num("input the plant applies until the next tick (m/s^2)"),
+                "dropped": {"type": "boolean", "description": "command blocked by the DoS"},
+                "hold": {"type": "boolean", "description": "plant deadline timeout active"},
             },
-            "u_applied_mps2": _num("input the plant applies until the next tick (m/s^2)"),
-            "dropped": {"type": "boolean", "description": "command blocked by the DoS"},
-            "hold": {"type": "boolean", "description": "plant deadline timeout active"},
-        },
-        "nvsc.VehicleInput",
-        "Computed and applied input of a follower at a control tick.",
+            "nvsc.VehicleInput",
+            "Computed and applied input of a follower at a control tick.",
+        ),
+        "u_cmd_mps2",
     ),
     "nvsc.VehicleError": _obj(
         {
@@ -127,10 +133,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         {
             "vehicle": {"type": "integer", "description": "follower number, 1-based"},
             "fhat_mps3": _num("neural estimate of f_i (m/s^3)"),
-            "f_true_mps3": {
-                "type": ["number", "null"],
-                "description": "true f_i (m/s^3); only a simulation knows it",
-            },
+            "f_true_mps3": _num(
+                "true f_i at the sampled state (m/s^3); the controller never sees it"
+            ),
             "eta_norm": _num("Frobenius norm of the estimator weights"),
             "uhat": _vec3("disturbance estimate uhat_d"),
             "u_d": _vec3("virtual disturbance u_d"),
@@ -151,10 +156,12 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "nvsc.AttackWindow",
         "One DoS window of the schedule, logged at its start time.",
     ),
+    # The two summary objects have keys that depend on the run (vehicles, nodes, links): each
+    # log carries its own schema listing them (derived_schema), so that every field plots.
     "nvsc.Metrics": {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": "nvsc.Metrics",
-        "description": "The SPEC 10 metrics of the run (see docs/metrics).",
+        "description": "The SPEC 10 metrics of the run (see docs/metrics.md).",
         "type": "object",
     },
     "nvsc.RawFrame": _optional(
@@ -270,10 +277,7 @@ class RunLogWriter:
             raise LogError(f"{self.path}: cannot write: {exc.strerror}") from exc
         self._w = Writer(self._fh, compression=CompressionType.ZSTD)
         self._w.start(profile="", library=f"nvsc {__version__}")
-        self._schema_ids = {
-            name: self._w.register_schema(name, "jsonschema", json.dumps(s).encode())
-            for name, s in SCHEMAS.items()
-        }
+        self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
         self._w.add_metadata(
@@ -282,22 +286,41 @@ class RunLogWriter:
         )
         self._w.add_metadata("scenario", {"toml": scenario_toml})
 
-    def channel(self, topic: str, schema: str) -> int:
-        """The channel id of ``topic`` (registered on first use)."""
+    def channel(self, topic: str, schema: str, spec: dict[str, Any] | None = None) -> int:
+        """The channel id of ``topic`` (registered, with its schema, on first use).
+
+        ``spec`` is the schema's text if it is not the declared one of :data:`SCHEMAS`.
+        """
         cid = self._channels.get(topic)
         if cid is None:
-            cid = self._w.register_channel(topic, "json", self._schema_ids[schema])
+            sid = self._schema_ids.get(schema) if spec is None else None
+            if sid is None:
+                body = SCHEMAS[schema] if spec is None else spec
+                sid = self._w.register_schema(schema, "jsonschema", json.dumps(body).encode())
+                if spec is None:
+                    self._schema_ids[schema] = sid
+            cid = self._w.register_channel(topic, "json", sid)
             self._channels[topic] = cid
             self._seq[cid] = 0
         return cid
 
     def write(self, cid: int, t_ns: int, msg: dict[str, Any]) -> None:
-        """Write one message at log time ``t_ns``."""
+        """Write one message at log time ``t_ns``.
+
+        Strict JSON (a NaN or an infinity is a ValueError): Foxglove reads messages with
+        ``JSON.parse``, which refuses them.
+        """
         seq = self._seq[cid]
         self._seq[cid] = seq + 1
-        self._w.add_message(
-            cid, int(t_ns), json.dumps(msg, separators=(",", ":")).encode(), int(t_ns), seq
-        )
+        data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+        self._w.add_message(cid, int(t_ns), data, int(t_ns), seq)
+
+    def write_summary(self, topic: str, schema: str, t_ns: int, value: dict[str, Any]) -> None:
+        """Write a summary object whose keys depend on the run (``/run/metrics``, ``/run/bus``)
+        once, under a schema that lists all its fields; ``None`` entries are left out."""
+        v = without_nulls(value)
+        spec = {**SCHEMAS[schema], **derived_schema(v, _SUMMARY_HINTS.get(schema))}
+        self.write(self.channel(topic, schema, spec), t_ns, v)
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         """Add a metadata record (indexed in the summary: readable without the messages)."""
@@ -318,24 +341,30 @@ class RunLogWriter:
             self._fh.close()
 
 
+Entry = tuple[int, int, dict[str, Any]]
+"""A message to write: log time (ns), channel id, the object."""
+
+
 def write_simulation(
     path: str | Path,
     result: SimResult,
     metrics: dict[str, Any],
     scenario_toml: str,
     source: str = "simulate",
-    extra: Callable[[RunLogWriter], None] | None = None,
+    extra: Callable[[RunLogWriter], Iterable[Iterable[Entry]]] | None = None,
     has_ctrl: np.ndarray | None = None,
     meta: dict[str, str] | None = None,
+    summaries: Iterable[tuple[str, str, dict[str, Any]]] = (),
 ) -> Path:
     """Write a :class:`~nvsc.sim.SimResult` and its metrics as an MCAP log.
 
-    A bus run (``source="run"``) passes ``extra`` to add its own channels, and
-    ``has_ctrl`` (K, N) to mark the ticks a controller journalled (estimator messages and
-    commands exist only there).
+    Messages are written in log-time order (so each chunk's messages and its index are
+    sorted, and a reader seeking a time touches one chunk). A bus run (``source="run"``)
+    passes ``extra``, which registers its own channels and returns their messages as streams,
+    each in log-time order, merged here with the ticks'; ``summaries`` (topic, schema, value)
+    are written after everything else, next to ``/run/metrics``; ``has_ctrl`` (K, N) marks the
+    ticks a controller journalled (estimator messages and commands exist only there).
     """
-    from nvsc.metrics import gaps
-
     setup = result.setup
     sc = setup.scenario
     w = RunLogWriter(
@@ -345,103 +374,21 @@ def write_simulation(
         {"scenario": sc.scenario.name, "seed": str(sc.scenario.seed), **(meta or {})},
     )
     try:
-        n = setup.n
-        t = result.t_ns
-        g = gaps(setup, result.x0, result.x)
-        lead = w.channel("/leader/state", "nvsc.LeaderState")
-        chans = [
-            (
-                w.channel(f"/vehicle/{i + 1}/state", "nvsc.VehicleState"),
-                w.channel(f"/vehicle/{i + 1}/input", "nvsc.VehicleInput"),
-                w.channel(f"/vehicle/{i + 1}/error", "nvsc.VehicleError"),
-                w.channel(f"/vehicle/{i + 1}/estimator", "nvsc.Estimator"),
-            )
-            for i in range(n)
-        ]
-        win = w.channel("/dos/windows", "nvsc.AttackWindow")
         events = sorted(
             (int(s), link.vehicle, link.link, int(e))
             for link in setup.links
             for s, e in link.schedule.windows_ns
         )
-        ev = 0
-        x = result.x.tolist()
-        e = result.e.tolist()
-        x0 = result.x0.tolist()
-        for k in range(len(t)):
-            tk = int(t[k])
-            while ev < len(events) and events[ev][0] <= tk:
-                s, veh, lk, en = events[ev]
-                w.write(
-                    win,
-                    s,
-                    {
-                        "vehicle": veh,
-                        "link": lk,
-                        "start_ns": s,
-                        "end_ns": en,
-                        "duration_s": (en - s) / 1e9,
-                    },
-                )
-                ev += 1
-            w.write(
-                lead,
-                tk,
-                {
-                    "p_m": x0[k][0],
-                    "v_mps": x0[k][1],
-                    "a_mps2": x0[k][2],
-                    "f0_mps3": float(result.f0[k]),
-                },
-            )
-            for i in range(n):
-                cs, ci, ce, cest = chans[i]
-                xi = x[k][i]
-                ei = e[k][i]
-                w.write(cs, tk, {"vehicle": i + 1, "p_m": xi[0], "v_mps": xi[1], "a_mps2": xi[2]})
-                ctrl_ok = has_ctrl is None or bool(has_ctrl[k, i])
-                w.write(
-                    ci,
-                    tk,
-                    {
-                        "vehicle": i + 1,
-                        "seq": k,
-                        "u_cmd_mps2": float(result.u_cmd[k, i]) if ctrl_ok else None,
-                        "u_applied_mps2": float(result.u_applied[k, i]),
-                        "dropped": bool(result.dropped[k, i]),
-                        "hold": bool(result.hold[k, i]),
-                    },
-                )
-                w.write(
-                    ce,
-                    tk,
-                    {
-                        "vehicle": i + 1,
-                        "e_p_m": ei[0],
-                        "e_v_mps": ei[1],
-                        "e_a_mps2": ei[2],
-                        "gap_m": float(g[k, i]),
-                    },
-                )
-                if not ctrl_ok:
-                    continue
-                w.write(
-                    cest,
-                    tk,
-                    {
-                        "vehicle": i + 1,
-                        "fhat_mps3": float(result.fhat[k, i]),
-                        "f_true_mps3": float(result.f_true[k, i]),
-                        "eta_norm": float(result.eta_norm[k, i]),
-                        "uhat": result.uhat[k, i].tolist(),
-                        "u_d": result.u_d[k, i].tolist(),
-                        "eo": result.eo[k, i].tolist(),
-                        "frozen": bool(result.frozen[k, i]),
-                    },
-                )
+        streams = [_ticks(w, result, events, has_ctrl)]
         if extra is not None:
-            extra(w)
-        w.write(w.channel("/run/metrics", "nvsc.Metrics"), int(t[-1]) if len(t) else 0, metrics)
+            streams += list(extra(w))
+        t_end = int(result.t_ns[-1]) if len(result.t_ns) else 0
+        for t_ns, cid, msg in heapq.merge(*streams, key=operator.itemgetter(0)):
+            w.write(cid, t_ns, msg)
+            t_end = max(t_end, t_ns)
+        for topic, schema, value in summaries:
+            w.write_summary(topic, schema, t_end, value)
+        w.write_summary("/run/metrics", "nvsc.Metrics", t_end, metrics)
         # The summary's metadata index makes these readable without reading the messages
         # (``nvsc log info`` on a long log).
         wins = [
@@ -453,6 +400,82 @@ def write_simulation(
         w.abort()
         raise
     return w.close()
+
+
+def _ticks(
+    w: RunLogWriter,
+    result: SimResult,
+    events: list[tuple[int, int, str, int]],
+    has_ctrl: np.ndarray | None,
+) -> Iterator[Entry]:
+    """The messages of the control ticks and attack windows, in log-time order."""
+    from nvsc.metrics import gaps
+
+    setup = result.setup
+    n = setup.n
+    t = result.t_ns
+    g = gaps(setup, result.x0, result.x)
+    lead = w.channel("/leader/state", "nvsc.LeaderState")
+    chans = [
+        (
+            w.channel(f"/vehicle/{i + 1}/state", "nvsc.VehicleState"),
+            w.channel(f"/vehicle/{i + 1}/input", "nvsc.VehicleInput"),
+            w.channel(f"/vehicle/{i + 1}/error", "nvsc.VehicleError"),
+            w.channel(f"/vehicle/{i + 1}/estimator", "nvsc.Estimator"),
+        )
+        for i in range(n)
+    ]
+    win = w.channel("/dos/windows", "nvsc.AttackWindow")
+    ev = 0
+    x = result.x.tolist()
+    e = result.e.tolist()
+    x0 = result.x0.tolist()
+    for k in range(len(t)):
+        tk = int(t[k])
+        while ev < len(events) and events[ev][0] <= tk:
+            s, veh, lk, en = events[ev]
+            yield s, win, {
+                "vehicle": veh, "link": lk, "start_ns": s, "end_ns": en,
+                "duration_s": (en - s) / 1e9,
+            }  # fmt: skip
+            ev += 1
+        yield tk, lead, {
+            "p_m": x0[k][0], "v_mps": x0[k][1], "a_mps2": x0[k][2],
+            "f0_mps3": float(result.f0[k]),
+        }  # fmt: skip
+        for i in range(n):
+            cs, ci, ce, cest = chans[i]
+            xi = x[k][i]
+            ei = e[k][i]
+            yield tk, cs, {"vehicle": i + 1, "p_m": xi[0], "v_mps": xi[1], "a_mps2": xi[2]}
+            ctrl_ok = has_ctrl is None or bool(has_ctrl[k, i])
+            inp: dict[str, Any] = {"vehicle": i + 1, "seq": k}
+            if ctrl_ok:
+                inp["u_cmd_mps2"] = float(result.u_cmd[k, i])
+            inp["u_applied_mps2"] = float(result.u_applied[k, i])
+            inp["dropped"] = bool(result.dropped[k, i])
+            inp["hold"] = bool(result.hold[k, i])
+            yield tk, ci, inp
+            yield tk, ce, {
+                "vehicle": i + 1, "e_p_m": ei[0], "e_v_mps": ei[1], "e_a_mps2": ei[2],
+                "gap_m": float(g[k, i]),
+            }  # fmt: skip
+            if not ctrl_ok:
+                continue
+            yield (
+                tk,
+                cest,
+                {
+                    "vehicle": i + 1,
+                    "fhat_mps3": float(result.fhat[k, i]),
+                    "f_true_mps3": float(result.f_true[k, i]),
+                    "eta_norm": float(result.eta_norm[k, i]),
+                    "uhat": result.uhat[k, i].tolist(),
+                    "u_d": result.u_d[k, i].tolist(),
+                    "eo": result.eo[k, i].tolist(),
+                    "frozen": bool(result.frozen[k, i]),
+                },
+            )
 
 
 # ---------------------------------------------------------------------------------------
@@ -735,7 +758,7 @@ _DOS_ENTRY = {
     },
 }  # fmt: skip
 _DOS_ENTRY["required"] = list(_DOS_ENTRY["properties"])
-_DOS_ENTRY["properties"]["detection_latency_s"]["required"] = ["max", "undetected"]
+_DOS_ENTRY["properties"]["detection_latency_s"]["required"] = ["undetected"]
 #: What reading a log needs of its metrics (``/run/metrics``, metadata ``run``): the keys the
 #: text, the report and the re-run use (docs/metrics.md); the written schema says only "object".
 METRICS_SCHEMA: dict[str, Any] = {
@@ -754,6 +777,25 @@ METRICS_SCHEMA: dict[str, Any] = {
 }  # fmt: skip
 METRICS_SCHEMA["required"] = [k for k in METRICS_SCHEMA["properties"]
                               if k not in ("sim_s", "wall_s", "real_time_factor")]  # fmt: skip
+_SUMMARY_HINTS = {"nvsc.Metrics": METRICS_SCHEMA}
+
+
+def metrics_of_message(v: dict[str, Any]) -> dict[str, Any]:
+    """The metrics of a ``/run/metrics`` message as :func:`nvsc.metrics.compute` made them.
+
+    The message leaves out what is ``None`` (Foxglove has no nullable type); this puts the
+    nullable entries back: ``diverged``, ``real_time_factor`` and the detection latencies.
+    """
+    out = {"diverged": None, **v}
+    if "wall_s" in out:
+        out.setdefault("real_time_factor", None)
+    for d in out.get("dos", []):
+        lat = d.get("detection_latency_s")
+        if isinstance(lat, dict):
+            lat.setdefault("max", None)
+            lat.setdefault("mean", None)
+    return out
+
 
 #: The schema of each fixed topic of an nvsc log (the per-vehicle and per-node ones by pattern).
 _TOPIC_SCHEMAS = {

@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
+import sys
+from typing import TYPE_CHECKING
+
 import click
 
+if TYPE_CHECKING:
+    from nvsc.logcheck import LogCheck
+
 LOG = click.Path(dir_okay=False)
+#: ``nvsc log info --check`` found a problem (as ``mcap doctor``'s exit status).
+EXIT_CHECK_FAILED = 1
 
 
 def _info_text(i: dict) -> str:
@@ -50,6 +59,13 @@ def _info_text(i: dict) -> str:
     return "\n".join(out)
 
 
+def _check_text(c: LogCheck) -> str:
+    if c.ok:
+        return (f"check: ok ({c.chunks} chunks, {c.messages} messages in log-time order; CRCs, "
+                "indexes and statistics agree; Foxglove parses every schema and message)")  # fmt: skip
+    return "\n".join([f"check: {len(c.problems)} problems", *(f"  {q}" for q in c.problems)])
+
+
 def register(cli: click.Group) -> None:
     """Add the ``log`` group to ``nvsc``."""
     from nvsc_cli.main import FiniteFloat, _dump_json
@@ -63,20 +79,42 @@ def register(cli: click.Group) -> None:
     @log.command()
     @click.argument("path", type=LOG)
     @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-    def info(path: str, as_json: bool) -> None:
+    @click.option("--check", is_flag=True,
+                  help="Also check the file record by record, as mcap doctor does: CRCs, "
+                  "log-time order in chunks, message and chunk indexes, statistics, and that "
+                  "Foxglove parses every schema and message; exit 1 on a problem.")  # fmt: skip
+    def info(path: str, as_json: bool, check: bool) -> None:
         """Scenario, duration, channels, attack windows, events, collisions and metrics.
 
         \b
-        Example:
+        Examples:
           nvsc log info run.mcap --json
+          nvsc log info run.mcap --check
         """
+        from nvsc.errors import LogError
+        from nvsc.logcheck import check_log
         from nvsc.logtools import log_info
 
-        i = log_info(path)
+        if not check:
+            i = log_info(path)
+            if as_json:
+                _dump_json(i)
+            else:
+                click.echo(_info_text(i))
+            return
+        c = check_log(path)  # before the info: a damaged file still gets its report
+        try:
+            i = log_info(path)
+        except LogError as exc:
+            i, c = {"file": path}, dataclasses.replace(c, problems=(*c.problems, str(exc)))
         if as_json:
-            _dump_json(i)
+            _dump_json({**i, "check": c.as_dict()})
         else:
-            click.echo(_info_text(i))
+            if len(i) > 1:
+                click.echo(_info_text(i))
+            click.echo(_check_text(c))
+        if not c.ok:
+            sys.exit(EXIT_CHECK_FAILED)
 
     @log.command()
     @click.argument("path", type=LOG)

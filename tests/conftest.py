@@ -7,6 +7,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from functools import cache
+from pathlib import Path
 
 import pytest
 
@@ -27,3 +28,24 @@ def run_metrics(name: str, seed: int = 0, sets: tuple[str, ...] = ()) -> dict:
 @pytest.fixture
 def metrics_of():
     return run_metrics
+
+
+@pytest.fixture(scope="session")
+def bus_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The log of a short bus run (python-can's virtual bus), for the log tools' tests."""
+    from click.testing import CliRunner
+
+    from nvsc_cli.main import cli
+
+    p = tmp_path_factory.mktemp("bus") / "bus.mcap"
+    # The log tools are under test, not real time (python-can's virtual bus misses deadlines
+    # with every node a thread of one process: issue of the single scheduler). At speed 0.5
+    # a CI machine missed 59 % and the platoon ran away (exit 4); 0.25 keeps it healthy.
+    r = CliRunner().invoke(
+        cli, ["run", "paper-dos", "--can-interface", "virtual", "--speed", "0.25",
+              "--set", "scenario.duration_s=3", "--set", "metrics.window_s=[1,3]",
+              "--allow-overrun", "-o", str(p)],
+        env={"NVSC_SEED": None}, catch_exceptions=False,
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    return p

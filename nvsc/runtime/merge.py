@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from nvsc.errors import LogError
-from nvsc.mcaplog import RunLogWriter, write_simulation
+from nvsc.mcaplog import Entry, RunLogWriter, write_simulation
 from nvsc.metrics import History, compute_metrics, gaps
 from nvsc.runtime.journal import JournalData, raw_frames, read_journal
 from nvsc.setup import RunSetup
@@ -363,6 +364,15 @@ def real_time(bus: dict[str, Any], max_miss_rate: float) -> dict[str, Any]:
             "skipped_ticks": skipped, "why": "; ".join(why) or None}  # fmt: skip
 
 
+def _raw_stream(cid: int, logger: JournalData, t0_ns: int, speed: float) -> Iterator[Entry]:
+    """The logger's frames at their run times: in time order as raw_frames gives them, so a
+    generator, not a sorted copy."""
+    for t, r in raw_frames(logger):
+        run_ns = round((t - t0_ns) * speed)
+        if run_ns >= 0:
+            yield run_ns, cid, {**r, "t_mono_ns": int(t)}
+
+
 def write_run_log(path: Path, merged: Merged, scenario_toml: str, meta: dict[str, str]) -> Path:
     """The run's MCAP log: the core channels plus raw frames, drops, node timing, bus figures."""
     j = merged.journals
@@ -374,24 +384,21 @@ def write_run_log(path: Path, merged: Merged, scenario_toml: str, meta: dict[str
             t0[name] = int(st[0][1]["t0_mono_ns"])
             speed[name] = float(st[0][1]["speed"])
 
-    def extra(w: RunLogWriter) -> None:
+    def extra(w: RunLogWriter) -> list[Iterable[Entry]]:
+        streams: list[Iterable[Entry]] = []
         logger = j.get("logger")
         if logger is not None and "logger" in t0:
-            cid = w.channel("/bus/raw", "nvsc.RawFrame")
-            z, sp = t0["logger"], speed["logger"]
-            for t, r in raw_frames(logger):
-                run_ns = round((t - z) * sp)
-                if run_ns >= 0:
-                    w.write(cid, run_ns, {**r, "t_mono_ns": int(t)})
+            streams.append(_raw_stream(w.channel("/bus/raw", "nvsc.RawFrame"), logger,
+                                       t0["logger"], speed["logger"]))  # fmt: skip
         proxy = j.get("proxy")
         if proxy is not None:
             cid = w.channel("/dos/drops", "nvsc.Drop")
-            for _, r in proxy.get("/drop"):
-                w.write(cid, max(0, int(r["t_run_ns"])), r)
+            streams.append(sorted(((max(0, int(r["t_run_ns"])), cid, r)
+                                   for _, r in proxy.get("/drop")), key=lambda e: e[0]))  # fmt: skip
         al = w.channel("/security/alerts", "nvsc.SecurityAlert")
-        for r in sorted((r for jd in j.values() for _, r in jd.get("/alert")),
-                        key=lambda r: (r["t_ns"], r["receiver"], r["link"])):  # fmt: skip
-            w.write(al, max(0, int(r["t_ns"])), r)
+        alerts = sorted((r for jd in j.values() for _, r in jd.get("/alert")),
+                        key=lambda r: (r["t_ns"], r["receiver"], r["link"]))  # fmt: skip
+        streams.append([(max(0, int(r["t_ns"])), al, r) for r in alerts])
         ev = w.channel("/plant/events", "nvsc.PlantEvent")
         events = sorted(
             ((r["t_ns"], int(jd.meta.get("index", "0")), r)
@@ -399,30 +406,24 @@ def write_run_log(path: Path, merged: Merged, scenario_toml: str, meta: dict[str
              for _, r in jd.get("/event")),
             key=lambda e: (e[0], e[1]),
         )  # fmt: skip
-        for t, v, r in events:
-            w.write(ev, int(t), {"vehicle": v, "k": r["k"], "kind": r["kind"], "t_ns": int(t)})
+        streams.append([(int(t), ev, {"vehicle": v, "k": r["k"], "kind": r["kind"], "t_ns": int(t)})
+                        for t, v, r in events])  # fmt: skip
+        period = merged.result.setup.period_ns
         for name, jd in sorted(j.items()):
             ticks = jd.get("/tick")
             if not ticks:
                 continue
             cid = w.channel(f"/node/{name}/timing", "nvsc.NodeTiming")
-            for _, r in ticks:
-                w.write(
-                    cid,
-                    r["k"] * merged.result.setup.period_ns,
-                    {
-                        "k": r["k"],
-                        "late_ns": int(r["late_ns"]),
-                        "busy_ns": int(r.get("busy_ns", 0)),
-                    },
-                )
-        w.write(w.channel("/run/bus", "nvsc.BusMetrics"), 0, merged.bus)
+            streams.append(sorted(((r["k"] * period, cid, {
+                "k": r["k"], "late_ns": int(r["late_ns"]), "busy_ns": int(r.get("busy_ns", 0)),
+            }) for _, r in ticks), key=lambda e: e[0]))  # fmt: skip
         w.metadata("plant_events", {"json": json.dumps([e[2] | {"vehicle": e[1]} for e in events])})
+        return streams
 
     rt = merged.bus.get("real_time")
     if rt is not None:
         meta = {**meta, "real_time": "held" if rt["held"] else f"not held: {rt['why']}"}
     return write_simulation(
         path, merged.result, merged.metrics, scenario_toml, source="run", extra=extra,
-        has_ctrl=merged.has_ctrl, meta=meta,
+        has_ctrl=merged.has_ctrl, meta=meta, summaries=[("/run/bus", "nvsc.BusMetrics", merged.bus)],
     )  # fmt: skip

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from nvsc.errors import LogError
-from nvsc.mcaplog import as_arrays, iter_messages, read_metadata, write_simulation
+from nvsc.mcaplog import (
+    as_arrays,
+    iter_messages,
+    metrics_of_message,
+    read_metadata,
+    write_simulation,
+)
 from nvsc.metrics import History, compute_metrics
 from nvsc.setup import build_setup
 from nvsc.sim import simulate
@@ -41,7 +47,8 @@ def test_values_round_trip(logged):
         0
     ].schedule.windows_ns.tolist()
     (metrics,) = [msg.data for msg in iter_messages(path, ["/run/metrics"])]
-    assert metrics == m
+    assert None not in metrics.values()  # Foxglove has no nullable type: left out
+    assert metrics_of_message(metrics) == m
     meta = read_metadata(path)
     assert meta["scenario"]["toml"] == dump_toml(sc)
 

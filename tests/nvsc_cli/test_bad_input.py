@@ -101,11 +101,11 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     res = simulate(setup)
     m = compute_metrics(setup, History.of(res), res.wall_s)
 
-    def raw(w: Any) -> None:
+    def raw(w: Any) -> list[list[Any]]:
         cid = w.channel("/bus/raw", "nvsc.RawFrame")
-        for k, t in enumerate(res.t_ns[:40].tolist()):
-            side = ("ctrl", "plant")[k % 2]
-            w.write(cid, t, {"side": side, "id": 0x100 + k, "data": f"{k:02x}" * 8, "t_mono_ns": t})
+        return [[(t, cid, {"side": ("ctrl", "plant")[k % 2], "id": 0x100 + k,
+                           "data": f"{k:02x}" * 8, "t_mono_ns": t})
+                 for k, t in enumerate(res.t_ns[:40].tolist())]]  # fmt: skip
 
     bus = d / "bus.mcap"
     write_simulation(bus, res, m, dump_toml(sc), source="run", extra=raw,
@@ -331,7 +331,7 @@ CRAFTED: dict[str, tuple[Any, Any, str, dict[str, str]]] = {
                        _j({"vehicle": 1, "p_m": 0, "v_mps": 0, "a_mps2": 0}))], None, "simulate",
                      {"export": "expected 'nvsc.LeaderState'"}),
     "short-vector": ([*_leader(), ("/vehicle/1/estimator", "nvsc.Estimator", _j(
-        {"vehicle": 1, "fhat_mps3": 0, "f_true_mps3": None, "eta_norm": 0, "uhat": [0, 0],
+        {"vehicle": 1, "fhat_mps3": 0, "f_true_mps3": 0, "eta_norm": 0, "uhat": [0, 0],
          "u_d": [0, 0, 0], "eo": [0, 0, 0], "frozen": False}))], None, "simulate",
         {"export": "uhat: expected 3..3 items, got 2"}),
     "vehicle-field-disagrees": ([*_leader(), ("/vehicle/1/state", "nvsc.VehicleState",

@@ -30,18 +30,6 @@ def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return p
 
 
-@pytest.fixture(scope="module")
-def bus_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    p = tmp_path_factory.mktemp("bus") / "bus.mcap"
-    # The log tools are under test, not real time (python-can's virtual bus misses deadlines
-    # with every node a thread of one process: issue of the single scheduler). At speed 0.5
-    # a CI machine missed 59 % and the platoon ran away (exit 4); 0.25 keeps it healthy.
-    r = invoke("run", "paper-dos", "--can-interface", "virtual", "--speed", "0.25", *SHORT,
-               "--allow-overrun", "-o", str(p))  # fmt: skip
-    assert r.exit_code == 0, r.output
-    return p
-
-
 def test_info_json_on_both_logs(sim_log: Path, bus_log: Path) -> None:
     for p, source in ((sim_log, "simulate"), (bus_log, "run")):
         r = invoke("log", "info", str(p), "--json")

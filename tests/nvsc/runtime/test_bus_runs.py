@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from nvsc.errors import ConfigError, NvscError
+from nvsc.logcheck import check_log
 from nvsc.mcaplog import iter_messages, read_metadata
 from nvsc.metrics import History, compute_metrics
 from nvsc.runtime.busspec import BusSpec
@@ -306,6 +307,11 @@ def test_run_log_is_a_readable_nvsc_log(udp_run: RunOutcome) -> None:
     for t in ("/leader/state", "/vehicle/1/input", "/bus/raw", "/dos/drops", "/run/bus", "/plant/events",
               "/node/plant-1/timing", "/run/metrics"):  # fmt: skip
         assert t in topics, t
+    # In log-time order in every chunk, indexes and statistics right, and every schema and
+    # message one Foxglove parses (the bus log's own channels: raw frames, drops, bus figures).
+    check = check_log(udp_run.log_path)
+    assert check.problems == () and check.out_of_order == 0
+    assert check.messages == sum(1 for _ in iter_messages(udp_run.log_path))
 
 
 def test_zenoh_run_matches_the_simulation_whatever_a_foreign_session_puts(tmp_path: Path) -> None:
