@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from nvsc.errors import ConfigError, FrameError, LogError, NvscError
 from nvsc.mcaplog import (
+    SCHEMAS,
     LogMessage,
     is_finished,
     iter_messages,
@@ -106,6 +107,8 @@ def log_info(path: str | Path) -> dict[str, Any]:
         "placement": nv.get("placement") or None,
         "layout": _layout_of(nv.get("bus", "")),
         "clock_offsets": json.loads(nv["clock_offsets"]) if nv.get("clock_offsets") else {},
+        # Bus runs: the wall clock at run time zero (CAN exports are stamped from it).
+        "run_start_utc": _utc(run_start_ns(p, meta)),
         "start_s": round((t0 or 0) / NS, 6),
         "end_s": round((t1 or 0) / NS, 6),
         "duration_s": round(duration, 6),
@@ -120,6 +123,10 @@ def log_info(path: str | Path) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------
 # Export
+
+
+#: Channels of one nested object each, exported as one JSON row.
+_SUMMARIES = ("nvsc.Metrics", "nvsc.BusMetrics")
 
 
 def flatten(obj: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -194,13 +201,13 @@ def export(
         for m in _selected(p, topics, start_s, end_s):
             row: dict[str, Any] = {"log_time_ns": m.log_time_ns, "t_s": m.log_time_ns / NS}
             if fmt == "ndjson":
-                row.update(m.data)
+                row.update(_filled(m))
                 ext = "ndjson"
-            elif m.schema in ("nvsc.Metrics", "nvsc.BusMetrics"):  # nested objects: one JSON row
+            elif m.schema in _SUMMARIES:  # nested objects: one JSON row
                 row["data"] = m.data
                 ext = "json"
             else:
-                row.update(flatten(m.data))
+                row.update(flatten(_filled(m)))
                 ext = "csv"
             f = files.get(m.topic)
             if f is None:
@@ -226,6 +233,18 @@ def export(
         for fh, _, _ in files.values():
             fh.close()
     return written
+
+
+def _filled(m: LogMessage) -> dict[str, Any]:
+    """A message's fields with the optional ones its schema declares and it left out as
+    ``None`` (``u_cmd_mps2`` of a tick without a controller): one set of columns a channel."""
+    spec = SCHEMAS.get(m.schema)
+    if spec is None or m.schema in _SUMMARIES:
+        return m.data
+    props = spec.get("properties", {})
+    if props.keys() <= m.data.keys():
+        return m.data
+    return {k: m.data.get(k) for k in props} | m.data
 
 
 def _unused(out: Path, name: str, ext: str, taken: list[Path]) -> Path:
@@ -299,7 +318,7 @@ def _export_parquet(
         raise LogError("parquet export needs pyarrow: pip install 'nvsc[parquet]'") from exc
     tables: dict[str, list[dict[str, Any]]] = {}
     for m in _selected(p, topics, start_s, end_s):
-        data = {"data": json.dumps(m.data)} if m.schema.endswith("Metrics") else flatten(m.data)
+        data = {"data": json.dumps(m.data)} if m.schema in _SUMMARIES else flatten(_filled(m))
         tables.setdefault(m.topic, []).append(
             {"log_time_ns": m.log_time_ns, "t_s": m.log_time_ns / NS, **data}
         )
@@ -338,6 +357,28 @@ def wire_ids(path: str | Path) -> dict[int, int]:
     return out
 
 
+def _utc(t_ns: int) -> str | None:
+    """ISO 8601 UTC of a Unix time in ns (None for 0: not recorded)."""
+    import datetime
+
+    if not t_ns:
+        return None
+    t = datetime.datetime.fromtimestamp(t_ns // 1000 / 1e6, tz=datetime.UTC)
+    return t.isoformat(timespec="microseconds").replace("+00:00", "Z")
+
+
+def run_start_ns(path: str | Path, meta: dict[str, dict[str, str]] | None = None) -> int:
+    """The wall clock at a bus run's time zero (Unix ns; metadata ``nvsc.t0_unix_ns``).
+
+    0 for a simulation and for bus logs of earlier versions, which did not record it.
+    """
+    p = Path(path)
+    raw = (meta or read_metadata(p))["nvsc"].get("t0_unix_ns", "0") or "0"
+    if not raw.isdigit() or int(raw) >= 2**63:
+        raise LogError(f"{p}: metadata nvsc.t0_unix_ns is not a time in ns: {raw[:40]!r}")
+    return int(raw)
+
+
 def export_can(
     path: str | Path, fmt: str, out_dir: str | Path, start_s: float | None = None,
     end_s: float | None = None,
@@ -345,8 +386,12 @@ def export_can(
     """The raw frames of a bus log (``/bus/raw``) through python-can's writers, one file per
     side of the DoS proxy: ``asc`` (CANoe), ``blf``, ``log`` (candump) or ``csv``.
 
-    Timestamps are the run time (s). The channel is the side (``ctrl``/``plant``). The
-    identifiers are those on the run's wire (:func:`wire_ids`: a ``bus.dbc`` override's).
+    Timestamps are absolute: the run's wall-clock start (:func:`run_start_ns`) plus the run
+    time, the same in every format as python-can reads them back (to 1 us: ASC and candump
+    print microseconds). ASC and BLF carry their start with millisecond precision, so both
+    are dated by the run's start cut to the millisecond, and their frames' offsets from it
+    keep the rest. The channel is the side (``ctrl``/``plant``); the identifiers are those
+    on the run's wire (:func:`wire_ids`: a ``bus.dbc`` override's).
     """
     import can
 
@@ -354,6 +399,8 @@ def export_can(
     moved = wire_ids(p)
     if fmt not in CAN_FORMATS:
         raise LogError(f"unknown CAN log format {fmt!r}; known: {', '.join(CAN_FORMATS)}")
+    t0_ns = run_start_ns(p)
+    base_s = (t0_ns // 1_000_000) / 1e3  # the start as ASC and BLF headers can hold it
     out = Path(out_dir)
     _mkdir(out)
     writers: dict[str, Any] = {}
@@ -365,10 +412,10 @@ def export_can(
             try:
                 w = writers.get(side)
                 if w is None:
-                    w = writers[side] = can.Logger(str(fp))
+                    w = writers[side] = _can_writer(fp, fmt, base_s)
                     paths.append(fp)
                 w.on_message_received(
-                    can.Message(timestamp=m.log_time_ns / NS,
+                    can.Message(timestamp=(t0_ns + m.log_time_ns) / NS,
                                 arbitration_id=moved.get(can_id, can_id), data=data,
                                 is_extended_id=False, channel=side)
                 )  # fmt: skip
@@ -380,6 +427,49 @@ def export_can(
     if not paths:
         raise LogError(f"{p}: no raw CAN frames (/bus/raw): a simulation log has none")
     return paths
+
+
+def _can_writer(path: Path, fmt: str, base_s: float) -> Any:
+    """python-can's writer of ``fmt``, its file dated by the run (``base_s``, Unix s)."""
+    import can
+
+    if fmt == "asc":
+        return _run_asc_writer()(str(path), base_s)
+    w = can.Logger(str(path))
+    if fmt == "blf":
+        w.start_timestamp = base_s  # else the first frame's, and the header's date with it
+    return w
+
+
+def _run_asc_writer() -> type:
+    import datetime
+
+    import can
+
+    class RunAscWriter(can.ASCWriter):
+        """python-can's ASC writer with the header and trigger block dated by the run, not
+        the export (``date``) or the first frame, and every time relative to that date."""
+
+        def __init__(self, file: str, base_s: float) -> None:
+            self._base_s = base_s
+            super().__init__(file)
+
+        def _format_header_datetime(self, dt: datetime.datetime) -> str:
+            return str(
+                super()._format_header_datetime(datetime.datetime.fromtimestamp(self._base_s))
+            )
+
+        def log_event(self, message: str, timestamp: float | None = None) -> None:
+            if not self.header_written:
+                # As python-can's first message does, but at the run's start: "Begin
+                # Triggerblock" and the times relative to it (ASCReader adds the date back).
+                self.file.write(f"Begin Triggerblock {self._format_header_datetime(None)}\n")
+                self.header_written = True
+                self.started = self.last_timestamp = self._base_s
+                super().log_event("Start of measurement", self._base_s)
+            super().log_event(message, timestamp)
+
+    return RunAscWriter
 
 
 # ---------------------------------------------------------------------------------------

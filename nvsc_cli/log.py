@@ -31,6 +31,8 @@ def _info_text(i: dict) -> str:
         rt = i["real_time"]
         why = rt.removeprefix("not held: ")
         head.append("real time  held" if rt == "held" else f"real time  NOT HELD: {why}")
+    if i.get("run_start_utc"):
+        head.append(f"started    {i['run_start_utc']} (the wall clock at run time 0)")
     if i.get("placement"):
         head.append(f"placement  {i['placement']}")
     if i.get("layout"):

@@ -664,6 +664,9 @@ class Supervisor:
             "restarts": [vars(r) for r in self._restarts],
             "remote": list(self.remote),
             "clock_offsets": {h: vars(o) for h, o in self._clock_offsets.items()},
+            # The wall clock at run time zero (Unix ns, the RunStart's): CAN exports are
+            # stamped with it plus the run time.
+            "t0_unix_ns": self._t0_ns,
         }
 
     def _measure_clocks(self) -> dict[str, Any]:
@@ -955,6 +958,7 @@ def run_log_meta(run: dict[str, Any]) -> dict[str, str]:
         "remote": ",".join(run.get("remote", [])),
         "placement": str(run.get("placement", "")),
         "clock_offsets": json.dumps(run.get("clock_offsets", {})),
+        "t0_unix_ns": str(int(run.get("t0_unix_ns", 0))),
     }
 
 

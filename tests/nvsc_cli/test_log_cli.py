@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import datetime
 import json
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 from mcap.writer import Writer
 
-from nvsc.mcaplog import iter_messages
+from nvsc.mcaplog import iter_messages, read_metadata
 from nvsc.plots import FIGURES, log_arrays
 from nvsc_cli.main import cli
 
@@ -86,6 +87,30 @@ def test_raw_can_export_reads_back_with_python_can(bus_log: Path, tmp_path: Path
     assert len(got) == len(raw)
     for msg, r0 in zip(got, raw, strict=True):
         assert msg.arbitration_id == r0["id"] and bytes(msg.data).hex() == r0["data"]
+
+
+def test_can_exports_carry_the_runs_wall_clock_time_identical_in_every_format(
+    bus_log: Path, tmp_path: Path
+) -> None:
+    t0_ns = int(read_metadata(bus_log)["nvsc"]["t0_unix_ns"])
+    assert abs(t0_ns / 1e9 - bus_log.stat().st_mtime) < 3600  # the run's wall clock, not 1970
+    first = next(m for m in iter_messages(bus_log, ["/bus/raw"]) if m.data["side"] == "plant")
+    want = round((t0_ns + first.log_time_ns) / 1e9, 6)
+    firsts = {}
+    for fmt in ("asc", "blf", "log", "csv"):
+        out = tmp_path / fmt
+        r = invoke("log", "export", str(bus_log), "-o", str(out), "--topics", "/bus/raw",
+                   "--can-format", fmt)  # fmt: skip
+        assert r.exit_code == 0, r.output
+        kw = {"relative_timestamp": False} if fmt == "asc" else {}  # ASCReader: add the date
+        firsts[fmt] = round(next(iter(can.LogReader(str(out / f"bus_raw_plant.{fmt}"), **kw)))
+                            .timestamp, 6)  # fmt: skip
+    assert firsts == dict.fromkeys(firsts, want)
+    # The ASC header is dated by the run (to the millisecond), not by the export.
+    date = datetime.datetime.fromtimestamp(t0_ns // 1_000_000 / 1e3)
+    head = (tmp_path / "asc" / "bus_raw_plant.asc").read_text().splitlines()[:4]
+    stamp = f"{date:%a %b %d %H:%M:%S}.{date.microsecond // 1000:03d} {date:%Y}"
+    assert head[0] == f"date {stamp}" and head[3] == f"Begin Triggerblock {stamp}"
 
 
 def test_rerun_of_a_simulation_log_is_identical(sim_log: Path) -> None:
