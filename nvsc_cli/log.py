@@ -61,6 +61,17 @@ def _info_text(i: dict) -> str:
     return "\n".join(out)
 
 
+def _files_out(files: list, as_json: bool, key: str) -> None:
+    """The files a command wrote: one per line, or ``{key: [{path, bytes}]}``."""
+    from nvsc_cli.main import _dump_json
+
+    if as_json:
+        _dump_json({key: [{"path": str(f), "bytes": f.stat().st_size} for f in files]})
+    else:
+        for f in files:
+            click.echo(str(f))
+
+
 def _check_text(c: LogCheck) -> str:
     if c.ok:
         return (f"check: ok ({c.chunks} chunks, {c.messages} messages in log-time order; CRCs, "
@@ -70,7 +81,7 @@ def _check_text(c: LogCheck) -> str:
 
 def register(cli: click.Group) -> None:
     """Add the ``log`` group to ``nvsc``."""
-    from nvsc_cli.main import FiniteFloat, _dump_json
+    from nvsc_cli.main import FiniteFloat, _dump_json, json_option
 
     log_time = FiniteFloat(min=0.0, max=(2**63 - 1) / 1e9)  # s: what int64 ns can hold
 
@@ -130,9 +141,10 @@ def register(cli: click.Group) -> None:
     @click.option("--can-format", type=click.Choice(["asc", "blf", "log", "csv"]), default=None,
                   help="Also write the raw CAN frames of a bus log with python-can "
                   "(asc: CANoe, blf, log: candump, csv).")  # fmt: skip
+    @json_option
     def export(
         path: str, fmt: str, out_dir: str, topics: str | None, start: float | None,
-        end: float | None, can_format: str | None,
+        end: float | None, can_format: str | None, as_json: bool,
     ) -> None:  # fmt: skip
         """One table per channel, fields flattened (names carry SI units).
 
@@ -156,8 +168,7 @@ def register(cli: click.Group) -> None:
                                              ("--end", end)) if v is not None]  # fmt: skip
             raise LogError(f"{path}: no message matches {' '.join(sel)}" if sel
                            else f"{path}: holds no message")  # fmt: skip
-        for f in files:
-            click.echo(str(f))
+        _files_out(files, as_json, "files")
 
     @log.command()
     @click.argument("path", type=click.Path())
@@ -237,7 +248,8 @@ def register(cli: click.Group) -> None:
     @log.command()
     @click.argument("path", type=LOG)
     @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), required=True)
-    def plot(path: str, out_dir: str) -> None:
+    @json_option
+    def plot(path: str, out_dir: str, as_json: bool) -> None:
         """PNG figures like the paper's: DoS signal, observer errors, states with the leader
         dashed, spacing errors, gaps with the collision line, input with holds shaded.
 
@@ -250,14 +262,14 @@ def register(cli: click.Group) -> None:
         from nvsc.plots import log_arrays
         from nvsc.plots import plot as draw
 
-        for f in draw([(Path(path).stem, log_arrays(path))], out_dir):
-            click.echo(str(f))
+        _files_out(draw([(Path(path).stem, log_arrays(path))], out_dir), as_json, "figures")
 
     @log.command()
     @click.argument("a", type=LOG)
     @click.argument("b", type=LOG)
     @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), required=True)
-    def compare(a: str, b: str, out_dir: str) -> None:
+    @json_option
+    def compare(a: str, b: str, out_dir: str, as_json: bool) -> None:
         """Overlay two runs (A solid, B dashed) in the same figures.
 
         \b
@@ -270,8 +282,7 @@ def register(cli: click.Group) -> None:
         from nvsc.plots import plot as draw
 
         runs = [(Path(a).stem, log_arrays(a)), (Path(b).stem, log_arrays(b))]
-        for f in draw(runs, out_dir):
-            click.echo(str(f))
+        _files_out(draw(runs, out_dir), as_json, "figures")
 
     @log.command()
     @click.argument("path", type=LOG)
@@ -380,7 +391,8 @@ def register(cli: click.Group) -> None:
     @click.argument("paths", nargs=-1, required=True, type=LOG)
     @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
                   help="HTML file to write.")  # fmt: skip
-    def report(paths: tuple[str, ...], output: str) -> None:
+    @json_option
+    def report(paths: tuple[str, ...], output: str, as_json: bool) -> None:
         """One self-contained HTML page for one or more run logs: metrics, verdicts on the
         paper's claims, the figures (embedded) and the scenario of each.
 
@@ -392,4 +404,8 @@ def register(cli: click.Group) -> None:
         from nvsc_cli.main import check_output_file
 
         check_output_file("--output", output, paths)  # before the figures are drawn
-        click.echo(str(write_report(list(paths), output)))
+        out = write_report(list(paths), output)
+        if as_json:
+            _dump_json({"output": str(out), "bytes": out.stat().st_size, "logs": list(paths)})
+        else:
+            click.echo(str(out))

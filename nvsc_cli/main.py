@@ -268,32 +268,50 @@ def cli() -> None:
     """
 
 
+def json_option(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``--json``: the command prints one JSON object (on stdout) instead of its text."""
+    return click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")(fn)
+
+
 @cli.group(invoke_without_command=True)
+@json_option
 @click.pass_context
-def scenarios(ctx: click.Context) -> None:
+def scenarios(ctx: click.Context, as_json: bool) -> None:
     """List the built-in scenarios (or show one with `scenarios show NAME`)."""
     if ctx.invoked_subcommand is None:
         from nvsc_cli.format import table
         from scenarios import describe_scenarios
 
         rows = [[n, d] for n, d in describe_scenarios()]
-        click.echo(table(["name", "description"], rows))
+        if as_json:
+            _dump_json({"scenarios": [{"name": n, "description": d} for n, d in rows]})
+        else:
+            click.echo(table(["name", "description"], rows))
 
 
 @scenarios.command("show")
 @scenario_options
-def scenarios_show(scenario: str, sets: tuple[str, ...], seed: int | None) -> None:
+@json_option
+def scenarios_show(scenario: str, sets: tuple[str, ...], seed: int | None, as_json: bool) -> None:
     """Print the resolved TOML of SCENARIO (a built-in name or a file).
 
     Every key is explicit, the gain preset applied; the output loads back unchanged.
+    With --json: the same as an object ({"scenario": NAME, "resolved": {...}, "toml": ...}).
 
     \b
     Example:
       nvsc scenarios show paper-dos --set dos.links.0.duty_max=0.4 > mine.toml
     """
+    import tomllib
+
     from scenarios import dump_toml, load_scenario
 
-    click.echo(dump_toml(load_scenario(scenario, sets, seed)), nl=False)
+    sc = load_scenario(scenario, sets, seed)
+    text = dump_toml(sc)
+    if as_json:
+        _dump_json({"scenario": sc.scenario.name, "resolved": tomllib.loads(text), "toml": text})
+    else:
+        click.echo(text, nl=False)
 
 
 @cli.command()

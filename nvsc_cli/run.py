@@ -186,7 +186,7 @@ def _placements() -> list[str]:
 
 def register(cli: click.Group) -> None:
     """Add ``run`` and ``node`` to the ``nvsc`` group."""
-    from nvsc_cli.main import FiniteFloat, _dump_json, scenario_options
+    from nvsc_cli.main import FiniteFloat, _dump_json, json_option, scenario_options
 
     class Speed(click.ParamType):
         """A speed, or ``auto``."""
@@ -431,12 +431,14 @@ def register(cli: click.Group) -> None:
         is_flag=True,
         help="Let the endpoints name addresses of other hosts (default: loopback).",
     )
+    @json_option
     def router(
         zenoh_listen: tuple[str, ...],
         zenoh_connect: tuple[str, ...],
         zenoh_config: str | None,
         name: str | None,
         allow_network: bool,
+        as_json: bool,
     ) -> None:
         """Run a zenoh router for the nodes of this host, until SIGTERM or Ctrl-C.
 
@@ -450,6 +452,7 @@ def register(cli: click.Group) -> None:
         """
         import socket
 
+        from nvsc.runtime.clocksync import clock_key
         from nvsc_cli.main import check_zenoh_endpoints
 
         check_zenoh_endpoints(zenoh_connect, zenoh_listen, zenoh_config, "router", allow_network)
@@ -457,7 +460,12 @@ def register(cli: click.Group) -> None:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
         host = name or socket.gethostname()
-        click.echo(f"router {host}: listening on {', '.join(zenoh_listen)}", err=True)
+        if as_json:  # one object, at the start: a router runs until it is stopped
+            _dump_json({"router": host, "listen": list(zenoh_listen),
+                        "connect": list(zenoh_connect), "clock_key": clock_key(host)})  # fmt: skip
+            sys.stdout.flush()
+        else:
+            click.echo(f"router {host}: listening on {', '.join(zenoh_listen)}", err=True)
         _router(zenoh_listen, zenoh_connect, host, zenoh_config, stop)
 
     @cli.command()
@@ -491,6 +499,7 @@ def register(cli: click.Group) -> None:
     @click.option("--standby", type=click.Path(dir_okay=False), default=None, hidden=True,
                   help="Warm standby controller: touch this file when ready, then read "
                   '{"index", "t0_ns", "journal"} from stdin and join the run.')  # fmt: skip
+    @json_option
     def node(
         role: str, scenario: str, sets: tuple[str, ...], seed: int | None, index: int,
         transport: str, can_interface: str, can_channel: str | None, can_port: str | None,
@@ -498,7 +507,7 @@ def register(cli: click.Group) -> None:
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, bus_json: str | None, prefix: str | None, journal: str | None, speed: float,
         rt_priority: int, nodes: str | None, journal_dir: str | None, keys: str | None,
-        standby: str | None,
+        standby: str | None, as_json: bool,
     ) -> None:  # fmt: skip
         """Run one node of a bus run, or with ROLE host several (``nvsc run`` starts these
         itself, by its --placement).
@@ -569,18 +578,27 @@ def register(cli: click.Group) -> None:
         stop = threading.Event()
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
-        if standby is not None:
-            _stand_by(setup, bus, speed, standby, stop, rt_priority, ring)
-            return
-        if role == "host":
-            assert journal_dir is not None
-            sys.exit(_host(setup, bus, speed, hosted, Path(journal_dir), stop, ring))
-        n = NODES[role](setup, bus, index if role in ("plant", "controller") else 0, journal,
-                        speed)  # fmt: skip
-        n.keys = ring
-        n.run(stop)
-        if getattr(n, "diverged", None) is not None:
-            sys.exit(EXIT_DIVERGED)  # the supervisor stops the run on this status
+        status = 0
+        try:
+            if standby is not None:
+                _stand_by(setup, bus, speed, standby, stop, rt_priority, ring)
+                return
+            if role == "host":
+                assert journal_dir is not None
+                status = _host(setup, bus, speed, hosted, Path(journal_dir), stop, ring)
+                sys.exit(status)
+            n = NODES[role](setup, bus, index if role in ("plant", "controller") else 0, journal,
+                            speed)  # fmt: skip
+            n.keys = ring
+            n.run(stop)
+            if getattr(n, "diverged", None) is not None:
+                status = EXIT_DIVERGED
+                sys.exit(EXIT_DIVERGED)  # the supervisor stops the run on this status
+        finally:
+            if as_json:  # what ended, on stdout (the supervisor reads none of it)
+                _dump_json({"role": role, "index": index, "nodes": nodes, "journal": journal,
+                            "journal_dir": journal_dir, "standby": standby is not None,
+                            "exit_code": status})  # fmt: skip
 
 
 def _router(

@@ -1,0 +1,117 @@
+"""Every command accepts ``--json`` and then prints exactly one JSON object."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import click
+import pytest
+from click.testing import CliRunner
+
+from nvsc_cli.main import cli
+
+
+def _commands(cmd: click.Command, path: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    # A group that does nothing on its own (``nvsc log``) is no command.
+    runs = not isinstance(cmd, click.Group) or cmd.invoke_without_command
+    out = [path] if path and runs else []
+    if isinstance(cmd, click.Group):
+        for name, sub in cmd.commands.items():
+            out += _commands(sub, (*path, name))
+    return out
+
+
+COMMANDS = _commands(cli)
+#: Commands run elsewhere with --json: a whole bus run (tests/nvsc_cli/test_run_cli.py) and a
+#: node, which only a run's supervisor can start (its object is printed when it ends).
+RUN_ELSEWHERE = {("run",), ("node",)}
+SHORT = ("--set", "scenario.duration_s=1", "--set", "metrics.window_s=[0.5,1]")
+
+
+def _command(path: tuple[str, ...]) -> click.Command:
+    cmd: click.Command = cli
+    for name in path:
+        assert isinstance(cmd, click.Group)
+        cmd = cmd.commands[name]
+    return cmd
+
+
+@pytest.mark.parametrize("path", COMMANDS, ids=" ".join)
+def test_every_command_has_json(path: tuple[str, ...]) -> None:
+    opts = {o for p in _command(path).params if isinstance(p, click.Option) for o in p.opts}
+    assert "--json" in opts, " ".join(path)
+
+
+def _one_object(out: str) -> dict:
+    obj, end = json.JSONDecoder().raw_decode(out.lstrip())
+    assert isinstance(obj, dict)
+    assert out.lstrip()[end:].strip() == "", "more than one JSON object"
+    return obj
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    p = tmp_path_factory.mktemp("sim") / "sim.mcap"
+    r = CliRunner().invoke(cli, ["simulate", "paper-dos", *SHORT, "-o", str(p)])
+    assert r.exit_code == 0, r.output
+    return p
+
+
+def _cases(sim: Path, bus: Path, out: Path) -> dict[tuple[str, ...], list[str]]:
+    return {
+        ("scenarios",): ["scenarios"],
+        ("scenarios", "show"): ["scenarios", "show", "paper-dos"],
+        ("simulate",): ["simulate", "paper-dos", *SHORT],
+        ("check",): ["check", "paper-dos", "--no-run"],
+        ("log", "info"): ["log", "info", str(sim), "--check"],
+        ("log", "export"): ["log", "export", str(bus), "-o", str(out / "x"), "--can-format", "asc"],
+        ("log", "recover"): ["log", "recover", str(sim), "-o", str(out / "r.mcap")],
+        ("log", "rerun"): ["log", "rerun", str(sim)],
+        ("log", "plot"): ["log", "plot", str(sim), "-o", str(out / "p")],
+        ("log", "compare"): ["log", "compare", str(sim), str(bus), "-o", str(out / "c")],
+        ("log", "replay"): ["log", "replay", str(bus), "--can-interface", "virtual",
+                            "--ignore-timestamps"],
+        ("report",): ["report", str(sim), "-o", str(out / "r.html")],
+    }  # fmt: skip
+
+
+def test_each_command_prints_one_json_object(sim_log: Path, bus_log: Path, tmp_path: Path) -> None:
+    cases = _cases(sim_log, bus_log, tmp_path)
+    assert set(cases) | RUN_ELSEWHERE | {("router",)} == set(COMMANDS)
+    keys = {}
+    for path, args in cases.items():
+        r = CliRunner().invoke(cli, [*args, "--json"], env={"NVSC_SEED": None})
+        assert r.exit_code == 0, (path, r.output)
+        keys[path] = set(_one_object(r.stdout))
+    assert {"scenarios"} <= keys[("scenarios",)]
+    assert {"scenario", "resolved", "toml"} <= keys[("scenarios", "show")]
+    assert {"files"} <= keys[("log", "export")] and {"figures"} <= keys[("log", "plot")]
+    assert {"figures"} <= keys[("log", "compare")] and {"output", "logs"} <= keys[("report",)]
+    assert {"check", "channels"} <= keys[("log", "info")]
+
+
+def test_router_prints_one_json_object_at_its_start(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cmd = [sys.executable, "-m", "nvsc_cli", "router", "--json", "--name", "bench",
+           "--zenoh-listen", f"tcp/127.0.0.1:{port}"]  # fmt: skip
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True,
+                         env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})  # fmt: skip
+    try:
+        assert p.stdout is not None
+        text = ""
+        for line in p.stdout:  # the object, then the router runs until stopped
+            text += line
+            if line.startswith("}"):
+                break
+        obj = _one_object(text)
+        assert obj["router"] == "bench" and obj["listen"] == [f"tcp/127.0.0.1:{port}"]
+    finally:
+        p.terminate()
+        p.wait(timeout=30)
