@@ -288,9 +288,10 @@ def register(cli: click.Group) -> None:
     @click.argument("path", type=LOG)
     @click.option("--transport", type=click.Choice(["can", "zenoh"]), default="can",
                   show_default=True)  # fmt: skip
-    @click.option("--can-interface", default="udp_multicast", show_default=True,
+    @click.option("-i", "--can-interface", default="udp_multicast", show_default=True,
                   help="python-can interface (udp_multicast stays on this host).")  # fmt: skip
     @click.option(
+        "-c",
         "--can-channel",
         default=None,
         help="Channel (udp_multicast: an ff11:: group; default: a fresh one).",

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
 import click
+import click.shell_completion
 
 from nvsc import __version__
 from nvsc.errors import EXIT_DIVERGED, ConfigError, NvscError
@@ -251,7 +252,19 @@ def scenario_options(fn: Callable[..., Any]) -> Callable[..., Any]:
         metavar="KEY=VALUE",
         help="Override a scenario key, e.g. --set controller.k_u=[50,50,50]; repeatable.",
     )(fn)
-    return click.argument("scenario", metavar="SCENARIO")(fn)
+    return click.argument("scenario", metavar="SCENARIO", shell_complete=_complete_scenario)(fn)
+
+
+def _complete_scenario(
+    ctx: click.Context, param: click.Parameter, incomplete: str
+) -> list[click.shell_completion.CompletionItem]:
+    """Shell completion of SCENARIO: the built-in names, then files (docs/cli.md)."""
+    from click.shell_completion import CompletionItem
+
+    from scenarios import describe_scenarios
+
+    names = [CompletionItem(n, help=d) for n, d in describe_scenarios() if n.startswith(incomplete)]
+    return [*names, CompletionItem(incomplete, type="file")]
 
 
 @click.group(cls=NvscGroup, context_settings={"help_option_names": ["-h", "--help"]})

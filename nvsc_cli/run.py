@@ -28,10 +28,10 @@ def bus_options(fn: Callable[..., Any]) -> Callable[..., Any]:
     opts = [
         click.option("--transport", type=click.Choice(["can", "zenoh"]), default="can",
                      show_default=True, help="Bus the nodes talk over."),
-        click.option("--can-interface", default="udp_multicast", show_default=True,
+        click.option("-i", "--can-interface", default="udp_multicast", show_default=True,
                      help="python-can interface: udp_multicast (processes on this host), "
                      "virtual (threads of one process), socketcan, or any other."),
-        click.option("--can-channel", default=None, metavar="CHANNELS",
+        click.option("-c", "--can-channel", default=None, metavar="CHANNELS",
                      help="python-can channels, comma-separated: bus.layout shared: CTRL,PLANT "
                      "(e.g. vcan0,vcan1; udp_multicast: two ff11:: groups); per-vehicle: one "
                      "per channel (ctrl/0..N, then plant/0..N), or for udp_multicast one or "
@@ -41,8 +41,12 @@ def bus_options(fn: Callable[..., Any]) -> Callable[..., Any]:
                      help="udp_multicast: the UDP ports of the channels (shared: CTRL,PLANT; "
                      "per-vehicle: one per channel, or the first of consecutive ones); "
                      "default: free ones."),
-        click.option("--can-bitrate", type=click.IntRange(min=1), default=None,
+        click.option("-b", "--can-bitrate", type=click.IntRange(min=1), default=None,
                      help="Bitrate for real buses."),
+        click.option("--bus-kwargs", "bus_kwargs", multiple=True, metavar="KEY=VALUE ...",
+                     help="More python-can Bus arguments, as python-can's tools take them "
+                     "(port=43113 is --can-port, bitrate= is -b; e.g. fd=true for socketcan); "
+                     "several in one value or repeated. hop_limit can only be 0."),
         click.option("--zenoh-connect", multiple=True, metavar="ENDPOINT",
                      help="zenoh endpoint to connect to (repeatable); default: this run's router."),
         click.option("--zenoh-listen", multiple=True, metavar="ENDPOINT",
@@ -57,6 +61,51 @@ def bus_options(fn: Callable[..., Any]) -> Callable[..., Any]:
     return fn
 
 
+def bus_kwargs_options(
+    pairs: tuple[str, ...], can_interface: str, can_port: str | None, can_bitrate: int | None
+) -> tuple[str | None, int | None, dict[str, Any]]:
+    """``--bus-kwargs`` as python-can's tools read them (``KEY=VALUE``, values cast to int,
+    float or bool where they read as one): ``port`` and ``bitrate`` become ``--can-port`` and
+    ``--can-bitrate``; the rest go to :class:`can.Bus`. Returns the port, bitrate and rest."""
+    rest: dict[str, Any] = {}
+    for item in (x for v in pairs for x in v.replace(",", " ").split()):
+        key, eq, raw = item.partition("=")
+        if not eq or not key.isidentifier():
+            raise ConfigError("--bus-kwargs", "", f"expected KEY=VALUE, got {item!r}")
+        value: Any = raw
+        low = raw.lower()
+        if low in ("true", "false"):
+            value = low == "true"
+        else:
+            for cast in (int, float):
+                try:
+                    value = cast(raw)
+                    break
+                except ValueError:
+                    continue
+        if key in ("interface", "bustype", "channel"):
+            opt = "-i/--can-interface" if key != "channel" else "-c/--can-channel"
+            raise ConfigError("--bus-kwargs", key, f"give it with {opt}")
+        if key == "hop_limit" and value != 0:
+            raise ConfigError("--bus-kwargs", key, "must be 0: frames must stay on this host")
+        if key == "port":
+            if can_port is not None and str(value) != can_port:
+                raise ConfigError("--bus-kwargs", key, f"{raw} disagrees with --can-port {can_port}")
+            can_port = raw
+        elif key == "bitrate":
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ConfigError("--bus-kwargs", key, f"expected a positive integer, got {raw!r}")
+            if can_bitrate is not None and value != can_bitrate:
+                raise ConfigError("--bus-kwargs", key, f"{raw} disagrees with -b {can_bitrate}")
+            can_bitrate = value
+        elif key != "hop_limit":  # 0, which nvsc sets anyway
+            rest[key] = value
+    if rest and can_interface == "udp_multicast":
+        raise ConfigError("--bus-kwargs", next(iter(rest)), "udp_multicast takes only port and "
+                          "hop_limit=0 here (nvsc sets its groups and ports)")  # fmt: skip
+    return can_port, can_bitrate, rest
+
+
 def make_bus(
     transport: str,
     can_interface: str,
@@ -67,8 +116,10 @@ def make_bus(
     zenoh_mode: str,
     zenoh_config: str | None = None,
     can_port: str | None = None,
+    can_extra: dict[str, Any] | None = None,
 ) -> BusSpec:
-    """The :class:`BusSpec` of the command-line options."""
+    """The :class:`BusSpec` of the command-line options (``can_extra``: more arguments of
+    :class:`can.Bus`, from ``--bus-kwargs``)."""
     from dataclasses import replace
 
     from nvsc.runtime.busspec import BusSpec
@@ -79,7 +130,7 @@ def make_bus(
             bus, zenoh_connect=zenoh_connect, zenoh_listen=zenoh_listen, zenoh_mode=zenoh_mode,
             zenoh_config=zenoh_config or "",
         )  # fmt: skip
-    opts = {"bitrate": can_bitrate} if can_bitrate else {}
+    opts = {**(can_extra or {}), **({"bitrate": can_bitrate} if can_bitrate else {})}
     ports: tuple[int, ...] | None = None
     if can_port is not None:
         if can_interface != "udp_multicast":
@@ -238,7 +289,8 @@ def register(cli: click.Group) -> None:
     def run(
         scenario: str, sets: tuple[str, ...], seed: int | None, transport: str,
         can_interface: str, can_channel: str | None, can_port: str | None,
-        can_bitrate: int | None, zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
+        can_bitrate: int | None, bus_kwargs: tuple[str, ...], zenoh_connect: tuple[str, ...],
+        zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, speed: float, output: str | None, as_json: bool, keep_journals: str | None,
         rt_priority: int, restart: bool, allow_overrun: bool, remote: str,
         allow_network: bool, zenoh_prefix: str | None, placement: str,
@@ -275,8 +327,10 @@ def register(cli: click.Group) -> None:
 
         sc = load_scenario(scenario, sets, seed)
         setup = build_setup(sc)
+        can_port, can_bitrate, extra = bus_kwargs_options(bus_kwargs, can_interface, can_port,
+                                                          can_bitrate)  # fmt: skip
         bus = make_bus(transport, can_interface, can_channel, can_bitrate,
-                       zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config, can_port)  # fmt: skip
+                       zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config, can_port, extra)  # fmt: skip
         if zenoh_prefix:
             from dataclasses import replace
 
@@ -503,7 +557,7 @@ def register(cli: click.Group) -> None:
     def node(
         role: str, scenario: str, sets: tuple[str, ...], seed: int | None, index: int,
         transport: str, can_interface: str, can_channel: str | None, can_port: str | None,
-        can_bitrate: int | None,
+        can_bitrate: int | None, bus_kwargs: tuple[str, ...],
         zenoh_connect: tuple[str, ...], zenoh_listen: tuple[str, ...], zenoh_mode: str,
         zenoh_config: str | None, bus_json: str | None, prefix: str | None, journal: str | None, speed: float,
         rt_priority: int, nodes: str | None, journal_dir: str | None, keys: str | None,
@@ -549,11 +603,14 @@ def register(cli: click.Group) -> None:
             if can_channel is None and transport == "can":
                 raise ConfigError("--can-channel", "", "a node needs the run's channels "
                                   "(nvsc run prints them)")  # fmt: skip
+            can_port, can_bitrate, extra = bus_kwargs_options(bus_kwargs, can_interface,
+                                                              can_port, can_bitrate)  # fmt: skip
             if can_port is None and transport == "can" and can_interface == "udp_multicast":
                 raise ConfigError("--can-port", "", "a udp_multicast node needs the run's "
                                   "ports (nvsc run prints them)")  # fmt: skip
             bus = make_bus(transport, can_interface, can_channel, can_bitrate,
-                           zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config, can_port)  # fmt: skip
+                           zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config, can_port,
+                           extra)  # fmt: skip
             if prefix:
                 bus = replace(bus, prefix=prefix)
             bus = lay_out(bus.with_dbc(setup.scenario.bus.dbc), setup)  # as the supervisor does
