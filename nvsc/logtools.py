@@ -13,7 +13,7 @@ import fnmatch
 import json
 import re
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -152,18 +152,32 @@ def _file_name(topic: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", topic.strip("/").replace("/", ".")) or "root"
 
 
-def _selected(path: Path, topics: str | None, start_s: float | None, end_s: float | None
-              ) -> Iterator[Any]:  # fmt: skip
+Progress = Callable[[int, int | None], None]
+"""``progress(done, total)``: how far a long operation is (``total`` None when unknown)."""
+
+
+def _selected(path: Path, topics: str | None, start_s: float | None, end_s: float | None,
+              progress: Progress | None = None) -> Iterator[Any]:  # fmt: skip
     lo = None if start_s is None else round(start_s * NS)
     hi = None if end_s is None else round(end_s * NS)
     wanted = None
-    summ = read_summary(path) if topics is not None else None
-    if summ is not None:  # let the index skip the chunks of other channels
+    summ = read_summary(path)
+    if summ is not None and topics is not None:  # let the index skip other channels' chunks
         wanted = sorted({c.topic for c in summ.channels.values()
                          if fnmatch.fnmatchcase(c.topic, topics)})  # fmt: skip
         if not wanted:
             return
+    total = None
+    if summ is not None and summ.statistics is not None:
+        counts = summ.statistics.channel_message_counts
+        total = sum(n for cid, n in counts.items()
+                    if wanted is None or (cid in summ.channels
+                                          and summ.channels[cid].topic in wanted))  # fmt: skip
+    done = 0
     for m in iter_messages(path, wanted):
+        done += 1
+        if progress is not None and done % 1024 == 0:
+            progress(done, total)
         if topics is not None and not fnmatch.fnmatchcase(m.topic, topics):
             continue
         if lo is not None and m.log_time_ns < lo:
@@ -171,6 +185,8 @@ def _selected(path: Path, topics: str | None, start_s: float | None, end_s: floa
         if hi is not None and m.log_time_ns > hi:
             continue
         yield m
+    if progress is not None:
+        progress(done, total)
 
 
 def export(
@@ -180,6 +196,7 @@ def export(
     topics: str | None = None,
     start_s: float | None = None,
     end_s: float | None = None,
+    progress: Progress | None = None,
 ) -> list[Path]:
     """One table per channel (``csv``, ``ndjson`` or ``parquet``) in ``out_dir``.
 
@@ -192,13 +209,13 @@ def export(
     out = Path(out_dir)
     _mkdir(out)
     if fmt == "parquet":
-        return _export_parquet(p, out, topics, start_s, end_s)
+        return _export_parquet(p, out, topics, start_s, end_s, progress)
     if fmt not in ("csv", "ndjson"):
         raise LogError(f"unknown export format {fmt!r}; known: csv, ndjson, parquet")
     files: dict[str, tuple[TextIO, Any, Any]] = {}
     written: list[Path] = []
     try:
-        for m in _selected(p, topics, start_s, end_s):
+        for m in _selected(p, topics, start_s, end_s, progress):
             row: dict[str, Any] = {"log_time_ns": m.log_time_ns, "t_s": m.log_time_ns / NS}
             if fmt == "ndjson":
                 row.update(_filled(m))
@@ -309,15 +326,16 @@ def _csv_value(v: Any) -> Any:
 
 
 def _export_parquet(
-    p: Path, out: Path, topics: str | None, start_s: float | None, end_s: float | None
-) -> list[Path]:
+    p: Path, out: Path, topics: str | None, start_s: float | None, end_s: float | None,
+    progress: Progress | None = None,
+) -> list[Path]:  # fmt: skip
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError as exc:
         raise LogError("parquet export needs pyarrow: pip install 'nvsc[parquet]'") from exc
     tables: dict[str, list[dict[str, Any]]] = {}
-    for m in _selected(p, topics, start_s, end_s):
+    for m in _selected(p, topics, start_s, end_s, progress):
         data = {"data": json.dumps(m.data)} if m.schema in _SUMMARIES else flatten(_filled(m))
         tables.setdefault(m.topic, []).append(
             {"log_time_ns": m.log_time_ns, "t_s": m.log_time_ns / NS, **data}
@@ -381,7 +399,7 @@ def run_start_ns(path: str | Path, meta: dict[str, dict[str, str]] | None = None
 
 def export_can(
     path: str | Path, fmt: str, out_dir: str | Path, start_s: float | None = None,
-    end_s: float | None = None,
+    end_s: float | None = None, progress: Progress | None = None,
 ) -> list[Path]:  # fmt: skip
     """The raw frames of a bus log (``/bus/raw``) through python-can's writers, one file per
     side of the DoS proxy: ``asc`` (CANoe), ``blf``, ``log`` (candump) or ``csv``.
@@ -406,7 +424,7 @@ def export_can(
     writers: dict[str, Any] = {}
     paths: list[Path] = []
     try:
-        for m in _selected(p, "/bus/raw", start_s, end_s):
+        for m in _selected(p, "/bus/raw", start_s, end_s, progress):
             side, can_id, data = raw_frame(p, m)
             fp = out / f"bus_raw_{side}.{fmt}"
             try:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import io
 import json
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -76,8 +77,16 @@ def default_output(path: Path) -> Path:
     return path.with_name(path.stem + ".recovered.mcap")
 
 
-def recover(path: str | Path, output: str | Path | None = None) -> Recovered:
-    """Recover ``path`` (a file or a run directory) into ``output`` (see :func:`default_output`)."""
+def recover(
+    path: str | Path,
+    output: str | Path | None = None,
+    progress: Callable[[int, int | None], None] | None = None,
+) -> Recovered:
+    """Recover ``path`` (a file or a run directory) into ``output`` (see :func:`default_output`).
+
+    ``progress(done, total)`` is told the records copied of a file (total unknown: a cut
+    file has no statistics), or the journals read of a run directory.
+    """
     src = Path(path)
     if not src.exists():
         raise LogError(f"{src}: no such file or directory")
@@ -85,11 +94,13 @@ def recover(path: str | Path, output: str | Path | None = None) -> Recovered:
     if out.resolve() == src.resolve():
         raise LogError(f"{out}: the output would overwrite the input")
     if src.is_dir():
-        return recover_run(src, out)
-    return recover_file(src, out)
+        return recover_run(src, out, progress)
+    return recover_file(src, out, progress)
 
 
-def recover_file(path: Path, output: Path) -> Recovered:
+def recover_file(
+    path: Path, output: Path, progress: Callable[[int, int | None], None] | None = None
+) -> Recovered:
     """Copy every readable record of the MCAP file ``path`` into a finished ``output``."""
     try:
         raw = path.read_bytes()
@@ -121,6 +132,8 @@ def recover_file(path: Path, output: Path) -> Recovered:
             elif isinstance(rec, Header):
                 profile = rec.profile
             read_ok = stream.tell()
+            if progress is not None and len(records) % 4096 == 0:
+                progress(len(records), None)
     except _CUT:
         pass  # the writer was killed here: keep what came before
     if not channels and not records:
@@ -156,7 +169,9 @@ def recover_file(path: Path, output: Path) -> Recovered:
                      len(raw))  # fmt: skip
 
 
-def recover_run(workdir: Path, output: Path) -> Recovered:
+def recover_run(
+    workdir: Path, output: Path, progress: Callable[[int, int | None], None] | None = None
+) -> Recovered:
     """Merge the journals of the run directory ``workdir`` into the run log ``output``."""
     from nvsc.runtime.merge import merge_run, read_journals, write_run_log
     from nvsc.runtime.supervisor import journal_paths, run_log_meta
@@ -180,7 +195,7 @@ def recover_run(workdir: Path, output: Path) -> Recovered:
     except ConfigError as exc:
         raise LogError(f"{toml}: {exc}") from exc
     setup = build_setup(sc)
-    journals = read_journals(paths)
+    journals = read_journals(paths, progress)
     if not any(j.get("/tick") for j in journals.values()):
         raise LogError(f"{workdir}: the journals hold no tick: the run never started")
     wall = float(run.get("wall_s") or 0.0)

@@ -82,6 +82,7 @@ def _check_text(c: LogCheck) -> str:
 def register(cli: click.Group) -> None:
     """Add the ``log`` group to ``nvsc``."""
     from nvsc_cli.main import FiniteFloat, _dump_json, json_option
+    from nvsc_cli.progress import progress_bar
 
     log_time = FiniteFloat(min=0.0, max=(2**63 - 1) / 1e9)  # s: what int64 ns can hold
 
@@ -160,9 +161,11 @@ def register(cli: click.Group) -> None:
 
         if start is not None and end is not None and start > end:
             raise ConfigError("--start", "", f"{start:g} s is after --end {end:g} s")
-        files = run_export(path, fmt, out_dir, topics, start, end)
+        with progress_bar("exporting", "messages") as bar:
+            files = run_export(path, fmt, out_dir, topics, start, end, bar)
         if can_format:
-            files += export_can(path, can_format, out_dir, start, end)
+            with progress_bar(f"exporting CAN ({can_format})", "frames") as bar:
+                files += export_can(path, can_format, out_dir, start, end, bar)
         if not files:
             sel = [f"{o} {v!r}" for o, v in (("--topics", topics), ("--start", start),
                                              ("--end", end)) if v is not None]  # fmt: skip
@@ -189,7 +192,8 @@ def register(cli: click.Group) -> None:
         """
         from nvsc.recover import recover as do_recover
 
-        r = do_recover(path, output)
+        with progress_bar("recovering", "records") as bar:
+            r = do_recover(path, output, bar)
         if as_json:
             _dump_json(
                 {
@@ -349,7 +353,8 @@ def register(cli: click.Group) -> None:
         sides = ("ctrl", "plant") if side == "both" else (side,)
         # Read (and encode) every frame once before sending any: a damaged log is one line
         # now, not an error half-way through a replay someone is watching.
-        if sum(1 for _ in replay_frames(path, sides, start_offset)) == 0:
+        n_frames = sum(1 for _ in replay_frames(path, sides, start_offset))
+        if n_frames == 0:
             raise LogError(f"{path}: no frame to replay (--side {side}, --start-offset "
                            f"{start_offset:g})")  # fmt: skip
         if transport == "can":
@@ -374,8 +379,10 @@ def register(cli: click.Group) -> None:
         try:
             if not as_json:
                 click.echo(f"replaying {path} on {where}", err=True)
-            rep = do_replay(port, lambda: replay_frames(path, sides, start_offset), rate, loops,
-                            ignore_timestamps, stop)  # fmt: skip
+            with progress_bar("replaying", "frames") as bar:
+                rep = do_replay(port, lambda: replay_frames(path, sides, start_offset), rate,
+                                loops, ignore_timestamps, stop,
+                                lambda n: bar(n, n_frames * loops))  # fmt: skip
         finally:
             signal.signal(signal.SIGINT, old)
             port.close()

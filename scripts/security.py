@@ -15,7 +15,15 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from nvsc.campaigns.security import campaign, mac_micro_us, report, rows_from_json, rows_to_json
+from nvsc.campaigns.security import (
+    ATTACKS,
+    campaign,
+    mac_micro_us,
+    report,
+    rows_from_json,
+    rows_to_json,
+)
+from nvsc_cli.progress import progress_bar
 
 
 def main() -> int:
@@ -35,10 +43,18 @@ def main() -> int:
         rows, minutes, commit = rows_from_json(Path(a.from_rows).read_text())
         t0 -= minutes * 60
     else:
-        for r in campaign(tuple(a.transports.split(",")), only):
-            print(f"{r.transport:6} {r.attack.label:60} sent {r.sent:4} applied {r.applied:22} "
-                  f"alerts {r.alerts:4} collided {r.collided}", file=sys.stderr, flush=True)  # fmt: skip
-            rows.append(r)
+        transports = tuple(a.transports.split(","))
+        total = len(transports) * sum(only is None or x.kind in only for x in ATTACKS)
+        tty = sys.stderr.isatty()
+        with progress_bar("attacks", "runs") as bar:  # on a terminal; else a line per run
+            bar(0, total)
+            for r in campaign(transports, only):
+                rows.append(r)
+                bar(len(rows), total)
+                if not tty:
+                    print(f"{r.transport:6} {r.attack.label:60} sent {r.sent:4} applied "
+                          f"{r.applied:22} alerts {r.alerts:4} collided {r.collided}",
+                          file=sys.stderr, flush=True)  # fmt: skip
         if a.rows:
             Path(a.rows).write_text(rows_to_json(rows, (time.monotonic() - t0) / 60, commit))
     Path(a.output).write_text(report(rows, mac_micro_us(), (time.monotonic() - t0) / 60, commit))

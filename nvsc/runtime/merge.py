@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -78,10 +78,15 @@ def can_frame_bits(dlc: int) -> int:
     return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
 
 
-def read_journals(paths: dict[str, Path]) -> dict[str, JournalData]:
-    """Every journal that exists and holds anything (a node that never started has none)."""
+def read_journals(
+    paths: dict[str, Path], progress: Callable[[int, int | None], None] | None = None
+) -> dict[str, JournalData]:
+    """Every journal that exists and holds anything (a node that never started has none);
+    ``progress(done, total)`` counts the journals read."""
     out = {}
-    for name, p in paths.items():
+    for done, (name, p) in enumerate(paths.items()):
+        if progress is not None:
+            progress(done, len(paths))
         if p.exists() and p.stat().st_size > 0:
             try:
                 out[name] = read_journal(p)
