@@ -38,7 +38,7 @@ from numba import njit
 from numpy.typing import NDArray
 from scipy.linalg import solve_continuous_are
 
-from nvsc.errors import ConfigError
+from nvsc.errors import ConfigError, DesignError
 from nvsc.registry import Registry
 
 #: Controller variants: functions that adjust an :class:`NvscConfig`.
@@ -223,7 +223,13 @@ def solve_are(
     a: NDArray[np.float64], b: NDArray[np.float64], psi: float, s: float
 ) -> NDArray[np.float64]:
     """``P`` of (17): ``A^T P + P A - s P B B^T P + psi I = 0`` (CARE with ``R = 1/s``)."""
-    p = solve_continuous_are(a, b.reshape(3, 1), psi * np.eye(3), np.array([[1.0 / s]]))
+    try:
+        p = solve_continuous_are(a, b.reshape(3, 1), psi * np.eye(3), np.array([[1.0 / s]]))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(f"the ARE (17) has no finite solution for psi = {psi:g}, "
+                          f"s = {s:g} ({exc})") from exc  # fmt: skip
+    if not np.all(np.isfinite(p)):
+        raise DesignError(f"the ARE (17) has no finite solution for psi = {psi:g}, s = {s:g}")
     return 0.5 * (p + p.T)
 
 

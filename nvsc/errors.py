@@ -40,6 +40,11 @@ class TopologyError(NvscError):
     """The communication graph cannot be used (e.g. no spanning tree rooted at the leader)."""
 
 
+class DesignError(NvscError):
+    """A controller cannot be designed for the given gains (e.g. its Riccati equation has no
+    finite solution)."""
+
+
 class ScheduleError(NvscError):
     """A DoS schedule is malformed (overlapping windows, negative durations, ...)."""
 

@@ -32,6 +32,7 @@ from mcap.writer import CompressionType, Writer
 
 from nvsc import __version__
 from nvsc.errors import ConfigError, LogError
+from nvsc.files import read_input
 
 #: What reading a cut or damaged MCAP raises (lz4 raises RuntimeError on a bad frame).
 _CUT = (McapError, ValueError, EOFError, struct.error, KeyError, zstandard.ZstdError,
@@ -102,10 +103,10 @@ def recover_file(
     path: Path, output: Path, progress: Callable[[int, int | None], None] | None = None
 ) -> Recovered:
     """Copy every readable record of the MCAP file ``path`` into a finished ``output``."""
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise LogError(f"{path}: cannot read: {exc.strerror}") from exc
+    try:  # a cut log is read whole: as large as it is, but a regular file
+        raw = read_input(path, 2**62)
+    except ValueError as exc:
+        raise LogError(f"{path}: {exc}") from exc
     if not raw.startswith(b"\x89MCAP"):
         raise LogError(f"{path}: not an MCAP file (no magic)")
     stream = io.BytesIO(raw)

@@ -7,14 +7,16 @@ simulation and the bus nodes both start from here.
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from controllers.nvsc import CONTROLLERS, NvscDesign, cav_matrices, design
 from nvsc import dos
-from nvsc.errors import ConfigError, ScheduleError, TopologyError
+from nvsc.errors import ConfigError, DesignError, ScheduleError, TopologyError
 from nvsc.seeding import STREAM_DISTURBANCE, STREAM_DOS, STREAM_KILLS, STREAM_RADAR, stream
 from nvsc.topology import Topology, make_topology
 from plants.actuation import FallbackCfg, Limits, RadarCfg
@@ -200,13 +202,92 @@ def schedule_of(cfg: DosLinkCfg, seed: int, index: int, duration_s: float) -> do
     )
 
 
-def build_setup(sc: Scenario, check_sampling: bool = True) -> RunSetup:
+#: Bytes a run keeps per plant step of the leader's trajectory (times, state, reference,
+#: f_0 and the recurrence's copies) and per control tick and follower (the simulation's
+#: history and the metrics' copies of it). Fitted to peak RSS of `nvsc simulate paper-nodos`
+#: (2026-12): 0.21 GB for 40 s of 5 followers, 0.91 GB for 4000 s of 5, 0.73 GB for 40 s of
+#: 500: about 45 B a step and 260 B a tick and follower over the interpreter's 0.2 GB.
+LEADER_BYTES_PER_STEP = 48
+HISTORY_BYTES_PER_TICK_VEHICLE = 280
+#: Per (N+1)^2 topology entry (adjacency, Laplacian, the pinned matrix and a copy) and per
+#: attack window (start, end, duty and the merge's copies).
+TOPOLOGY_BYTES_PER_ENTRY = 32
+DOS_BYTES_PER_WINDOW = 48
+
+
+def memory_estimate(sc: Scenario, with_run: bool = True) -> list[tuple[str, str, float]]:
+    """What a run of ``sc`` would allocate before it could start: ``(key, what, bytes)`` per
+    part, the key the one to change to shrink it. ``with_run`` false: without the leader's
+    trajectory and the history (``nvsc check --no-run``)."""
+    n = sc.platoon.n_followers if not sc.platoon.vehicles else len(sc.platoon.vehicles)
+    steps = sc.scenario.duration_s / sc.timing.plant_step_s
+    ticks = sc.scenario.duration_s / sc.timing.control_period_s
+    out: list[tuple[str, str, float]] = [
+        ("platoon.n_followers", f"the topology of {n} followers", TOPOLOGY_BYTES_PER_ENTRY * (n + 1) ** 2),
+    ]  # fmt: skip
+    if with_run:
+        out.append(("scenario.duration_s", f"the leader's {steps:.3g} plant steps "
+                    f"(timing.plant_step_s {sc.timing.plant_step_s:g} s)",
+                    LEADER_BYTES_PER_STEP * steps))  # fmt: skip
+        out.append(("scenario.duration_s", f"the history of {ticks:.3g} ticks x {n} followers",
+                    HISTORY_BYTES_PER_TICK_VEHICLE * ticks * n))  # fmt: skip
+    for kind, cfgs in (("dos.links", sc.dos.links), ("faults", sc.faults)):
+        for i, c in enumerate(cfgs):
+            span = max(0.0, min(c.end_s, sc.scenario.duration_s) - c.start_s)
+            if c.schedule == "periodic-random-duty":
+                key, count = f"{kind}.{i}.period_s", span / c.period_s
+            elif c.schedule == "random":
+                cycle = c.mean_off_s + max(c.off_min_s, 0.0) + 0.5 * (c.on_min_s + c.on_max_s)
+                key, count = f"{kind}.{i}.mean_off_s", span / max(cycle, 1e-9)
+            else:
+                continue
+            out.append((key, f"{count:.3g} attack windows", DOS_BYTES_PER_WINDOW * count))
+    return out
+
+
+def available_memory() -> int:
+    """Bytes this machine can still give (``MemAvailable``; else its physical memory)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+
+
+def check_memory(sc: Scenario, with_run: bool = True) -> None:
+    """Refuse, before allocating, a scenario whose run would not fit in memory: a one-line
+    error naming the key of the largest part and the estimate."""
+    parts = memory_estimate(sc, with_run)
+    total = sum(b for _, _, b in parts)
+    have = available_memory()
+    if total <= have:
+        return
+    key, what, big = max(parts, key=lambda p: p[2])
+    raise ConfigError(f"scenario {sc.scenario.name}", key,
+                      f"the run needs about {_gib(total)} of memory ({what}: {_gib(big)}); "
+                      f"this machine has {_gib(have)} available")  # fmt: skip
+
+
+def _gib(b: float) -> str:
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30)):
+        if b >= size:
+            return f"{b / size:,.3g} {unit}" if b < 1000 * size else f"{b / size:,.0f} {unit}"
+    return f"{b / 2**20:.3g} MiB"
+
+
+def build_setup(sc: Scenario, check_sampling: bool = True, with_run: bool = True) -> RunSetup:
     """Build the :class:`RunSetup` of a scenario.
 
     Unless ``check_sampling`` is false (``nvsc check`` reports instead of refusing) or the
     scenario says ``timing.check_sampling = false``, a control period at which the
-    linearised sampled loop of a follower is unstable is refused (nvsc/sampling.py).
+    linearised sampled loop of a follower is unstable is refused (nvsc/sampling.py). A
+    scenario whose run would not fit in memory is refused before anything is allocated
+    (:func:`check_memory`). ``with_run`` false leaves the leader's trajectory out (one
+    sample): for what needs only the design and the schedules (``nvsc check --no-run``).
     """
+    check_memory(sc, with_run)
     h_ns = round(sc.timing.plant_step_s * NS)
     period_ns = round(sc.timing.control_period_s * NS)
     n_sub = period_ns // h_ns
@@ -223,7 +304,10 @@ def build_setup(sc: Scenario, check_sampling: bool = True) -> RunSetup:
     except TopologyError as exc:
         raise ConfigError(f"scenario {sc.scenario.name}", "topology", str(exc)) from exc
     cfg = CONTROLLERS[sc.controller.kind](resolve_controller(sc.controller))
-    des = design(cfg, platoon.tau, sc.leader.tau_s, topo.in_degree, delta)
+    try:
+        des = design(cfg, platoon.tau, sc.leader.tau_s, topo.in_degree, delta)
+    except DesignError as exc:
+        raise ConfigError(f"scenario {sc.scenario.name}", "controller", str(exc)) from exc
     if sc.timing.check_sampling and check_sampling:
         from nvsc.sampling import largest_stable_period, unstable_vehicles
 
@@ -241,8 +325,14 @@ def build_setup(sc: Scenario, check_sampling: bool = True) -> RunSetup:
     profile = profile_of(sc)
     x0 = np.array([0.0, sc.leader.initial_speed_mps, 0.0])
     leader = leader_trajectory(
-        profile, x0, sc.leader.tau_s, sc.leader.tau_a_s, h_ns, n_ticks * n_sub
+        profile, x0, sc.leader.tau_s, sc.leader.tau_a_s, h_ns, n_ticks * n_sub if with_run else 0
     )
+    if with_run and (v_min := float(leader.x[:, 1].min())) < -1e-6:
+        k = int(np.argmax(leader.x[:, 1] < -1e-6))
+        raise ConfigError(f"scenario {sc.scenario.name}", "leader.profile",
+                          f"{sc.leader.profile!r}: the leader reverses (its speed is negative from "
+                          f"t = {leader.t_ns[k] / NS:g} s, down to {v_min:.3g} m/s); a platoon "
+                          "drives forward")  # fmt: skip
 
     dc = sc.disturbance
     dist = None

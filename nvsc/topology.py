@@ -145,7 +145,10 @@ def make_topology(
     if kind == "explicit":
         if matrix is None:
             raise TopologyError("topology 'explicit' needs a matrix")
-        a = np.array(matrix, dtype=np.float64)
+        try:
+            a = np.array(matrix, dtype=np.float64)
+        except ValueError as exc:  # ragged rows
+            raise TopologyError("explicit adjacency: rows of different lengths") from exc
         if a.shape != (n_followers + 1, n_followers + 1):
             raise TopologyError(
                 f"explicit adjacency must be {n_followers + 1}x{n_followers + 1} "

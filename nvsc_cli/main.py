@@ -65,6 +65,24 @@ class NvscGroup(click.Group):
             _usage_error(exc)
 
 
+class InputFile(click.ParamType):
+    """A file the command reads: regular, at most ``limit`` bytes (a FIFO would block,
+    ``/dev/zero`` would never end); refused in one line naming the option."""
+
+    name = "file"
+
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> str:
+        from nvsc.files import input_problem
+
+        why = input_problem(str(value), self.limit)
+        if why is not None:
+            self.fail(f"{value}: {why}", param, ctx)
+        return str(value)
+
+
 class FiniteFloat(click.FloatRange):
     """A :class:`click.FloatRange` that also refuses NaN (which passes any bound, as every
     comparison with it is false) and infinities."""
@@ -392,7 +410,7 @@ def check(
     from scenarios import load_scenario
 
     sc = load_scenario(scenario, sets, seed)
-    setup = build_setup(sc, check_sampling=False)
+    setup = build_setup(sc, check_sampling=False, with_run=not no_run)
     res = None if no_run else run(setup)
     c = run_check(setup, res)
     top = c["sampling"]["largest_stable_period_s"]

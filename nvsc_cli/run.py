@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from nvsc.errors import EXIT_DIVERGED, ConfigError
+from nvsc.files import SMALL_LIMIT
+from nvsc_cli.main import InputFile
 
 if TYPE_CHECKING:
     from nvsc.runtime.busspec import BusSpec
@@ -53,7 +55,7 @@ def bus_options(fn: Callable[..., Any]) -> Callable[..., Any]:
                      help="zenoh endpoint to listen on (repeatable)."),
         click.option("--zenoh-mode", type=click.Choice(["client", "peer"]), default="client",
                      show_default=True, help="zenoh session mode of the nodes."),
-        click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False),
+        click.option("--zenoh-config", type=InputFile(SMALL_LIMIT),
                      default=None, help="zenoh configuration file (JSON5) for the nodes."),
     ]  # fmt: skip
     for o in reversed(opts):
@@ -474,7 +476,7 @@ def register(cli: click.Group) -> None:
     )
     @click.option(
         "--zenoh-config",
-        type=click.Path(exists=True, dir_okay=False),
+        type=InputFile(SMALL_LIMIT),
         default=None,
         help="zenoh configuration file (JSON5).",
     )

@@ -15,7 +15,17 @@ import tomli_w
 from controllers.nvsc import NvscConfig
 from controllers.presets import PRESETS
 from nvsc.errors import ConfigError
-from scenarios.schema import ControllerCfg, DosLinkCfg, Scenario, Sources, build, to_dict
+from nvsc.files import SCENARIO_LIMIT, SMALL_LIMIT, read_input
+from scenarios.schema import (
+    ControllerCfg,
+    DosLinkCfg,
+    PlatoonCfg,
+    Scenario,
+    ScenarioMeta,
+    Sources,
+    build,
+    to_dict,
+)
 
 BUILTIN_DIR = Path(__file__).parent / "builtin"
 
@@ -36,14 +46,14 @@ def describe_scenarios() -> list[tuple[str, str]]:
 
 def _read_toml(path: Path) -> dict[str, Any]:
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except OSError as exc:
-        raise ConfigError(str(path), "", f"cannot read: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), "", f"invalid TOML: {exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(str(path), "", "not a text file (a scenario is TOML)") from exc
+        # A FIFO, /dev/zero or a directory: refused before it is opened (nvsc.files).
+        return tomllib.loads(read_input(path, SCENARIO_LIMIT).decode("utf-8"))
+    except ValueError as exc:
+        if isinstance(exc, tomllib.TOMLDecodeError):
+            raise ConfigError(str(path), "", f"invalid TOML: {exc}") from exc
+        if isinstance(exc, UnicodeDecodeError):
+            raise ConfigError(str(path), "", "not a text file (a scenario is TOML)") from exc
+        raise ConfigError(str(path), "", str(exc)) from exc
 
 
 def parse_value(text: str) -> Any:
@@ -174,9 +184,9 @@ def _resolve_key_file(sc: Scenario, path: Path | None, sources: Sources, src: st
         return sc
     f = _file_of(e.mac_key_file, key, path, sources)
     try:
-        n = len(f.read_bytes())
-    except OSError as exc:
-        raise ConfigError(where, key, f"cannot read {f}: {exc.strerror}") from exc
+        n = len(read_input(f, SMALL_LIMIT))
+    except ValueError as exc:
+        raise ConfigError(where, key, f"{f}: {exc}") from exc
     if n < MIN_KEY_BYTES:
         raise ConfigError(where, key, f"{f} holds {n} bytes; a key needs >= {MIN_KEY_BYTES}")
     return dataclasses.replace(sc, e2e=dataclasses.replace(e, mac_key_file=str(f.resolve())))
@@ -269,15 +279,28 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
                 f"has {len(v)} entries, expected {n} (one per follower)",
                 "platoon.n_followers",
             )
+    g_lo, g_hi = _bounds(PlatoonCfg, "grade_deg")
     for i, row in enumerate(sc.platoon.grade_profile):
         if len(row) != 2:
             raise err(f"platoon.grade_profile.{i}", "expected [position_m, grade_deg]")
+        if not g_lo <= row[1] <= g_hi:
+            raise err(f"platoon.grade_profile.{i}", f"grade {row[1]:g} deg: must be within "
+                      f"{g_lo:g}..{g_hi:g} deg, as platoon.grade_deg")  # fmt: skip
     gp = [r[0] for r in sc.platoon.grade_profile]
     if any(b <= a for a, b in itertools.pairwise(gp)):
         raise err("platoon.grade_profile", "positions must increase")
     for i, row in enumerate(sc.leader.segments):
         if len(row) != 3 or not row[0] < row[1]:
             raise err(f"leader.segments.{i}", "expected [t_start_s, t_end_s, accel_mps2]")
+    if sc.leader.profile in ("emergency-braking", "accel-cruise-brake") and sc.leader.decel_mps2 <= 0:
+        raise err("leader.decel_mps2", f"must be > 0 for leader.profile = "
+                  f"{sc.leader.profile!r} (it brakes)", "leader.profile")  # fmt: skip
+    m = sc.topology.matrix
+    if m and (len(m) != n + 1 or any(len(r) != n + 1 for r in m)):
+        bad = next((i for i, r in enumerate(m) if len(r) != n + 1), None)
+        where = f"row {bad} has {len(m[bad])} entries" if bad is not None else f"{len(m)} rows"
+        raise err("topology.matrix", f"expected {n + 1} x {n + 1} (leader first, then "
+                  f"platoon.n_followers = {n}): {where}", "platoon.n_followers")  # fmt: skip
     if (
         len(sc.disturbance.band_hz) != 2
         or not 0 < sc.disturbance.band_hz[0] <= sc.disturbance.band_hz[1]
@@ -352,9 +375,17 @@ def _check_schedule(link: DosLinkCfg, key: str, err: Callable[..., ConfigError])
         raise err(f"{key}.duty_min", "must be <= duty_max", f"{key}.duty_max")
     if link.on_min_s > link.on_max_s:
         raise err(f"{key}.on_min_s", "must be <= on_max_s", f"{key}.on_max_s")
+    t_max = _bounds(ScenarioMeta, "duration_s")[1]
     for j, w in enumerate(link.windows):
-        if len(w) != 2 or not w[0] < w[1]:
-            raise err(f"{key}.windows.{j}", "expected [start_s, end_s], start < end")
+        if len(w) != 2 or not 0 <= w[0] < w[1] <= t_max:
+            raise err(f"{key}.windows.{j}", f"expected [start_s, end_s], 0 <= start < end <= "
+                      f"{t_max:g} s (the longest run)")  # fmt: skip
+
+
+def _bounds(cls: type, name: str) -> tuple[float, float]:
+    """The declared ``lo``, ``hi`` of a setting (one declaration per fact)."""
+    meta = next(f.metadata for f in dataclasses.fields(cls) if f.name == name)
+    return meta["lo"], meta["hi"]
 
 
 def dump_toml(sc: Scenario) -> str:

@@ -88,8 +88,10 @@ class PlatoonCfg:
     vehicles: list[VehicleCfg] = fld(
         [], "explicit followers; empty = Table 1 rows Veh1..Veh5, repeated cyclically"
     )
-    length_m: float = fld(4.0, "vehicle length L for Table 1 vehicles (m)", lo=0.0, lo_open=True)
-    standstill_gap_m: float = fld(7.0, "desired bumper-to-bumper gap d_0 (m)", lo=0.0)
+    length_m: float = fld(4.0, "vehicle length L for Table 1 vehicles (m)", lo=0.0, lo_open=True,
+                          hi=100.0)
+    standstill_gap_m: float = fld(7.0, "desired bumper-to-bumper gap d_0 (m)", lo=0.0,
+                                  hi=1000.0)
     grade_deg: float = fld(30.0, "constant road grade rho (deg)", lo=-45.0, hi=45.0)
     grade_profile: list[list[float]] = fld(
         [], "piecewise-linear grade [[position_m, grade_deg], ...]; overrides grade_deg"
@@ -514,6 +516,11 @@ def build(cls: type, data: Any, sources: Sources, prefix: str = "", default_src:
     return cls(**kwargs)
 
 
+#: No number of a scenario is larger (in SI units): beyond it, products and sums of settings
+#: overflow or lose every digit long before a run could mean anything (a car of 1e308 m).
+MAX_MAGNITUDE = 1e9
+
+
 def _tname(v: Any) -> str:
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
             list: "an array", dict: "a table"}.get(type(v), type(v).__name__)  # fmt: skip
@@ -546,9 +553,15 @@ def _convert(tp: Any, v: Any, meta: Any, sources: Sources, key: str, dsrc: str) 
     if tp is float:
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise ConfigError(src, key, f"expected a number, got {_tname(v)}")
-        fv = float(v)
+        try:
+            fv = float(v)
+        except OverflowError:  # an integer beyond any float
+            fv = math.inf
         if not math.isfinite(fv):
-            raise ConfigError(src, key, f"expected a finite number, got {fv}")
+            raise ConfigError(src, key, f"expected a finite number, got {v}")
+        if abs(fv) > MAX_MAGNITUDE:
+            raise ConfigError(src, key, f"must be within +-{MAX_MAGNITUDE:g} (the largest "
+                              f"magnitude of any setting), got {fv:g}")  # fmt: skip
         _check_range(fv, meta, src, key)
         return fv
     if tp is str:

@@ -18,6 +18,7 @@ import cantools
 from cantools.database.can import Database, Message
 
 from nvsc.errors import FrameError
+from nvsc.files import DBC_LIMIT, read_input
 from transport import frames, ids
 from transport.ids import FLOOD_ID
 
@@ -30,9 +31,9 @@ class DbcError(FrameError):
 
 def _load(path: Path) -> Database:
     try:
-        text = path.read_bytes()
-    except OSError as exc:
-        raise DbcError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+        text = read_input(path, DBC_LIMIT)
+    except ValueError as exc:
+        raise DbcError(f"{path}: {exc}") from exc
     try:
         s = text.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -46,6 +46,7 @@ from cryptography.hazmat.primitives import hashes
 from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
 from nvsc.errors import ConfigError
+from nvsc.files import SMALL_LIMIT, read_input
 from transport import ids
 from transport.frames import (
     Command,
@@ -86,9 +87,9 @@ def load_key(path: str | Path) -> bytes:
     path = Path(path)
     _check_private(path, "e2e.mac_key_file")
     try:
-        key = path.read_bytes()
-    except OSError as exc:
-        raise ConfigError(str(path), "e2e.mac_key_file", f"cannot read: {exc.strerror}") from exc
+        key = read_input(path, SMALL_LIMIT)
+    except ValueError as exc:
+        raise ConfigError(str(path), "e2e.mac_key_file", str(exc)) from exc
     if len(key) < 16:
         raise ConfigError(str(path), "e2e.mac_key_file", f"{len(key)} bytes; needs >= 16")
     return key
@@ -161,7 +162,7 @@ class KeyRing:
         path = Path(path)
         _check_private(path, "--keys")
         try:
-            body = json.loads(path.read_text())
+            body = json.loads(read_input(path, SMALL_LIMIT))
             if body.get("format") != KEYRING_FORMAT:
                 raise ValueError(f"not an {KEYRING_FORMAT} file")
             keys = {str(k): bytes.fromhex(v) for k, v in body["links"].items()}
