@@ -224,7 +224,8 @@ def solve_are(
 ) -> NDArray[np.float64]:
     """``P`` of (17): ``A^T P + P A - s P B B^T P + psi I = 0`` (CARE with ``R = 1/s``)."""
     try:
-        p = solve_continuous_are(a, b.reshape(3, 1), psi * np.eye(3), np.array([[1.0 / s]]))
+        with np.errstate(all="ignore"):  # gains that overflow: the non-finite P says it
+            p = solve_continuous_are(a, b.reshape(3, 1), psi * np.eye(3), np.array([[1.0 / s]]))
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"the ARE (17) has no finite solution for psi = {psi:g}, "
                           f"s = {s:g} ({exc})") from exc  # fmt: skip

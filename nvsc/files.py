@@ -2,14 +2,20 @@
 
 A FIFO would block the reader until someone writes to it, ``/dev/zero`` would fill memory,
 a directory or a socket cannot be read: each is refused by what :func:`os.stat` says,
-before the file is opened. Every layer may import this module (it imports nothing of nvsc).
+before the file is opened. :func:`atomic_output` writes a file so that it exists whole or not at all. Every layer may
+import this module (of nvsc it imports only the errors).
 """
 
 from __future__ import annotations
 
 import os
 import stat
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import IO, Any
+
+from nvsc.errors import LogError
 
 #: Largest scenario file (a 1000-follower explicit adjacency is about 6 MB of TOML).
 SCENARIO_LIMIT = 64 * 2**20
@@ -42,6 +48,20 @@ def input_problem(path: str | Path, limit: int) -> str | None:
     return None
 
 
+def output_problem(path: str | Path) -> str | None:
+    """Why ``path`` cannot be an output file (``None``: it can): it exists and is not a
+    regular file (writing would replace a FIFO, a device or a directory by a file)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        return f"cannot write: {exc.strerror or exc}"
+    if not stat.S_ISREG(st.st_mode):
+        return f"{_kind(st.st_mode)}, not a regular file: an output replaces only a file"
+    return None
+
+
 def read_input(path: str | Path, limit: int) -> bytes:
     """The bytes of a regular file of at most ``limit`` bytes.
 
@@ -64,3 +84,29 @@ def read_input(path: str | Path, limit: int) -> bytes:
     except OSError as exc:
         raise ValueError(f"cannot read: {exc.strerror or exc}") from exc
     return b"".join(parts)
+
+
+@contextmanager
+def atomic_output(path: Path, mode: str = "wb") -> Iterator[IO[Any]]:
+    """A file that appears under ``path`` only once it is completely written.
+
+    Data go to a hidden temporary file beside ``path``, renamed over it at the end; on any
+    error (a full disk included) the temporary file is removed and ``path`` is untouched. An
+    :class:`OSError` becomes a :class:`~nvsc.errors.LogError` naming ``path``.
+    """
+    if (why := output_problem(path)) is not None:
+        raise LogError(f"{path}: {why}")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        fh = open(tmp, mode)
+    except OSError as exc:
+        raise LogError(f"{path}: cannot write: {exc.strerror or exc}") from exc
+    try:
+        with fh:
+            yield fh
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise LogError(f"{path}: cannot write: {exc.strerror or exc}") from exc
+        raise

@@ -11,9 +11,12 @@ from __future__ import annotations
 import csv
 import fnmatch
 import json
+import os
 import re
+import shutil
 import tempfile
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -206,12 +209,50 @@ def export(
     """
     p = Path(path)
     read_metadata(p)
-    out = Path(out_dir)
-    _mkdir(out)
-    if fmt == "parquet":
-        return _export_parquet(p, out, topics, start_s, end_s, progress)
-    if fmt not in ("csv", "ndjson"):
+    if fmt not in ("csv", "ndjson", "parquet"):
         raise LogError(f"unknown export format {fmt!r}; known: csv, ndjson, parquet")
+    out = Path(out_dir)
+    with staged(out) as tmp:
+        if fmt == "parquet":
+            written = _export_parquet(p, tmp, topics, start_s, end_s, progress)
+        else:
+            written = _export_text(p, fmt, tmp, topics, start_s, end_s, progress)
+    return [out / f.name for f in written]
+
+
+_STAGE = ".nvsc-export-"
+
+
+@contextmanager
+def staged(out: Path) -> Iterator[Path]:
+    """A temporary directory in ``out`` whose files move into ``out`` when the block ends
+    without an error, and are removed otherwise (with ``out`` itself if it was made for
+    them): a failed export (a full disk, a bad message half-way) leaves nothing behind."""
+    made = not out.exists()
+    _mkdir(out)
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=_STAGE, dir=out))
+    except OSError as exc:
+        raise LogError(f"{out}: cannot write: {exc.strerror or exc}") from exc
+    try:
+        yield tmp
+        for f in sorted(tmp.iterdir()):
+            os.replace(f, out / f.name)
+    except BaseException as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if made:
+            shutil.rmtree(out, ignore_errors=True)
+        if isinstance(exc, OSError):
+            shown = Path(*(x for x in out.parts if not x.startswith(_STAGE)))  # a nested stage's
+            raise LogError(f"{shown}: cannot write: {exc.strerror or exc}") from exc
+        raise
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _export_text(
+    p: Path, fmt: str, out: Path, topics: str | None, start_s: float | None,
+    end_s: float | None, progress: Progress | None,
+) -> list[Path]:  # fmt: skip
     files: dict[str, tuple[TextIO, Any, Any]] = {}
     written: list[Path] = []
     try:
@@ -244,11 +285,12 @@ def export(
                 writer.writerow({k: _csv_value(v) for k, v in row.items()})
             else:
                 fh.write(json.dumps(row, separators=(",", ":")) + "\n")
-    except OSError as exc:  # reading errors are LogErrors already: this is a write
-        raise LogError(f"{out}: cannot write: {exc.strerror or exc}") from exc
     finally:
         for fh, _, _ in files.values():
-            fh.close()
+            try:
+                fh.close()
+            except OSError:  # its flush failed too: the staged directory goes
+                pass
     return written
 
 
@@ -411,7 +453,6 @@ def export_can(
     keep the rest. The channel is the side (``ctrl``/``plant``); the identifiers are those
     on the run's wire (:func:`wire_ids`: a ``bus.dbc`` override's).
     """
-    import can
 
     p = Path(path)
     moved = wire_ids(p)
@@ -420,7 +461,17 @@ def export_can(
     t0_ns = run_start_ns(p)
     base_s = (t0_ns // 1_000_000) / 1e3  # the start as ASC and BLF headers can hold it
     out = Path(out_dir)
-    _mkdir(out)
+    with staged(out) as tmp:
+        paths = _export_can(p, fmt, tmp, start_s, end_s, progress, t0_ns, base_s, moved)
+    return [out / f.name for f in paths]
+
+
+def _export_can(
+    p: Path, fmt: str, out: Path, start_s: float | None, end_s: float | None,
+    progress: Progress | None, t0_ns: int, base_s: float, moved: dict[int, int],
+) -> list[Path]:  # fmt: skip
+    import can
+
     writers: dict[str, Any] = {}
     paths: list[Path] = []
     try:
@@ -438,10 +489,14 @@ def export_can(
                                 is_extended_id=False, channel=side)
                 )  # fmt: skip
             except OSError as exc:
-                raise LogError(f"{fp}: cannot write: {exc.strerror or exc}") from exc
+                raise LogError(f"{fp.parent.parent / fp.name}: cannot write: "
+                               f"{exc.strerror or exc}") from exc  # fmt: skip
     finally:
         for w in writers.values():
-            w.stop()
+            try:
+                w.stop()
+            except OSError:  # its flush failed too: the staged directory goes
+                pass
     if not paths:
         raise LogError(f"{p}: no raw CAN frames (/bus/raw): a simulation log has none")
     return paths

@@ -33,6 +33,7 @@ from mcap.writer import CompressionType, Writer
 
 from nvsc import __version__
 from nvsc.errors import LogError
+from nvsc.files import output_problem
 from nvsc.foxglove import derived_schema, without_nulls
 
 if TYPE_CHECKING:
@@ -271,6 +272,8 @@ class RunLogWriter:
     ) -> None:
         self.path = Path(path)
         self.part = self.path.with_name(self.path.name + ".part")
+        if (why := output_problem(self.path)) is not None:
+            raise LogError(f"{self.path}: {why}")
         try:
             self._fh = self.part.open("wb")
         except OSError as exc:
@@ -340,6 +343,14 @@ class RunLogWriter:
         finally:
             self._fh.close()
 
+    def discard(self) -> None:
+        """Remove what was written (a write failed: the disk is full, say)."""
+        try:
+            self._fh.close()
+        except OSError:
+            pass  # what it could not flush is discarded with the file
+        self.part.unlink(missing_ok=True)
+
 
 Entry = tuple[int, int, dict[str, Any]]
 """A message to write: log time (ns), channel id, the object."""
@@ -396,10 +407,13 @@ def write_simulation(
             for s, veh, lk, en in events
         ]
         w.metadata("run", {"metrics": json.dumps(metrics), "windows": json.dumps(wins)})
+        return w.close()
+    except OSError as exc:  # a full disk, a quota: nothing half-written is left behind
+        w.discard()
+        raise LogError(f"{w.path}: cannot write: {exc.strerror or exc}") from exc
     except BaseException:
         w.abort()
         raise
-    return w.close()
 
 
 def _ticks(

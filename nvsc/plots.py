@@ -111,11 +111,15 @@ def plot(runs: list[tuple[str, dict[str, Any]]], out_dir: str | Path) -> list[Pa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from nvsc.logtools import staged
+
     out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise LogError(f"{out}: cannot create: {exc.strerror or exc}") from exc
+    with staged(out) as tmp:  # a failed figure (a full disk) leaves none behind
+        written = _plot(runs, tmp, plt)
+    return [out / f.name for f in written]
+
+
+def _plot(runs: list[tuple[str, dict[str, Any]]], out: Path, plt: Any) -> list[Path]:
     styles = ["-", "--", ":", "-."]
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     written = []
@@ -124,9 +128,7 @@ def plot(runs: list[tuple[str, dict[str, Any]]], out_dir: str | Path) -> list[Pa
         fig.tight_layout()
         fp = out / f"{name}.png"
         try:
-            fig.savefig(fp, dpi=110)
-        except OSError as exc:
-            raise LogError(f"{fp}: cannot write: {exc.strerror or exc}") from exc
+            fig.savefig(fp, dpi=110)  # an OSError: staged() names the directory
         finally:
             plt.close(fig)
         written.append(fp)

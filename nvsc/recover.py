@@ -32,7 +32,7 @@ from mcap.writer import CompressionType, Writer
 
 from nvsc import __version__
 from nvsc.errors import ConfigError, LogError
-from nvsc.files import read_input
+from nvsc.files import atomic_output, read_input
 
 #: What reading a cut or damaged MCAP raises (lz4 raises RuntimeError on a bad frame).
 _CUT = (McapError, ValueError, EOFError, struct.error, KeyError, zstandard.ZstdError,
@@ -141,7 +141,7 @@ def recover_file(
         raise LogError(f"{path}: nothing readable after the MCAP header")
     messages: dict[str, int] = {}
     last: int | None = None
-    with _open_out(output) as fh:
+    with atomic_output(output) as fh:
         w = Writer(fh, compression=CompressionType.ZSTD)
         w.start(profile=profile, library=library)
         sid = {0: 0}
@@ -220,25 +220,3 @@ def recover_run(
             last_all = last if last_all is None else max(last_all, last)
     return Recovered(output, all(j.complete for j in journals.values()), msgs, last_all, total,
                      total, per)  # fmt: skip
-
-
-class _open_out:
-    """Write to ``path + ".recovering"`` and rename when done (the input may be ``.part``)."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.part = path.with_name(path.name + ".recovering")
-
-    def __enter__(self) -> io.BufferedWriter:
-        try:
-            self.fh = self.part.open("wb")
-        except OSError as exc:
-            raise LogError(f"{self.path}: cannot write: {exc.strerror}") from exc
-        return self.fh
-
-    def __exit__(self, exc_type: object, *_: object) -> None:
-        self.fh.close()
-        if exc_type is None:
-            self.part.replace(self.path)
-        else:
-            self.part.unlink(missing_ok=True)

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from nvsc.errors import LogError
+from nvsc.files import atomic_output
 from nvsc.logtools import log_info
 from nvsc.mcaplog import read_metadata
 from nvsc.plots import FIGURES, log_arrays, plot
@@ -130,10 +131,8 @@ def write_report(paths: list[str | Path], out: str | Path) -> Path:
     """Render and write the report; returns its path."""
     text = render(paths)
     o = Path(out)
-    try:
-        o.write_text(text, encoding="utf-8")
-    except OSError as exc:
-        raise LogError(f"{o}: cannot write: {exc.strerror}") from exc
+    with atomic_output(o, "w") as fh:  # a full disk leaves no half page behind
+        fh.write(text)
     return o
 
 

@@ -155,22 +155,27 @@ def register(cli: click.Group) -> None:
           nvsc log export run.mcap --format ndjson --topics '/vehicle/1/*' -o out/
           nvsc log export bus.mcap -o out/ --can-format blf   # then: cantools decode
         """
+        from pathlib import Path
+
         from nvsc.errors import ConfigError, LogError
         from nvsc.logtools import export as run_export
-        from nvsc.logtools import export_can
+        from nvsc.logtools import export_can, staged
 
         if start is not None and end is not None and start > end:
             raise ConfigError("--start", "", f"{start:g} s is after --end {end:g} s")
-        with progress_bar("exporting", "messages") as bar:
-            files = run_export(path, fmt, out_dir, topics, start, end, bar)
-        if can_format:
-            with progress_bar(f"exporting CAN ({can_format})", "frames") as bar:
-                files += export_can(path, can_format, out_dir, start, end, bar)
-        if not files:
-            sel = [f"{o} {v!r}" for o, v in (("--topics", topics), ("--start", start),
-                                             ("--end", end)) if v is not None]  # fmt: skip
-            raise LogError(f"{path}: no message matches {' '.join(sel)}" if sel
-                           else f"{path}: holds no message")  # fmt: skip
+        out = Path(out_dir)
+        with staged(out) as tmp:  # the tables and the CAN files land together, or neither
+            with progress_bar("exporting", "messages") as bar:
+                files = run_export(path, fmt, tmp, topics, start, end, bar)
+            if can_format:
+                with progress_bar(f"exporting CAN ({can_format})", "frames") as bar:
+                    files += export_can(path, can_format, tmp, start, end, bar)
+            if not files:
+                sel = [f"{o} {v!r}" for o, v in (("--topics", topics), ("--start", start),
+                                                 ("--end", end)) if v is not None]  # fmt: skip
+                raise LogError(f"{path}: no message matches {' '.join(sel)}" if sel
+                               else f"{path}: holds no message")  # fmt: skip
+        files = [out / f.name for f in files]
         _files_out(files, as_json, "files")
 
     @log.command()

@@ -107,6 +107,10 @@ def check_output_file(option: str, path: str | None, inputs: Sequence[str] = ())
     if not path:
         raise ConfigError(option, "", "an empty path")
     out = Path(path)
+    from nvsc.files import output_problem
+
+    if (why := output_problem(out)) is not None:
+        raise ConfigError(option, "", f"{path}: {why}")
     for src in inputs:
         p = Path(src)
         if not p.is_file():  # a built-in scenario's name, say: no file to destroy

@@ -25,6 +25,10 @@ EXIT_OVERRUN = 3
 EXIT_INTERRUPTED = 130
 
 
+#: The fastest CAN bitrate any controller runs (CAN FD data phases reach 8 Mbit/s).
+MAX_BITRATE = 10_000_000
+
+
 def bus_options(fn: Callable[..., Any]) -> Callable[..., Any]:
     """Options that say where the nodes meet."""
     opts = [
@@ -43,7 +47,7 @@ def bus_options(fn: Callable[..., Any]) -> Callable[..., Any]:
                      help="udp_multicast: the UDP ports of the channels (shared: CTRL,PLANT; "
                      "per-vehicle: one per channel, or the first of consecutive ones); "
                      "default: free ones."),
-        click.option("-b", "--can-bitrate", type=click.IntRange(min=1), default=None,
+        click.option("-b", "--can-bitrate", type=click.IntRange(1, MAX_BITRATE), default=None,
                      help="Bitrate for real buses."),
         click.option("--bus-kwargs", "bus_kwargs", multiple=True, metavar="KEY=VALUE ...",
                      help="More python-can Bus arguments, as python-can's tools take them "
@@ -92,11 +96,18 @@ def bus_kwargs_options(
             raise ConfigError("--bus-kwargs", key, "must be 0: frames must stay on this host")
         if key == "port":
             if can_port is not None and str(value) != can_port:
-                raise ConfigError("--bus-kwargs", key, f"{raw} disagrees with --can-port {can_port}")
+                raise ConfigError(
+                    "--bus-kwargs", key, f"{raw} disagrees with --can-port {can_port}"
+                )
             can_port = raw
         elif key == "bitrate":
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ConfigError("--bus-kwargs", key, f"expected a positive integer, got {raw!r}")
+            if (
+                not isinstance(value, int)
+                or isinstance(value, bool)
+                or not 1 <= value <= MAX_BITRATE
+            ):
+                raise ConfigError("--bus-kwargs", key, f"expected a bitrate of 1..{MAX_BITRATE} "
+                                  f"bit/s, got {raw!r}")  # fmt: skip
             if can_bitrate is not None and value != can_bitrate:
                 raise ConfigError("--bus-kwargs", key, f"{raw} disagrees with -b {can_bitrate}")
             can_bitrate = value

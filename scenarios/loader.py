@@ -292,7 +292,10 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
     for i, row in enumerate(sc.leader.segments):
         if len(row) != 3 or not row[0] < row[1]:
             raise err(f"leader.segments.{i}", "expected [t_start_s, t_end_s, accel_mps2]")
-    if sc.leader.profile in ("emergency-braking", "accel-cruise-brake") and sc.leader.decel_mps2 <= 0:
+    if (
+        sc.leader.profile in ("emergency-braking", "accel-cruise-brake")
+        and sc.leader.decel_mps2 <= 0
+    ):
         raise err("leader.decel_mps2", f"must be > 0 for leader.profile = "
                   f"{sc.leader.profile!r} (it brakes)", "leader.profile")  # fmt: skip
     m = sc.topology.matrix

@@ -88,10 +88,10 @@ class PlatoonCfg:
     vehicles: list[VehicleCfg] = fld(
         [], "explicit followers; empty = Table 1 rows Veh1..Veh5, repeated cyclically"
     )
-    length_m: float = fld(4.0, "vehicle length L for Table 1 vehicles (m)", lo=0.0, lo_open=True,
-                          hi=100.0)
-    standstill_gap_m: float = fld(7.0, "desired bumper-to-bumper gap d_0 (m)", lo=0.0,
-                                  hi=1000.0)
+    length_m: float = fld(
+        4.0, "vehicle length L for Table 1 vehicles (m)", lo=0.0, lo_open=True, hi=100.0
+    )
+    standstill_gap_m: float = fld(7.0, "desired bumper-to-bumper gap d_0 (m)", lo=0.0, hi=1000.0)
     grade_deg: float = fld(30.0, "constant road grade rho (deg)", lo=-45.0, hi=45.0)
     grade_profile: list[list[float]] = fld(
         [], "piecewise-linear grade [[position_m, grade_deg], ...]; overrides grade_deg"

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from nvsc.errors import EXIT_DIVERGED, ConfigError, NvscError, TransportError
+from nvsc.errors import EXIT_DIVERGED, ConfigError, LogError, NvscError, TransportError
 from nvsc.runtime.busspec import BusSpec, free_port
 from nvsc.runtime.journal import JournalData
 from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
@@ -615,9 +615,12 @@ class Supervisor:
                 "restarts": [vars(r) for r in self._restarts],
             }
             if log_path is not None:
-                out_path = write_run_log(
-                    log_path, merged, self.scenario_toml, run_log_meta(self._run_meta(dead, wall))
-                )
+                try:
+                    out_path = write_run_log(log_path, merged, self.scenario_toml,
+                                             run_log_meta(self._run_meta(dead, wall)))  # fmt: skip
+                except LogError as exc:  # the journals stay: the run is not lost
+                    raise LogError(f"{exc}; the run's journals are kept in {wd} (nvsc log "
+                                   f"recover {wd} -o {log_path} once there is room)") from exc  # fmt: skip
                 if not self.keep_journals:
                     shutil.rmtree(wd, ignore_errors=True)
         return RunOutcome(merged, dead, self._interrupt.is_set(), wall, out_path, self.bus,

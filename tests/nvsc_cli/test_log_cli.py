@@ -105,7 +105,9 @@ def test_can_exports_carry_the_runs_wall_clock_time_identical_in_every_format(
         kw = {"relative_timestamp": False} if fmt == "asc" else {}  # ASCReader: add the date
         firsts[fmt] = round(next(iter(can.LogReader(str(out / f"bus_raw_plant.{fmt}"), **kw)))
                             .timestamp, 6)  # fmt: skip
-    assert firsts == dict.fromkeys(firsts, want)
+    # Identical to the microsecond that ASC and candump print (a float's last digit may round
+    # either way there).
+    assert all(abs(v - want) <= 1.001e-6 for v in firsts.values()), (want, firsts)
     # The ASC header is dated by the run (to the millisecond), not by the export.
     date = datetime.datetime.fromtimestamp(t0_ns // 1_000_000 / 1e3)
     head = (tmp_path / "asc" / "bus_raw_plant.asc").read_text().splitlines()[:4]

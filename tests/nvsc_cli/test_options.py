@@ -46,7 +46,7 @@ def test_bus_kwargs_as_python_can_reads_them(pairs, iface, want) -> None:
         (("channel=vcan0",), "socketcan", None, "channel: give it with -c/--can-channel"),
         (("interface=kvaser",), "socketcan", None, "interface: give it with -i"),
         (("port=1",), "udp_multicast", "2", "port: 1 disagrees with --can-port 2"),
-        (("bitrate=fast",), "socketcan", None, "bitrate: expected a positive integer"),
+        (("bitrate=fast",), "socketcan", None, "bitrate: expected a bitrate of 1..10000000"),
         (("fd=true",), "udp_multicast", None, "udp_multicast takes only port"),
         (("=3",), "socketcan", None, "expected KEY=VALUE, got '=3'"),
         (("port",), "socketcan", None, "expected KEY=VALUE, got 'port'"),
