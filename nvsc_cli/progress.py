@@ -52,3 +52,22 @@ def progress_bar(description: str, unit: str, force: bool | None = None) -> Iter
 
 def _quiet(done: int, total: int | None) -> None:
     """No bar (stderr is not a terminal)."""
+
+
+class Steps:
+    """A campaign's runs counted on a bar on a terminal, or one line each on stderr when
+    piped (a log of what ran)."""
+
+    def __init__(self, bar: Progress, total: int | None, tty: bool | None = None) -> None:
+        self._bar = bar
+        self.total = total
+        self.done = 0
+        self._tty = sys.stderr.isatty() if tty is None else tty
+        bar(0, total)
+
+    def step(self, line: str) -> None:
+        """One run finished; ``line`` says what it found."""
+        self.done += 1
+        self._bar(self.done, self.total)
+        if not self._tty:
+            print(line, file=sys.stderr, flush=True)  # noqa: T201 - the scripts' run log

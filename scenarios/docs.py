@@ -8,14 +8,22 @@ from __future__ import annotations
 import dataclasses
 import typing
 
+from nvsc.files import SCENARIO_LIMIT
 from scenarios.loader import describe_scenarios
-from scenarios.schema import Scenario, iter_fields
+from scenarios.schema import MAX_MAGNITUDE, Scenario, iter_fields
 
-HEADER = """# Scenario files
+HEADER = f"""# Scenario files
 
 A scenario is a TOML file; the built-ins live in `scenarios/builtin/`. Every key below is
 optional (its default applies) and every key is checked: an unknown key, a wrong type or an
-out-of-range value is a one-line error naming the file and the key (exit code 2).
+out-of-range value is a one-line error naming the file and the key (exit code 2). No number
+of a scenario, in arrays too, may exceed +-{MAX_MAGNITUDE:g} (SI units): beyond it sums and
+products of settings overflow. A scenario file must be a regular file of at most
+{SCENARIO_LIMIT // 2**20} MiB (a FIFO, a device or a directory is refused before it is opened). A scenario
+whose run would not fit in this machine's free memory is refused with the estimate, naming
+the key to change (`scenario.duration_s`, `platoon.n_followers`, a DoS period); relations
+the ranges cannot say are checked too (a leader profile that reverses, a braking profile
+at 0 m/s^2, an explicit matrix of the wrong shape, attack windows past the longest run).
 
 Precedence, highest first: `--set dotted.key=value` and `--seed N` on the command line, then
 `NVSC_*` environment variables (`NVSC_SEED`, or the dotted key upper-cased with `__` between

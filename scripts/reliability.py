@@ -26,6 +26,7 @@ from nvsc.runtime.busspec import BusSpec
 from nvsc.runtime.journal import JournalData
 from nvsc.runtime.supervisor import RunOutcome, Supervisor
 from nvsc.setup import RunSetup, build_setup
+from nvsc_cli.progress import Steps, progress_bar
 from scenarios import dump_toml, load_scenario
 from transport import quant
 
@@ -230,7 +231,7 @@ def verdict_of(tables: str) -> tuple[bool, list[str]]:
 
 
 def faults_section(
-    seconds: float, key_file: str, only: set[str] | None = None, old: str = ""
+    seconds: float, key_file: str, steps: Steps, only: set[str] | None = None, old: str = ""
 ) -> tuple[str, bool, list[str], list[str]]:
     sections, no_mac = [], []
     for tname, transport, iface, speed in TRANSPORTS:
@@ -250,7 +251,7 @@ def faults_section(
                 rows.append(f"| {label} | {r['injected']} | {r['detected']} ({reasons or '-'}) | "
                             f"**{r['applied_invalid']}** | {r['hold_ticks']} | {r['stale_ticks']} "
                             f"| {load} | {'yes' if r['collided'] else 'no'} | {r['min_gap']:.3f} |")  # fmt: skip
-                print(tname, link, label, r, flush=True)
+                steps.step(f"{tname} {link} {label} {r}")
             who = ("the plant" if link == "command"
                    else f"the controllers that listen to vehicle {VEHICLE}")  # fmt: skip
             sections.append(
@@ -266,20 +267,20 @@ def faults_section(
         r = fault_row(out, setup, "command")
         no_mac.append(f"| {tname} | {r['injected']} | {r['applied_invalid']} | "
                       f"{'yes' if r['collided'] else 'no'} | {r['min_gap']:.3f} |")  # fmt: skip
-        print(tname, "forge valid without MAC", r, flush=True)
+        steps.step(f"{tname} forge valid without MAC {r}")
     tables = "\n\n".join(sections)
     all_zero, collided = verdict_of(tables)
     return tables, all_zero, collided, no_mac
 
 
-def kills_section(seconds: float) -> str:
+def kills_section(seconds: float, steps: Steps) -> str:
     rows = []
     for node, restart in KILLS:
         sets = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]",
                 f'kills=[{{node="{node}", at_s={KILL_AT_S}}}]']  # fmt: skip
         out, setup = run("can", "udp_multicast", 0.5, sets, restart=restart)
         r = kill_row(out, setup, node)
-        print("kill", node, restart, r, flush=True)
+        steps.step(f"kill {node} {restart} {r}")
         lost = "-" if r["lost_wall_s"] is None else f"{1e3 * r['lost_wall_s']:.0f} ms"
         if r["restarts"]:
             rs = r["restarts"][0]
@@ -315,14 +316,14 @@ m/s^2) with `--set controller.stale_rule=false`, and at most 13.3 m/s^2 (no tick
 the rule."""
 
 
-def soak_section(minutes: float, zenoh_minutes: float) -> str:
+def soak_section(minutes: float, zenoh_minutes: float, steps: Steps) -> str:
     sys.path.insert(0, str(Path(__file__).parent))
     from soak import soak, to_markdown  # type: ignore[import-not-found]
 
     parts = []
     for transport, m in (("can", minutes), ("zenoh", zenoh_minutes)):
         res = soak(m, transport, 0)
-        print("soak", transport, flush=True)
+        steps.step(f"soak {transport}")
         parts.append(to_markdown(res))
     return SOAK_WHY + "\n\n" + "\n\n".join(parts)
 
@@ -343,6 +344,14 @@ def main() -> None:
     a = ap.parse_args()
     t0 = time.time()
     old = Path(a.out).read_text() if Path(a.out).exists() else ""
+    redo = [t for t in TRANSPORTS if not a.transports or t[1] in a.transports.split(",")]
+    total = (len(redo) * (len(COMMAND_FAULTS) + len(STATE_FAULTS) + 1) * (a.only in (None, "faults"))
+             + len(KILLS) * (a.only in (None, "kills")) + 2 * (a.only in (None, "soak")))  # fmt: skip
+    with progress_bar("reliability", "runs") as bar:  # a bar on a terminal, else a line per run
+        _main(a, t0, old, Steps(bar, total))
+
+
+def _main(a: argparse.Namespace, t0: float, old: str, steps: Steps) -> None:
 
     def measured(t_start: float, how: str) -> str:  # kept with its section by keep()
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -364,8 +373,8 @@ def main() -> None:
         if a.only in (None, "faults"):
             t_f = time.time()
             only = set(a.transports.split(",")) if a.transports else None
-            tables, all_zero, collided, no_mac = faults_section(a.seconds, str(key_file), only,
-                                                                old)  # fmt: skip
+            tables, all_zero, collided, no_mac = faults_section(a.seconds, str(key_file), steps,
+                                                                only, old)  # fmt: skip
             verdict = ("Every \"applied while invalid\" cell is "
                        f"{'0' if all_zero else 'NOT 0: see the rows in bold'}. "
                        + ("No run collided." if not collided
@@ -384,7 +393,11 @@ def main() -> None:
             t_k = time.time()
             kills = KILLS_INTRO.format(seconds=a.seconds, kill_at=KILL_AT_S)
             kills = (
-                measured(t_k, "--only kills") + "\n\n" + kills + "\n\n" + kills_section(a.seconds)
+                measured(t_k, "--only kills")
+                + "\n\n"
+                + kills
+                + "\n\n"
+                + kills_section(a.seconds, steps)
             )
         else:
             kills = keep("Process faults")
@@ -393,7 +406,7 @@ def main() -> None:
         if stage == "final":
             if a.only in (None, "soak"):
                 t_s = time.time()
-                soaks = soak_section(a.soak_minutes, a.soak_minutes_zenoh)
+                soaks = soak_section(a.soak_minutes, a.soak_minutes_zenoh, steps)
                 soaks = measured(t_s, "--only soak") + "\n\n" + soaks
             else:
                 soaks = keep("Soak")

@@ -23,7 +23,7 @@ from nvsc.campaigns.security import (
     rows_from_json,
     rows_to_json,
 )
-from nvsc_cli.progress import progress_bar
+from nvsc_cli.progress import Steps, progress_bar
 
 
 def main() -> int:
@@ -45,16 +45,12 @@ def main() -> int:
     else:
         transports = tuple(a.transports.split(","))
         total = len(transports) * sum(only is None or x.kind in only for x in ATTACKS)
-        tty = sys.stderr.isatty()
-        with progress_bar("attacks", "runs") as bar:  # on a terminal; else a line per run
-            bar(0, total)
+        with progress_bar("attacks", "runs") as bar:
+            steps = Steps(bar, total)
             for r in campaign(transports, only):
                 rows.append(r)
-                bar(len(rows), total)
-                if not tty:
-                    print(f"{r.transport:6} {r.attack.label:60} sent {r.sent:4} applied "
-                          f"{r.applied:22} alerts {r.alerts:4} collided {r.collided}",
-                          file=sys.stderr, flush=True)  # fmt: skip
+                steps.step(f"{r.transport:6} {r.attack.label:60} sent {r.sent:4} applied "
+                           f"{r.applied:22} alerts {r.alerts:4} collided {r.collided}")  # fmt: skip
         if a.rows:
             Path(a.rows).write_text(rows_to_json(rows, (time.monotonic() - t0) / 60, commit))
     Path(a.output).write_text(report(rows, mac_micro_us(), (time.monotonic() - t0) / 60, commit))

@@ -36,6 +36,7 @@ from nvsc.runtime.busspec import BusSpec
 from nvsc.runtime.merge import Merged
 from nvsc.runtime.supervisor import Supervisor
 from nvsc.setup import RunSetup, build_setup
+from nvsc_cli.progress import progress_bar
 from scenarios import dump_toml, load_scenario
 from scenarios.schema import Scenario
 from transport import ids
@@ -507,8 +508,10 @@ def soak(
     bin_s: float | None = None,
     workdir: Path | None = None,
     log_path: Path | None = None,
+    progress: Callable[[int, int | None], None] | None = None,
 ) -> dict[str, Any]:
-    """Run the soak scenario once and judge its trends.
+    """Run the soak scenario once and judge its trends (``progress(done, total)``: whole
+    seconds of run time).
 
     Parameters
     ----------
@@ -550,8 +553,14 @@ def soak(
     bus = BusSpec.local(transport, "udp_multicast")
     sampler = Sampler(end_s, sample_period_s)
     with tempfile.TemporaryDirectory(prefix="nvsc-soak-") as tmp:
+
+        def seen(run_s: float) -> None:
+            sampler(run_s)
+            if progress is not None:
+                progress(int(min(max(run_s, 0.0), end_s)), int(end_s))
+
         sup = Supervisor(setup, dump_toml(ss.scenario), bus, speed=speed,
-                         workdir=workdir or Path(tmp), progress=sampler)  # fmt: skip
+                         workdir=workdir or Path(tmp), progress=seen)  # fmt: skip
         sampler.children = lambda: sup.children
         out = sup.run(log_path)
     report: dict[str, Any] = {
@@ -728,8 +737,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--keep-journals", type=Path, help="keep the node journals in this directory")
     ap.add_argument("-o", "--log", type=Path, help="write the run's MCAP log here")
     a = ap.parse_args(argv)
-    r = soak(a.minutes, a.transport, a.seed, state_faults=not a.no_state_faults, speed=a.speed,
-             workdir=a.keep_journals, log_path=a.log)  # fmt: skip
+    with progress_bar("soak", "s of run time") as bar:  # on a terminal only
+        r = soak(a.minutes, a.transport, a.seed, state_faults=not a.no_state_faults,
+                 speed=a.speed, workdir=a.keep_journals, log_path=a.log, progress=bar)  # fmt: skip
     print(to_markdown(r, "## Soak"))  # noqa: T201 - the CLI's output
     if a.json is not None:
         a.json.write_text(json.dumps(r, indent=1) + "\n")

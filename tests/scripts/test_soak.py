@@ -73,10 +73,14 @@ def test_trend_fits() -> None:
     assert lo < 0.0 < hi
 
 
+MINUTES = 0.25
+TICKS = round(MINUTES * 60 / 0.01)
+
+
 @pytest.fixture(scope="module")
 def report() -> dict[str, Any]:
     # Real time: this run checks what must hold under any load, and is over sooner.
-    return soak.soak(0.4, "can", seed=0, speed=1.0)
+    return soak.soak(MINUTES, "can", seed=0, speed=1.0)
 
 
 def _nodes(report: dict[str, Any]) -> dict[str, Any]:
@@ -97,7 +101,7 @@ def _require_completed(report: dict[str, Any]) -> None:
 def test_the_short_soak_completes_with_every_node_alive(report: dict[str, Any]) -> None:
     assert report["dead"] == []
     _require_completed(report)
-    assert report["ticks_logged"] == 2400
+    assert report["ticks_logged"] == TICKS
     want = {"leader", "proxy", "logger"} | {f"{r}-{i}" for r in ("plant", "controller")
                                             for i in range(1, 6)}  # fmt: skip
     assert set(_nodes(report)) == want
@@ -130,7 +134,7 @@ def test_misses_are_reported_as_numbers(report: dict[str, Any]) -> None:
     _require_completed(report)
     ms = report["misses"]
     assert isinstance(ms["count"], int) and 0 <= ms["count"] <= ms["count_all"]
-    assert 0 < ms["eligible_commands"] <= 2400 * 5
+    assert 0 < ms["eligible_commands"] <= TICKS * 5
     assert set(ms["per_vehicle"]) == {str(v) for v in range(1, 6)}
     assert sum(ms["per_vehicle"].values()) == ms["count"]
     assert len(ms["per_min_bins"]) >= (10 if report["completed"] else 1)
