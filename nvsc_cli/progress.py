@@ -70,4 +70,4 @@ class Steps:
         self.done += 1
         self._bar(self.done, self.total)
         if not self._tty:
-            print(line, file=sys.stderr, flush=True)  # noqa: T201 - the scripts' run log
+            print(line, file=sys.stderr, flush=True)
