@@ -371,11 +371,9 @@ def _export_parquet(
     p: Path, out: Path, topics: str | None, start_s: float | None, end_s: float | None,
     progress: Progress | None = None,
 ) -> list[Path]:  # fmt: skip
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError as exc:
-        raise LogError("parquet export needs pyarrow: pip install 'nvsc[parquet]'") from exc
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     tables: dict[str, list[dict[str, Any]]] = {}
     for m in _selected(p, topics, start_s, end_s, progress):
         data = {"data": json.dumps(m.data)} if m.schema in _SUMMARIES else flatten(_filled(m))

@@ -444,10 +444,11 @@ def check(
 
 
 def _register() -> None:
-    from nvsc_cli import log, run
+    from nvsc_cli import log, run, sweep
 
     run.register(cli)
     log.register(cli)
+    sweep.register(cli)
 
 
 _register()

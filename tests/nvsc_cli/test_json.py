@@ -77,6 +77,8 @@ def _cases(sim: Path, bus: Path, out: Path) -> dict[tuple[str, ...], list[str]]:
         ("log", "replay"): ["log", "replay", str(bus), "--can-interface", "virtual",
                             "--ignore-timestamps"],
         ("report",): ["report", str(sim), "-o", str(out / "r.html")],
+        ("sweep",): ["sweep", "paper-dos", "--set", "scenario.duration_s=0.5", "--set",
+                     "metrics.window_s=[]", "--jobs", "1", "-o", str(out / "s.parquet")],
     }  # fmt: skip
 
 

@@ -33,7 +33,7 @@ def faults(link: str, modes: list[str]) -> str:
     return "faults=[" + ", ".join(items) + "]"
 
 
-def run(tmp: Path, sets: list[str], iface: str = "virtual", speed: float = 0.25,
+def run(tmp: Path, sets: list[str], iface: str = "virtual", speed: float = 0.5,
         seconds: float = 2.0) -> tuple[RunOutcome, RunSetup]:  # fmt: skip
     base = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]",
             "dos.links=[]"]  # fmt: skip

@@ -1,0 +1,146 @@
+"""``nvsc sweep``: run many simulations and write one Parquet row per run."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from nvsc_cli.main import _dump_json, check_output_file, json_option
+
+EXIT_INTERRUPTED = 130
+
+
+def _sweep_file(path: Path) -> dict[str, Any] | None:
+    """The ``[sweep]`` table of a TOML file, or None if ``path`` is a scenario."""
+    import tomllib
+
+    from nvsc.errors import ConfigError
+    from nvsc.files import SCENARIO_LIMIT, read_input
+
+    if not path.suffix == ".toml" or not path.is_file():
+        return None
+    try:
+        data = tomllib.loads(read_input(path, SCENARIO_LIMIT).decode("utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), "", f"invalid TOML: {exc}") from exc
+    sw = data.get("sweep")
+    if sw is None:
+        return None
+    known = {"scenarios", "grid", "random", "samples", "seeds", "sets", "sample_seed"}
+    if not isinstance(sw, dict) or set(sw) - known or set(data) - {"sweep"}:
+        bad = sorted((set(sw) - known) if isinstance(sw, dict) else ["sweep"]) or sorted(
+            set(data) - {"sweep"})  # fmt: skip
+        raise ConfigError(str(path), f"sweep.{bad[0]}" if isinstance(sw, dict) else "sweep",
+                          f"unknown key (known: {', '.join(sorted(known))})")  # fmt: skip
+    return sw
+
+
+def register(cli: click.Group) -> None:
+    """Add ``sweep`` to ``nvsc``."""
+
+    @cli.command()
+    @click.argument("scenarios", nargs=-1, required=True, metavar="SCENARIO... | SWEEP.toml")
+    @click.option("--grid", "grids", multiple=True, metavar="KEY=V1,V2,...",
+                  help="Run every value of a scenario key (repeatable: every combination).")  # fmt: skip
+    @click.option("--random", "randoms", multiple=True, metavar="KEY=LO:HI",
+                  help="Draw a key from [LO, HI] (a Latin hypercube over all of them).")  # fmt: skip
+    @click.option("--samples", type=click.IntRange(1, 1_000_000), default=None,
+                  help="Number of random points (with --random).")  # fmt: skip
+    @click.option("--seeds", default=None, metavar="A-B", help="Seeds: 0-9, 3 or 1,4,7 "
+                  "(default: the scenario's, 0).")  # fmt: skip
+    @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+                  help="An override for every run; repeatable.")  # fmt: skip
+    @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
+                  help="Parquet file of the rows (DuckDB, polars and pandas read it).")  # fmt: skip
+    @click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
+                  show_default=True, help="local: a warm process per core; dask: "
+                  "dask.distributed (--address, or a LocalCluster on 127.0.0.1).")  # fmt: skip
+    @click.option("--address", default=None, help="A dask scheduler (tcp://HOST:PORT).")
+    @click.option("--jobs", type=click.IntRange(1, 4096), default=None,
+                  help="Worker processes (default: every core).")  # fmt: skip
+    @click.option("--resume", is_flag=True, help="Keep the rows already in --output and run "
+                  "only the missing ones.")  # fmt: skip
+    @json_option
+    def sweep(
+        scenarios: tuple[str, ...], grids: tuple[str, ...], randoms: tuple[str, ...],
+        samples: int | None, seeds: str | None, sets: tuple[str, ...], output: str,
+        executor: str, address: str | None, jobs: int | None, resume: bool, as_json: bool,
+    ) -> None:  # fmt: skip
+        """Run SCENARIO(s) over a grid, random samples and seeds, one Parquet row per run.
+
+        A row: run, scenario, seed, every varied key, the metrics flattened (min_gap_m.1,
+        collided, diverged, chattering_index.1, ...), scenario_hash, error, wall_s. Ctrl-C
+        keeps the finished rows; --resume runs only those missing. SWEEP.toml holds the same
+        as a [sweep] table (scenarios, grid = {KEY = [...]}, random = {KEY = [LO, HI]},
+        samples, seeds, sets).
+
+        \b
+        Examples:
+          nvsc sweep paper-dos paper-dos-zim --seeds 0-9 -o r.parquet
+          nvsc sweep paper-dos --grid dos.links.0.duty_max=0.2,0.4,0.6 --seeds 0-4 -o d.parquet
+          nvsc sweep paper-dos --random controller.psi=5:50 --samples 40 -o psi.parquet
+          nvsc sweep paper-dos --seeds 0-199 --executor dask --jobs 2 -o s.parquet
+        """
+        from nvsc.campaigns.sweep import (
+            Sweep,
+            parse_grid,
+            parse_random,
+            parse_seeds,
+            read_rows,
+            run_sweep,
+            write_rows,
+        )
+        from nvsc.errors import ConfigError
+        from nvsc_cli.progress import progress_bar
+
+        check_output_file("--output", output, scenarios)
+        spec = _sweep_file(Path(scenarios[0])) if len(scenarios) == 1 else None
+        if spec is not None:
+            grid_items = [f"{k}={','.join(map(_toml, v))}" for k, v in spec.get("grid", {}).items()]
+            rnd_items = [f"{k}={lo}:{hi}" for k, (lo, hi) in spec.get("random", {}).items()]
+            grids, randoms = (*grid_items, *grids), (*rnd_items, *randoms)
+            scenarios = tuple(spec.get("scenarios", ()))
+            samples = samples or spec.get("samples")
+            raw = spec.get("seeds")
+            seeds = seeds or (",".join(map(str, raw)) if isinstance(raw, list) else raw)
+            sets = (*spec.get("sets", ()), *sets)
+        rnd = parse_random(randoms)
+        if rnd and not samples:
+            raise ConfigError("--samples", "", "--random needs --samples N")
+        if samples and not rnd:
+            raise ConfigError("--samples", "", "only with --random")
+        sw = Sweep(tuple(scenarios), parse_grid(grids), rnd, samples or 0,
+                   parse_seeds(seeds) if seeds else (0,), tuple(sets))  # fmt: skip
+        out = Path(output)
+        previous = read_rows(out) if resume and out.exists() else None
+        with progress_bar("sweep", "runs") as bar:
+            res = run_sweep(sw, executor, jobs, address, previous,
+                            lambda rows: write_rows(out, rows), bar)  # fmt: skip
+        per = sorted(res.per_run_s)
+        body = {
+            "output": str(out), "rows": len(res.rows), "ran": res.ran, "skipped": res.skipped,
+            "failed": res.failed, "interrupted": res.interrupted, "executor": res.executor,
+            "workers": res.workers, "wall_s": round(res.wall_s, 3),
+            "runs_per_s": round(res.ran / res.wall_s, 3) if res.wall_s > 0 else None,
+            "median_run_s": per[len(per) // 2] if per else None,
+            "collided": sum(bool(r.get("collided")) for r in res.rows),
+        }  # fmt: skip
+        if as_json:
+            _dump_json(body)
+        else:
+            click.echo(f"{body['rows']} rows in {out} ({res.ran} run, {res.skipped} already "
+                       f"there, {res.failed} failed; {body['collided']} collided) in "
+                       f"{res.wall_s:.1f} s on {res.workers} {res.executor} workers")  # fmt: skip
+        if res.interrupted:
+            click.echo(f"nvsc: interrupted: {res.ran} runs kept in {out}; --resume runs the "
+                       f"{len(sw.points()) - len(res.rows)} missing", err=True)  # fmt: skip
+            sys.exit(EXIT_INTERRUPTED)
+
+
+def _toml(v: Any) -> str:
+    from nvsc.campaigns.sweep import toml_value
+
+    return toml_value(v)

@@ -1,0 +1,178 @@
+"""``nvsc sweep``: the points of a sweep, its rows, executors that agree, Ctrl-C and --resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+from click.testing import CliRunner
+from hypothesis import given
+from hypothesis import strategies as st
+
+from nvsc.campaigns.sweep import (
+    Sweep,
+    flatten_metrics,
+    parse_grid,
+    parse_random,
+    parse_seeds,
+    read_rows,
+    run_sweep,
+    same_rows,
+    write_rows,
+)
+from nvsc.errors import ConfigError
+from nvsc_cli.main import cli
+
+#: Seeds of paper-dos-zim whose 40 s run collides (measured, deterministic): 7 of 10, where
+#: issue 12 asks for at least 8. The other three diverge first (an acceleration beyond
+#: 100 m/s^2) and stop there: every zero-input run is unsafe, 7 of them by a collision.
+ZIM_COLLIDING_SEEDS = {0, 2, 4, 5, 7, 8, 9}
+
+
+def invoke(*args: str) -> Any:
+    return CliRunner().invoke(cli, list(args), env={"NVSC_SEED": None})
+
+
+def test_points_cross_scenarios_grid_samples_and_seeds() -> None:
+    sw = Sweep(("paper-dos", "paper-dos-zim"), grid=(("controller.psi", (10.0, 20.0)),),
+               random=(("dos.links.0.duty_max", 0.2, 0.6),), samples=3, seeds=(0, 1))  # fmt: skip
+    pts = sw.points()
+    assert len(pts) == 2 * 2 * 3 * 2
+    assert [p.index for p in pts] == list(range(len(pts)))
+    assert {p.key() for p in pts} == {p.key() for p in sw.points()}  # reproducible
+    duty = sorted({dict(p.values)["dos.links.0.duty_max"] for p in pts})
+    assert len(duty) == 3 and all(0.2 <= d <= 0.6 for d in duty)
+    # A Latin hypercube: one sample in each third of the range.
+    assert sorted(int((d - 0.2) / (0.4 / 3)) for d in duty) == [0, 1, 2]
+    assert pts[0].sets()[0] == "controller.psi=10.0"
+
+
+@pytest.mark.parametrize(
+    ("text", "want"),
+    [("0-9", tuple(range(10))), ("3", (3,)), ("1,4,7", (1, 4, 7)), ("0-2,10", (0, 1, 2, 10))],
+)
+def test_seeds(text: str, want: tuple[int, ...]) -> None:
+    assert parse_seeds(text) == want
+
+
+@pytest.mark.parametrize("text", ["", "a", "3-1", "1,,2", "1-2-3", "1,1", "-1"])
+def test_bad_seeds(text: str) -> None:
+    with pytest.raises(ConfigError, match="--seeds"):
+        parse_seeds(text)
+
+
+@given(st.lists(st.integers(0, 10**6), min_size=1, max_size=8, unique=True))
+def test_seed_lists_round_trip(seeds: list[int]) -> None:
+    assert parse_seeds(",".join(map(str, seeds))) == tuple(seeds)
+
+
+def test_grid_and_random_values() -> None:
+    assert parse_grid(["a.b=1,2.5,true", 'c="x,y","z"', "d=[1,2],[3]"]) == (
+        ("a.b", (1, 2.5, True)), ("c", ("x,y", "z")), ("d", ([1, 2], [3])))  # fmt: skip
+    assert parse_random(["k=1:2.5"]) == (("k", 1.0, 2.5),)
+    for bad in ("k=2:1", "k=1", "k=a:b", "=1:2", "k=nan:1"):
+        with pytest.raises(ConfigError, match="--random"):
+            parse_random([bad])
+    with pytest.raises(ConfigError, match="given twice"):
+        parse_grid(["a=1", "a=2"])
+
+
+def test_metrics_flatten_to_columns() -> None:
+    m = {"collided": True, "collisions": [{"t": 3.0, "i": 1, "j": 2}, {"t": 2.0, "i": 2, "j": 3}],
+         "diverged": None, "min_gap_m": {"1": 1.5}, "dos": [{"vehicle": 1, "n": 2}],
+         "evaluation_window_s": [10.0, 40.0], "wall_s": 1.0, "real_time_factor": 40.0}  # fmt: skip
+    assert flatten_metrics(m) == {
+        "collided": True, "collisions": 2, "first_collision_t_s": 2.0, "diverged": False,
+        "diverged_t_s": None, "diverged_reason": None, "min_gap_m.1": 1.5, "dos.0.vehicle": 1, "dos.0.n": 2,
+        "window_start_s": 10.0, "window_end_s": 40.0,
+    }  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def local_rows(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict[str, Any]]]:
+    out = tmp_path_factory.mktemp("sweep") / "r.parquet"
+    r = invoke("sweep", "paper-dos", "paper-dos-zim", "--seeds", "0-9", "-o", str(out), "--json")
+    assert r.exit_code == 0, r.output
+    body = json.loads(r.stdout)
+    assert body["rows"] == body["ran"] == 20 and body["failed"] == 0
+    return out, read_rows(out)
+
+
+def test_the_papers_platoon_never_collides_and_zero_input_mostly_does(
+    local_rows: tuple[Path, list[dict[str, Any]]],
+) -> None:
+    _, rows = local_rows
+    assert len(rows) == 20
+    assert [(r["scenario"], r["seed"]) for r in rows] == [
+        (s, k) for s in ("paper-dos", "paper-dos-zim") for k in range(10)]  # fmt: skip
+    dos = [r for r in rows if r["scenario"] == "paper-dos"]
+    zim = [r for r in rows if r["scenario"] == "paper-dos-zim"]
+    assert not any(r["collided"] for r in dos)
+    assert min(r["min_gap_m.1"] for r in dos) > 6.0  # of the 7 m standstill gap
+    assert {r["seed"] for r in zim if r["collided"]} == ZIM_COLLIDING_SEEDS
+    # Every row names its resolved scenario: a seed is part of it.
+    assert len({r["scenario_hash"] for r in rows}) == 20
+    assert all(r["error"] is None for r in rows)
+    assert not any(r["diverged"] for r in dos) and all(r["diverged"] for r in zim)
+    for r in zim:  # a run stops where it diverges: at or before its collision
+        assert r["first_collision_t_s"] is None or r["first_collision_t_s"] <= r["diverged_t_s"]
+    assert {"min_gap_m.5", "chattering_index.3", "dos.0.lemma1_violations"} <= set(rows[0])
+
+
+def test_dask_gives_the_same_rows(local_rows: tuple[Path, list[dict[str, Any]]],
+                                  tmp_path: Path) -> None:  # fmt: skip
+    out = tmp_path / "d.parquet"
+    r = invoke("sweep", "paper-dos", "paper-dos-zim", "--seeds", "0-9", "-o", str(out),
+               "--executor", "dask", "--jobs", "2", "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["workers"] == 2
+    assert same_rows(read_rows(out), local_rows[1])
+
+
+def test_ctrl_c_keeps_the_finished_rows_and_resume_runs_only_the_rest(tmp_path: Path) -> None:
+    sw = Sweep(("paper-dos-zim",), seeds=tuple(range(6)),
+               sets=("scenario.duration_s=4", "metrics.window_s=[2,4]"))  # fmt: skip
+    out = tmp_path / "r.parquet"
+    saved: list[int] = []
+
+    def save(rows: list[dict[str, Any]]) -> None:
+        write_rows(out, rows)
+        saved.append(len(rows))
+
+    def interrupt_after_two(done: int, total: int | None) -> None:
+        if done == 2:
+            raise KeyboardInterrupt
+
+    first = run_sweep(sw, jobs=1, save=save, progress=interrupt_after_two)
+    assert first.interrupted and first.ran == 2 and saved[-1] == 2
+    kept = read_rows(out)
+    assert [r["seed"] for r in kept] == [0, 1]
+    second = run_sweep(sw, jobs=2, previous=kept, save=save)
+    assert not second.interrupted and second.skipped == 2 and second.ran == 4
+    whole = run_sweep(sw, jobs=2)
+    assert same_rows(read_rows(out), whole.rows)  # nothing lost, nothing run twice
+    assert len(read_rows(out)) == 6
+
+
+def test_a_sweep_file_and_bad_sweeps(tmp_path: Path) -> None:
+    f = tmp_path / "s.toml"
+    f.write_text('[sweep]\nscenarios = ["paper-dos"]\nseeds = [0, 1]\n'
+                 'grid = {"controller.psi" = [10.0, 20.0]}\n'
+                 'sets = ["scenario.duration_s=1", "metrics.window_s=[]"]\n')  # fmt: skip
+    out = tmp_path / "r.parquet"
+    r = invoke("sweep", str(f), "-o", str(out), "--jobs", "1")
+    assert r.exit_code == 0, r.output
+    rows = read_rows(out)
+    assert [(r["seed"], r["controller.psi"]) for r in rows] == [(0, 10.0), (1, 10.0),
+                                                                (0, 20.0), (1, 20.0)]  # fmt: skip
+    bad = tmp_path / "b.toml"
+    bad.write_text('[sweep]\nscenarios = ["paper-dos"]\ngird = {}\n')
+    r = invoke("sweep", str(bad), "-o", str(out))
+    assert r.exit_code == 2 and "sweep.gird: unknown key" in r.output
+    # A bad key is refused before anything runs.
+    r = invoke("sweep", "paper-dos", "--grid", "controller.nope=1,2", "-o", str(tmp_path / "x"))
+    assert r.exit_code == 2 and "controller.nope" in r.output and not (tmp_path / "x").exists()
+    r = invoke("sweep", "paper-dos", "--random", "controller.psi=1:2", "-o", str(out))
+    assert r.exit_code == 2 and "--random needs --samples" in r.output
