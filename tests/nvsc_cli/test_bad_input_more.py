@@ -101,8 +101,15 @@ BASE: dict[tuple[str, ...], list[str]] = {
     ("log", "compare"): ["{log}", "{log}", "-o", "{dir}/c"],
     ("log", "replay"): ["{log}", "-i", "virtual"],
     ("report",): ["{log}", "-o", "{dir}/r.html"],
-    ("sweep",): ["paper-dos", "--set", "scenario.duration_s=0.5", "--set", "metrics.window_s=[]",
-                 "-o", "{dir}/s.parquet"],
+    ("sweep",): [
+        "paper-dos",
+        "--set",
+        "scenario.duration_s=0.5",
+        "--set",
+        "metrics.window_s=[]",
+        "-o",
+        "{dir}/s.parquet",
+    ],
 }
 #: Options nvsc's own supervisor sets (fresh paths it made): a user never gives them.
 INTERNAL = {("node", "--journal"), ("node", "--journal-dir"), ("node", "--standby")}
