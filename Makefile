@@ -23,10 +23,13 @@ run: $(STAMP)
 simulate: $(STAMP)
 	$(BIN)/nvsc simulate paper-dos
 
+# Tests that run nodes against the wall clock (marker bus) run alone, after the rest, which
+# runs on every core (pytest-xdist).
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -m "not bus" -n auto
+	$(BIN)/python -m pytest -m bus
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

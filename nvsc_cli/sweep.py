@@ -8,6 +8,7 @@ from typing import Any
 
 import click
 
+from nvsc.campaigns.maps import MAPS
 from nvsc_cli.main import _dump_json, check_output_file, json_option
 
 EXIT_INTERRUPTED = 130
@@ -38,10 +39,33 @@ def _sweep_file(path: Path) -> dict[str, Any] | None:
     return sw
 
 
-def register(cli: click.Group) -> None:
-    """Add ``sweep`` to ``nvsc``."""
+class _RunByDefault(click.Group):
+    """``nvsc sweep SCENARIO...`` is ``nvsc sweep run SCENARIO...``; ``map`` and ``plot``
+    are its other commands."""
 
-    @cli.command()
+    def resolve_command(
+        self, ctx: click.Context, args: list[str]
+    ) -> tuple[str | None, click.Command | None, list[str]]:
+        if args and args[0] not in self.commands and args[0] not in ("-h", "--help"):
+            args = ["run", *args]
+        return super().resolve_command(ctx, args)
+
+
+def register(cli: click.Group) -> None:
+    """Add ``sweep`` (``run``, ``map``, ``plot``) to ``nvsc``."""
+
+    @cli.group(cls=_RunByDefault)
+    def sweep() -> None:
+        """Many simulations, one Parquet row each; resilience maps (docs/sweep.md).
+
+        \b
+        Examples:
+          nvsc sweep paper-dos paper-dos-zim --seeds 0-9 -o r.parquet
+          nvsc sweep map jam-duty -o maps/
+          nvsc sweep plot maps/jam-duty.parquet -o maps/
+        """
+
+    @sweep.command("run")
     @click.argument("scenarios", nargs=-1, required=True, metavar="SCENARIO... | SWEEP.toml")
     @click.option("--grid", "grids", multiple=True, metavar="KEY=V1,V2,...",
                   help="Run every value of a scenario key (repeatable: every combination).")  # fmt: skip
@@ -64,7 +88,7 @@ def register(cli: click.Group) -> None:
     @click.option("--resume", is_flag=True, help="Keep the rows already in --output and run "
                   "only the missing ones.")  # fmt: skip
     @json_option
-    def sweep(
+    def run(
         scenarios: tuple[str, ...], grids: tuple[str, ...], randoms: tuple[str, ...],
         samples: int | None, seeds: str | None, sets: tuple[str, ...], output: str,
         executor: str, address: str | None, jobs: int | None, resume: bool, as_json: bool,
@@ -138,6 +162,82 @@ def register(cli: click.Group) -> None:
             click.echo(f"nvsc: interrupted: {res.ran} runs kept in {out}; --resume runs the "
                        f"{len(sw.points()) - len(res.rows)} missing", err=True)  # fmt: skip
             sys.exit(EXIT_INTERRUPTED)
+
+    @sweep.command("map")
+    @click.argument("name", type=click.Choice(sorted(MAPS)))
+    @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), required=True,
+                  help="Directory for NAME.parquet, NAME.png and NAME.json.")  # fmt: skip
+    @click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
+                  show_default=True)  # fmt: skip
+    @click.option("--address", default=None, help="A dask scheduler (tcp://HOST:PORT).")
+    @click.option("--jobs", type=click.IntRange(1, 4096), default=None,
+                  help="Worker processes (default: every core).")  # fmt: skip
+    @click.option("--resume", is_flag=True, help="Run only the cells not in NAME.parquet.")
+    @json_option
+    def map_(name: str, out_dir: str, executor: str, address: str | None, jobs: int | None,
+             resume: bool, as_json: bool) -> None:  # fmt: skip
+        """Run a resilience map (every cell, timeout action and seed) and draw it.
+
+        \b
+        Example:
+          nvsc sweep map jam-duty -o docs/figures/
+        """
+        from nvsc.campaigns.maps import plot_map
+        from nvsc.campaigns.sweep import read_rows, run_sweep, write_rows
+        from nvsc_cli.main import check_output_dir
+        from nvsc_cli.progress import progress_bar
+
+        check_output_dir("--output", out_dir)
+        m = MAPS[name]
+        pq_path = Path(out_dir) / f"{name}.parquet"
+        previous = read_rows(pq_path) if resume and pq_path.exists() else None
+        with progress_bar(f"map {name}", "runs") as bar:
+            res = run_sweep(m.sweep(), executor, jobs, address, previous,
+                            lambda rows: write_rows(pq_path, rows), bar)  # fmt: skip
+        if res.interrupted:
+            click.echo(f"nvsc: interrupted: {res.ran} runs kept in {pq_path}; --resume "
+                       "runs the rest", err=True)  # fmt: skip
+            sys.exit(EXIT_INTERRUPTED)
+        files = [pq_path, *plot_map(res.rows, m, Path(out_dir))]
+        if as_json:
+            _dump_json({"map": name, "rows": len(res.rows), "ran": res.ran,
+                        "wall_s": round(res.wall_s, 3), "files": [str(f) for f in files]})  # fmt: skip
+        else:
+            for f in files:
+                click.echo(str(f))
+
+    @sweep.command("plot")
+    @click.argument("path", type=click.Path(dir_okay=False))
+    @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), required=True)
+    @click.option("--map", "name", type=click.Choice(sorted(MAPS)), default=None,
+                  help="The map the rows are of (default: the file's name, NAME.parquet).")  # fmt: skip
+    @json_option
+    def plot(path: str, out_dir: str, name: str | None, as_json: bool) -> None:
+        """Draw a resilience map from the rows of `nvsc sweep map` (no run).
+
+        \b
+        Example:
+          nvsc sweep plot maps/jam-duty.parquet -o maps/
+        """
+        from nvsc.campaigns.maps import plot_map
+        from nvsc.campaigns.sweep import read_rows
+        from nvsc.errors import ConfigError
+        from nvsc.files import input_problem
+
+        out = Path(out_dir)
+        if out.exists() and not out.is_dir():
+            raise ConfigError("--output", "", f"{out_dir}: exists and is not a directory")
+        if (why := input_problem(path, 2**40)) is not None:
+            raise ConfigError(path, "", why)
+        name = name or Path(path).stem
+        if name not in MAPS:
+            raise ConfigError("--map", "", f"{path}: which map? (known: {', '.join(MAPS)})")
+        files = plot_map(read_rows(Path(path)), MAPS[name], out)
+        if as_json:
+            _dump_json({"map": name, "files": [str(f) for f in files]})
+        else:
+            for f in files:
+                click.echo(str(f))
 
 
 def _toml(v: Any) -> str:

@@ -16,6 +16,21 @@ from nvsc.setup import build_setup
 from nvsc.sim import simulate
 from scenarios import load_scenario
 
+#: Modules whose tests run nodes against the wall clock: they run one at a time (`make test`
+#: runs them after the rest, which runs on every core).
+_BUS_DIRS = ("tests/nvsc/runtime/",)
+_BUS_MODULES = ("tests/nvsc_cli/test_run_cli.py", "tests/scripts/test_soak.py")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark ``bus`` every test that runs nodes in real time (a bus run, or the ``bus_log``
+    fixture's): ``pytest -m "not bus" -n 2`` may run the rest in parallel, these not."""
+    for item in items:
+        rel = Path(str(item.path)).relative_to(config.rootpath).as_posix()
+        if (rel.startswith(_BUS_DIRS) or rel in _BUS_MODULES
+                or "bus_log" in getattr(item, "fixturenames", ())):  # fmt: skip
+            item.add_marker(pytest.mark.bus)
+
 
 @cache
 def run_metrics(name: str, seed: int = 0, sets: tuple[str, ...] = ()) -> dict:
@@ -49,3 +64,21 @@ def bus_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )  # fmt: skip
     assert r.exit_code == 0, r.output
     return p
+
+
+@pytest.fixture(scope="session")
+def jam_duty_rows() -> list[dict]:
+    """Made-up rows of the jam-duty map (no run): zero input unsafe from 1 s jams (seed 0
+    collides, seed 1 diverges, seed 2 is safe); Assumption 1 fails above a duty of 0.5."""
+    from nvsc.campaigns.maps import MAPS
+
+    rows = []
+    for i, p in enumerate(MAPS["jam-duty"].sweep().points()):
+        v = dict(p.values)
+        bad = v["@jam_s"] >= 1.0 and v["plant.timeout_action"] == "zero"
+        rows.append({"run": i, "scenario": p.scenario, "seed": p.seed, **v, "error": None,
+                     "collided": bad and p.seed == 0, "diverged": bad and p.seed == 1,
+                     "min_gap_m.1": -1.0 if bad else 6.0, "min_gap_m.2": 6.5,
+                     "dos.0.assumption1_holds": v["@duty"] <= 0.5,
+                     "dos.0.assumption2_holds": True, "dos.0.lemma1_bound_s": 0.239})  # fmt: skip
+    return rows

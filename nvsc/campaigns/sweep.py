@@ -48,12 +48,13 @@ class Point:
     values: tuple[tuple[str, Any], ...]
 
     def sets(self) -> list[str]:
-        """The ``--set`` overrides of the varied keys."""
-        return [f"{k}={toml_value(v)}" for k, v in self.values]
+        """The ``--set`` overrides of the varied keys (a key ``@name`` is a label of the
+        point, a column of its row only)."""
+        return [f"{k}={toml_value(v)}" for k, v in self.values if not k.startswith("@")]
 
     def key(self) -> tuple[Any, ...]:
         """What makes a row this point's (``--resume`` skips points whose key is there)."""
-        return (self.scenario, self.seed, *(v for _, v in self.values))
+        return (self.scenario, self.seed, *(_hashable(v) for _, v in self.values))
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,9 @@ class Sweep:
         Scenario seeds to run each point with.
     sets
         Overrides applied to every run (``KEY=VALUE``).
+    cases
+        Explicit points, each ``((key, value), ...)``, crossed with the rest: keys varied
+        together (a map's axes and the keys they set); a key ``@name`` only labels the row.
     """
 
     scenarios: tuple[str, ...]
@@ -84,10 +88,12 @@ class Sweep:
     seeds: tuple[int, ...] = (0,)
     sets: tuple[str, ...] = ()
     sample_seed: int = 0
+    cases: tuple[tuple[tuple[str, Any], ...], ...] = ()
 
     def varied(self) -> list[str]:
         """The varied keys, in column order."""
-        return [k for k, _ in self.grid] + [k for k, _, _ in self.random]
+        case_keys = list(dict.fromkeys(k for c in self.cases for k, _ in c))
+        return case_keys + [k for k, _ in self.grid] + [k for k, _, _ in self.random]
 
     def points(self) -> list[Point]:
         """Every run, in a fixed order (the ``run`` column)."""
@@ -101,12 +107,14 @@ class Sweep:
             lo = [r[1] for r in self.random]
             hi = [r[2] for r in self.random]
             draws = [tuple(float(x) for x in row) for row in qmc.scale(unit, lo, hi)]
-        keys = self.varied()
+        keys = [k for k, _ in self.grid] + [k for k, _, _ in self.random]
+        cases = self.cases or ((),)
         out = []
-        for scenario, combo, draw, seed in itertools.product(self.scenarios, combos, draws,
-                                                             self.seeds):  # fmt: skip
-            out.append(Point(len(out), scenario, seed, tuple(zip(keys, (*combo, *draw),
-                                                               strict=True))))  # fmt: skip
+        for scenario, case, combo, draw, seed in itertools.product(
+            self.scenarios, cases, combos, draws, self.seeds
+        ):
+            values = (*case, *zip(keys, (*combo, *draw), strict=True))
+            out.append(Point(len(out), scenario, seed, tuple(values)))
         return out
 
 
@@ -188,11 +196,12 @@ def check_points(sweep: Sweep, points: list[Point]) -> None:
     not a failed row an hour in."""
     from scenarios import load_scenario
 
-    seen: set[tuple[str, tuple[tuple[str, Any], ...]]] = set()
+    seen: set[tuple[str, ...]] = set()
     for p in points:
-        if (p.scenario, p.values) in seen:
+        key = (p.scenario, *p.sets())
+        if key in seen:
             continue
-        seen.add((p.scenario, p.values))
+        seen.add(key)
         load_scenario(p.scenario, [*sweep.sets, *p.sets()], p.seed, env={})
 
 
@@ -302,7 +311,7 @@ def run_sweep(
     check_points(sweep, points)
     rows = {r["run"]: r for r in previous or []}
     have = {_row_key(r, sweep) for r in rows.values()}
-    todo = [p for p in points if p.key() not in have]
+    todo = [p for p in points if _point_key(p, sweep) not in have]
     out = Outcome([], skipped=len(points) - len(todo), executor=executor)
     t0 = time.monotonic()
     last_save = t0
@@ -337,8 +346,21 @@ def run_sweep(
     return out
 
 
+def _hashable(v: Any) -> Any:
+    """A value as a set member: arrays (attack windows) as their JSON."""
+    import json
+
+    return json.dumps(v, sort_keys=True) if isinstance(v, list | dict) else v
+
+
 def _row_key(row: dict[str, Any], sweep: Sweep) -> tuple[Any, ...]:
-    return (row.get("scenario"), row.get("seed"), *(row.get(k) for k in sweep.varied()))
+    return (row.get("scenario"), row.get("seed"),
+            *(_hashable(row.get(k)) for k in sweep.varied()))  # fmt: skip
+
+
+def _point_key(p: Point, sweep: Sweep) -> tuple[Any, ...]:
+    vals = dict(p.values)
+    return (p.scenario, p.seed, *(_hashable(vals.get(k)) for k in sweep.varied()))
 
 
 def _ordered(rows: dict[int, dict[str, Any]]) -> list[dict[str, Any]]:

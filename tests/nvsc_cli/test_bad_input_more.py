@@ -101,7 +101,7 @@ BASE: dict[tuple[str, ...], list[str]] = {
     ("log", "compare"): ["{log}", "{log}", "-o", "{dir}/c"],
     ("log", "replay"): ["{log}", "-i", "virtual"],
     ("report",): ["{log}", "-o", "{dir}/r.html"],
-    ("sweep",): [
+    ("sweep", "run"): [
         "paper-dos",
         "--set",
         "scenario.duration_s=0.5",
@@ -110,6 +110,8 @@ BASE: dict[tuple[str, ...], list[str]] = {
         "-o",
         "{dir}/s.parquet",
     ],
+    ("sweep", "map"): ["jam-duty", "-o", "{dir}/m"],
+    ("sweep", "plot"): ["{log}", "-o", "{dir}/mp"],
 }
 #: Options nvsc's own supervisor sets (fresh paths it made): a user never gives them.
 INTERNAL = {("node", "--journal"), ("node", "--journal-dir"), ("node", "--standby")}

@@ -77,12 +77,22 @@ def _cases(sim: Path, bus: Path, out: Path) -> dict[tuple[str, ...], list[str]]:
         ("log", "replay"): ["log", "replay", str(bus), "--can-interface", "virtual",
                             "--ignore-timestamps"],
         ("report",): ["report", str(sim), "-o", str(out / "r.html")],
-        ("sweep",): ["sweep", "paper-dos", "--set", "scenario.duration_s=0.5", "--set",
-                     "metrics.window_s=[]", "--jobs", "1", "-o", str(out / "s.parquet")],
+        ("sweep", "run"): ["sweep", "paper-dos", "--set", "scenario.duration_s=0.5", "--set",
+                           "metrics.window_s=[]", "--jobs", "1", "-o", str(out / "s.parquet")],
+        # Every cell already there (--resume): nothing runs, the map is drawn.
+        ("sweep", "map"): ["sweep", "map", "jam-duty", "-o", str(out / "m"), "--resume"],
+        ("sweep", "plot"): ["sweep", "plot", str(out / "m" / "jam-duty.parquet"), "-o",
+                            str(out / "mp")],
     }  # fmt: skip
 
 
-def test_each_command_prints_one_json_object(sim_log: Path, bus_log: Path, tmp_path: Path) -> None:
+def test_each_command_prints_one_json_object(
+    sim_log: Path, bus_log: Path, tmp_path: Path, jam_duty_rows: list[dict]
+) -> None:
+    from nvsc.campaigns.sweep import write_rows
+
+    (tmp_path / "m").mkdir()
+    write_rows(tmp_path / "m" / "jam-duty.parquet", jam_duty_rows)
     cases = _cases(sim_log, bus_log, tmp_path)
     assert set(cases) | RUN_ELSEWHERE | {("router",)} == set(COMMANDS)
     keys = {}
