@@ -53,11 +53,11 @@ def bus_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from nvsc_cli.main import cli
 
     p = tmp_path_factory.mktemp("bus") / "bus.mcap"
-    # The log tools are under test, not real time (python-can's virtual bus misses deadlines
-    # with every node a thread of one process: issue of the single scheduler). At speed 0.5
-    # a CI machine missed 59 % and the platoon ran away (exit 4); 0.25 keeps it healthy.
+    # The log tools are under test, not real time. python-can's virtual bus, its nodes on one
+    # scheduler thread, keeps up at speed 0.5 (docs/performance.md); with a thread per node
+    # a CI machine once missed 59 % there and the platoon ran away (exit 4).
     r = CliRunner().invoke(
-        cli, ["run", "paper-dos", "--can-interface", "virtual", "--speed", "0.25",
+        cli, ["run", "paper-dos", "--can-interface", "virtual", "--speed", "0.5",
               "--set", "scenario.duration_s=3", "--set", "metrics.window_s=[1,3]",
               "--allow-overrun", "-o", str(p)],
         env={"NVSC_SEED": None}, catch_exceptions=False,
