@@ -8,7 +8,9 @@ Every number in the report is measured by this script in the run that writes it.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +26,7 @@ from nvsc.checks import check
 from nvsc.metrics import History, compute_metrics
 from nvsc.setup import build_setup
 from nvsc.sim import SimResult, simulate
+from nvsc_cli.progress import progress_bar
 from scenarios import load_scenario
 
 SEEDS = range(10)
@@ -65,9 +68,16 @@ def action_table() -> str:
     return "\n".join(rows)
 
 
+#: The bar main() draws on a terminal (runs done), if any.
+PROGRESS: list[Callable[[int, int | None], None]] = []
+_DONE = itertools.count(1)
+
+
 def run(name: str, seed: int = 0, sets: tuple[str, ...] = ()) -> tuple[SimResult, dict[str, Any]]:
     setup = build_setup(load_scenario(name, list(sets), seed, env={}))
     res = simulate(setup)
+    for bar in PROGRESS:
+        bar(next(_DONE), None)
     m = compute_metrics(setup, History.of(res), res.wall_s)
     return res, m
 
@@ -152,6 +162,13 @@ def log_figures(logs: Path, fig_dir: Path) -> None:
 
 
 def main() -> None:
+    """The command line, with a bar of the runs on a terminal (a line per stage when piped)."""
+    with progress_bar("reproduce", "runs") as bar:
+        PROGRESS.append(bar)
+        _main()
+
+
+def _main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="docs")
     args = ap.parse_args()

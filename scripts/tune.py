@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import itertools
 import json
 import math
 import pickle
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,7 @@ from nvsc.errors import SimulationError
 from nvsc.metrics import History, compute_metrics
 from nvsc.setup import build_setup
 from nvsc.sim import simulate
+from nvsc_cli.progress import progress_bar
 from scenarios import load_scenario
 
 #: The preset the sweep starts from (the default preset when the sweep was written).
@@ -116,6 +118,11 @@ class Run:
     max_eo_m: float = math.nan  # max |x_1 - xhat_1| over vehicles in the window (m)
 
 
+#: The bar main() draws on a terminal (runs done), if any.
+PROGRESS: list[Callable[[int, int | None], None]] = []
+_DONE = itertools.count(1)
+
+
 def run_one(
     scenario: str,
     sets: Sequence[str],
@@ -127,6 +134,8 @@ def run_one(
     t0 = time.perf_counter()
     sc = load_scenario(scenario, sets=list(sets), seed=seed)
     setup = build_setup(sc)
+    for bar in PROGRESS:
+        bar(next(_DONE), None)
     try:
         res = simulate(setup)
     except SimulationError as exc:
@@ -1527,6 +1536,13 @@ def to_json(sw: Sweep) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """The command line, with a bar of the runs on a terminal (a line per stage when piped)."""
+    with progress_bar("tune", "runs") as bar:
+        PROGRESS.append(bar)
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("docs"), help="docs folder (default docs)")
     ap.add_argument("--quick", action="store_true", help="tiny grid and 2 seeds (smoke test)")
