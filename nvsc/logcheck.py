@@ -210,21 +210,24 @@ def _data_record(w: _Walk, off: int, op: int, body: bytes) -> None:
                       f"at {t} ns points at no such message (offset {moff})")  # fmt: skip
             else:
                 c.indexed[mi.channel_id] += 1
-    elif op == Opcode.SCHEMA:
-        s = Schema.read(_stream(body))
-        w.schemas[s.id] = s
-    elif op == Opcode.CHANNEL:
-        _channel(w, Channel.read(_stream(body)))
-    elif op == Opcode.MESSAGE:
-        m = Message.read(_stream(body), len(body))
+    elif (m := _defining(w, op, body)) is not None:
         w.loose.append((m.channel_id, m.log_time))
         _message(w, m, f"message at {off}")
 
 
-def _channel(w: _Walk, ch: Channel) -> None:
-    w.channels[ch.id] = ch
-    if ch.schema_id and ch.schema_id not in w.schemas:
-        w.add("channel", f"channel {ch.topic}: schema {ch.schema_id} not defined before it")
+def _defining(w: _Walk, op: int, body: bytes) -> Message | None:
+    """Keep a schema or channel record (in a chunk or not); a message is returned."""
+    if op == Opcode.SCHEMA:
+        s = Schema.read(_stream(body))
+        w.schemas[s.id] = s
+    elif op == Opcode.CHANNEL:
+        ch = Channel.read(_stream(body))
+        w.channels[ch.id] = ch
+        if ch.schema_id and ch.schema_id not in w.schemas:
+            w.add("channel", f"channel {ch.topic}: schema {ch.schema_id} not defined before it")
+    elif op == Opcode.MESSAGE:
+        return Message.read(_stream(body), len(body))
+    return None
 
 
 def _chunk(w: _Walk, off: int, body: bytes) -> None:
@@ -246,13 +249,7 @@ def _chunk(w: _Walk, off: int, body: bytes) -> None:
         if len(ibody) < length:
             w.add("chunk", f"chunk at {off}: a record at {pos} runs past the chunk's end")
             return
-        if iop == Opcode.SCHEMA:
-            s = Schema.read(_stream(ibody))
-            w.schemas[s.id] = s
-        elif iop == Opcode.CHANNEL:
-            _channel(w, Channel.read(_stream(ibody)))
-        elif iop == Opcode.MESSAGE:
-            m = Message.read(_stream(ibody), length)
+        if (m := _defining(w, iop, ibody)) is not None:
             if latest is not None and m.log_time < latest:
                 w.out_of_order += 1
             latest = m.log_time if latest is None else max(latest, m.log_time)

@@ -303,6 +303,32 @@ def cli() -> None:
     """
 
 
+def command_paths(group: click.Group) -> list[tuple[str, ...]]:
+    """Every command of ``group`` as its path of names (``("log", "export")``); a group that
+    does nothing on its own (``nvsc log``) is no command, one that does (``nvsc scenarios``)
+    is. For the tests that go through every command."""
+    out: list[tuple[str, ...]] = []
+
+    def walk(cmd: click.Command, path: tuple[str, ...]) -> None:
+        if path and (not isinstance(cmd, click.Group) or cmd.invoke_without_command):
+            out.append(path)
+        if isinstance(cmd, click.Group):
+            for name, sub in cmd.commands.items():
+                walk(sub, (*path, name))
+
+    walk(group, ())
+    return out
+
+
+def command_of(group: click.Group, path: tuple[str, ...]) -> click.Command:
+    """The command at ``path`` (see :func:`command_paths`)."""
+    cmd: click.Command = group
+    for name in path:
+        assert isinstance(cmd, click.Group)
+        cmd = cmd.commands[name]
+    return cmd
+
+
 def json_option(fn: Callable[..., Any]) -> Callable[..., Any]:
     """``--json``: the command prints one JSON object (on stdout) instead of its text."""
     return click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")(fn)

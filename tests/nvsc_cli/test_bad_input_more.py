@@ -23,7 +23,7 @@ from mcap.writer import Writer
 
 from controllers.nvsc import cav_matrices, solve_are
 from nvsc.errors import DesignError
-from nvsc_cli.main import cli
+from nvsc_cli.main import cli, command_of, command_paths
 
 SHORT = ("--set", "scenario.duration_s=1", "--set", "metrics.window_s=[0.5,1]")
 
@@ -68,25 +68,10 @@ def place(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 # Every path and number of every command
 
 
-def _commands(cmd: click.Command, path: tuple[str, ...] = ()) -> Iterator[tuple[str, ...]]:
-    if isinstance(cmd, click.Group):
-        for name, sub in cmd.commands.items():
-            yield from _commands(sub, (*path, name))
-    else:
-        yield path
-
-
-def _command(path: tuple[str, ...]) -> click.Command:
-    cmd: click.Command = cli
-    for name in path:
-        assert isinstance(cmd, click.Group)
-        cmd = cmd.commands[name]
-    return cmd
-
-
 #: A valid command line of each command ({log}, {dir}: of the fixture); a case replaces one
 #: argument or adds one option.
 BASE: dict[tuple[str, ...], list[str]] = {
+    ("scenarios",): [],
     ("scenarios", "show"): ["paper-dos"],
     ("simulate",): ["paper-dos", *SHORT],
     ("check",): ["paper-dos", "--no-run"],
@@ -120,8 +105,8 @@ INTERNAL = {("node", "--journal"), ("node", "--journal-dir"), ("node", "--standb
 def _path_params() -> list[tuple[tuple[str, ...], str, bool]]:
     """``(command, option or argument, is a directory)`` of every path a command takes."""
     out = []
-    for path in _commands(cli):
-        for p in _command(path).params:
+    for path in command_paths(cli):
+        for p in command_of(cli, path).params:
             is_path = isinstance(p.type, click.Path) or p.type.name == "file"
             name = p.opts[-1] if isinstance(p, click.Option) else p.name or ""
             if not is_path or (path[0], name) in INTERNAL:
@@ -134,8 +119,8 @@ def _path_params() -> list[tuple[tuple[str, ...], str, bool]]:
 def _numbers() -> list[tuple[tuple[str, ...], str]]:
     return [
         (path, p.opts[-1])
-        for path in _commands(cli)
-        for p in _command(path).params
+        for path in command_paths(cli)
+        for p in command_of(cli, path).params
         if isinstance(p, click.Option)
         and isinstance(p.type, click.types.IntParamType | click.types.FloatParamType)
     ]
@@ -153,7 +138,7 @@ def _args(path: tuple[str, ...], name: str, value: str, place: dict[str, Path]) 
 
 
 def test_the_base_command_lines_cover_every_command() -> None:
-    assert set(BASE) == set(_commands(cli))
+    assert set(BASE) == set(command_paths(cli))
 
 
 @pytest.mark.parametrize(("path", "name", "is_dir"), _path_params(),

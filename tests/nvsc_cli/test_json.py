@@ -13,37 +13,18 @@ import click
 import pytest
 from click.testing import CliRunner
 
-from nvsc_cli.main import cli
+from nvsc_cli.main import cli, command_of, command_paths
 
-
-def _commands(cmd: click.Command, path: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
-    # A group that does nothing on its own (``nvsc log``) is no command.
-    runs = not isinstance(cmd, click.Group) or cmd.invoke_without_command
-    out = [path] if path and runs else []
-    if isinstance(cmd, click.Group):
-        for name, sub in cmd.commands.items():
-            out += _commands(sub, (*path, name))
-    return out
-
-
-COMMANDS = _commands(cli)
+COMMANDS = command_paths(cli)
 #: Commands run elsewhere with --json: a whole bus run (tests/nvsc_cli/test_run_cli.py) and a
 #: node, which only a run's supervisor can start (its object is printed when it ends).
 RUN_ELSEWHERE = {("run",), ("node",)}
 SHORT = ("--set", "scenario.duration_s=1", "--set", "metrics.window_s=[0.5,1]")
 
 
-def _command(path: tuple[str, ...]) -> click.Command:
-    cmd: click.Command = cli
-    for name in path:
-        assert isinstance(cmd, click.Group)
-        cmd = cmd.commands[name]
-    return cmd
-
-
 @pytest.mark.parametrize("path", COMMANDS, ids=" ".join)
 def test_every_command_has_json(path: tuple[str, ...]) -> None:
-    opts = {o for p in _command(path).params if isinstance(p, click.Option) for o in p.opts}
+    opts = {o for p in command_of(cli, path).params if isinstance(p, click.Option) for o in p.opts}
     assert "--json" in opts, " ".join(path)
 
 
