@@ -512,6 +512,10 @@ class StateReceiver:
             if secoc.verify_pair(self.keys[j], j, tick, state, raw.data, mac):
                 macs.remove(mac)
                 return self._use(j, c, expect_tick)
+        if (expect_tick - st.tick) % 65536 > self.max_late:
+            # Too old to be used, whatever authenticator came: a replay, or a pair very late.
+            link.counts.stale += 1
+            return None
         # Its authenticator may still come (zenoh delivers each key on its own).
         self._unauth[j].setdefault(st.tick, []).append(c)
         return None
