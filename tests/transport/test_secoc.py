@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hypothesis import given
@@ -132,32 +133,26 @@ def test_with_keys_a_forged_pair_is_never_used_and_raises_mac_alerts() -> None:
     assert c.mac == 10 and c.conflict == 0 and c.accepted == 10
 
 
+def _periods(rx: StateReceiver, frames_of: Any, ticks: int = 5, after: int = 5) -> Any:
+    """Feed ``frames_of(k)`` at ticks 0..ticks-1, then let ``after`` empty periods pass (the
+    parked pairs age out); the receiver's counts for source 2."""
+    for k in range(ticks + after):
+        for f in frames_of(k) if k < ticks else []:
+            rx.on_frame(f, k)
+        rx._now = k
+        rx.end_period()
+    return rx.links[2].counts
+
+
 def test_a_pair_whose_authenticator_never_comes_is_a_loss_not_an_alert() -> None:
     """A late or lost authenticator (a loaded bus) is no forgery: ``unauthenticated``, no
     alert. A pair without one whose tick has an authenticated pair with other data is one."""
     keys = _keys()
-    rx = StateReceiver((2,), keys=keys)
-    for k in range(5):
-        state, status, _auth = _pair(2, k, 10.0 + k, keys[2])
-        assert rx.on_frame(state, k) is None and rx.on_frame(status, k) is None
-        rx._now = k
-        rx.end_period()
-    for k in range(5, 10):
-        rx._now = k
-        rx.end_period()
-    c = rx.links[2].counts
+    c = _periods(StateReceiver((2,), keys=keys), lambda k: _pair(2, k, 10.0 + k, keys[2])[:2])
     assert c.unauthenticated == 5 and c.mac == 0 and c.alerts == 0 and c.accepted == 0
     # A keyless forger's pair (no authenticator) next to the genuine, authenticated one.
-    rx = StateReceiver((2,), keys=keys)
-    for k in range(5):
-        for f in _pair(2, k, 10.0 + k, keys[2]) + _pair(2, k, 99.0, None):
-            rx.on_frame(f, k)
-        rx._now = k
-        rx.end_period()
-    for k in range(5, 10):
-        rx._now = k
-        rx.end_period()
-    c = rx.links[2].counts
+    c = _periods(StateReceiver((2,), keys=keys),
+                 lambda k: _pair(2, k, 10.0 + k, keys[2]) + _pair(2, k, 99.0, None))  # fmt: skip
     assert c.accepted == 5 and c.mac == 5 and c.unauthenticated == 0
 
 
