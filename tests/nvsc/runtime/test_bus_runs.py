@@ -371,7 +371,12 @@ def test_zim_over_a_bus_loses_the_gap_as_in_simulation(tmp_path: Path) -> None:
     # input loses at least 1 m more of vehicle 1's gap than hold does.
     hold_gap = _sim("paper-dos", sets)["min_gap_m"]["1"]
     gap = out.merged.metrics["min_gap_m"]["1"]
-    assert out.merged.metrics["collided"] or gap < hold_gap - 1.0, (gap, hold_gap)
+    # One CI run kept hold's gap to the digit (6.4869 m): what the run did is in the message.
+    b = out.merged.bus
+    why = {"gap": gap, "hold_gap": hold_gap, "dead": [d.name for d in out.dead],
+           "ticks": out.merged.metrics.get("ticks_logged"), "dropped": b.get("frames_dropped"),
+           "real_time": b.get("real_time")}  # fmt: skip
+    assert out.merged.metrics["collided"] or gap < hold_gap - 1.0, why
 
 
 def test_killed_controller_plant_holds_and_run_reports_it(tmp_path: Path) -> None:
