@@ -526,9 +526,10 @@ def _run_asc_writer() -> type:
             super().__init__(file)
 
         def _format_header_datetime(self, dt: datetime.datetime) -> str:
-            return str(
-                super()._format_header_datetime(datetime.datetime.fromtimestamp(self._base_s))
-            )
+            # python-can writes the milliseconds unpadded (".94" for 94 ms, which reads back
+            # as 940 ms): three digits, as CANoe writes them.
+            t = datetime.datetime.fromtimestamp(self._base_s)
+            return f"{t:%a %b %d %H:%M:%S}.{t.microsecond // 1000:03d} {t:%Y}"
 
         def log_event(self, message: str, timestamp: float | None = None) -> None:
             if not self.header_written:

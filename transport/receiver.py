@@ -512,8 +512,9 @@ class StateReceiver:
             if secoc.verify_pair(self.keys[j], j, tick, state, raw.data, mac):
                 macs.remove(mac)
                 return self._use(j, c, expect_tick)
-        if (expect_tick - st.tick) % 65536 > self.max_late:
-            # Too old to be used, whatever authenticator came: a replay, or a pair very late.
+        if self.max_late < (expect_tick - st.tick) % 65536 < 32768:
+            # Too old to be used, whatever authenticator came: a replay, or a pair very late (a
+            # tick ahead of this one, 65535 modulo 2^16, is no old one: it may still come).
             link.counts.stale += 1
             return None
         # Its authenticator may still come (zenoh delivers each key on its own).

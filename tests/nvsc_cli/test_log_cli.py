@@ -304,3 +304,17 @@ def test_replay_onto_zenoh_delivers_every_frame_under_its_key(bus_log: Path) -> 
             for m in iter_messages(bus_log, ["/bus/raw"]) if m.data["side"] == "ctrl"]  # fmt: skip
     assert rep.frames == len(want)
     assert got == want
+
+
+def test_an_asc_header_keeps_its_milliseconds_below_100(tmp_path: Path) -> None:
+    """python-can writes 94 ms as ".94" (read back as 940 ms); the run's header has ".094"."""
+    from nvsc.logtools import _run_asc_writer
+
+    p = tmp_path / "a.asc"
+    w = _run_asc_writer()(str(p), 1797868936.094)
+    w.on_message_received(can.Message(timestamp=1797868936.0948, arbitration_id=0x100,
+                                      data=b"12345678", is_extended_id=False))  # fmt: skip
+    w.stop()
+    assert p.read_text().splitlines()[0].endswith(":16.094 2026") or ".094 " in p.read_text()
+    got = next(iter(can.ASCReader(str(p), relative_timestamp=False))).timestamp
+    assert abs(got - 1797868936.0948) < 1e-6

@@ -156,6 +156,14 @@ def test_a_pair_whose_authenticator_never_comes_is_a_loss_not_an_alert() -> None
     assert c.accepted == 5 and c.mac == 5 and c.unauthenticated == 0
 
 
+def test_a_forged_pair_for_the_next_tick_is_a_mac_failure_not_stale() -> None:
+    """A tick ahead (65535 behind modulo 2^16) is no replay: parked, then a MAC failure."""
+    keys = _keys()
+    forged = _pair(2, 6, 99.0, bytes(16))  # its own (wrong) key, for tick 6, at tick 5
+    c = _periods(StateReceiver((2,), keys=keys), lambda k: forged if k == 5 else [], ticks=6)
+    assert c.mac == 1 and c.stale == 0
+
+
 def test_without_keys_two_valid_pairs_for_a_tick_are_a_conflict_and_quarantine() -> None:
     rx = StateReceiver((2,))
     assert rx.on_frame(_pair(2, 0, 10.0, None)[0], 0) is None
