@@ -88,16 +88,11 @@ class ReceiverCounts:
     #: Intrusion alerts: valid state pairs that the source cannot have sent, a position or
     #: velocity its last used state cannot reach in the time between (:data:`PLAUSIBLE_ACCEL`).
     implausible: int = 0
-    #: State pairs (CRC good) whose authenticator never came in time: lost or late, a loss
-    #: like a missing frame, not an alert. A pair with an authenticator for its tick that did
-    #: not verify it is ``mac``.
-    unauthenticated: int = 0
 
     @property
     def rejected(self) -> int:
         """Frames of the link that arrived and were not used, for whatever reason."""
-        return (self.invalid + self.stale + self.sm_rejected + self.quarantined
-                + self.unauthenticated)  # fmt: skip
+        return self.invalid + self.stale + self.sm_rejected + self.quarantined
 
     @property
     def alerts(self) -> int:
@@ -380,7 +375,7 @@ class StateReceiver:
     check and the source's state machine is VALID.
 
     Intrusion detection, per source: a second valid (CRC, MAC if any) pair for a tick with
-    other data (``conflict``), a pair whose MAC fails (``mac``), more frames in
+    other data (``conflict``), a pair whose MAC never comes or fails (``mac``), more frames in
     a period than :data:`RATE_FACTOR` periods' worth (``rate``). A conflict or a flood makes
     the source's link attacked for :data:`ATTACK_TICKS`: its pairs are not used
     (``quarantined``), so the controller's stale-measurement rule takes over (prediction,
@@ -512,11 +507,6 @@ class StateReceiver:
             if secoc.verify_pair(self.keys[j], j, tick, state, raw.data, mac):
                 macs.remove(mac)
                 return self._use(j, c, expect_tick)
-        if self.max_late < (expect_tick - st.tick) % 65536 < 32768:
-            # Too old to be used, whatever authenticator came: a replay, or a pair very late (a
-            # tick ahead of this one, 65535 modulo 2^16, is no old one: it may still come).
-            link.counts.stale += 1
-            return None
         # Its authenticator may still come (zenoh delivers each key on its own).
         self._unauth[j].setdefault(st.tick, []).append(c)
         return None
@@ -614,22 +604,13 @@ class StateReceiver:
 
     def end_period(self) -> None:
         """Close a control period: a source without a checked pair had no new data; pairs
-        that no authenticator of their tick verified failed their MAC (``mac``), those for
-        whose tick none came are a loss (``unauthenticated``: a late or lost authenticator
-        is no forgery); a flood is an alert."""
+        whose authenticator did not come in time failed their MAC; a flood is an alert."""
         now16 = self._now % 65536
         for j, link in self.links.items():
             if self.keys is not None:
                 for t16 in [t for t in self._unauth[j] if (now16 - t) % 65536 > self.max_late]:
-                    came = bool(self._auths[j].get(t16))
-                    used = self._seen[j].get(t16, set())
-                    for c in self._unauth[j].pop(t16):
-                        # Forged: an authenticator of its tick came and did not verify it, or
-                        # its tick has an authenticated pair with other data.
-                        if came or (used and c.data not in used):
-                            link.forged()
-                        else:
-                            link.counts.unauthenticated += 1
+                    for _ in self._unauth[j].pop(t16):
+                        link.forged()
                 for t16 in [t for t in self._auths[j] if (now16 - t) % 65536 > self.max_late]:
                     del self._auths[j][t16]
             if self._n_frames[j] > RATE_FACTOR * self._per_period:

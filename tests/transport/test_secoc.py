@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import itertools
 from pathlib import Path
-from typing import Any
 
 import pytest
 from hypothesis import given
@@ -131,37 +130,6 @@ def test_with_keys_a_forged_pair_is_never_used_and_raises_mac_alerts() -> None:
     assert used == [10.0 + k for k in range(10)]
     c = rx.links[2].counts
     assert c.mac == 10 and c.conflict == 0 and c.accepted == 10
-
-
-def _periods(rx: StateReceiver, frames_of: Any, ticks: int = 5, after: int = 5) -> Any:
-    """Feed ``frames_of(k)`` at ticks 0..ticks-1, then let ``after`` empty periods pass (the
-    parked pairs age out); the receiver's counts for source 2."""
-    for k in range(ticks + after):
-        for f in frames_of(k) if k < ticks else []:
-            rx.on_frame(f, k)
-        rx._now = k
-        rx.end_period()
-    return rx.links[2].counts
-
-
-def test_a_pair_whose_authenticator_never_comes_is_a_loss_not_an_alert() -> None:
-    """A late or lost authenticator (a loaded bus) is no forgery: ``unauthenticated``, no
-    alert. A pair without one whose tick has an authenticated pair with other data is one."""
-    keys = _keys()
-    c = _periods(StateReceiver((2,), keys=keys), lambda k: _pair(2, k, 10.0 + k, keys[2])[:2])
-    assert c.unauthenticated == 5 and c.mac == 0 and c.alerts == 0 and c.accepted == 0
-    # A keyless forger's pair (no authenticator) next to the genuine, authenticated one.
-    c = _periods(StateReceiver((2,), keys=keys),
-                 lambda k: _pair(2, k, 10.0 + k, keys[2]) + _pair(2, k, 99.0, None))  # fmt: skip
-    assert c.accepted == 5 and c.mac == 5 and c.unauthenticated == 0
-
-
-def test_a_forged_pair_for_the_next_tick_is_a_mac_failure_not_stale() -> None:
-    """A tick ahead (65535 behind modulo 2^16) is no replay: parked, then a MAC failure."""
-    keys = _keys()
-    forged = _pair(2, 6, 99.0, bytes(16))  # its own (wrong) key, for tick 6, at tick 5
-    c = _periods(StateReceiver((2,), keys=keys), lambda k: forged if k == 5 else [], ticks=6)
-    assert c.mac == 1 and c.stale == 0
 
 
 def test_without_keys_two_valid_pairs_for_a_tick_are_a_conflict_and_quarantine() -> None:
