@@ -219,10 +219,15 @@ def proc_sample(pid: int) -> tuple[int, int, int] | None:
             rss = next((int(line.split()[1]) for line in f if line.startswith("VmRSS:")), 0)
         fds = len(os.listdir(f"/proc/{pid}/fd"))
         with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as f:
-            # Fields after the command name, which may hold spaces: utime, stime are 14, 15.
+            # Fields after the command name, which may hold spaces: state is 3, utime and
+            # stime are 14 and 15.
             rest = f.read().rsplit(")", 1)[1].split()
         cpu = int(rest[11]) + int(rest[12])
     except (FileNotFoundError, ProcessLookupError, PermissionError, IndexError, ValueError):
+        return None
+    # An exiting process (a zombie, or one whose file table is already freed: a node ending
+    # its last tick as the sample is taken) is gone; its zero descriptors are not a sample.
+    if rest[0] in ("Z", "X") or fds == 0:
         return None
     return rss, fds, cpu
 
@@ -551,7 +556,9 @@ def soak(
     warmup_s = min(WARMUP_SHARE * end_s, WARMUP_MAX_S)
     bin_s = min(BIN_MAX_S, end_s / MIN_BINS) if bin_s is None else bin_s
     bus = BusSpec.local(transport, "udp_multicast")
-    sampler = Sampler(end_s, sample_period_s)
+    # Nodes end after their last tick, a period before the end; a sample taken as one exits
+    # would see it half gone (no descriptors), so sampling stops half a second before that.
+    sampler = Sampler(end_s - setup.period_ns / 1e9 - 0.5, sample_period_s)
     with tempfile.TemporaryDirectory(prefix="nvsc-soak-") as tmp:
 
         def seen(run_s: float) -> None:

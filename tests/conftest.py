@@ -10,11 +10,17 @@ from functools import cache
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 from nvsc.metrics import History, compute_metrics
 from nvsc.setup import build_setup
 from nvsc.sim import simulate
 from scenarios import load_scenario
+
+# Hypothesis's per-example deadline is a wall-clock bound: on a shared two-core machine a
+# parser example once took 365 ms against its 200 ms. Tests assert contracts, not clocks.
+settings.register_profile("nvsc", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("nvsc")
 
 #: Modules whose tests run nodes against the wall clock: they run one at a time (`make test`
 #: runs them after the rest, which runs on every core).

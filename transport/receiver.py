@@ -88,11 +88,17 @@ class ReceiverCounts:
     #: Intrusion alerts: valid state pairs that the source cannot have sent, a position or
     #: velocity its last used state cannot reach in the time between (:data:`PLAUSIBLE_ACCEL`).
     implausible: int = 0
+    #: State pairs (``e2e.mac``) whose authenticator never came in time and for whose tick
+    #: no other authenticator came either: a loss (it was dropped, or came too late), not
+    #: evidence of a forgery, so not an alert. A pair that an authenticator of its tick
+    #: failed is a ``mac`` failure.
+    unauthenticated: int = 0
 
     @property
     def rejected(self) -> int:
         """Frames of the link that arrived and were not used, for whatever reason."""
-        return self.invalid + self.stale + self.sm_rejected + self.quarantined
+        return (self.invalid + self.stale + self.sm_rejected + self.quarantined
+                + self.unauthenticated)  # fmt: skip
 
     @property
     def alerts(self) -> int:
@@ -279,10 +285,7 @@ class CommandReceiver:
     def _full_tick(seq: int, expect_seq: int | None) -> int:
         """The full tick of sequence number ``seq``, nearest at or before ``expect_seq``; a
         frame for a later tick (sent ahead) is taken as within half the counter's range."""
-        if expect_seq is None:
-            return seq
-        d = (seq - expect_seq) % 65536
-        return expect_seq + d if d < 32768 else expect_seq - (65536 - d)
+        return seq if expect_seq is None else _full_tick(seq, expect_seq)
 
     def _check_conflict(self, cmd: frames.Command, data: bytes, expect_seq: int | None) -> None:
         """Count an intrusion alert if another valid (authentic) frame of this tick carried
@@ -423,10 +426,14 @@ class StateReceiver:
         self._pending: dict[int, dict[int, tuple[int, bytes]]] = {j: {} for j in self.links}
         self._last: dict[int, int] = dict.fromkeys(self.links, -1)  # tick last used
         self._waiting: dict[int, dict[int, RawFrame]] = {j: {} for j in self.links}
-        # MACs: checked pairs waiting for their authenticator, and authenticators waiting
-        # for their pair, by source and tick (mod 65536).
-        self._unauth: dict[int, dict[int, list[_Checked]]] = {j: {} for j in self.links}
+        # MACs: checked pairs waiting for their authenticator (each with whether an
+        # authenticator of its tick failed it), and authenticators waiting for their pair,
+        # by source and tick (mod 65536).
+        self._unauth: dict[int, dict[int, list[_Parked]]] = {j: {} for j in self.links}
         self._auths: dict[int, dict[int, list[int]]] = {j: {} for j in self.links}
+        # Ticks (mod 65536) whose genuine pair was authenticated: the source sends one pair
+        # a tick, so any other pair of such a tick is a forgery.
+        self._authed: dict[int, set[int]] = {j: set() for j in self.links}
         # Intrusion checks: the data of valid pairs by source and tick, frames this period,
         # the tick until which a source's link is treated as attacked.
         self._seen: dict[int, dict[int, set[bytes]]] = {j: {} for j in self.links}
@@ -501,14 +508,21 @@ class StateReceiver:
         c = _Checked(st, xs, state + raw.data)
         if self.keys is None:
             return self._use(j, c, expect_tick)
-        tick = expect_tick - ((expect_tick - st.tick) % 65536)
+        tick = _full_tick(st.tick, expect_tick)
         macs = self._auths[j].get(st.tick, [])
         for mac in macs:
             if secoc.verify_pair(self.keys[j], j, tick, state, raw.data, mac):
                 macs.remove(mac)
-                return self._use(j, c, expect_tick)
-        # Its authenticator may still come (zenoh delivers each key on its own).
-        self._unauth[j].setdefault(st.tick, []).append(c)
+                return self._authenticated(j, c, expect_tick)
+        # Its authenticator may still come (zenoh delivers each key on its own); the ones
+        # of its tick that came already do not fit it. A pair too old to be used waits for
+        # it too (until this period's end): a forger's late pair still fails its MAC.
+        parked = self._unauth[j].setdefault(st.tick, [])
+        if len(parked) < 2 * RATE_FACTOR:
+            parked.append(_Parked(c, failed=bool(macs) or st.tick in self._authed[j],
+                                  old=tick < expect_tick - self.max_late))  # fmt: skip
+        else:  # a flood of pairs for one tick: the rate check raises the alert
+            link.forged()
         return None
 
     def _on_auth(self, j: int, raw: RawFrame, expect_tick: int) -> Heard | None:
@@ -520,16 +534,27 @@ class StateReceiver:
         if a is None:
             return None
         assert isinstance(a, frames.LeaderAuth | frames.VehicleAuth)
-        tick = expect_tick - ((expect_tick - a.tick) % 65536)
+        tick = _full_tick(a.tick, expect_tick)
         parked = self._unauth[j].get(a.tick, [])
-        for c in parked:
+        for p in parked:
+            c = p.pair
             if secoc.verify_pair(self.keys[j], j, tick, c.data[:8], c.data[8:], a.mac):
-                parked.remove(c)
-                return self._use(j, c, expect_tick)
+                parked.remove(p)
+                return self._authenticated(j, c, expect_tick)
+        for p in parked:  # an authenticator of their tick came and fits none of them
+            p.failed = True
         macs = self._auths[j].setdefault(a.tick, [])
         if len(macs) < 2 * RATE_FACTOR:
             macs.append(a.mac)
         return None
+
+    def _authenticated(self, j: int, c: _Checked, expect_tick: int) -> Heard | None:
+        """A pair whose MAC verified: the other pairs of its tick are not its source's."""
+        t16 = c.status.tick
+        self._authed[j].add(t16)
+        for p in self._unauth[j].get(t16, []):
+            p.failed = True
+        return self._use(j, c, expect_tick)
 
     def _plausible(self, j: int, tick: int, xs: frames.LeaderState | frames.VehicleState) -> bool:
         """Whether the newest pair used of source ``j`` can have moved to ``xs`` by ``tick``."""
@@ -604,20 +629,53 @@ class StateReceiver:
 
     def end_period(self) -> None:
         """Close a control period: a source without a checked pair had no new data; pairs
-        whose authenticator did not come in time failed their MAC; a flood is an alert."""
-        now16 = self._now % 65536
+        whose authenticator did not come in time are dropped (a MAC failure if an
+        authenticator of their tick came and did not fit, or another pair of their tick was
+        authenticated; else ``stale`` if they came too late to be used, ``unauthenticated``
+        if not: a loss); a flood is an alert."""
         for j, link in self.links.items():
             if self.keys is not None:
-                for t16 in [t for t in self._unauth[j] if (now16 - t) % 65536 > self.max_late]:
-                    for _ in self._unauth[j].pop(t16):
-                        link.forged()
-                for t16 in [t for t in self._auths[j] if (now16 - t) % 65536 > self.max_late]:
+                for t16 in [t for t in self._unauth[j] if self._expired(t)]:
+                    for p in self._unauth[j].pop(t16):
+                        if p.failed:
+                            link.forged()
+                        elif p.old:  # a replay, or very late: it could not be used anyway
+                            link.counts.stale += 1
+                        else:
+                            link.counts.unauthenticated += 1
+                for t16 in [t for t in self._auths[j] if self._expired(t)]:
                     del self._auths[j][t16]
+                self._authed[j] = {t for t in self._authed[j] if not self._expired(t)}
             if self._n_frames[j] > RATE_FACTOR * self._per_period:
                 link.counts.rate += 1
                 self._attacked_until[j] = max(self._attacked_until[j], self._now + ATTACK_TICKS)
             self._n_frames[j] = 0
             link.end_period()
+
+    def _expired(self, t16: int) -> bool:
+        """Whether a pair or authenticator of tick ``t16`` (mod 65536) is past waiting for:
+        more than ``max_late`` ticks old, or as far ahead (a sender's clock may run a tick
+        ahead of this receiver's; a frame for a tick far ahead is no source's)."""
+        age = _full_tick(t16, self._now) - self._now
+        return not -self.max_late <= age <= self.max_late
+
+
+def _full_tick(t16: int, now: int) -> int:
+    """The full tick of ``t16`` (a tick mod 65536) nearest ``now``: ahead of ``now`` by less
+    than half the counter's range, or at or behind it."""
+    d = (t16 - now) % 65536
+    return now + d if d < 32768 else now - (65536 - d)
+
+
+@dataclass
+class _Parked:
+    """A checked pair waiting for its authenticator; ``failed``: one of its tick came and
+    did not fit it (or another pair of its tick was authenticated); ``old``: it came too
+    late to be used (more than ``max_late`` ticks)."""
+
+    pair: _Checked
+    failed: bool = False
+    old: bool = False
 
 
 @dataclass(frozen=True)

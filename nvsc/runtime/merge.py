@@ -68,6 +68,7 @@ def _rx_counts(c: dict[str, int] | None) -> dict[str, Any]:
         "conflict": c.get("conflict", 0),
         "rate": c.get("rate", 0),
         "implausible": c.get("implausible", 0),
+        "unauthenticated": c.get("unauthenticated", 0),
         "quarantined": c.get("quarantined", 0),
         "invalid_by_reason": {r: c.get(r, 0) for r in REASONS},
     }

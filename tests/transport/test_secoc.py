@@ -132,6 +132,110 @@ def test_with_keys_a_forged_pair_is_never_used_and_raises_mac_alerts() -> None:
     assert c.mac == 10 and c.conflict == 0 and c.accepted == 10
 
 
+def _close(rx: StateReceiver, k: int) -> None:
+    rx.end_period()
+    rx._now = k
+
+
+def test_a_forgers_next_tick_pairs_each_fail_their_mac_and_none_is_used() -> None:
+    """As the bus test's forger does: each genuine pair of tick k is answered at once by a
+    forged pair for tick k + 1 (CRC and counter right, a made-up authenticator), which
+    arrives while the receiver is still at tick k, before the genuine pair of k + 1."""
+    keys = _keys()
+    rx = StateReceiver((2,), keys=keys)
+    used = []
+    n = 20
+    for k in range(n):
+        for f in _pair(2, k, 10.0 + 0.2 * k, keys[2]) + _pair(2, k + 1, 99.0, bytes(16)):
+            h = rx.on_frame(f, k)
+            if h is not None:
+                used.append((h.tick, round(h.x[0], 3)))
+        _close(rx, k + 1)
+    for k in range(n + 1, n + 6):  # the last forgeries age out
+        _close(rx, k)
+    assert used == [(k, round(10.0 + 0.2 * k, 3)) for k in range(n)]
+    c = rx.links[2].counts
+    assert (c.mac, c.unauthenticated, c.accepted, c.conflict) == (n, 0, n, 0)
+
+
+def test_a_pair_whose_authenticator_is_lost_is_a_loss_not_a_mac_alert() -> None:
+    keys = _keys()
+    rx = StateReceiver((2,), keys=keys)
+    late = max(3, rx.max_late)
+    for k in range(12):
+        triple = _pair(2, k, 10.0 + 0.2 * k, keys[2])
+        if k % 3 == 1:
+            triple = triple[:2]  # the authenticator was dropped
+        for f in triple:
+            rx.on_frame(f, k)
+        _close(rx, k + 1)
+    for k in range(12, 12 + late + 2):
+        _close(rx, k)
+    c = rx.links[2].counts
+    assert (c.accepted, c.unauthenticated, c.mac, c.alerts) == (8, 4, 0, 0)
+    assert c.rejected == 4
+
+
+@pytest.mark.parametrize("forged_first", [True, False])
+def test_a_second_pair_of_an_authenticated_tick_is_a_mac_failure(forged_first: bool) -> None:
+    """A forged pair for the tick of a genuine one, without an authenticator of its own (a
+    proxy forging the counter): once the genuine pair's MAC verifies, the other cannot be
+    the source's, before or after it."""
+    keys = _keys()
+    rx = StateReceiver((2,), keys=keys)
+    for k in range(10):
+        genuine = _pair(2, k, 10.0 + 0.2 * k, keys[2])
+        forged = _pair(2, k, 60.0, None)
+        seq = forged + genuine if forged_first else genuine[:2] + forged + genuine[2:]
+        used = [h for f in seq if (h := rx.on_frame(f, k)) is not None]
+        assert [round(h.x[0], 3) for h in used] == [round(10.0 + 0.2 * k, 3)]
+        _close(rx, k + 1)
+    for k in range(10, 15):
+        _close(rx, k)
+    c = rx.links[2].counts
+    assert (c.accepted, c.mac, c.unauthenticated, c.conflict) == (10, 10, 0, 0)
+
+
+def test_a_forgers_late_pair_still_fails_its_mac() -> None:
+    """A forger slower than the receiver: its pair (with a made-up authenticator) for a tick
+    already more than max_late ticks past is a MAC failure, not a loss."""
+    keys = _keys()
+    rx = StateReceiver((2,), keys=keys)
+    for k in range(10):
+        late = _pair(2, k - 5, 99.0, bytes(16)) if k >= 5 else []
+        for f in _pair(2, k, 10.0 + 0.2 * k, keys[2]) + late:
+            rx.on_frame(f, k)
+        _close(rx, k + 1)
+    c = rx.links[2].counts
+    assert (c.accepted, c.mac, c.stale, c.unauthenticated) == (10, 5, 0, 0)
+
+
+def test_a_replayed_pair_without_its_authenticator_is_stale() -> None:
+    keys = _keys()
+    rx = StateReceiver((2,), keys=keys)
+    old = _pair(2, 0, 10.0, keys[2])
+    for k in range(10):
+        for f in _pair(2, k, 10.0 + 0.2 * k, keys[2]) + (old[:2] if k >= 5 else []):
+            rx.on_frame(f, k)
+        _close(rx, k + 1)
+    c = rx.links[2].counts
+    assert (c.accepted, c.stale, c.mac, c.unauthenticated, c.alerts) == (10, 5, 0, 0, 0)
+
+
+def test_an_authenticator_that_comes_a_tick_after_its_pair_still_completes_it() -> None:
+    """A sender a tick ahead of the receiver: its pair for tick k + 1 comes while the
+    receiver is at k, its authenticator after the receiver's period ended; neither is
+    dropped at that period's end (a tick ahead is not 65535 ticks old)."""
+    keys = _keys()
+    rx = StateReceiver((2,), keys=keys)
+    a, b, auth = _pair(2, 1, 10.0, keys[2])
+    assert rx.on_frame(a, 0) is None and rx.on_frame(b, 0) is None
+    _close(rx, 1)
+    h = rx.on_frame(auth, 1)
+    assert h is not None and (h.tick, h.x[0]) == (1, 10.0)
+    assert rx.links[2].counts.alerts == 0
+
+
 def test_without_keys_two_valid_pairs_for_a_tick_are_a_conflict_and_quarantine() -> None:
     rx = StateReceiver((2,))
     assert rx.on_frame(_pair(2, 0, 10.0, None)[0], 0) is None

@@ -8,6 +8,7 @@ protocol works in logical time, so a slowed run computes the same trajectory.
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from pathlib import Path
@@ -803,7 +804,10 @@ def test_with_the_mac_no_forged_command_or_state_pair_is_applied(tmp_path: Path)
     assert not m["collided"] and m["diverged"] is None
     # Every forgery failed its MAC and raised an alert, at the plant and at both listeners.
     assert b["links"]["command/2"]["invalid_by_reason"]["mac"] >= sent["commands"] - 2
-    assert b["links"]["state/2"]["invalid_by_reason"]["mac"] >= 2 * (sent["pairs"] - 2)
+    assert b["links"]["state/2"]["invalid_by_reason"]["mac"] >= 2 * (sent["pairs"] - 2), (
+        json.dumps(b["links"]["state/2"]),
+        sent,
+    )
     assert b["security"]["by_kind"].get("mac", 0) >= sent["commands"] + sent["pairs"] - 4
     assert set(b["security"]["by_link"]) == {"command/2", "state/2"}, b["security"]
     # Nothing forged was applied: the plant applied the controller's commands only, and the

@@ -6,6 +6,7 @@ for the tick it takes them as; every altered frame is counted."""
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import sys
 from pathlib import Path
@@ -150,7 +151,8 @@ def test_faults_of_every_kind_in_a_multi_process_run(tmp_path: Path, key_file: s
     lk = out.merged.bus["links"]
     assert lk["command/1"]["invalid_by_reason"]["crc"] >= 90
     assert lk["command/2"]["invalid_by_reason"]["mac"] >= 90
-    assert lk["state/3"]["invalid"] + lk["state/3"]["stale"] >= 90
+    assert lk["state/3"]["invalid"] + lk["state/3"]["stale"] >= 90, json.dumps(lk["state/3"])
     # With the MAC the forged pair (another counter) matches no authenticator: a MAC
     # failure at each controller that listens to vehicle 4, never a conflict.
-    assert lk["state/4"]["invalid_by_reason"]["mac"] >= 90 and lk["state/4"]["conflict"] == 0
+    assert lk["state/4"]["invalid_by_reason"]["mac"] >= 90, json.dumps(lk["state/4"])
+    assert lk["state/4"]["conflict"] == 0
