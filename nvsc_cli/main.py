@@ -306,10 +306,13 @@ def cli() -> None:
 def command_paths(group: click.Group) -> list[tuple[str, ...]]:
     """Every command of ``group`` as its path of names (``("log", "export")``); a group that
     does nothing on its own (``nvsc log``) is no command, one that does (``nvsc scenarios``)
-    is. For the tests that go through every command."""
+    is; a hidden one (``nvsc node-server``: plumbing a run starts itself) is not. For the
+    tests that go through every command."""
     out: list[tuple[str, ...]] = []
 
     def walk(cmd: click.Command, path: tuple[str, ...]) -> None:
+        if cmd.hidden:
+            return
         if path and (not isinstance(cmd, click.Group) or cmd.invoke_without_command):
             out.append(path)
         if isinstance(cmd, click.Group):

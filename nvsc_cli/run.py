@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import sys
@@ -535,6 +536,14 @@ def register(cli: click.Group) -> None:
             click.echo(f"router {host}: listening on {', '.join(zenoh_listen)}", err=True)
         _router(zenoh_listen, zenoh_connect, host, zenoh_config, stop)
 
+    @cli.command("node-server", hidden=True)
+    @click.argument("scenario_toml", type=click.Path(dir_okay=False, exists=True))
+    @click.option("--bus-json", required=True)
+    @click.option("--fd", type=int, required=True, help="Its end of the supervisor's socket.")
+    def node_server(scenario_toml: str, bus_json: str, fd: int) -> None:
+        """Fork the node processes of a run (started by ``nvsc run``, one per run)."""
+        _node_server(scenario_toml, bus_json, fd)
+
     @cli.command()
     @click.argument(
         "role", type=click.Choice(["leader", "plant", "controller", "proxy", "logger", "host"])
@@ -669,6 +678,43 @@ def register(cli: click.Group) -> None:
                 _dump_json({"role": role, "index": index, "nodes": nodes, "journal": journal,
                             "journal_dir": journal_dir, "standby": standby is not None,
                             "exit_code": status})  # fmt: skip
+
+
+def _node_server(scenario_toml: str, bus_json: str, fd: int) -> None:
+    """The fork server of one run's node processes (``nvsc/runtime/forkserver.py``)."""
+    import socket
+
+    from nvsc.runtime import forkserver
+    from nvsc.runtime.busspec import BusSpec
+    from nvsc.runtime.nodes import warm_up
+    from nvsc.setup import build_setup
+    from nvsc_cli.main import main as cli_main
+    from scenarios import load_scenario
+    from transport.base import open_transport  # noqa: F401  (imports every transport)
+
+    try:
+        sock = socket.socket(fileno=fd)
+    except OSError as exc:
+        raise ConfigError("--fd", "", f"{fd}: not a socket ({exc.strerror})") from exc
+    bus = BusSpec.from_json(bus_json)
+    if bus.transport == "can":
+        import importlib
+
+        # python-can imports an interface's module when a bus of it opens: now, once.
+        with contextlib.suppress(ImportError):
+            importlib.import_module(f"can.interfaces.{bus.can_interface}")
+    warm_up(build_setup(load_scenario(scenario_toml)))
+    import gc
+
+    gc.collect()
+    gc.freeze()  # shared with every child, copy-on-write: the collector must not touch it
+
+    def run_child(argv: list[str]) -> int:
+        sys.argv = argv
+        cli_main()
+        return 0
+
+    forkserver.serve(sock, run_child)
 
 
 def _router(

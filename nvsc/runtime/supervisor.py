@@ -11,7 +11,6 @@ the kernel (``PR_SET_PDEATHSIG``), so no node outlives its run.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import gc
 import json
 import os
@@ -29,6 +28,7 @@ from typing import Any
 
 from nvsc.errors import EXIT_DIVERGED, ConfigError, LogError, NvscError, TransportError
 from nvsc.runtime.busspec import BusSpec, free_port
+from nvsc.runtime.forkserver import ForkedProcess, ForkServer, ForkServerError, detach_child
 from nvsc.runtime.journal import JournalData
 from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
 from nvsc.runtime.nodes import NODES, Node, warm_up
@@ -158,17 +158,6 @@ def _priority_of(role: str, priority: int) -> int:
     return priority
 
 
-def _pdeathsig() -> None:  # pragma: no cover - runs in the child before exec
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    # A child forked by a real-time thread (the watch loop, the reaper) would inherit
-    # SCHED_FIFO: a standby importing numpy at the nodes' priority held a core for a second
-    # and stalled the run. Each node sets its own priority (--rt-priority) once loaded.
-    with contextlib.suppress(OSError):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 class _Hellos:
     """Collects ``NodeHello`` frames from the supervisor's endpoints."""
 
@@ -249,7 +238,7 @@ class _Child:
     def __init__(self, role: str, index: int) -> None:
         self.role, self.index = role, index
         self.name = _name(role, index)
-        self.proc: subprocess.Popen[bytes] | None = None
+        self.proc: subprocess.Popen[bytes] | ForkedProcess | None = None
         #: A node hosted by this process's scheduler (python-can ``virtual``).
         self.task: Task | None = None
         self.stderr_path: Path | None = None
@@ -371,6 +360,9 @@ class Supervisor:
     restart: bool = False
     keep_journals: bool = True
     placement: str = "auto"
+    #: Fork node processes from a warm fork server (:mod:`nvsc.runtime.forkserver`) rather
+    #: than start each from scratch (about 0.8 s of CPU each); ``False``: start each.
+    fork_server: bool = True
     #: Nodes started elsewhere (``nvsc node`` on another host, e.g.): not spawned, waited
     #: for by their hellos, their journals expected in ``workdir`` (``nvsc log recover``
     #: merges them there after the fact).
@@ -388,6 +380,9 @@ class Supervisor:
     _stopped_by: StopRecord | None = None
     _sched: Scheduler | None = None
     _clock_offsets: dict[str, Any] = field(default_factory=dict)
+    _forks: ForkServer | None = None
+    #: How node processes were started: "fork server", or "exec" and why.
+    _spawned_by: str = "exec"
 
     def __post_init__(self) -> None:
         self.placement = resolve_placement(self.placement, self.setup, self.restart, self.threads)
@@ -529,6 +524,8 @@ class Supervisor:
                 for role, index in node_names(setup):
                     self.children.append(self._spawn(role, index, toml))
             else:
+                if self.fork_server and len(self.remote) < len(node_names(setup)):
+                    self._start_fork_server(toml)
                 for group in PLACEMENTS[self.placement](setup):
                     group = [g for g in group if _name(*g) not in self.remote]
                     if not group:
@@ -584,6 +581,9 @@ class Supervisor:
                 self._watch(t0, dead)
         finally:
             self._shutdown(dead, started)
+            if self._forks is not None:
+                self._forks.close()
+                self._forks = None
             hellos.close()
             for p in ports.values():
                 p.close()
@@ -660,6 +660,7 @@ class Supervisor:
             "bus": json.loads(self.bus.to_json()),
             "speed": self.speed,
             "placement": self.placement,
+            "spawn": self._spawned_by,
             "dead_nodes": [d.name for d in dead or []],
             "wall_s": wall_s,
             "finished": dead is not None,
@@ -698,18 +699,14 @@ class Supervisor:
         c = _Child("standby", n)
         c.stderr_path = self.workdir / f"standby-{n}.stderr"
         ready = self.workdir / f"standby-{n}.ready"
-        cmd = [
-            sys.executable, "-m", "nvsc_cli", "node", "controller", str(toml), "--standby",
+        args = [
+            "node", "controller", str(toml), "--standby",
             str(ready), "--bus-json", self.bus.to_json(), "--speed", repr(self.speed),
             "--rt-priority", str(self.rt_priority),
             # It may stand in for any controller.
             *self._key_args(c.name, [("controller", i) for i in range(1, self.setup.n + 1)]),
         ]  # fmt: skip
-        with c.stderr_path.open("wb") as err:
-            c.proc = subprocess.Popen(
-                cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=err,
-                env=self._node_env(), start_new_session=True, preexec_fn=_pdeathsig,
-            )  # fmt: skip
+        c.proc = self._start(args, c.stderr_path, c.name, stdin_pipe=True)
         c.ready_path = ready
         return c
 
@@ -797,25 +794,43 @@ class Supervisor:
             c.task = task
             return c
         c.stderr_path = self.workdir / f"{c.name}.stderr"
-        cmd = [
-            sys.executable, "-m", "nvsc_cli", "node", role, str(toml),
+        args = [
+            "node", role, str(toml),
             "--index", str(index), "--bus-json", self.bus.to_json(),
             "--journal", str(journal), "--speed", repr(self.speed),
             "--rt-priority", str(_priority_of(role, self.rt_priority)),
             *self._key_args(c.name, [(role, index)]),
         ]  # fmt: skip
-        env = self._node_env()
-        with c.stderr_path.open("wb") as err:
-            c.proc = subprocess.Popen(
-                cmd,
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.DEVNULL,
-                stderr=err,
-                env=env,
-                start_new_session=True,
-                preexec_fn=_pdeathsig,  # only prctl and a signal mask
-            )
+        c.proc = self._start(args, c.stderr_path, c.name)
         return c
+
+    def _start(
+        self, args: list[str], stderr_path: Path, name: str, stdin_pipe: bool = False
+    ) -> subprocess.Popen[bytes] | ForkedProcess:
+        """A node process running ``nvsc ARGS``: forked from the fork server if there is
+        one, else started from scratch."""
+        env = self._node_env()
+        if self._forks is not None:
+            return self._forks.spawn(["nvsc", *args], env, stderr_path, name=name,
+                                     stdin_pipe=stdin_pipe)  # fmt: skip
+        with stderr_path.open("wb") as err:
+            return subprocess.Popen(
+                [sys.executable, "-m", "nvsc_cli", *args],
+                stdin=subprocess.PIPE if stdin_pipe else subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL, stderr=err, env=env,
+                start_new_session=True, preexec_fn=detach_child,  # only prctl and a signal mask
+            )  # fmt: skip
+
+    def _start_fork_server(self, toml: Path) -> None:
+        """Start the run's fork server; without one (it failed) nodes start from scratch."""
+        assert self.workdir is not None
+        cmd = [sys.executable, "-m", "nvsc_cli", "node-server", str(toml),
+               "--bus-json", self.bus.to_json()]  # fmt: skip
+        try:
+            self._forks = ForkServer(cmd, self._node_env(), self.workdir / "node-server.stderr")
+            self._spawned_by = "fork server"
+        except ForkServerError as exc:
+            self._spawned_by = f"exec ({exc})"
 
     def _spawn_host(self, group: list[tuple[str, int]], toml: Path) -> list[_Child]:
         """One host process (``nvsc node host``) for the nodes of ``group``."""
@@ -823,19 +838,15 @@ class Supervisor:
         names = [_name(r, i) for r, i in group]
         host = f"host-{names[0]}"
         stderr_path = self.workdir / f"{host}.stderr"
-        cmd = [
-            sys.executable, "-m", "nvsc_cli", "node", "host", str(toml),
+        args = [
+            "node", "host", str(toml),
             "--nodes", ",".join(names), "--bus-json", self.bus.to_json(),
             "--journal-dir", str(self.workdir), "--speed", repr(self.speed),
             "--rt-priority", str(self.rt_priority), *self._key_args(host, group),
         ]  # fmt: skip
         for name in names:  # a kept journal directory's old statuses are not this run's
             (self.workdir / f"{name}.exit").unlink(missing_ok=True)
-        with stderr_path.open("wb") as err:
-            proc = subprocess.Popen(
-                cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
-                env=self._node_env(), start_new_session=True, preexec_fn=_pdeathsig,
-            )  # fmt: skip
+        proc = self._start(args, stderr_path, host)
         out = []
         for role, index in group:
             c = _Child(role, index)

@@ -88,10 +88,11 @@ def test_dead_node_is_named_and_the_run_exits_1(tmp_path) -> None:
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     victim = None
     t_end = time.monotonic() + 120
-    journal = str(jdir / "controller-2.mcap")
     while victim is None and time.monotonic() < t_end and p.poll() is None:
-        out = subprocess.run(["pgrep", "-f", journal], capture_output=True, text=True).stdout
-        pids = [int(x) for x in out.split()]
+        # The run's node processes carry its directory in their command line (each is forked
+        # from the run's fork server, started with the run's scenario file) and their name.
+        out = subprocess.run(["pgrep", "-x", "controller-2"], capture_output=True, text=True)
+        pids = [int(x) for x in out.stdout.split() if _cmdline_has(int(x), str(jdir))]
         jp = jdir / "controller-2.mcap"
         # Its first journal chunk is on disk once it has run some 40 ticks: it is running.
         if pids and jp.exists() and jp.stat().st_size > 4096:
@@ -105,6 +106,14 @@ def test_dead_node_is_named_and_the_run_exits_1(tmp_path) -> None:
     assert "collisions" in stdout  # the metrics are still reported
     left = subprocess.run(["pgrep", "-f", str(jdir)], capture_output=True, text=True).stdout
     assert left.strip() == "", "a node outlived its run"
+
+
+def _cmdline_has(pid: int, text: str) -> bool:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return text.encode() in f.read()
+    except OSError:
+        return False
 
 
 def _moved_dbc(tmp_path, moves: dict[str, int]):

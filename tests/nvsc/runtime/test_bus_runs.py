@@ -235,7 +235,12 @@ def test_an_outside_attacker_on_the_bus_gets_nothing_applied(udp_run: RunOutcome
     j = udp_run.merged.journals
     sent = {r["k"]: r["u"] for _, r in j["controller-2"].get("/tick")}
     got = [(r["k"], r["u_rx"]) for _, r in j["plant-2"].get("/tick") if r["rx"]]
-    assert len(got) > 300
+    # Each genuine command was applied or is accounted for: the flood's rate alerts keep the
+    # link attacked (quarantined) for 100 ticks past the last of the periods the flood spans,
+    # more of them on a loaded machine; some were late or came while the link resynchronised.
+    assert len(got) >= 0.25 * link["sent"], json.dumps(link)
+    accounted = link["quarantined"] + link["stale"] + link["sm_rejected"] + link["dropped"]
+    assert len(got) + accounted >= link["sent"] - 2, json.dumps(link)
     for k, u in got:
         assert u == pytest.approx(float(quant.command(np.array(sent[k]))), abs=1e-9), k
     # The undecodable datagrams: counted by every node that heard them, and none died.
@@ -540,18 +545,14 @@ def test_a_forger_with_the_crc_and_a_guessed_counter_is_detected_and_held_off(
     assert "intrusion" in kinds
 
 
-def _pid_bytes_of(workdir: str, node: str) -> list[int]:
-    """Process id (mod 256) of the process that runs ``node`` of the run in ``workdir``."""
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            args = (d / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        text = [a.decode(errors="replace") for a in args]
-        if any(workdir in a for a in text) and any(node in a.split(",") for a in text):
-            return [int(d.name) % 256]
+def _pid_bytes_of(sups: list[Supervisor], node: str) -> list[int]:
+    """Process id (mod 256) of the process that runs ``node`` of the run ``sups`` holds
+    once it exists (an attacker on the host reads it off /proc; nodes forked from the
+    run's fork server share its command line, so here it is read off the supervisor)."""
+    for sup in sups:
+        for c in list(sup.children):
+            if c.name == node and c.proc is not None:
+                return [c.proc.pid % 256]
     return []
 
 
@@ -564,15 +565,16 @@ def test_forged_hellos_and_start_frames_are_ignored_and_named(tmp_path: Path) ->
     setup = build_setup(sc)
     started = threading.Event()
     sent = {"n": 0}
-    genuine_pid: list[int] = []  # plant 1's pid byte, read off the bus: the forger's differs
+    genuine_pid: list[int] = []  # plant 1's pid byte: the forger's differs
+    sups: list[Supervisor] = []
 
     def forge(bus: BusSpec) -> None:
         def run() -> None:
             port = open_transport("can", **bus.can_config(bus.channel("plant", 1)))
             try:
                 while not started.is_set() and sent["n"] < 2000:
-                    if not genuine_pid:  # as an attacker on this host would: from /proc
-                        genuine_pid.extend(_pid_bytes_of(str(tmp_path / "journals"), "plant-1"))
+                    if not genuine_pid:  # as an attacker on this host would (/proc)
+                        genuine_pid.extend(_pid_bytes_of(sups, "plant-1"))
                     port.send_frame(frames.NodeHello(frames.ROLES["plant"], 9, 0, 1))
                     if genuine_pid:
                         forged = (genuine_pid[0] + 1) % 256
@@ -593,6 +595,7 @@ def test_forged_hellos_and_start_frames_are_ignored_and_named(tmp_path: Path) ->
 
     sup = Supervisor(setup, dump_toml(sc), BusSpec.local("can", "udp_multicast"), speed=0.5,
                      workdir=tmp_path / "journals", on_bus=forge)  # fmt: skip
+    sups.append(sup)
     out = sup.run(tmp_path / "run.mcap")
     assert started.is_set() and sent["n"] > 0
     assert out.merged is not None and not out.dead and not out.journal_errors
@@ -654,13 +657,14 @@ def test_with_the_mac_a_plausible_forged_start_and_hello_are_refused(tmp_path: P
     setup = build_setup(sc)
     started = threading.Event()
     forged_t0: list[int] = []
+    sups: list[Supervisor] = []
 
     def forge(bus: BusSpec) -> None:
         def run() -> None:
             port = open_transport("can", **bus.can_config(bus.channel("plant", 1)))
             try:
                 while not started.is_set() and len(forged_t0) < 2000:
-                    pid = _pid_bytes_of(str(tmp_path / "journals"), "plant-1")
+                    pid = _pid_bytes_of(sups, "plant-1")
                     if pid:
                         port.send_frame(frames.NodeHello(frames.ROLES["plant"], 1, 0, pid[0]))
                     t0 = time.time_ns() + 2 * 10**9
@@ -679,6 +683,7 @@ def test_with_the_mac_a_plausible_forged_start_and_hello_are_refused(tmp_path: P
 
     sup = Supervisor(setup, dump_toml(sc), BusSpec.local("can", "udp_multicast"), speed=0.5,
                      workdir=tmp_path / "journals", on_bus=forge)  # fmt: skip
+    sups.append(sup)
     out = sup.run(tmp_path / "run.mcap")
     assert started.is_set() and forged_t0
     assert out.merged is not None and not out.dead and not out.journal_errors

@@ -1,0 +1,142 @@
+"""The fork server: children get the streams, environment, session and name asked for;
+their exit statuses (and signals) come back as subprocess.Popen reports them; a server
+that is not single-threaded refuses to fork; its end sends SIGTERM to what still runs."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from nvsc.runtime.forkserver import ForkServer, ForkServerError
+
+pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+
+#: A server whose children do what their argv says (instead of running a node).
+SERVER = r"""
+import os, signal, socket, sys, threading
+from nvsc.runtime.forkserver import serve
+
+def child(argv):
+    what = argv[1]
+    if what == "exit":
+        return int(argv[2])
+    if what == "stdin-to-stderr":
+        sys.stderr.write(sys.stdin.readline())
+        return 0
+    if what == "env":
+        sys.stderr.write(os.environ.get("NVSC_TEST_X", "-"))
+        return 0
+    if what == "who":
+        with open("/proc/self/comm") as f:
+            sys.stderr.write(f"{f.read().strip()} {os.getsid(0) == os.getpid()} {sys.argv[1]}")
+        return 0
+    if what == "raise":
+        raise RuntimeError("boom")
+    if what == "wait-term":
+        signal.signal(signal.SIGTERM, lambda *_: os._exit(7))
+        sys.stderr.write("waiting\n")
+        sys.stderr.flush()
+        while True:
+            signal.pause()
+    return 2
+
+if "--thread" in sys.argv:
+    threading.Thread(target=lambda: threading.Event().wait(), daemon=True).start()
+serve(socket.socket(fileno=int(sys.argv[-1])), child)
+"""
+
+
+def _server(tmp_path: Path, *extra: str) -> ForkServer:
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    return ForkServer([sys.executable, "-c", SERVER, *extra], env, tmp_path / "server.stderr")
+
+
+def _wait_for_text(path: Path, proc: object, text: str) -> None:
+    """Wait until ``path`` holds ``text`` (the child wrote it) or the child ended."""
+    import time
+
+    while text not in path.read_text() and proc.poll() is None:  # type: ignore[attr-defined]
+        time.sleep(0.01)
+
+
+def test_children_get_what_they_ask_for_and_report_their_exit(tmp_path: Path) -> None:
+    fs = _server(tmp_path)
+    try:
+        env = {**os.environ, "NVSC_TEST_X": "forty-two"}
+        err = {k: tmp_path / f"{k}.stderr" for k in ("exit", "env", "who", "stdin", "raise")}
+        p = fs.spawn(["nvsc", "exit", "3"], env, err["exit"])
+        assert p.wait(30) == 3 and p.returncode == 3 and p.poll() == 3
+        p = fs.spawn(["nvsc", "env"], env, err["env"])
+        assert p.wait(30) == 0 and err["env"].read_text() == "forty-two"
+        p = fs.spawn(["nvsc", "who"], env, err["who"], name="plant-2")
+        assert p.wait(30) == 0 and err["who"].read_text() == "plant-2 True who"
+        p = fs.spawn(["nvsc", "stdin-to-stderr"], env, err["stdin"], stdin_pipe=True)
+        assert p.stdin is not None
+        p.stdin.write(b'{"index": 2}\n')
+        p.stdin.flush()
+        assert p.wait(30) == 0 and err["stdin"].read_text() == '{"index": 2}\n'
+        p = fs.spawn(["nvsc", "raise"], env, err["raise"])
+        assert p.wait(30) == 1 and "RuntimeError: boom" in err["raise"].read_text()
+    finally:
+        fs.close()
+
+
+def test_a_killed_child_reports_the_signal_as_popen_does(tmp_path: Path) -> None:
+    fs = _server(tmp_path)
+    try:
+        err = tmp_path / "c.stderr"
+        p = fs.spawn(["nvsc", "wait-term"], dict(os.environ), err)
+        _wait_for_text(err, p, "waiting")
+        with pytest.raises(subprocess.TimeoutExpired):
+            p.wait(0.01)
+        p.kill()
+        assert p.wait(30) == -signal.SIGKILL
+        p.kill()  # an ended child is not signalled again (its pid may be another's)
+        q = fs.spawn(["nvsc", "wait-term"], dict(os.environ), err)
+        _wait_for_text(err, q, "waiting")
+        q.terminate()
+        assert q.wait(30) == 7
+    finally:
+        fs.close()
+
+
+def test_the_servers_end_sends_sigterm_to_what_still_runs(tmp_path: Path) -> None:
+    fs = _server(tmp_path)
+    err = tmp_path / "c.stderr"
+    p = fs.spawn(["nvsc", "wait-term"], dict(os.environ), err)
+    _wait_for_text(err, p, "waiting")
+    fs.close()
+    assert p.wait(30) == 7  # its parent-death signal: SIGTERM
+
+
+def test_a_server_with_more_than_one_thread_does_not_fork(tmp_path: Path) -> None:
+    with pytest.raises(ForkServerError, match="threads; it forks only with one"):
+        _server(tmp_path, "--thread")
+
+
+def test_a_server_that_cannot_start_says_why(tmp_path: Path) -> None:
+    with pytest.raises(ForkServerError, match="did not start"):
+        ForkServer([sys.executable, "-c", "import sys; sys.exit(5)"], dict(os.environ),
+                   tmp_path / "s.stderr")  # fmt: skip
+
+
+def test_children_of_a_killed_server_get_sigterm_and_are_reported_ended(tmp_path: Path) -> None:
+    fs = _server(tmp_path)
+    err = tmp_path / "c.stderr"
+    p = fs.spawn(["nvsc", "wait-term"], dict(os.environ), err)
+    _wait_for_text(err, p, "waiting")
+    fs.proc.kill()
+    assert p.wait(30) == 1  # its status went with the server
+    try:  # it is gone, or a zombie its new parent has not reaped: not left running
+        state = Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        state = "gone"
+    assert state in ("gone", "Z", "X"), state
+    with pytest.raises(ForkServerError, match="ended"):
+        fs.spawn(["nvsc", "exit", "0"], dict(os.environ), err)
+    fs.close()
