@@ -888,9 +888,11 @@ class ProxyNode(Node):
                     self.log("/alive", {"t_run_ns": clock.run_of(now)})
                     if self.journal is not None:
                         self.journal.maybe_flush()
+                # The end comes whatever is on the bus: a sender that never stops (a forger,
+                # a flood) kept the proxy up until the supervisor's grace ran out.
+                if clock.now_run_ns() > end_ns and not heap:
+                    break
                 if got is None:
-                    if clock.now_run_ns() > end_ns and not heap:
-                        break
                     continue
                 src, f = got
                 if f.can_id not in allowed[src]:
