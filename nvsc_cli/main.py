@@ -473,11 +473,12 @@ def check(
 
 
 def _register() -> None:
-    from nvsc_cli import log, run, sweep
+    from nvsc_cli import campaign, log, run, sweep
 
     run.register(cli)
     log.register(cli)
     sweep.register(cli)
+    campaign.register(cli)
 
 
 _register()

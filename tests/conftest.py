@@ -25,7 +25,7 @@ settings.load_profile("nvsc")
 #: Modules whose tests run nodes against the wall clock: they run one at a time (`make test`
 #: runs them after the rest, which runs on every core).
 _BUS_DIRS = ("tests/nvsc/runtime/",)
-_BUS_MODULES = ("tests/nvsc_cli/test_run_cli.py", "tests/scripts/test_soak.py")
+_BUS_MODULES = ("tests/nvsc_cli/test_run_cli.py", "tests/nvsc/test_soak.py")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -97,6 +97,8 @@ BASE: dict[tuple[str, ...], list[str]] = {
     ],
     ("sweep", "map"): ["jam-duty", "-o", "{dir}/m"],
     ("sweep", "plot"): ["{log}", "-o", "{dir}/mp"],
+    ("campaign", "soak"): ["--minutes", "0.1"],
+    ("campaign", "faults"): ["--only", "kills", "-o", "{dir}/rel.md"],
 }
 #: Options nvsc's own supervisor sets (fresh paths it made): a user never gives them.
 INTERNAL = {("node", "--journal"), ("node", "--journal-dir"), ("node", "--standby")}

@@ -18,7 +18,10 @@ from nvsc_cli.main import cli, command_of, command_paths
 COMMANDS = command_paths(cli)
 #: Commands run elsewhere with --json: a whole bus run (tests/nvsc_cli/test_run_cli.py) and a
 #: node, which only a run's supervisor can start (its object is printed when it ends).
-RUN_ELSEWHERE = {("run",), ("node",)}
+#: The soak's --json: tests/nvsc/test_soak.py (its run is that module's fixture); the
+#: reliability campaign's: some hundred bus runs, its parts tested in
+#: tests/nvsc/runtime/test_fault_campaign.py.
+RUN_ELSEWHERE = {("run",), ("node",), ("campaign", "soak"), ("campaign", "faults")}
 SHORT = ("--set", "scenario.duration_s=1", "--set", "metrics.window_s=[0.5,1]")
 
 

@@ -5,26 +5,17 @@ for the tick it takes them as; every altered frame is counted."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
-import sys
 from pathlib import Path
 
 import pytest
 
+from nvsc.campaigns import faults as rel
 from nvsc.runtime.busspec import BusSpec
 from nvsc.runtime.supervisor import RunOutcome, Supervisor
 from nvsc.setup import RunSetup, build_setup
 from scenarios import dump_toml, load_scenario
-
-_spec = importlib.util.spec_from_file_location(
-    "reliability", Path(__file__).parents[3] / "scripts" / "reliability.py"
-)
-assert _spec is not None and _spec.loader is not None
-rel = importlib.util.module_from_spec(_spec)
-sys.modules["reliability"] = rel
-_spec.loader.exec_module(rel)
 
 WIN = 'schedule="windows", windows=[[0.5,1.5]]'
 

@@ -76,7 +76,7 @@ def test_restart_replaces_a_killed_controller_at_the_next_tick(tmp_path: Path) -
     (r,) = out.restarts
     assert r.name == "controller-2" and r.returncode == -signal.SIGKILL
     # The standby is ordered at the kill, not after the reaper or a timeout notices it. How
-    # soon on a quiet machine (one tick) is a figure of scripts/reliability.py; the bound
+    # soon on a quiet machine (one tick) is a figure of nvsc campaign faults; the bound
     # here only catches a hand-over that waits for something.
     assert 0.0 <= r.resumed_run_s - out.kills[0].run_s < RESUME_MAX_S, r
     j = out.merged.journals

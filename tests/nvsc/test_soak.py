@@ -1,4 +1,5 @@
-"""scripts/soak.py: the scenario it builds, its trend fits, and a shortened soak run (24 s of
+"""nvsc/campaigns/soak.py (``nvsc campaign soak``): the scenario it builds, its trend fits,
+and a shortened soak run through the command line (15 s of
 paper-dos over udp_multicast, one process per node, every fault mode).
 
 Nothing here is timed: on a loaded two-core machine a run may miss deadlines or even
@@ -15,9 +16,11 @@ from typing import Any
 
 import numpy as np
 import pytest
-import soak
+from click.testing import CliRunner
 
+from nvsc.campaigns import soak
 from nvsc.errors import ConfigError
+from nvsc_cli.main import cli
 
 needs_proc = pytest.mark.skipif(
     not os.path.isdir(f"/proc/{os.getpid()}/fd"), reason="samples nodes through Linux /proc"
@@ -78,9 +81,17 @@ TICKS = round(MINUTES * 60 / 0.01)
 
 
 @pytest.fixture(scope="module")
-def report() -> dict[str, Any]:
+def report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     # Real time: this run checks what must hold under any load, and is over sooner.
-    return soak.soak(MINUTES, "can", seed=0, speed=1.0)
+    path = tmp_path_factory.mktemp("soak") / "report.json"
+    r = CliRunner().invoke(cli, ["campaign", "soak", "--minutes", str(MINUTES), "--speed", "1",
+                                 "--report", str(path), "--json"])  # fmt: skip
+    assert r.exit_code in (0, 1), r.output  # 1: a verdict is not "pass" (the checks say which)
+    printed = json.loads(r.stdout)
+    full = json.loads(path.read_text())
+    assert printed == {k: v for k, v in full.items() if k != "samples"}
+    assert (r.exit_code == 0) == (full["verdict"] == "pass")
+    return full
 
 
 def _nodes(report: dict[str, Any]) -> dict[str, Any]:
