@@ -71,7 +71,10 @@ def window_mask(setup: RunSetup, t_ns: NDArray[np.int64]) -> NDArray[np.bool_]:
 
 
 def chattering_index(u: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``RMS(u[k+1] - u[k]) / RMS(u - mean(u))`` per column; ~1.4 white noise, ~0 smooth."""
+    """``RMS(u[k+1] - u[k]) / RMS(u - mean(u))`` per column; ~1.4 white noise, ~0 smooth;
+    NaN with fewer than two samples (a run that ran away at once: undefined)."""
+    if u.shape[0] < 2:
+        return np.full(u.shape[1:], np.nan)
     du = np.diff(u, axis=0)
     num = np.sqrt(np.mean(du**2, axis=0))
     den = np.sqrt(np.mean((u - u.mean(axis=0)) ** 2, axis=0))

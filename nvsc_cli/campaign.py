@@ -15,7 +15,8 @@ SOAK_TRANSPORTS = ("can", "zenoh")
 
 
 def register(cli: click.Group) -> None:
-    """Add ``campaign`` (``soak``, ``faults``) to ``nvsc``."""
+    """Add ``campaign`` (``soak``, ``faults``) and ``tune`` to ``nvsc``."""
+    _register_tune(cli)
 
     @cli.group()
     def campaign() -> None:
@@ -115,3 +116,89 @@ def register(cli: click.Group) -> None:
             regenerate(c, Steps(bar, c.runs()).step, wrote)
         if as_json:
             _dump_json({"output": output, "written": written, "runs": c.runs()})
+
+
+def _register_tune(cli: click.Group) -> None:
+    from nvsc.campaigns.tune import PRUNERS, SAMPLERS
+
+    @cli.command()
+    @click.option("--study", type=click.Path(dir_okay=False), required=True,
+                  help="The study's SQLite file (created, or resumed).")  # fmt: skip
+    @click.option("--trials", type=click.IntRange(1, 100_000), default=40, show_default=True,
+                  help="Trials the study has when done (the default preset's included).")  # fmt: skip
+    @click.option("--seeds", default="0-4", show_default=True, metavar="A-B",
+                  help="Seeds of each trial's paper-dos runs.")  # fmt: skip
+    @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+                  help="An override for every run (e.g. a shorter scenario.duration_s).")  # fmt: skip
+    @click.option("--sampler", type=click.Choice(SAMPLERS), default="tpe", show_default=True)
+    @click.option("--pruner", type=click.Choice(PRUNERS), default="median", show_default=True)
+    @click.option("--sampler-seed", type=click.IntRange(0, 2**32 - 1), default=0,
+                  show_default=True)  # fmt: skip
+    @click.option("-j", "--jobs", type=click.IntRange(1, 256), default=1, show_default=True,
+                  help="Processes running trials against the study at once.")  # fmt: skip
+    @click.option("--report", type=click.Path(dir_okay=False), default=None,
+                  help="Write the study's report (markdown, docs/tuning.md) here.")  # fmt: skip
+    @json_option
+    def tune(
+        study: str, trials: int, seeds: str, sets: tuple[str, ...], sampler: str, pruner: str,
+        sampler_seed: int, jobs: int, report: str | None, as_json: bool,
+    ) -> None:  # fmt: skip
+        """Tune the controller's gains on optuna: each trial runs paper-nodos and paper-dos
+        over --seeds and is scored by collisions, runaways, missed targets, the theorem
+        conditions and vehicle 1's error under DoS (docs/tuning.md). The same command
+        resumes the study.
+
+        \b
+        Example:
+          nvsc tune --study gains.db --trials 60 --jobs 2 --report docs/tuning.md
+        """
+        import shlex
+        import time
+
+        from nvsc.campaigns.sweep import parse_seeds
+        from nvsc.campaigns.tune import TuneConfig, importances, summary, to_markdown
+        from nvsc.campaigns.tune import tune as run_tune
+        from nvsc_cli.progress import progress_bar
+        from scenarios import load_scenario
+
+        seed_list = parse_seeds(seeds)
+        check_output_file("--study", study)
+        check_output_file("--report", report)
+        load_scenario("paper-dos", list(sets), env={})  # a bad --set fails here, in one line
+        cfg = TuneConfig(Path(study), trials, seed_list, sets, sampler, pruner, sampler_seed,
+                         jobs)  # fmt: skip
+        t0 = time.perf_counter()
+        interrupted = False
+        with progress_bar("tune", "trials") as bar:  # on a terminal only
+            try:
+                st = run_tune(cfg, bar)
+            except KeyboardInterrupt:
+                interrupted = True
+                from nvsc.campaigns.tune import open_study
+
+                st = open_study(cfg)
+        wall = time.perf_counter() - t0
+        s = summary(st)
+        imp = importances(st)
+        if report is not None:
+            command = "nvsc tune " + shlex.join(
+                ["--study", Path(study).name, "--trials", str(trials), "--seeds", seeds,
+                 *[a for x in sets for a in ("--set", x)], "--sampler", sampler, "--pruner",
+                 pruner, "--sampler-seed", str(sampler_seed), "--jobs", str(jobs)])  # fmt: skip
+            Path(report).write_text(to_markdown(s, imp, command, wall))
+        if as_json:
+            _dump_json({**s, "importances": imp, "wall_s": round(wall, 3),
+                        "interrupted": interrupted})  # fmt: skip
+        else:
+            t = s["trials"]
+            click.echo(f"study {study}: {t.get('complete', 0)} complete, {t.get('pruned', 0)} "
+                       f"pruned, {t.get('fail', 0)} failed trials ({wall:.0f} s)")  # fmt: skip
+            for label, r in (("best", s["best"]), ("default preset", s["default_preset"])):
+                if r:
+                    ps = ", ".join(f"{k}={v:.3g}" for k, v in r["params"].items())
+                    click.echo(f"{label}: trial {r['number']}, score {r['score']:.4g}: {ps}")
+            if s["sets_of_best"]:
+                click.echo("run it: nvsc simulate paper-dos "
+                           + " ".join(f"--set {x}" for x in s["sets_of_best"]))  # fmt: skip
+        if interrupted:
+            sys.exit(130)

@@ -98,6 +98,18 @@ BASE: dict[tuple[str, ...], list[str]] = {
     ("sweep", "map"): ["jam-duty", "-o", "{dir}/m"],
     ("sweep", "plot"): ["{log}", "-o", "{dir}/mp"],
     ("campaign", "soak"): ["--minutes", "0.1"],
+    ("tune",): [
+        "--study",
+        "{dir}/s.db",
+        "--trials",
+        "1",
+        "--seeds",
+        "0",
+        "--set",
+        "scenario.duration_s=0.5",
+        "--set",
+        "metrics.window_s=[]",
+    ],
     ("campaign", "faults"): ["--only", "kills", "-o", "{dir}/rel.md"],
 }
 #: Options nvsc's own supervisor sets (fresh paths it made): a user never gives them.

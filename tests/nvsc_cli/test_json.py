@@ -21,7 +21,8 @@ COMMANDS = command_paths(cli)
 #: The soak's --json: tests/nvsc/test_soak.py (its run is that module's fixture); the
 #: reliability campaign's: some hundred bus runs, its parts tested in
 #: tests/nvsc/runtime/test_fault_campaign.py.
-RUN_ELSEWHERE = {("run",), ("node",), ("campaign", "soak"), ("campaign", "faults")}
+#: ``nvsc tune``'s: tests/nvsc/test_tune.py (studies of a few trials).
+RUN_ELSEWHERE = {("run",), ("node",), ("campaign", "soak"), ("campaign", "faults"), ("tune",)}
 SHORT = ("--set", "scenario.duration_s=1", "--set", "metrics.window_s=[0.5,1]")
 
 
