@@ -135,3 +135,28 @@ def test_a_file_that_is_no_study_is_one_line(tmp_path: Path) -> None:
     bad.write_text("not sqlite")
     with pytest.raises(ConfigError, match="not a study file"):
         T.open_study(T.TuneConfig(bad))
+
+
+def test_ctrl_c_keeps_the_finished_trials_and_resume_redoes_only_the_cut_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real = T.evaluate
+    calls = {"n": 0}
+
+    def cut(*a: object, **kw: object) -> T.Score:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*a, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(T, "evaluate", cut)
+    r = CliRunner().invoke(cli, ["tune", "--study", str(tmp_path / "s.db"), "--seeds", "0",
+                                 *[a for x in SHORT for a in ("--set", x)], "--trials", "4",
+                                 "--json"])  # fmt: skip
+    assert r.exit_code == 130, r.output
+    out = json.loads(r.stdout)
+    assert out["interrupted"] and out["trials"]["complete"] + out["trials"]["pruned"] == 2
+    assert out["trials"]["fail"] == 1
+    monkeypatch.setattr(T, "evaluate", real)
+    b = _tune(tmp_path, "--trials", "4")
+    assert b["trials"]["complete"] + b["trials"]["pruned"] == 4 and b["trials"]["fail"] == 1
