@@ -83,12 +83,14 @@ def register(cli: click.Group) -> None:
                   help="Redo one section (the others are kept from the report).")  # fmt: skip
     @click.option("--transports", default=None, metavar="can,zenoh",
                   help="Redo the fault tables of these transports only.")  # fmt: skip
+    @click.option("--placements", default="auto", show_default=True, metavar="node,vehicle,...",
+                  help="Placements the process faults run in (auto: node, as kills make it).")  # fmt: skip
     @click.option("-o", "--output", type=click.Path(dir_okay=False),
                   default="docs/reliability.md", show_default=True)  # fmt: skip
     @json_option
     def faults(
         seconds: float, soak_minutes: float, soak_minutes_zenoh: float, only: str | None,
-        transports: str | None, output: str, as_json: bool,
+        transports: str | None, placements: str, output: str, as_json: bool,
     ) -> None:  # fmt: skip
         """Every fault type on command and state links over CAN and zenoh, the message
         authentication, process faults and the soaks: runs them all and writes the report
@@ -103,8 +105,15 @@ def register(cli: click.Group) -> None:
             if t not in known:
                 raise ConfigError("--transports", "", f"unknown transport {t!r}; known: "
                                   f"{', '.join(known)}")  # fmt: skip
+        from nvsc.runtime.placement import PLACEMENTS
+
+        where = tuple(placements.split(","))
+        for p in where:
+            if p != "auto" and p not in PLACEMENTS:
+                raise ConfigError("--placements", "", f"unknown placement {p!r}; known: auto, "
+                                  f"{', '.join(PLACEMENTS)}")  # fmt: skip
         check_output_file("--output", output)
-        c = Campaign(Path(output), seconds, soak_minutes, soak_minutes_zenoh, only, names)
+        c = Campaign(Path(output), seconds, soak_minutes, soak_minutes_zenoh, only, names, where)
         written: list[str] = []
 
         def wrote(stage: str) -> None:

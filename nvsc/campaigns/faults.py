@@ -15,7 +15,7 @@ import os
 import subprocess
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -126,13 +126,15 @@ def applied_while_invalid_state(journals: dict[str, JournalData], setup: RunSetu
 
 
 def run(transport: str, iface: str, speed: float, sets: list[str],
-        restart: bool = False) -> tuple[RunOutcome, RunSetup]:  # fmt: skip
+        restart: bool = False, placement: str = "auto") -> tuple[RunOutcome, RunSetup]:  # fmt: skip
+    """One bus run of paper-dos with ``sets``; the run's placement is ``out.bus``'s
+    supervisor's (``auto`` resolved)."""
     sc = load_scenario("paper-dos", sets, env={})
     setup = build_setup(sc)
     bus = BusSpec.local(transport, iface or "udp_multicast")
     with tempfile.TemporaryDirectory() as d:
         sup = Supervisor(setup, dump_toml(sc), bus, speed=speed, threads=iface == "virtual",
-                         workdir=Path(d), restart=restart)  # fmt: skip
+                         workdir=Path(d), restart=restart, placement=placement)  # fmt: skip
         out = sup.run()
     assert out.merged is not None, out.dead
     return out, setup
@@ -276,36 +278,61 @@ def faults_section(
     return tables, all_zero, collided, no_mac
 
 
-def kills_section(seconds: float, step: Callable[[str], None]) -> str:
+def kills_section(
+    seconds: float, step: Callable[[str], None], placements: Sequence[str] = ("auto",)
+) -> str:
+    """The process-fault table: every kill of :data:`KILLS` in every placement (``auto``:
+    ``node``, as ``[[kills]]`` make it; ``--restart`` needs ``node``, so its rows are in
+    ``node`` only)."""
     rows = []
-    for node, restart in KILLS:
-        sets = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]",
-                f'kills=[{{node="{node}", at_s={KILL_AT_S}}}]']  # fmt: skip
-        out, setup = run("can", "udp_multicast", 0.5, sets, restart=restart)
-        r = kill_row(out, setup, node)
-        step(f"kill {node} {restart} {r}")
-        lost = "-" if r["lost_wall_s"] is None else f"{1e3 * r['lost_wall_s']:.0f} ms"
-        if r["restarts"]:
-            rs = r["restarts"][0]
-            verdict = (f"restarted at {rs.resumed_run_s:.3f} s; first command applied "
-                       f"{r['cmd_gap_ticks']} tick{'s' * (r['cmd_gap_ticks'] != 1)} after "
-                       "the kill; exit 0")  # fmt: skip
-        else:
-            verdict = f"run reports {', '.join(r['dead']) or 'nothing'}; exit 1"
-        rows.append(f"| {node}{' with --restart' if restart else ''} | {r['kill_s']:.3f} | "
-                    f"{r['last_s']:.3f} | {lost} | {verdict} | {r['ticks']} | {r['hold_ticks']} | "
-                    f"{'yes' if r['collided'] else 'no'} | {r['min_gap']:.3f} |")  # fmt: skip
-    return ("| node killed (SIGKILL) | at run time (s) | its journal's last record (run time, s) "
-            "| lost (wall time) | verdict | ticks in the run log | plant hold ticks (all) | "
-            "collision | min gap (m) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
+    for placement in placements:
+        for node, restart in KILLS:
+            if restart and placement not in ("auto", "node"):
+                continue
+            rows.append(_kill_row_text(seconds, step, placement, node, restart))
+    return ("| placement | node killed (SIGKILL) | at run time (s) | its journal's last record "
+            "(run time, s) | lost (wall time) | verdict | ticks in the run log | plant hold "
+            "ticks (all) | collision | min gap (m) |\n"
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
             + "\n".join(rows))  # fmt: skip
+
+
+def _kill_row_text(
+    seconds: float, step: Callable[[str], None], placement: str, node: str, restart: bool
+) -> str:
+    """One kill's row of the process-fault table."""
+    from nvsc.runtime.placement import resolve
+
+    sets = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]",
+            f'kills=[{{node="{node}", at_s={KILL_AT_S}}}]']  # fmt: skip
+    out, setup = run("can", "udp_multicast", 0.5, sets, restart=restart, placement=placement)
+    where = resolve(placement, setup, restart, False)
+    r = kill_row(out, setup, node)
+    step(f"kill {where} {node} {restart} {r}")
+    lost = "-" if r["lost_wall_s"] is None else f"{1e3 * r['lost_wall_s']:.0f} ms"
+    if r["restarts"]:
+        rs = r["restarts"][0]
+        verdict = (f"restarted at {rs.resumed_run_s:.3f} s; first command applied "
+                   f"{r['cmd_gap_ticks']} tick{'s' * (r['cmd_gap_ticks'] != 1)} after "
+                   "the kill; exit 0")  # fmt: skip
+    else:
+        verdict = f"run reports {', '.join(r['dead']) or 'nothing'}; exit 1"
+    last = "-" if r["last_s"] is None else f"{r['last_s']:.3f}"
+    return (
+        f"| {where} | {node}{' with --restart' if restart else ''} | {r['kill_s']:.3f} | "
+        f"{last} | {lost} | {verdict} | {r['ticks']} | {r['hold_ticks']} | "
+        f"{'yes' if r['collided'] else 'no'} | {r['min_gap']:.3f} |"
+    )
 
 
 KILLS_INTRO = """CAN udp_multicast, speed 0.5, paper-dos shortened to {seconds:g} s with its DoS; the
 supervisor sends SIGKILL at {kill_at:g} s run time. Journals are flushed every
 `bus.flush_interval_s` (0.1 s wall time): *lost* is the wall time between the node's last journal
 record and its kill, which must stay under one flush interval plus one period. A killed node's
-arrays stop; the run log keeps everything the other nodes wrote."""
+arrays stop; the run log keeps everything the other nodes wrote. *placement* says which nodes
+shared a process (docs/runtime.md): a kill kills the process, with every node it hosts
+(`vehicle`: a vehicle's plant and controller; `side`: every node of a bus side), and a
+restart replaces a controller's own process, so `--restart` runs at `node` only."""
 
 SOAK_WHY = """Why the earlier soaks collided, and why these do not: of the soak's faults, only
 the corrupt-state one on vehicle 5 denies a vehicle its own state (0.02-0.08 s every 3 s on
@@ -350,6 +377,9 @@ class Campaign:
         One of :data:`SECTIONS`, or ``None``: all.
     transports
         Redo the fault tables of these transports only (``None``: all).
+    placements
+        Placements the process faults run in (``auto``: the one ``[[kills]]`` make,
+        ``node``).
     """
 
     out: Path
@@ -358,13 +388,15 @@ class Campaign:
     soak_minutes_zenoh: float = 10.0
     only: str | None = None
     transports: tuple[str, ...] | None = None
+    placements: tuple[str, ...] = ("auto",)
 
     def runs(self) -> int:
         """How many runs the campaign makes (for a progress bar)."""
         redo = [t for t in TRANSPORTS if not self.transports or t[1] in self.transports]
         return (len(redo) * (len(COMMAND_FAULTS) + len(STATE_FAULTS) + 1)
                 * (self.only in (None, "faults"))
-                + len(KILLS) * (self.only in (None, "kills"))
+                + sum(1 for p in self.placements for _, rs in KILLS
+                      if not rs or p in ("auto", "node")) * (self.only in (None, "kills"))
                 + 2 * (self.only in (None, "soak")))  # fmt: skip
 
 
@@ -420,7 +452,7 @@ def regenerate(
                 + "\n\n"
                 + kills
                 + "\n\n"
-                + kills_section(c.seconds, step)
+                + kills_section(c.seconds, step, c.placements)
             )
         else:
             kills = keep("Process faults")

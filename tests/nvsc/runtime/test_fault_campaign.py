@@ -26,13 +26,13 @@ def faults(link: str, modes: list[str]) -> str:
 
 
 def run(tmp: Path, sets: list[str], iface: str = "virtual", speed: float = 0.5,
-        seconds: float = 2.0) -> tuple[RunOutcome, RunSetup]:  # fmt: skip
+        seconds: float = 2.0, placement: str = "auto") -> tuple[RunOutcome, RunSetup]:  # fmt: skip
     base = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]",
             "dos.links=[]"]  # fmt: skip
     sc = load_scenario("paper-dos", [*base, *sets], env={})
     setup = build_setup(sc)
     sup = Supervisor(setup, dump_toml(sc), BusSpec.local("can", iface), speed=speed,
-                     threads=iface == "virtual", workdir=tmp)  # fmt: skip
+                     threads=iface == "virtual", workdir=tmp, placement=placement)  # fmt: skip
     out = sup.run()
     assert out.merged is not None and not out.dead, out.dead
     return out, setup
@@ -130,14 +130,20 @@ def test_state_faults_on_the_in_process_bus(tmp_path: Path) -> None:
     assert lk["state/2"]["invalid_by_reason"]["crc"] >= 90
 
 
-def test_faults_of_every_kind_in_a_multi_process_run(tmp_path: Path, key_file: str) -> None:
-    """udp_multicast, separate processes: a mix of command and state faults with the MAC."""
+@pytest.mark.parametrize("placement", ["side", "vehicle", "node"])
+def test_faults_of_every_kind_in_a_multi_process_run(
+    tmp_path: Path, key_file: str, placement: str
+) -> None:
+    """udp_multicast, separate processes (in every placement: which nodes share one): a mix
+    of command and state faults with the MAC."""
     sets = ['faults=[{mode="corrupt", vehicle=1, ' + WIN + '}, {mode="forge", forge="valid", '
             f"vehicle=2, {WIN}}}, {{mode=\"replay\", vehicle=3, link=\"state\", {WIN}}}, "
             f'{{mode="forge", forge="counter", vehicle=4, link="state", {WIN}}}, '
             f'{{mode="flood", flood_frames=10, vehicle=5, {WIN}}}]',
             "e2e.mac=true", f'e2e.mac_key_file="{key_file}"']  # fmt: skip
-    out, setup = run(tmp_path, sets, iface="udp_multicast", speed=0.5, seconds=3.0)
+    out, setup = run(tmp_path, sets, iface="udp_multicast", speed=0.5, seconds=3.0,
+                     placement=placement)  # fmt: skip
+    assert json.loads((tmp_path / "run.json").read_text())["placement"] == placement
     check_nothing_invalid_used(out, setup, collision_free=False)
     lk = out.merged.bus["links"]
     assert lk["command/1"]["invalid_by_reason"]["crc"] >= 90
