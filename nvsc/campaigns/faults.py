@@ -446,14 +446,9 @@ def regenerate(
             faults = keep("Faults and attacks")
         if c.only in (None, "kills"):
             t_k = time.time()
+            table = kills_section(c.seconds, step, c.placements)  # before its timing line
             kills = KILLS_INTRO.format(seconds=c.seconds, kill_at=KILL_AT_S)
-            kills = (
-                measured(t_k, "--only kills")
-                + "\n\n"
-                + kills
-                + "\n\n"
-                + kills_section(c.seconds, step, c.placements)
-            )
+            kills = measured(t_k, "--only kills") + "\n\n" + kills + "\n\n" + table
         else:
             kills = keep("Process faults")
     # Written before the soak too, so that a long soak that fails loses nothing else.
