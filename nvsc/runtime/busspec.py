@@ -29,7 +29,7 @@ import socket
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from nvsc.errors import TransportError
+from nvsc.errors import ConfigError, TransportError
 from scenarios.schema import BUS_LAYOUTS
 from transport.base import Transport, open_transport
 
@@ -317,12 +317,17 @@ class BusSpec:
 
     @classmethod
     def from_json(cls, text: str) -> BusSpec:
-        """Inverse of :meth:`to_json`."""
-        d = json.loads(text)
-        for k in ("can_channels", "can_ports", "zenoh_connect", "zenoh_listen"):
-            d[k] = tuple(d[k])
-        d["can_id_map"] = tuple((int(a), int(b)) for a, b in d.get("can_id_map", ()))
-        return cls(**d)
+        """Inverse of :meth:`to_json`; anything else is a one-line :class:`ConfigError`
+        (``--bus-json``: what a supervisor passes its nodes)."""
+        try:
+            d = json.loads(text)
+            for k in ("can_channels", "can_ports", "zenoh_connect", "zenoh_listen"):
+                d[k] = tuple(d[k])
+            d["can_id_map"] = tuple((int(a), int(b)) for a, b in d.get("can_id_map", ()))
+            return cls(**d)
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            why = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
+            raise ConfigError("--bus-json", "", f"not a bus spec of nvsc run ({why})") from exc
 
     def with_dbc(self, dbc: str) -> BusSpec:
         """This spec with the identifier map of the ``bus.dbc`` override ``dbc`` (if any)."""

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
-from nvsc.errors import TransportError
+from nvsc.errors import ConfigError, TransportError
 from nvsc.runtime.busspec import LAYOUTS, BusSpec, side_of, vehicle_of
+from scenarios import dump_toml, load_scenario
 from scenarios.schema import BusCfg
 from transport import ids
 from transport.base import open_transport
@@ -100,3 +103,27 @@ def test_a_dbc_move_of_one_vehicles_message_applies_on_its_channel():
                                                    (ids.COMMAND.base_id, 0x123))})  # fmt: skip
     assert moved.can_config("ctrl/1")["id_map"][ids.COMMAND.can_id(1)] == 0x401
     assert moved.can_config("ctrl/2")["id_map"][ids.COMMAND.can_id(2)] == 0x123
+
+
+@pytest.mark.parametrize("text", ["garbage", "[]", '{"transport": "can"}', '{"x": 1}', "null"])
+def test_a_bad_bus_json_is_a_one_line_error(text: str) -> None:
+    with pytest.raises(ConfigError, match=r"--bus-json.*not a bus spec of nvsc run"):
+        BusSpec.from_json(text)
+
+
+def test_the_node_server_refuses_a_bad_bus_json_in_one_line(tmp_path: Path) -> None:
+    """``nvsc node-server`` (started by the supervisor, never by hand) still answers bad
+    arguments as every command does."""
+    import socket
+    import subprocess
+    import sys
+
+    toml = tmp_path / "s.toml"
+    toml.write_text(dump_toml(load_scenario("paper-dos", (), env={})))
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    with a, b:
+        r = subprocess.run([sys.executable, "-m", "nvsc_cli", "node-server", str(toml),
+                            "--bus-json", "garbage", "--fd", str(b.fileno())],
+                           pass_fds=(b.fileno(),), capture_output=True, text=True)  # fmt: skip
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "--bus-json" in lines[0], r.stderr
