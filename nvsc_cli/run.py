@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import signal
 import sys
@@ -686,28 +685,15 @@ def _node_server(scenario_toml: str, bus_json: str, fd: int) -> None:
 
     from nvsc.runtime import forkserver
     from nvsc.runtime.busspec import BusSpec
-    from nvsc.runtime.nodes import warm_up
     from nvsc.setup import build_setup
     from nvsc_cli.main import main as cli_main
     from scenarios import load_scenario
-    from transport.base import open_transport  # noqa: F401  (imports every transport)
 
     try:
         sock = socket.socket(fileno=fd)
     except OSError as exc:
         raise ConfigError("--fd", "", f"{fd}: not a socket ({exc.strerror})") from exc
-    bus = BusSpec.from_json(bus_json)
-    if bus.transport == "can":
-        import importlib
-
-        # python-can imports an interface's module when a bus of it opens: now, once.
-        with contextlib.suppress(ImportError):
-            importlib.import_module(f"can.interfaces.{bus.can_interface}")
-    warm_up(build_setup(load_scenario(scenario_toml)))
-    import gc
-
-    gc.collect()
-    gc.freeze()  # shared with every child, copy-on-write: the collector must not touch it
+    forkserver.preload(build_setup(load_scenario(scenario_toml)), BusSpec.from_json(bus_json))
 
     def run_child(argv: list[str]) -> int:
         sys.argv = argv

@@ -521,7 +521,7 @@ class StateReceiver:
         if len(parked) < 2 * RATE_FACTOR:
             parked.append(_Parked(c, failed=bool(macs) or st.tick in self._authed[j],
                                   old=tick < expect_tick - self.max_late))  # fmt: skip
-        else:  # a flood of pairs for one tick: the rate check raises the alert
+        else:  # more pairs of one tick than a source sends: dropped as forgeries
             link.forged()
         return None
 

@@ -278,18 +278,21 @@ def faults_section(
     return tables, all_zero, collided, no_mac
 
 
+def kill_cases(placements: Sequence[str]) -> list[tuple[str, str, bool]]:
+    """``(placement, node, restart)`` of every kill run: :data:`KILLS` in each placement,
+    ``--restart`` only where it can run (a controller's own process: ``node``, or ``auto``)."""
+    return [
+        (p, node, rs) for p in placements for node, rs in KILLS if not rs or p in ("auto", "node")
+    ]
+
+
 def kills_section(
     seconds: float, step: Callable[[str], None], placements: Sequence[str] = ("auto",)
 ) -> str:
     """The process-fault table: every kill of :data:`KILLS` in every placement (``auto``:
     ``node``, as ``[[kills]]`` make it; ``--restart`` needs ``node``, so its rows are in
     ``node`` only)."""
-    rows = []
-    for placement in placements:
-        for node, restart in KILLS:
-            if restart and placement not in ("auto", "node"):
-                continue
-            rows.append(_kill_row_text(seconds, step, placement, node, restart))
+    rows = [_kill_row_text(seconds, step, p, node, rs) for p, node, rs in kill_cases(placements)]
     return ("| placement | node killed (SIGKILL) | at run time (s) | its journal's last record "
             "(run time, s) | lost (wall time) | verdict | ticks in the run log | plant hold "
             "ticks (all) | collision | min gap (m) |\n"
@@ -395,8 +398,7 @@ class Campaign:
         redo = [t for t in TRANSPORTS if not self.transports or t[1] in self.transports]
         return (len(redo) * (len(COMMAND_FAULTS) + len(STATE_FAULTS) + 1)
                 * (self.only in (None, "faults"))
-                + sum(1 for p in self.placements for _, rs in KILLS
-                      if not rs or p in ("auto", "node")) * (self.only in (None, "kills"))
+                + len(kill_cases(self.placements)) * (self.only in (None, "kills"))
                 + 2 * (self.only in (None, "soak")))  # fmt: skip
 
 

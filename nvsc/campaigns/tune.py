@@ -123,9 +123,8 @@ class Score:
 
     def value(self) -> float:
         """The score (lower is better)."""
-        err = self.dos_error_v1_m if math.isfinite(self.dos_error_v1_m) else 1e6
         return (W_UNSAFE * self.unsafe + W_TARGET * self.targets_missed
-                + W_CONDITIONS * self.conditions_failed + min(err, 1e6))  # fmt: skip
+                + W_CONDITIONS * self.conditions_failed + min(self.dos_error_v1_m, 1e6))  # fmt: skip
 
     def add(self, scenario: str, seed: int, m: dict[str, Any] | None, conds: list[Any]) -> None:
         """Fold in one run's metrics (``None``: it could not run) and theorem conditions."""
@@ -302,18 +301,26 @@ def _counted(study: Any) -> int:
     return sum(t.state in done for t in study.get_trials(deepcopy=False))
 
 
-def _work(cfg: TuneConfig, worker: int) -> None:
-    """One worker: trials until the study has ``cfg.trials`` complete or pruned ones."""
+def _run_trials(
+    study: Any, cfg: TuneConfig, after: Callable[[Any, Any], None] | None = None
+) -> None:
+    """Trials until ``study`` has ``cfg.trials`` complete or pruned ones (counted over every
+    process that shares it); ``after(study, trial)`` after each."""
     import optuna
 
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    study = open_study(cfg, worker)
     stop = optuna.study.MaxTrialsCallback(
         cfg.trials, states=(optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
     )
     left = cfg.trials - _counted(study)
     if left > 0:
-        study.optimize(_objective(cfg), n_trials=left, callbacks=[stop], catch=())
+        study.optimize(_objective(cfg), n_trials=left, catch=(),
+                       callbacks=[stop] + ([after] if after is not None else []))  # fmt: skip
+
+
+def _work(cfg: TuneConfig, worker: int) -> None:
+    """One worker process of a study with ``jobs > 1``."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    _run_trials(open_study(cfg, worker), cfg)
 
 
 def tune(cfg: TuneConfig, progress: Callable[[int, int], None] | None = None) -> Any:
@@ -324,20 +331,11 @@ def tune(cfg: TuneConfig, progress: Callable[[int, int], None] | None = None) ->
     """
     study = open_study(cfg)  # creates it (and trial 0) before any worker joins
     if cfg.jobs <= 1:
-        import optuna
-
-        def tick(st: Any, _t: Any) -> None:
-            if progress is not None:
-                progress(_counted(st), cfg.trials)
-
-        stop = optuna.study.MaxTrialsCallback(
-            cfg.trials, states=(optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
-        )
-        left = cfg.trials - _counted(study)
-        if progress is not None:
+        if progress is None:
+            _run_trials(study, cfg)
+        else:
             progress(_counted(study), cfg.trials)
-        if left > 0:
-            study.optimize(_objective(cfg), n_trials=left, callbacks=[stop, tick], catch=())
+            _run_trials(study, cfg, lambda st, _t: progress(_counted(st), cfg.trials))
         return study
     import multiprocessing as mp
 

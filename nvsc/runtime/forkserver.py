@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import importlib
 import json
 import os
 import selectors
@@ -36,13 +37,18 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from nvsc.errors import NvscError
+
+if TYPE_CHECKING:
+    from nvsc.runtime.busspec import BusSpec
+    from nvsc.setup import RunSetup
 
 #: Largest message (bytes): a request carries a node's command line and environment.
 MAX_MESSAGE = 1 << 20
@@ -94,6 +100,26 @@ def _send(sock: socket.socket, msg: dict[str, Any], fds: list[int] | None = None
 # -- the server ------------------------------------------------------------------------
 
 
+def preload(setup: RunSetup, bus: BusSpec) -> None:
+    """What the server does once so that no child has to: import the run's transport (and
+    python-can's interface module, which it imports when a bus of it opens), warm the
+    run's kernels and codecs, and take what it holds out of the cyclic collector (a
+    collection would write to every shared page and undo the copy-on-write sharing)."""
+    import gc
+
+    from nvsc.runtime.nodes import warm_up
+
+    if bus.transport == "can":
+        importlib.import_module("transport.can_bus")
+        with contextlib.suppress(ImportError):
+            importlib.import_module(f"can.interfaces.{bus.can_interface}")
+    else:
+        importlib.import_module("transport.zenoh_bus")
+    warm_up(setup)
+    gc.collect()
+    gc.freeze()
+
+
 def serve(sock: socket.socket, run_child: Callable[[list[str]], int]) -> None:
     """Serve fork requests on ``sock`` until the client closes it.
 
@@ -128,7 +154,7 @@ def serve(sock: socket.socket, run_child: Callable[[list[str]], int]) -> None:
                 if not data:
                     open_ = False
                     break
-                pid = _serve_one(sock, data, fds, run_child, (wake_r, wake_w))
+                pid = _serve_one(sock, data, fds, run_child, (wake_r, wake_w, sel.fileno()))
                 if pid is not None:
                     children.add(pid)
             _reap(sock, children)
@@ -168,7 +194,7 @@ def _reap(sock: socket.socket, children: set[int]) -> None:
 
 def _serve_one(
     sock: socket.socket, data: bytes, fds: list[int],
-    run_child: Callable[[list[str]], int], own: tuple[int, int],
+    run_child: Callable[[list[str]], int], own: tuple[int, ...],
 ) -> int | None:  # fmt: skip
     """Fork the child ``data`` asks for; its pid (``None``: the request was refused)."""
     try:
@@ -352,8 +378,6 @@ class ForkServer:
 
     def _orphans(self) -> None:
         """Mark the children of a server that died as ended (status 1) once they are."""
-        import time
-
         while True:
             with self._lock:
                 left = list(self._children.items())

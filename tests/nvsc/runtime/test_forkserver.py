@@ -57,10 +57,13 @@ def _server(tmp_path: Path, *extra: str) -> ForkServer:
 
 
 def _wait_for_text(path: Path, proc: object, text: str) -> None:
-    """Wait until ``path`` holds ``text`` (the child wrote it) or the child ended."""
+    """Wait until ``path`` holds ``text`` (the child wrote it) or the child ended; the
+    bound is a guard against hanging, not a claim of speed."""
     import time
 
+    give_up = time.monotonic() + 60.0
     while text not in path.read_text() and proc.poll() is None:  # type: ignore[attr-defined]
+        assert time.monotonic() < give_up, f"the child never wrote {text!r}"
         time.sleep(0.01)
 
 
