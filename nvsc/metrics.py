@@ -55,8 +55,9 @@ def collisions(
 def window_mask(setup: RunSetup, t_ns: NDArray[np.int64]) -> NDArray[np.bool_]:
     """Samples inside the evaluation window (default: the second half of the run).
 
-    A run cut short (a bus run whose plant died) that ends before the window starts is
-    evaluated over the second half of what it logged (``evaluation_window_s`` says so).
+    A run cut short (a bus run whose plant died) that ends before the window holds two
+    samples is evaluated over the second half of what it logged, at least its last two
+    samples (``evaluation_window_s`` says so): a rate of change needs two.
     """
     w = setup.scenario.metrics.window_s
     dur = setup.n_ticks * setup.period_ns
@@ -65,8 +66,8 @@ def window_mask(setup: RunSetup, t_ns: NDArray[np.int64]) -> NDArray[np.bool_]:
     else:
         t0, t1 = dur // 2, dur
     mask = (t_ns >= t0) & (t_ns <= t1)
-    if not mask.any() and len(t_ns):
-        mask = t_ns >= t_ns[len(t_ns) // 2]
+    if mask.sum() < 2 and len(t_ns):
+        mask = t_ns >= t_ns[max(0, min(len(t_ns) // 2, len(t_ns) - 2))]
     return mask
 
 

@@ -264,6 +264,13 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
             f"must be an integer multiple of timing.plant_step_s ({t.plant_step_s:g} s)",
             "timing.plant_step_s",
         )
+    if sc.scenario.duration_s < 2 * t.control_period_s - 1e-12:
+        # Every metric of a run is over at least two ticks (a rate of change needs two).
+        raise err(
+            "scenario.duration_s",
+            f"must be at least two control periods ({2 * t.control_period_s:g} s)",
+            "timing.control_period_s",
+        )
     n = sc.platoon.n_followers
     if sc.platoon.vehicles and len(sc.platoon.vehicles) != n:
         raise err(

@@ -71,3 +71,20 @@ def test_window_defaults_to_second_half(setup3):
     )
     m = window_mask(s2, s2.tick_ns)
     assert m.sum() == s2.n_ticks // 2
+
+
+@pytest.mark.parametrize("logged", [1, 2, 5, 200, 201])
+def test_a_run_cut_short_is_evaluated_over_two_samples_at_least(setup3, logged):
+    # A bus run whose plant died at the window's start logged one sample inside it: the
+    # chattering index of one sample is undefined, and a NaN has no JSON form in the log.
+    from nvsc.metrics import window_mask
+
+    t = setup3.tick_ns[:logged]
+    m = window_mask(setup3, t)
+    assert m.sum() >= min(2, logged)
+    assert m[-1]
+    inside = t >= setup3.tick_ns[setup3.n_ticks // 2]
+    if inside.sum() >= 2:
+        assert (m == inside).all()
+    u = np.random.default_rng(0).normal(size=(logged, 3))
+    assert np.isfinite(chattering_index(u[m])).all() == (logged >= 2)

@@ -144,3 +144,10 @@ def test_docs_scenarios_md_is_current():
     assert path.read_text() == render_markdown(), (
         "run: python -m scenarios.docs > docs/scenarios.md"
     )
+
+
+@pytest.mark.parametrize("duration", ["0.001", "0.01", "0.0199"])
+def test_a_run_shorter_than_two_control_periods_is_refused(duration):
+    with pytest.raises(ConfigError, match=r"scenario\.duration_s: must be at least two"):
+        load_scenario("paper-dos", [f"scenario.duration_s={duration}"], env={})
+    load_scenario("paper-dos", ["scenario.duration_s=0.02", "metrics.window_s=[]"], env={})
