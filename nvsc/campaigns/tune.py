@@ -339,6 +339,16 @@ def tune(cfg: TuneConfig, progress: Callable[[int, int], None] | None = None) ->
         return study
     import multiprocessing as mp
 
+    import optuna
+
+    # Enqueued trials (the default preset) run here, before the workers start: on SQLite,
+    # optuna's pop of a waiting trial is not atomic, and two workers took the same one
+    # ("Cannot tell a COMPLETE trial", optuna issue 4621).
+    waiting = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,))
+    if waiting and _counted(study) < cfg.trials:
+        study.optimize(_objective(cfg), n_trials=len(waiting), catch=())
+        if progress is not None:
+            progress(_counted(study), cfg.trials)
     ctx = mp.get_context("spawn")  # a clean interpreter each: no inherited SQLite handles
     procs = [ctx.Process(target=_work, args=(cfg, w), daemon=True) for w in range(cfg.jobs)]
     for p in procs:

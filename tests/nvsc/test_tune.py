@@ -120,6 +120,9 @@ def test_two_jobs_share_one_study(tmp_path: Path) -> None:
     assert a["trials"]["complete"] + a["trials"]["pruned"] >= 4
     st = optuna.load_study(study_name="nvsc-gains", storage=f"sqlite:///{tmp_path / 's.db'}")
     assert len({tuple(sorted(t.params.items())) for t in st.trials}) == len(st.trials)
+    # The enqueued default preset ran once, before the workers (two took it on SQLite).
+    assert [t.number for t in st.trials if t.user_attrs.get("preset") == "default"] == [0]
+    assert all(t.state.name in ("COMPLETE", "PRUNED") for t in st.trials)
 
 
 def test_a_study_of_other_seeds_is_not_resumed_silently(tmp_path: Path) -> None:
