@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -319,8 +320,40 @@ def neighbour_sums(
     varrho
         Shape parameter of ``Ebar``.
     """
-    ebar = e_all * np.tanh(varrho * e_all)
-    return alpha_rows @ e_all, alpha_rows @ ebar
+    ptr, cols, vals = sparse_rows(alpha_rows)
+    out_e = np.empty((len(ptr) - 1, 3))
+    out_eb = np.empty((len(ptr) - 1, 3))
+    sparse_neighbour_sums(ptr, cols, vals, np.ascontiguousarray(e_all, dtype=np.float64),
+                          float(varrho), out_e, out_eb)  # fmt: skip
+    return out_e, out_eb
+
+
+def sparse_rows(
+    alpha_rows: NDArray[np.float64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """The nonzero entries of adjacency rows ``(n, N+1)`` as compressed rows
+    ``(row pointers (n+1,), columns, weights)``, columns ascending."""
+    rows, cols = np.nonzero(alpha_rows)
+    ptr = np.zeros(alpha_rows.shape[0] + 1, np.int64)
+    np.cumsum(np.bincount(rows, minlength=alpha_rows.shape[0]), out=ptr[1:])
+    return ptr, cols.astype(np.int64), np.ascontiguousarray(alpha_rows[rows, cols], np.float64)
+
+
+@njit(cache=True)
+def sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, out_e, out_eb):  # pragma: no cover
+    """:func:`neighbour_sums` over compressed rows (:func:`sparse_rows`), written to
+    ``out_e`` and ``out_eb`` (n, 3): a sparse graph of N followers costs O(edges), and the
+    simulation and the whole-run kernel add in the same order (bit for bit)."""
+    for i in range(ptr.shape[0] - 1):
+        for r in range(3):
+            acc_e = 0.0
+            acc_b = 0.0
+            for q in range(ptr[i], ptr[i + 1]):
+                v = e_all[cols[q], r]
+                acc_e += vals[q] * v
+                acc_b += vals[q] * (v * np.tanh(varrho * v))
+            out_e[i, r] = acc_e
+            out_eb[i, r] = acc_b
 
 
 def predict_heard(
@@ -524,6 +557,16 @@ class NvscState:
     ret_decay: NDArray[np.float64]
     started: bool = False
 
+    def arrays(self) -> tuple[NDArray[Any], ...]:
+        """The arrays in the order :func:`_tick` takes them (the same objects: updated in
+        place)."""
+        return (
+            self.xhat, self.eta, self.frozen, self.uhat_frozen, self.x_prev, self.u_d_prev,
+            self.ring_eta, self.ring_uhat, self.ring_ud, self.ring_seq, self.stale, self.lump,
+            self.uh_cmd_last, self.u_cmd_prev, self.eo_hold, self.x_meas, self.ret_off,
+            self.ret_decay, self.lump_n,
+        )  # fmt: skip
+
 
 @dataclass(frozen=True)
 class TickInputs:
@@ -646,15 +689,19 @@ class NvscController:
         self.lump_gain = self.period_s / (LUMP_FILTER_S + self.period_s)
         self.observer_substeps = observer_substeps(design, self.period_s)
         self._all_fresh = np.ones(design.n, np.bool_)
-        self._flags = np.array(
-            [
-                design.config.estimator,
-                design.config.observer,
-                design.config.variable_structure,
-                design.config.freeze_on_attack,
-            ],
+        flags = np.array(
+            [cfg.estimator, cfg.observer, cfg.variable_structure, cfg.freeze_on_attack],
             dtype=np.bool_,
         )
+        d = design
+        #: The constants of :func:`_tick`, in its order (a whole-run kernel passes them on).
+        self.params = (
+            self.u_lo, self.u_hi,
+            d.a, d.a0, d.b, d.p, d.s, d.btp, d.g_ubar, d.g_obs, d.eps_g, d.delta,
+            d.centres, d.inv_scales, d.k_u, d.k_o, d.k_c,
+            1.0 / self.k_eta, float(cfg.leakage), 1.0 / cfg.boundary_layer, self.period_s,
+            int(self.observer_substeps), flags, float(cfg.stale_return_s), float(self.lump_gain),
+        )  # fmt: skip
 
     def initial_state(self, x: NDArray[np.float64]) -> NvscState:
         """State before the first tick: observer at the first measurement, weights zero."""
@@ -683,9 +730,7 @@ class NvscController:
 
     def step(self, state: NvscState, inp: TickInputs) -> TickOutputs:
         """Compute this tick's command and advance ``state`` in place."""
-        d = self.design
-        cfg = d.config
-        n = d.n
+        n = self.design.n
         u = np.empty(n)
         e = np.empty((n, 3))
         eo = np.empty((n, 3))
@@ -697,17 +742,7 @@ class NvscController:
         _tick(
             inp.x, inp.x0, float(inp.f0), inp.nbr_e, inp.nbr_ebar,
             inp.attacked, inp.last_accepted, inp.u_applied, int(inp.seq), bool(state.started),
-            fresh, self.u_lo, self.u_hi,
-            d.a, d.a0, d.b, d.p, d.s, d.btp, d.g_ubar, d.g_obs, d.eps_g, d.delta,
-            d.centres, d.inv_scales, d.k_u, d.k_o, d.k_c,
-            1.0 / self.k_eta, cfg.leakage, 1.0 / cfg.boundary_layer, self.period_s,
-            self.observer_substeps, self._flags,
-            state.xhat, state.eta, state.frozen, state.uhat_frozen, state.x_prev,
-            state.u_d_prev, state.ring_eta, state.ring_uhat, state.ring_ud, state.ring_seq,
-            state.stale, state.lump, state.uh_cmd_last, state.u_cmd_prev, state.eo_hold,
-            state.x_meas,
-            state.ret_off, state.ret_decay, cfg.stale_return_s, self.lump_gain, state.lump_n,
-            u, e, eo, fhat, uhat, u_d, predicted,
+            fresh, self.params, state.arrays(), u, e, eo, fhat, uhat, u_d, predicted,
         )  # fmt: skip
         state.started = True
         return TickOutputs(u, e, eo, fhat, uhat, u_d, state.frozen | predicted, predicted)
@@ -726,14 +761,17 @@ def _fhat(x, eta, centres, inv_scales):  # pragma: no cover - jitted
 @njit(cache=True)
 def _tick(
     x, x0, f0, nbr_e, nbr_ebar, attacked, last_accepted, u_applied, seq, started,
-    own_fresh, u_lo, u_hi,
-    a, a0, b, p, s, btp, g_ubar, g_obs, eps_g, delta, centres, inv_scales, k_u, k_o, k_c,
-    inv_k_eta, leakage, inv_phi, period, n_obs, flags,
-    xhat, eta, frozen, uhat_frozen, x_prev, u_d_prev, ring_eta, ring_uhat, ring_ud, ring_seq,
-    stale, lump, uh_cmd_last, u_cmd_prev, eo_hold, x_meas, ret_off, ret_decay, ret_tau,
-    lump_gain, lump_n,
+    own_fresh, params, st,
     u_out, e_out, eo_out, fhat_out, uhat_out, u_d_out, predicted_out,
 ):  # pragma: no cover - jitted  # fmt: skip
+    """One tick of the controllers of ``x.shape[0]`` vehicles; ``params`` is
+    :attr:`NvscController.params`, ``st`` is :meth:`NvscState.arrays` (updated in place)."""
+    (u_lo, u_hi, a, a0, b, p, s, btp, g_ubar, g_obs, eps_g, delta, centres, inv_scales,
+     k_u, k_o, k_c, inv_k_eta, leakage, inv_phi, period, n_obs, flags, ret_tau,
+     lump_gain) = params  # fmt: skip
+    (xhat, eta, frozen, uhat_frozen, x_prev, u_d_prev, ring_eta, ring_uhat, ring_ud, ring_seq,
+     stale, lump, uh_cmd_last, u_cmd_prev, eo_hold, x_meas, ret_off, ret_decay,
+     lump_n) = st  # fmt: skip
     use_est, use_obs, use_vs, use_freeze = flags[0], flags[1], flags[2], flags[3]
     n = x.shape[0]
     m = centres.shape[1]

@@ -20,12 +20,18 @@ from numpy.typing import NDArray
 
 from controllers.nvsc import (
     NvscConfig,
+    _tick,
     heard_view,
+    sparse_neighbour_sums,
+    sparse_rows,
     view_sums,
 )
 from nvsc.setup import RunSetup
 from nvsc.tick import ControllerTick, PlantTick, Sums
+from plants import deadline
 from plants.deadline import DeadlineMonitor
+from plants.disturbance import multisine
+from plants.vehicle import rk4_advance
 from transport import quant
 
 
@@ -88,6 +94,7 @@ class SimResult:
     gap_min: NDArray[np.float64] | None = None  # (K, N)
     contact_ns: NDArray[np.int64] | None = None  # (N,)
     diverged: Divergence | None = None
+    kernel: bool = False  # every tick ran in one compiled call (:func:`_run_kernel`)
 
 
 #: ``advance(x, u, t0_s) -> x`` integrates the plants over one control period.
@@ -129,8 +136,23 @@ def divergence(
     u = np.ascontiguousarray(u, dtype=np.float64)
     lengths = setup.lengths[first_vehicle : first_vehicle + len(u)]
     code, i = _first_bound(x, u, gaps, lengths, mc.diverged_accel_mps2, mc.diverged_input_mps2)
+    return _divergence(setup, t_ns, code, i, x, u, gaps, first_vehicle)
+
+
+def _divergence(
+    setup: RunSetup,
+    t_ns: int,
+    code: int,
+    i: int,
+    x: NDArray[np.float64],
+    u: NDArray[np.float64],
+    gaps: NDArray[np.float64],
+    first_vehicle: int,
+) -> Divergence | None:
+    """The :class:`Divergence` of :func:`_first_bound`'s ``(code, row)``."""
     if code == 0:
         return None
+    mc = setup.scenario.metrics
     msg = (
         "non-finite state or input",
         f"gap {gaps[i] if len(gaps) else 0.0:.3g} m below minus a car length",
@@ -189,7 +211,96 @@ def _step_gaps(lead, p_sub, lengths_ahead, gap_out, first_neg_out):  # pragma: n
         first_neg_out[i] = first
 
 
-def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
+@njit(cache=True)
+def _eta_norms(eta, out):  # pragma: no cover - jitted
+    """The norm of each vehicle's estimator weights ``eta`` (n, 3, m), written to ``out``."""
+    for i in range(eta.shape[0]):
+        acc = 0.0
+        for r in range(eta.shape[1]):
+            for c in range(eta.shape[2]):
+                acc += eta[i, r, c] * eta[i, r, c]
+        out[i] = np.sqrt(acc)
+
+
+def kernel_unsupported(setup: RunSetup) -> str | None:
+    """Why ``setup`` runs tick by tick in Python rather than in the whole-run kernel
+    (``None``: it runs in the kernel)."""
+    if setup.scenario.bus.quantise:
+        return "bus.quantise"
+    if setup.state_blocked().any() or setup.state_blocked_for():
+        return "attacks on state links"
+    if setup.limits.active or setup.fallback is not None:
+        return "actuator limits or the fallback"
+    return None
+
+
+@njit(cache=True)
+def _run_kernel(
+    t_ns, lx, lf0, lead_sub, x, attacked, ptr, cols, vals, delta, varrho, params, st,
+    mon, action, substitute, dist, sub_t, plant, h, h_ns, lengths_ahead, lengths_own,
+    a_max, u_max,
+    xs, u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm,
+    gap_min, contact_ns,
+):  # pragma: no cover - jitted  # fmt: skip
+    """The closed loop of :func:`simulate` for every tick in one call (Python out of the
+    loop): the same tick functions in the same order, for the runs
+    :func:`kernel_unsupported` admits. Returns ``(ticks run, bound code, row)`` of
+    :func:`_first_bound` (code 0: ran to the end)."""
+    n = x.shape[0]
+    n_sub = sub_t.shape[0]
+    deadline_ns, last_rx, u_last, last_seq, timed_out, since = mon
+    no_rev, tau, k_drag, k_mech, f_roll, gp, gr = plant
+    use_dist, amp, omega, phase, namp, nomega, nphase = dist
+    e_all = np.zeros((n + 1, 3))
+    nbr_e = np.empty((n, 3))
+    nbr_eb = np.empty((n, 3))
+    fresh = np.ones(n, np.bool_)
+    u_prev = np.zeros(n)
+    received = np.empty(n, np.bool_)
+    seqs = np.empty(n, np.int64)
+    w = np.zeros((n_sub, n))
+    tt = np.empty(n_sub)
+    p_sub = np.empty((n_sub, n))
+    first_neg = np.empty(n, np.int64)
+    st_frozen = st[2]
+    st_eta = st[1]
+    for k in range(t_ns.shape[0]):
+        x0 = lx[k]
+        for i in range(n):
+            for r in range(3):
+                e_all[i + 1, r] = x[i, r] - x0[r] - delta[i, r]
+        sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, nbr_e, nbr_eb)
+        xs[k] = x
+        _tick(x, x0, lf0[k], nbr_e, nbr_eb, timed_out, last_seq, u_prev, k, k > 0, fresh,
+              params, st, u_cmd[k], es[k], eos[k], fhat[k], uhat[k], u_d[k], predicted[k])  # fmt: skip
+        for i in range(n):
+            received[i] = not attacked[k, i]
+            seqs[i] = k
+        deadline.update(t_ns[k], received, u_cmd[k], seqs, deadline_ns, action, substitute,
+                        last_rx, u_last, last_seq, timed_out, since, u_app[k])  # fmt: skip
+        for i in range(n):
+            hold[k, i] = timed_out[i]
+            frozen[k, i] = st_frozen[i] or predicted[k, i]
+        _eta_norms(st_eta, eta_norm[k])
+        if use_dist:
+            for j in range(n_sub):
+                tt[j] = t_ns[k] * 1e-9 + sub_t[j]
+            w = multisine(tt, amp, omega, phase, namp, nomega, nphase)
+        rk4_advance(x, p_sub, no_rev, u_app[k], w, h, tau, k_drag, k_mech, f_roll, gp, gr)
+        _step_gaps(lead_sub[k], p_sub, lengths_ahead, gap_min[k], first_neg)
+        for i in range(n):
+            if first_neg[i] >= 0 and contact_ns[i] < 0:
+                contact_ns[i] = t_ns[k] + (first_neg[i] + 1) * h_ns
+            u_prev[i] = u_app[k, i]
+        code, row = _first_bound(x, u_app[k], gap_min[k], lengths_own, a_max, u_max)
+        if code != 0:
+            return k + 1, code, row
+    return t_ns.shape[0], 0, -1
+
+
+def simulate(
+    setup: RunSetup, advance: Advance | None = None, kernel: bool | None = None
+) -> SimResult:
     """Run the closed loop of ``setup`` over its whole duration, or until it diverges.
 
     Parameters
@@ -200,6 +311,11 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
         Replaces the fixed-step RK4 plant integration over each control period (the
         benchmark passes scipy's ``solve_ivp`` here); ``None`` for the default. Gaps are
         then checked at the control ticks only.
+    kernel
+        Run every tick in one compiled call (:func:`_run_kernel`); ``None``: wherever
+        :func:`kernel_unsupported` allows it; ``False``: tick by tick from Python (the same
+        tick functions: the results are equal bit for bit); ``True`` where it is not
+        supported is a ValueError.
     """
     n, k_ticks, n_sub = setup.n, setup.n_ticks, setup.n_sub
     pc = setup.scenario.plant
@@ -260,60 +376,95 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
     lead_sub.reshape(-1)[len(steps) :] = lx_full[-1, 0]
     div: Divergence | None = None
     k_end = k_ticks
+    why_not = "a custom integrator (advance)" if advance is not None else kernel_unsupported(setup)
+    if kernel and why_not is not None:
+        raise ValueError(f"the whole-run kernel does not run {why_not}")
+    use_kernel = why_not is None and kernel is not False
     wall0 = time.perf_counter()
-    for k in range(k_ticks):
-        x0 = lx_seen[k]
-        if any_blocked or quantise:
-            heard = ~blocked[k] if any_blocked else slice(None)
-            x_seen[heard] = quant.state(x[heard]) if quantise else x[heard]
-            hold_seen[heard] = monitor.timed_out[heard]
-            seq_seen[heard] = monitor.last_seq[heard]
-            u_prev_seen[heard] = quant.applied(u_prev[heard]) if quantise else u_prev[heard]
-            inp = (x_seen, hold_seen, seq_seen, u_prev_seen)
-        else:  # the controllers hear exactly the plants: no copies in the common case
-            inp = (x, monitor.timed_out, monitor.last_seq, u_prev)
-        x_heard[0] = x0
-        x_heard[1:] = inp[0]
-        age = None
-        if any_blocked:
-            heard_tick[1:][heard] = k
-            heard_tick[0] = k
-            age = k - heard_tick
-        sums = core.sums(x_heard, age)
-        if one_receiver is not None:
-            inp, sums = one_receiver.apply(k, heard_tick, x_heard, inp, sums)
-        u_sent, out = core.step(state, k, inp[0], lf0_seen[k], sums, inp[1], inp[2], inp[3])
-        applied = monitor.update(int(t_ns[k]), ~attacked[k], u_sent, k)
-        if plant.act is not None:
-            ahead = np.concatenate([lx[k : k + 1], x[:-1]])
-            applied = plant.actuate(k, applied, monitor.timed_out, x, ahead)
-        xs[k] = x
-        u_cmd[k] = u_sent
-        u_app[k] = applied
-        hold[k] = monitor.timed_out
-        frozen[k] = out.frozen
-        predicted[k] = out.predicted
-        es[k] = out.e
-        eos[k] = out.eo
-        fhat[k] = out.fhat
-        uhat[k] = out.uhat
-        u_d[k] = out.u_d
-        eta_norm[k] = np.sqrt(np.einsum("nlm,nlm->n", state.eta, state.eta))
-        if advance is None:
-            x = plant.advance(x, applied, int(t_ns[k]), p_sub)
-            # The plant steps of (t_k, t_k+1]; t_k itself closed the period before.
-            _step_gaps(lead_sub[k], p_sub, lengths_ahead, gap_min[k], first_neg)
-        else:
-            x = advance(x, applied, t_ns[k] * 1e-9)
-            _step_gaps(lead_sub[k, -1:], x[None, :, 0], lengths_ahead, gap_min[k], first_neg)
-        touch = (first_neg >= 0) & (contact_ns < 0)
-        if touch.any():
-            contact_ns[touch] = t_ns[k] + (first_neg[touch] + 1) * setup.h_ns
-        u_prev = applied
-        div = divergence(setup, int(t_ns[k]), x, applied, gap_min[k])
-        if div is not None:
-            k_end = k + 1
-            break
+    if use_kernel:
+        mc = setup.scenario.metrics
+        dist = setup.disturbance
+        dist_args = (
+            (True, dist.amplitude, float(dist.omega), dist.phase, dist.noise_amp,
+             dist.noise_omega, dist.noise_phase)
+            if dist is not None
+            else (False, np.zeros(n), 0.0, np.zeros(n), np.zeros((n, 1)), np.zeros((n, 1)),
+                  np.zeros((n, 1)))
+        )  # fmt: skip
+        pl = setup.platoon
+        k_end, code, row = _run_kernel(
+            t_ns, np.ascontiguousarray(lx), np.ascontiguousarray(lf0), lead_sub, x,
+            np.ascontiguousarray(attacked), *sparse_rows(core.alpha_rows), setup.delta,
+            float(core.varrho), core.ctrl.params, state.arrays(),
+            (int(monitor.deadline_ns), monitor.last_rx_ns, monitor.u_last, monitor.last_seq,
+             monitor.timed_out, monitor.timeout_since_ns),
+            deadline.ACTIONS.index(monitor.action), float(monitor.substitute), dist_args,
+            plant.sub_t, (bool(pl.no_reverse), pl.tau, pl.k_drag, pl.k_mech, pl.f_roll,
+                          pl.road.positions_m, pl.road.grades_rad),
+            float(plant.h_s), int(setup.h_ns), lengths_ahead,
+            np.ascontiguousarray(setup.lengths[1 : n + 1]),
+            float(mc.diverged_accel_mps2), float(mc.diverged_input_mps2),
+            xs, u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm,
+            gap_min, contact_ns,
+        )  # fmt: skip
+        if code:
+            last = k_end - 1
+            div = _divergence(setup, int(t_ns[last]), code, row, x, u_app[last],
+                              gap_min[last], 1)  # fmt: skip
+    else:
+        for k in range(k_ticks):
+            x0 = lx_seen[k]
+            if any_blocked or quantise:
+                heard = ~blocked[k] if any_blocked else slice(None)
+                x_seen[heard] = quant.state(x[heard]) if quantise else x[heard]
+                hold_seen[heard] = monitor.timed_out[heard]
+                seq_seen[heard] = monitor.last_seq[heard]
+                u_prev_seen[heard] = quant.applied(u_prev[heard]) if quantise else u_prev[heard]
+                inp = (x_seen, hold_seen, seq_seen, u_prev_seen)
+            else:  # the controllers hear exactly the plants: no copies in the common case
+                inp = (x, monitor.timed_out, monitor.last_seq, u_prev)
+            x_heard[0] = x0
+            x_heard[1:] = inp[0]
+            age = None
+            if any_blocked:
+                heard_tick[1:][heard] = k
+                heard_tick[0] = k
+                age = k - heard_tick
+            sums = core.sums(x_heard, age)
+            if one_receiver is not None:
+                inp, sums = one_receiver.apply(k, heard_tick, x_heard, inp, sums)
+            u_sent, out = core.step(state, k, inp[0], lf0_seen[k], sums, inp[1], inp[2], inp[3])
+            applied = monitor.update(int(t_ns[k]), ~attacked[k], u_sent, k)
+            if plant.act is not None:
+                ahead = np.concatenate([lx[k : k + 1], x[:-1]])
+                applied = plant.actuate(k, applied, monitor.timed_out, x, ahead)
+            xs[k] = x
+            u_cmd[k] = u_sent
+            u_app[k] = applied
+            hold[k] = monitor.timed_out
+            frozen[k] = out.frozen
+            predicted[k] = out.predicted
+            es[k] = out.e
+            eos[k] = out.eo
+            fhat[k] = out.fhat
+            uhat[k] = out.uhat
+            u_d[k] = out.u_d
+            _eta_norms(state.eta, eta_norm[k])
+            if advance is None:
+                x = plant.advance(x, applied, int(t_ns[k]), p_sub)
+                # The plant steps of (t_k, t_k+1]; t_k itself closed the period before.
+                _step_gaps(lead_sub[k], p_sub, lengths_ahead, gap_min[k], first_neg)
+            else:
+                x = advance(x, applied, t_ns[k] * 1e-9)
+                _step_gaps(lead_sub[k, -1:], x[None, :, 0], lengths_ahead, gap_min[k], first_neg)
+            touch = (first_neg >= 0) & (contact_ns < 0)
+            if touch.any():
+                contact_ns[touch] = t_ns[k] + (first_neg[touch] + 1) * setup.h_ns
+            u_prev = applied
+            div = divergence(setup, int(t_ns[k]), x, applied, gap_min[k])
+            if div is not None:
+                k_end = k + 1
+                break
     wall = time.perf_counter() - wall0
     cut = slice(0, k_end)
     xs_c = xs[cut]
@@ -345,6 +496,7 @@ def simulate(setup: RunSetup, advance: Advance | None = None) -> SimResult:
         gap_min=gap_min[cut],
         contact_ns=contact_ns,
         diverged=div,
+        kernel=use_kernel,
     )
 
 

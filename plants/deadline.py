@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 ACTIONS = ("hold", "zero", "substitute", "fallback")
@@ -91,15 +92,15 @@ class DeadlineMonitor:
         seq
             Their counters.
         """
-        self.last_rx_ns[received] = t_ns
-        self.u_last[received] = u[received]
-        self.last_seq[received] = seq if np.isscalar(seq) else np.asarray(seq)[received]
-        self.timed_out[received] = False
-        self.timeout_since_ns[received] = -1
-        late = (t_ns - self.last_rx_ns >= self.deadline_ns) & ~self.timed_out
-        self.timed_out |= late
-        self.timeout_since_ns[late] = t_ns
-        return self.applied()
+        n = len(self.u_last)
+        seqs = np.full(n, seq, np.int64) if np.isscalar(seq) else np.asarray(seq, np.int64)
+        out = np.empty(n)
+        update(
+            int(t_ns), np.asarray(received, np.bool_), np.asarray(u, np.float64), seqs,
+            self.deadline_ns, ACTIONS.index(self.action), self.substitute, self.last_rx_ns,
+            self.u_last, self.last_seq, self.timed_out, self.timeout_since_ns, out,
+        )  # fmt: skip
+        return out
 
     def declare_timeout(self, t_ns: int, i: int, u_hold: float) -> None:
         """Treat plant ``i``'s link as timed out from ``t_ns`` on (an attacked link), with
@@ -117,3 +118,30 @@ class DeadlineMonitor:
             return self.u_last.copy()
         value = 0.0 if self.action == "zero" else self.substitute
         return np.where(self.timed_out, value, self.u_last)
+
+
+@njit(cache=True)
+def update(
+    t_ns, received, u, seq, deadline_ns, action, substitute,
+    last_rx_ns, u_last, last_seq, timed_out, timeout_since_ns, out,
+):  # pragma: no cover - jitted  # fmt: skip
+    """:meth:`DeadlineMonitor.update` on its arrays (updated in place); ``action`` is the
+    index in :data:`ACTIONS`; the input to apply is written to ``out``. A whole-run kernel
+    calls it directly."""
+    for i in range(u_last.shape[0]):
+        if received[i]:
+            last_rx_ns[i] = t_ns
+            u_last[i] = u[i]
+            last_seq[i] = seq[i]
+            timed_out[i] = False
+            timeout_since_ns[i] = -1
+        if t_ns - last_rx_ns[i] >= deadline_ns and not timed_out[i]:
+            timed_out[i] = True
+            timeout_since_ns[i] = t_ns
+        # hold and fallback keep the last value (the fallback replaces it downstream).
+        if timed_out[i] and action == 1:
+            out[i] = 0.0
+        elif timed_out[i] and action == 2:
+            out[i] = substitute
+        else:
+            out[i] = u_last[i]

@@ -81,7 +81,7 @@ class Disturbance:
 
     def __call__(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """``w`` at times ``t`` (s), shape ``(len(t), N)``."""
-        return _multisine(
+        return multisine(
             np.ascontiguousarray(t, dtype=np.float64),
             self.amplitude,
             self.omega,
@@ -93,7 +93,8 @@ class Disturbance:
 
 
 @njit(cache=True)
-def _multisine(t, amp, omega, phase, namp, nomega, nphase):  # pragma: no cover - jitted
+def multisine(t, amp, omega, phase, namp, nomega, nphase):  # pragma: no cover - jitted
+    """``w`` at times ``t`` (s) (len(t), N): a sine per vehicle plus its noise components."""
     out = np.empty((t.shape[0], amp.shape[0]))
     for j in range(t.shape[0]):
         for i in range(amp.shape[0]):

@@ -211,7 +211,7 @@ class Platoon:
         out = np.array(x, dtype=np.float64, copy=True)
         if p_sub is None:
             p_sub = _NO_SUB
-        _rk4_advance(
+        rk4_advance(
             out,
             p_sub,
             self.no_reverse,
@@ -264,9 +264,9 @@ _NO_SUB = np.zeros((0, 0))
 
 
 @njit(cache=True, fastmath=False)
-def _rk4_advance(
-    x, p_sub, no_rev, u, w, h, tau, k_drag, k_mech, f_roll, gp, gr
-):  # pragma: no cover
+def rk4_advance(x, p_sub, no_rev, u, w, h, tau, k_drag, k_mech, f_roll, gp, gr):  # pragma: no cover
+    """:meth:`Platoon.advance` on arrays: ``x`` (N, 3) is advanced in place by ``w.shape[0]``
+    steps of ``h`` s; ``p_sub`` (steps, N), if of that shape, gets the positions."""
     n_steps = w.shape[0]
     n = x.shape[0]
     keep = p_sub.shape[0] == n_steps and p_sub.shape[1] == n

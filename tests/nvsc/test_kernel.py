@@ -1,0 +1,70 @@
+"""The whole-run kernel (:func:`nvsc.sim._run_kernel`): the same closed loop as the tick-by-tick
+loop, bit for bit, on every shipped scenario it runs and on the cases that stress its paths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nvsc.metrics import result_metrics
+from nvsc.setup import build_setup
+from nvsc.sim import kernel_unsupported, simulate
+from scenarios import SCENARIOS, load_scenario
+
+SHORT = ("scenario.duration_s=12", "metrics.window_s=[6,12]")
+BIG = ("platoon.n_followers=40", "topology.kind=TPF", "platoon.initial_position_error_m=[]",
+       "platoon.initial_velocity_error_mps=[]")  # fmt: skip
+CASES = [(name, ()) for name in SCENARIOS] + [
+    ("paper-dos", (*SHORT, 'plant.timeout_action="zero"')),
+    (
+        "paper-dos",
+        (*SHORT, 'plant.timeout_action="substitute"', "plant.substitute_value_mps2=-1.5"),
+    ),
+    ("paper-dos", (*SHORT, 'controller.kind="linear"')),
+    ("paper-dos", (*SHORT, "platoon.grade_profile=[[0,0],[100,2],[300,-1]]")),
+    ("paper-dos", SHORT + BIG),
+    ("emergency-braking-dos", (*SHORT, "disturbance.amplitude=0", "disturbance.noise=0")),
+]
+ARRAYS = ("t_ns", "x0", "f0", "x", "u_cmd", "u_applied", "hold", "dropped", "frozen", "e", "eo",
+          "fhat", "uhat", "u_d", "eta_norm", "f_true", "predicted", "gap_min", "contact_ns")  # fmt: skip
+
+
+@pytest.mark.parametrize(("name", "sets"), CASES, ids=[f"{n}{'+' if s else ''}{i}"
+                                                      for i, (n, s) in enumerate(CASES)])  # fmt: skip
+def test_the_kernel_equals_the_tick_loop_bit_for_bit(name: str, sets: tuple[str, ...]) -> None:
+    setup = build_setup(load_scenario(name, list(sets), env={}))
+    loop = simulate(setup, kernel=False)
+    if kernel_unsupported(setup) is not None:
+        assert not simulate(setup).kernel
+        with pytest.raises(ValueError, match="does not run"):
+            simulate(setup, kernel=True)
+        return
+    fast = simulate(setup)
+    assert fast.kernel and not loop.kernel
+    for a in ARRAYS:
+        assert np.array_equal(getattr(fast, a), getattr(loop, a)), a
+    assert fast.diverged == loop.diverged
+    m1, m2 = result_metrics(fast), result_metrics(loop)
+    for m in (m1, m2):
+        m.pop("wall_s", None)
+        m.pop("real_time_factor", None)
+    assert m1 == m2
+
+
+def test_the_shipped_scenarios_that_need_the_tick_loop_say_why() -> None:
+    why = {n: kernel_unsupported(build_setup(load_scenario(n, [], env={}))) for n in SCENARIOS}
+    assert why["highway-fallback"] == "actuator limits or the fallback"
+    assert [n for n, w in why.items() if w is None] == [n for n in SCENARIOS
+                                                       if n != "highway-fallback"]  # fmt: skip
+    q = build_setup(load_scenario("paper-dos", ["bus.quantise=true"], env={}))
+    assert kernel_unsupported(q) == "bus.quantise"
+    st = build_setup(load_scenario("paper-dos", ['dos.links.0.link="state"'], env={}))
+    assert kernel_unsupported(st) == "attacks on state links"
+
+
+def test_a_diverging_run_stops_at_the_same_tick_with_the_same_reason() -> None:
+    setup = build_setup(load_scenario("paper-dos-zim", [], env={}))
+    fast, loop = simulate(setup), simulate(setup, kernel=False)
+    assert fast.kernel and fast.diverged is not None
+    assert fast.diverged == loop.diverged
+    assert len(fast.t_ns) == len(loop.t_ns) < setup.n_ticks
