@@ -532,6 +532,10 @@ class NvscState:
         Predicted minus measured state, decaying after a return from a prediction (n, 3).
     ret_decay
         Its decay per tick, set at each return from the outage's length (n,).
+    act_x, act
+        The state at which the estimator's activations were last evaluated (n, 3) and those
+        activations (n, 3, m): the mismatch of the next tick evaluates ``fhat`` at that very
+        state (bit for bit the same tanh values, a third of a tick's cost).
     started
         False until the first tick.
     """
@@ -555,6 +559,8 @@ class NvscState:
     x_meas: NDArray[np.float64]
     ret_off: NDArray[np.float64]
     ret_decay: NDArray[np.float64]
+    act_x: NDArray[np.float64]
+    act: NDArray[np.float64]
     started: bool = False
 
     def arrays(self) -> tuple[NDArray[Any], ...]:
@@ -564,7 +570,7 @@ class NvscState:
             self.xhat, self.eta, self.frozen, self.uhat_frozen, self.x_prev, self.u_d_prev,
             self.ring_eta, self.ring_uhat, self.ring_ud, self.ring_seq, self.stale, self.lump,
             self.uh_cmd_last, self.u_cmd_prev, self.eo_hold, self.x_meas, self.ret_off,
-            self.ret_decay, self.lump_n,
+            self.ret_decay, self.lump_n, self.act_x, self.act,
         )  # fmt: skip
 
 
@@ -726,6 +732,8 @@ class NvscController:
             x_meas=np.array(x, dtype=np.float64, copy=True),
             ret_off=np.zeros((n, 3)),
             ret_decay=np.zeros(n),
+            act_x=np.full((n, 3), np.nan),
+            act=np.zeros((n, 3, m)),
         )
 
     def step(self, state: NvscState, inp: TickInputs) -> TickOutputs:
@@ -771,7 +779,7 @@ def _tick(
      lump_gain) = params  # fmt: skip
     (xhat, eta, frozen, uhat_frozen, x_prev, u_d_prev, ring_eta, ring_uhat, ring_ud, ring_seq,
      stale, lump, uh_cmd_last, u_cmd_prev, eo_hold, x_meas, ret_off, ret_decay,
-     lump_n) = st  # fmt: skip
+     lump_n, act_x, act_c) = st  # fmt: skip
     use_est, use_obs, use_vs, use_freeze = flags[0], flags[1], flags[2], flags[3]
     n = x.shape[0]
     m = centres.shape[1]
@@ -836,7 +844,14 @@ def _tick(
             # back into itself through the predictions.
             ed = np.exp(period * a[i, 2, 2])
             c = ((x[i, 2] - ed * x_meas[i, 2]) / (1.0 - ed) - u_applied[i]) * -a[i, 2, 2]
-            fp = _fhat(x_meas[i], eta[i], centres, inv_scales) if use_est else 0.0
+            fp = 0.0
+            if use_est and (act_x[i, 0] == x_meas[i, 0] and act_x[i, 1] == x_meas[i, 1]
+                            and act_x[i, 2] == x_meas[i, 2]):  # fmt: skip
+                for l_ in range(3):  # _fhat at the state of the last activations
+                    for k in range(m):
+                        fp += eta[i, l_, k] * act_c[i, l_, k]
+            elif use_est:
+                fp = _fhat(x_meas[i], eta[i], centres, inv_scales)
             g = 1.0 if lump_n[i] == 0 else lump_gain
             lump[i] += g * (c - fp - lump[i])
             lump_n[i] += 1
@@ -917,6 +932,9 @@ def _tick(
                 for k in range(m):
                     act[l_, k] = np.tanh((xm[l_] - centres[l_, k]) * inv_scales[l_, k])
                     fh += eta[i, l_, k] * act[l_, k]
+                    act_c[i, l_, k] = act[l_, k]
+            for r in range(3):
+                act_x[i, r] = xm[r]
 
         # Exogenous vector (19): B_f (f0 - fhat) - K_u th - (A - A0) X0 - A delta.
         for r in range(3):
