@@ -85,7 +85,7 @@ def check(setup: RunSetup, result: SimResult | None) -> dict[str, Any]:
             "closed_loop_eig_are": [complex(z) for z in cl_full],
             "conditions": conds,
         }
-        if result is not None:
+        if result is not None and result.uhat is not None and result.u_d is not None:
             # (29) with the injection actually used: the plant sees B (g_o . uhat).
             inj = np.outer(b, d.g_obs[i])
             resid = result.uhat[:, i] @ inj.T - result.u_d[:, i]

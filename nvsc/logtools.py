@@ -574,7 +574,7 @@ def rerun(path: str | Path) -> dict[str, Any]:
             f.write_text(toml)
             sc = load_scenario(f, env={})
         setup = build_setup(sc)
-        r = simulate(setup)
+        r = simulate(setup, internals=False)
     except ConfigError as exc:  # it names the temporary file: name the log instead
         where = f"{exc.key}: " if exc.key else ""
         raise LogError(f"{p}: embedded scenario: {where}{exc.message}") from exc

@@ -425,6 +425,10 @@ def _ticks(
     """The messages of the control ticks and attack windows, in log-time order."""
     from nvsc.metrics import gaps
 
+    if result.e is None:
+        raise ValueError(
+            "a run without its internals cannot be logged (simulate(..., internals=True))"
+        )
     setup = result.setup
     n = setup.n
     t = result.t_ns

@@ -70,6 +70,8 @@ class SimResult:
     the plant steps of ``[t_k, t_k+1)``; ``contact_ns[i]`` the first plant step at which
     vehicle ``i`` touched its predecessor (-1: never). A run that diverged stops at the
     tick after which it was seen (``diverged``; ``K`` is then shorter than the setup's).
+    The controller's internals (``e`` to ``f_true``) are ``None`` for a run made without
+    them (``simulate(..., internals=False)``: what the metrics need, a third of the memory).
     """
 
     setup: RunSetup
@@ -82,13 +84,13 @@ class SimResult:
     hold: NDArray[np.bool_]  # (K, N)
     dropped: NDArray[np.bool_]  # (K, N)
     frozen: NDArray[np.bool_]  # (K, N)
-    e: NDArray[np.float64]  # (K, N, 3)
-    eo: NDArray[np.float64]  # (K, N, 3)
-    fhat: NDArray[np.float64]  # (K, N)
-    uhat: NDArray[np.float64]  # (K, N, 3)
-    u_d: NDArray[np.float64]  # (K, N, 3)
-    eta_norm: NDArray[np.float64]  # (K, N) norm of the estimator weights
-    f_true: NDArray[np.float64]  # (K, N) the unknown f_i at the samples, for the report
+    e: NDArray[np.float64] | None  # (K, N, 3)
+    eo: NDArray[np.float64] | None  # (K, N, 3)
+    fhat: NDArray[np.float64] | None  # (K, N)
+    uhat: NDArray[np.float64] | None  # (K, N, 3)
+    u_d: NDArray[np.float64] | None  # (K, N, 3)
+    eta_norm: NDArray[np.float64] | None  # (K, N) norm of the estimator weights
+    f_true: NDArray[np.float64] | None  # (K, N) the unknown f_i at the samples, for the report
     wall_s: float
     predicted: NDArray[np.bool_] | None = None  # (K, N)
     gap_min: NDArray[np.float64] | None = None  # (K, N)
@@ -271,8 +273,10 @@ def _run_kernel(
                 e_all[i + 1, r] = x[i, r] - x0[r] - delta[i, r]
         sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, nbr_e, nbr_eb)
         xs[k] = x
+        ki = k if es.shape[0] > 1 else 0  # one row: the run keeps no internals
         _tick(x, x0, lf0[k], nbr_e, nbr_eb, timed_out, last_seq, u_prev, k, k > 0, fresh,
-              params, st, u_cmd[k], es[k], eos[k], fhat[k], uhat[k], u_d[k], predicted[k])  # fmt: skip
+              params, st, u_cmd[k], es[ki], eos[ki], fhat[ki], uhat[ki], u_d[ki],
+              predicted[k])  # fmt: skip
         for i in range(n):
             received[i] = not attacked[k, i]
             seqs[i] = k
@@ -281,7 +285,7 @@ def _run_kernel(
         for i in range(n):
             hold[k, i] = timed_out[i]
             frozen[k, i] = st_frozen[i] or predicted[k, i]
-        _eta_norms(st_eta, eta_norm[k])
+        _eta_norms(st_eta, eta_norm[ki])
         if use_dist:
             for j in range(n_sub):
                 tt[j] = t_ns[k] * 1e-9 + sub_t[j]
@@ -299,7 +303,10 @@ def _run_kernel(
 
 
 def simulate(
-    setup: RunSetup, advance: Advance | None = None, kernel: bool | None = None
+    setup: RunSetup,
+    advance: Advance | None = None,
+    kernel: bool | None = None,
+    internals: bool = True,
 ) -> SimResult:
     """Run the closed loop of ``setup`` over its whole duration, or until it diverges.
 
@@ -316,6 +323,9 @@ def simulate(
         :func:`kernel_unsupported` allows it; ``False``: tick by tick from Python (the same
         tick functions: the results are equal bit for bit); ``True`` where it is not
         supported is a ValueError.
+    internals
+        Keep the histories of the controller's internals (errors, observer, estimator),
+        which a log and ``nvsc check`` need; without them a run keeps what its metrics use.
     """
     n, k_ticks, n_sub = setup.n, setup.n_ticks, setup.n_sub
     pc = setup.scenario.plant
@@ -344,12 +354,13 @@ def simulate(
     hold = np.empty((k_ticks, n), np.bool_)
     frozen = np.empty((k_ticks, n), np.bool_)
     predicted = np.zeros((k_ticks, n), np.bool_)
-    es = np.empty((k_ticks, n, 3))
-    eos = np.empty((k_ticks, n, 3))
-    fhat = np.empty((k_ticks, n))
-    uhat = np.empty((k_ticks, n, 3))
-    u_d = np.empty((k_ticks, n, 3))
-    eta_norm = np.empty((k_ticks, n))
+    k_in = k_ticks if internals else 1  # without internals, one row written over and over
+    es = np.empty((k_in, n, 3))
+    eos = np.empty((k_in, n, 3))
+    fhat = np.empty((k_in, n))
+    uhat = np.empty((k_in, n, 3))
+    u_d = np.empty((k_in, n, 3))
+    eta_norm = np.empty((k_in, n))
     gap_min = np.empty((k_ticks, n))
     contact_ns = np.full(n, -1, np.int64)
 
@@ -384,12 +395,12 @@ def simulate(
     if use_kernel:
         mc = setup.scenario.metrics
         dist = setup.disturbance
+        z = np.zeros((n, 1))
         dist_args = (
             (True, dist.amplitude, float(dist.omega), dist.phase, dist.noise_amp,
              dist.noise_omega, dist.noise_phase)
             if dist is not None
-            else (False, np.zeros(n), 0.0, np.zeros(n), np.zeros((n, 1)), np.zeros((n, 1)),
-                  np.zeros((n, 1)))
+            else (False, np.zeros(n), 0.0, np.zeros(n), z, z, z)
         )  # fmt: skip
         pl = setup.platoon
         k_end, code, row = _run_kernel(
@@ -444,12 +455,13 @@ def simulate(
             hold[k] = monitor.timed_out
             frozen[k] = out.frozen
             predicted[k] = out.predicted
-            es[k] = out.e
-            eos[k] = out.eo
-            fhat[k] = out.fhat
-            uhat[k] = out.uhat
-            u_d[k] = out.u_d
-            _eta_norms(state.eta, eta_norm[k])
+            ki = k if internals else 0
+            es[ki] = out.e
+            eos[ki] = out.eo
+            fhat[ki] = out.fhat
+            uhat[ki] = out.uhat
+            u_d[ki] = out.u_d
+            _eta_norms(state.eta, eta_norm[ki])
             if advance is None:
                 x = plant.advance(x, applied, int(t_ns[k]), p_sub)
                 # The plant steps of (t_k, t_k+1]; t_k itself closed the period before.
@@ -472,7 +484,7 @@ def simulate(
     if k_end and n:
         g0 = np.concatenate([lx[:1, 0], xs[0, :-1, 0]]) - lengths_ahead - xs[0, :, 0]
         gap_min[0] = np.minimum(gap_min[0], g0)
-    f_true = setup.platoon.nonlinearity(xs_c)
+    f_true = setup.platoon.nonlinearity(xs_c) if internals else None
     return SimResult(
         setup=setup,
         t_ns=t_ns[cut],
@@ -484,12 +496,12 @@ def simulate(
         hold=hold[cut],
         dropped=attacked[cut],
         frozen=frozen[cut],
-        e=es[cut],
-        eo=eos[cut],
-        fhat=fhat[cut],
-        uhat=uhat[cut],
-        u_d=u_d[cut],
-        eta_norm=eta_norm[cut],
+        e=es[cut] if internals else None,
+        eo=eos[cut] if internals else None,
+        fhat=fhat[cut] if internals else None,
+        uhat=uhat[cut] if internals else None,
+        u_d=u_d[cut] if internals else None,
+        eta_norm=eta_norm[cut] if internals else None,
         f_true=f_true,
         wall_s=wall,
         predicted=predicted[cut],

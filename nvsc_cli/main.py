@@ -404,7 +404,7 @@ def simulate(
     check_output_file("--output", output, [scenario])
     sc = load_scenario(scenario, sets, seed)
     setup = build_setup(sc)
-    res = run(setup)
+    res = run(setup, internals=bool(output))
     m = compute_metrics(setup, History.of(res), res.wall_s)
     if output:
         from nvsc.mcaplog import write_simulation
@@ -460,7 +460,7 @@ def check(
         )
         from nvsc.metrics import result_metrics
 
-        m = result_metrics(run(build_setup(short, check_sampling=False)))
+        m = result_metrics(run(build_setup(short, check_sampling=False), internals=False))
         c["sampling"]["confirming_run"] = {
             "period_s": t, "duration_s": short.scenario.duration_s,
             "diverged": m["diverged"], "collided": m["collided"],

@@ -253,7 +253,7 @@ def run_point(point: Point, sets: tuple[str, ...]) -> dict[str, Any]:
     try:
         sc = load_scenario(point.scenario, [*sets, *point.sets()], point.seed, env={})
         row["scenario_hash"] = hashlib.sha256(dump_toml(sc).encode()).hexdigest()[:16]
-        row.update(flatten_metrics(result_metrics(simulate(build_setup(sc)))))
+        row.update(flatten_metrics(result_metrics(simulate(build_setup(sc), internals=False))))
         row["error"] = None
     except NvscError as exc:
         row["error"] = str(exc)
@@ -270,7 +270,7 @@ def warm_up() -> None:
     from scenarios import load_scenario
 
     sc = load_scenario("paper-dos", ["scenario.duration_s=0.1", "metrics.window_s=[]"], env={})
-    result_metrics(simulate(build_setup(sc)))
+    result_metrics(simulate(build_setup(sc), internals=False))
 
 
 @dataclass

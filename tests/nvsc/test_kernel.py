@@ -68,3 +68,33 @@ def test_a_diverging_run_stops_at_the_same_tick_with_the_same_reason() -> None:
     assert fast.kernel and fast.diverged is not None
     assert fast.diverged == loop.diverged
     assert len(fast.t_ns) == len(loop.t_ns) < setup.n_ticks
+
+
+@pytest.mark.parametrize("kernel", [True, False])
+def test_a_run_without_internals_has_the_same_metrics_and_keeps_a_third(kernel: bool) -> None:
+    setup = build_setup(load_scenario("paper-dos", list(SHORT), env={}))
+    full = simulate(setup, kernel=kernel)
+    lean = simulate(setup, kernel=kernel, internals=False)
+    for a in ("x", "u_cmd", "u_applied", "hold", "frozen", "predicted", "gap_min"):
+        assert np.array_equal(getattr(full, a), getattr(lean, a)), a
+    assert all(getattr(lean, a) is None for a in ("e", "eo", "fhat", "uhat", "u_d", "eta_norm",
+                                                  "f_true"))  # fmt: skip
+    m1, m2 = result_metrics(full), result_metrics(lean)
+    for m in (m1, m2):
+        m.pop("wall_s")
+        m.pop("real_time_factor")
+    assert m1 == m2
+
+    def nbytes(r: object) -> int:
+        return sum(getattr(r, a).nbytes for a in ARRAYS if getattr(r, a) is not None)
+
+    assert nbytes(lean) < 0.4 * nbytes(full)
+
+
+def test_a_run_without_internals_cannot_be_logged(tmp_path) -> None:
+    from nvsc.mcaplog import write_simulation
+
+    setup = build_setup(load_scenario("paper-dos", list(SHORT), env={}))
+    lean = simulate(setup, internals=False)
+    with pytest.raises(ValueError, match="without its internals"):
+        write_simulation(tmp_path / "x.mcap", lean, result_metrics(lean), "")
