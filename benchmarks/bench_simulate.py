@@ -24,9 +24,37 @@ from nvsc.sim import simulate
 from scenarios import load_scenario
 
 
-def loop_seconds(setup, repeats: int) -> list[float]:
-    simulate(setup)  # JIT caches warm
-    return [simulate(setup).wall_s for _ in range(repeats)]
+def loop_seconds(setup, repeats: int, kernel: bool | None = None) -> list[float]:
+    simulate(setup, kernel=kernel, internals=False)  # JIT caches warm
+    return [simulate(setup, kernel=kernel, internals=False).wall_s for _ in range(repeats)]
+
+
+_BIG = """
+import os, resource, sys, time
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+from nvsc.metrics import result_metrics
+from nvsc.setup import build_setup
+from nvsc.sim import simulate
+from scenarios import load_scenario
+n, internals = int(sys.argv[1]), sys.argv[2] == "1"
+sets = [f"platoon.n_followers={n}", "topology.kind=PF", "platoon.initial_position_error_m=[]",
+        "platoon.initial_velocity_error_mps=[]"]
+t0 = time.perf_counter()
+setup = build_setup(load_scenario("paper-dos", sets, env={}))
+t1 = time.perf_counter()
+r = simulate(setup, internals=internals)
+m = result_metrics(r)
+t2 = time.perf_counter()
+rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(f"{t1 - t0:.2f} {r.wall_s:.2f} {t2 - t1 - r.wall_s:.2f} {rss:.0f} {m['collided']}")
+"""
+
+
+def big_run(n: int, internals: bool) -> tuple[float, float, float, float]:
+    """One run of ``n`` followers in a fresh process: set-up s, loop s, rest s, peak RSS MiB."""
+    out = subprocess.run([sys.executable, "-c", _BIG, str(n), "1" if internals else "0"],
+                         check=True, capture_output=True, text=True).stdout.split()  # fmt: skip
+    return float(out[0]), float(out[1]), float(out[2]), float(out[3])
 
 
 def scaled(n: int) -> list[str]:
@@ -43,6 +71,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--sizes", default="5,20,100,500")
     ap.add_argument("--skip-ivp", action="store_true")
+    ap.add_argument("--big", default="1000", help="followers of the one-process runs (0: none)")
     args = ap.parse_args()
 
     setup = build_setup(load_scenario("paper-dos", env={}))
@@ -54,6 +83,11 @@ def main() -> None:
     )
     print(f"  simulation loop: median {med:.3f} s  (min {min(walls):.3f}, max {max(walls):.3f})")
     print(f"  real-time factor: median {sim_s / med:.0f}")
+    loop = statistics.median(loop_seconds(setup, args.repeats, kernel=False))
+    print(
+        f"  the same run tick by tick from Python (kernel=False): median {loop:.3f} s "
+        f"(RTF {sim_s / loop:.0f}); the whole-run kernel is {loop / med:.2f}x faster"
+    )
 
     exe = shutil.which("nvsc") or os.path.join(os.path.dirname(sys.executable), "nvsc")
     procs = []
@@ -74,6 +108,13 @@ def main() -> None:
         per = w / (st.n_ticks * n) * 1e6
         base = base or per
         print(f"  {n:>5}  {w:>8.3f}  {sim_s / w:>7.1f}  {per:>20.2f}")
+
+    for n in [int(x) for x in args.big.split(",") if int(x) > 0]:
+        print(f"\n{n} followers (PF, 40 s), one run in a fresh process")
+        for internals in (False, True):
+            su, lp, rest, rss = big_run(n, internals)
+            print(f"  internals={internals!s:5}: set-up {su:.2f} s, loop {lp:.2f} s (RTF "
+                  f"{sim_s / lp:.2f}), metrics {rest:.2f} s, peak RSS {rss:.0f} MiB")  # fmt: skip
 
     if not args.skip_ivp:
         pl, dist = setup.platoon, setup.disturbance

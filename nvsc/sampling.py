@@ -19,6 +19,8 @@ Jacobian is below 1.
 
 from __future__ import annotations
 
+import hashlib
+import pickle
 from dataclasses import dataclass
 
 import numpy as np
@@ -127,8 +129,26 @@ def period_stability(
         Cruise speed of the linearisation point (m/s).
     """
     i = vehicle - 1
-    jac = _period_jacobian(design.select([i]), platoon.select([i]), period_s, plant_step_s,
-                         speed_mps)  # fmt: skip
+    d1, p1 = design.select([i]), platoon.select([i])
+    key = hashlib.sha256(pickle.dumps((d1, p1, period_s, plant_step_s, speed_mps))).digest()
+    radius = _RADII.get(key)
+    if radius is None:
+        radius = _spectral_radius(_period_jacobian(d1, p1, period_s, plant_step_s, speed_mps))
+        if len(_RADII) >= _RADII_MAX:
+            _RADII.clear()
+        _RADII[key] = radius
+    return PeriodStability(vehicle, period_s, radius)
+
+
+#: Spectral radii of :func:`period_stability` by a digest of everything it depends on: a
+#: sweep over seeds builds the same loops run after run (this check was 12 of the 20 ms of
+#: a paper-dos set-up). A cache of a pure function, bounded.
+_RADII: dict[bytes, float] = {}
+_RADII_MAX = 4096
+
+
+def _spectral_radius(jac: NDArray[np.float64]) -> float:
+    """The spectral radius of the period map's Jacobian over the states that move."""
     # States that a switched-off part never moves (weights without the estimator, the
     # observer state without the observer) map to themselves alone: eigenvalues of exactly 1
     # that say nothing about stability.
@@ -139,7 +159,7 @@ def period_stability(
                 and np.allclose(jac[c, :], eye[c, :], atol=1e-9))
     ]  # fmt: skip
     radius = float(np.abs(np.linalg.eigvals(jac[np.ix_(live, live)])).max())
-    return PeriodStability(vehicle, period_s, radius if np.isfinite(radius) else np.inf)
+    return radius if np.isfinite(radius) else float("inf")
 
 
 def largest_stable_period(

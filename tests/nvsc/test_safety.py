@@ -133,6 +133,26 @@ def test_fifty_ms_control_period_works() -> None:
     assert max(m["max_abs_spacing_error_m"].values()) < 0.5
 
 
+def test_the_period_check_is_remembered_by_everything_it_depends_on() -> None:
+    from nvsc import sampling
+
+    setup = build_setup(load_scenario("paper-nodos", env={}))
+    raw = build_setup(load_scenario("paper-nodos", ("controller.period_scaling=false",), env={}))
+    sampling._RADII.clear()
+    a = period_stability(setup.design, setup.platoon, 5, 0.1, 1e-3)
+    assert len(sampling._RADII) == 1
+    assert period_stability(setup.design, setup.platoon, 5, 0.1, 1e-3) == a
+    assert len(sampling._RADII) == 1
+    # Another period, vehicle or gain is another loop.
+    b = period_stability(setup.design, setup.platoon, 5, 0.2, 1e-3)
+    c = period_stability(setup.design, setup.platoon, 1, 0.1, 1e-3)
+    d = period_stability(raw.design, raw.platoon, 5, 0.1, 1e-3)
+    assert len(sampling._RADII) == 4
+    assert len({a.radius, b.radius, c.radius, d.radius}) == 4
+    sampling._RADII.clear()
+    assert period_stability(raw.design, raw.platoon, 5, 0.1, 1e-3) == d
+
+
 def test_sampled_loop_bound_against_runs() -> None:
     setup = build_setup(load_scenario("paper-nodos", env={}))
     top = min(largest_stable_period(setup.design, setup.platoon, v, 1e-3) for v in (1, 5))
