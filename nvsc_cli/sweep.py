@@ -9,6 +9,7 @@ from typing import Any
 import click
 
 from nvsc.campaigns.maps import MAPS
+from nvsc.campaigns.sweep import EXECUTORS
 from nvsc_cli.main import _dump_json, check_output_file, json_option
 
 EXIT_INTERRUPTED = 130
@@ -79,10 +80,13 @@ def register(cli: click.Group) -> None:
                   help="An override for every run; repeatable.")  # fmt: skip
     @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
                   help="Parquet file of the rows (DuckDB, polars and pandas read it).")  # fmt: skip
-    @click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
+    @click.option("--executor", type=click.Choice(list(EXECUTORS)), default="local",
                   show_default=True, help="local: a warm process per core; dask: "
-                  "dask.distributed (--address, or a LocalCluster on 127.0.0.1).")  # fmt: skip
-    @click.option("--address", default=None, help="A dask scheduler (tcp://HOST:PORT).")
+                  "dask.distributed (--address, or a LocalCluster on 127.0.0.1); ray: a ray "
+                  "cluster (--address, or a local one on 127.0.0.1; pip install "
+                  "'nvsc[ray]').")  # fmt: skip
+    @click.option("--address", default=None, help="A dask scheduler (tcp://HOST:PORT) or a "
+                  "ray cluster (HOST:PORT).")  # fmt: skip
     @click.option("--jobs", type=click.IntRange(1, 4096), default=None,
                   help="Worker processes (default: every core).")  # fmt: skip
     @click.option("--resume", is_flag=True, help="Keep the rows already in --output and run "
@@ -167,9 +171,10 @@ def register(cli: click.Group) -> None:
     @click.argument("name", type=click.Choice(sorted(MAPS)))
     @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), required=True,
                   help="Directory for NAME.parquet, NAME.png and NAME.json.")  # fmt: skip
-    @click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
+    @click.option("--executor", type=click.Choice(list(EXECUTORS)), default="local",
                   show_default=True)  # fmt: skip
-    @click.option("--address", default=None, help="A dask scheduler (tcp://HOST:PORT).")
+    @click.option("--address", default=None, help="A dask scheduler (tcp://HOST:PORT) or a "
+                  "ray cluster (HOST:PORT).")  # fmt: skip
     @click.option("--jobs", type=click.IntRange(1, 4096), default=None,
                   help="Worker processes (default: every core).")  # fmt: skip
     @click.option("--resume", is_flag=True, help="Run only the cells not in NAME.parquet.")

@@ -37,7 +37,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers.nvsc import NvscController, TickInputs
+from controllers.nvsc import NvscController, TickInputs, neighbour_sums
 from nvsc.errors import NvscError, TransportError
 from nvsc.registry import Registry
 from nvsc.runtime.busspec import BusSpec, side_of, vehicle_of
@@ -1052,6 +1052,8 @@ def warm_up(setup: RunSetup) -> None:
     setup.platoon.select([0]).advance(x, np.zeros(1), np.zeros((setup.n_sub, 1)), 1e-3)
     if setup.disturbance is not None:
         setup.disturbance.select([0])(np.zeros(2))
+    DeadlineMonitor.start(1, 0, 1, "hold").update(0, np.ones(1, np.bool_), np.zeros(1), 0)
+    neighbour_sums(np.ones((1, setup.n + 1)), np.zeros((setup.n + 1, 3)), 1.0)
     # cantools builds each message's codec on first use: do it now, not in tick 0.
     pairs: list[tuple[frames.LeaderState | frames.VehicleState,
                       frames.LeaderRef | frames.PlantStatus]] = [

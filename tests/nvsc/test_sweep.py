@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -129,6 +131,28 @@ def test_dask_gives_the_same_rows(local_rows: tuple[Path, list[dict[str, Any]]],
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["workers"] == 2
     assert same_rows(read_rows(out), local_rows[1])
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None,
+                    reason="ray is not installed (an optional extra: pip install 'nvsc[ray]')")  # fmt: skip
+def test_ray_gives_the_same_rows(local_rows: tuple[Path, list[dict[str, Any]]],
+                                 tmp_path: Path) -> None:  # fmt: skip
+    out = tmp_path / "r.parquet"
+    r = invoke("sweep", "paper-dos", "paper-dos-zim", "--seeds", "0-9", "-o", str(out),
+               "--executor", "ray", "--jobs", "2", "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["workers"] == 2
+    assert same_rows(read_rows(out), local_rows[1])
+
+
+def test_an_executor_that_is_not_installed_is_one_line(tmp_path: Path, monkeypatch) -> None:
+    for mod in ("ray", "ray.util"):
+        monkeypatch.setitem(sys.modules, mod, None)  # import fails as if not installed
+    r = invoke("sweep", "paper-dos", "--seeds", "0", "-o", str(tmp_path / "r.parquet"),
+               "--executor", "ray")  # fmt: skip
+    assert r.exit_code == 2
+    assert r.output.strip().splitlines() == [
+        "nvsc: error: --executor: ray is not installed: pip install 'nvsc[ray]'"]  # fmt: skip
 
 
 def test_ctrl_c_keeps_the_finished_rows_and_resume_runs_only_the_rest(tmp_path: Path) -> None:

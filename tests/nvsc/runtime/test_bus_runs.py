@@ -275,14 +275,21 @@ def test_proxy_drops_follow_the_schedule(udp_run: RunOutcome) -> None:
         t = r["t_run_ns"]
         assert r["id"] == ids.COMMAND.can_id(1)
         assert np.any((w[:, 0] <= t) & (t < w[:, 1])), t
-    # Each window (inside the run) drops about one command per period it covers.
+    # Each window drops every command computed inside it (a period from its edges, where the
+    # frame's arrival decides), and no more than one per period: a loaded machine may skip
+    # ticks, and a skipped tick sends nothing to drop.
     end = setup.n_ticks * setup.period_ns
+    dropped_seq = {frames.decode(r["id"], bytes.fromhex(r["data"])).seq for r in drops}
+    computed = [r["k"] for _, r in udp_run.merged.journals["controller-1"].get("/tick")]
     for s, e in w:
         if e > end:
             continue
         n = sum(s <= r["t_run_ns"] < e for r in drops)
-        expect = (e - s) / setup.period_ns
-        assert abs(n - expect) <= 1.5, (s, e, n, expect)
+        assert n <= (e - s) / setup.period_ns + 1.5, (s, e, n)
+        inside = [k for k in computed
+                  if s + setup.period_ns <= k * setup.period_ns < e - setup.period_ns]  # fmt: skip
+        assert inside, (s, e)
+        assert {k % 65536 for k in inside} <= dropped_seq, (s, e, sorted(inside))
     # Forwarded commands of vehicle 1 never fall inside a window: the plant-side raw log.
     logger = udp_run.merged.journals["logger"]
     t0 = logger.get("/start")[0][1]["t0_mono_ns"]

@@ -135,7 +135,15 @@ def test_a_run_over_two_hosts_merges_into_one_log_with_their_clock_offset(
     assert not m["collided"]
     links = body["bus"]["links"]
     for i in range(1, 6):
-        assert links[f"command/{i}"]["accepted"] > 210, (i, links[f"command/{i}"])
+        c = links[f"command/{i}"]
+        rejected = sum(c[k] for k in ("invalid", "stale", "sm_rejected", "conflict", "rate",
+                                      "quarantined"))  # fmt: skip
+        # Commands cross the hosts: none is invented or counted twice, most are applied,
+        # and a run that held real time (exit 0) applied all but the edges' few.
+        assert c["accepted"] + rejected <= c["forwarded"] <= c["sent"], (i, c)
+        assert c["accepted"] >= c["forwarded"] / 2, (i, c)
+        if sup.returncode == 0:
+            assert c["accepted"] >= c["forwarded"] - 5, (i, c)
     # One log: the remote nodes' journals are in it, and so is the offset.
     meta = read_metadata(tmp_path / "run.mcap")["nvsc"]
     assert json.loads(meta["clock_offsets"])["host-b"]["offset_ns"] == off["offset_ns"]
