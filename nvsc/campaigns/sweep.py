@@ -5,8 +5,8 @@ every random sample x every seed. A run is :func:`run_point` in a warm worker pr
 compiled code loaded once per worker, not per run); its row is the point (``scenario``,
 ``seed``, each varied key), the metrics flattened (``min_gap_m.1``, ``collided``,
 ``diverged``, ``chattering_index.3``, ...), the resolved scenario's hash and the run's wall
-time. Rows do not depend on the executor: ``local``, ``dask`` and ``ray`` give identical
-rows (timing columns aside).
+time. Rows do not depend on the executor: ``local`` and ``dask`` give identical rows
+(timing columns aside).
 """
 
 from __future__ import annotations
@@ -451,59 +451,8 @@ def _worker_init_dask() -> None:
     warm_up()
 
 
-def _ray(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: str | None,
-         done: Callable[[dict[str, Any]], None]) -> int:  # fmt: skip
-    """Ray: a cluster at ``address`` (``ray://HOST:PORT`` or ``HOST:PORT``), or a local one
-    on 127.0.0.1; one warm actor per worker."""
-    import os
-
-    # Ray reports usage to its makers unless told not to: nothing leaves this machine.
-    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
-    try:
-        import ray
-        from ray.util import ActorPool
-    except ImportError as exc:
-        raise ConfigError("--executor", "", "ray is not installed: pip install "
-                          "'nvsc[ray]'") from exc  # fmt: skip
-    env = {"env_vars": {"OPENBLAS_NUM_THREADS": "1", "RAY_USAGE_STATS_ENABLED": "0"}}
-    try:
-        if address is None:
-            n = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
-            ray.init(num_cpus=n, include_dashboard=False, _node_ip_address="127.0.0.1",
-                     log_to_driver=False, configure_logging=False, runtime_env=env)  # fmt: skip
-        else:
-            ray.init(address=address, log_to_driver=False, configure_logging=False,
-                     runtime_env=env)  # fmt: skip
-    except (ConnectionError, RuntimeError, ValueError) as exc:
-        raise ConfigError("--address", "", f"no ray cluster at {address}: {exc}") from exc
-    try:
-        if address is not None:
-            n = max(1, min(jobs or int(ray.cluster_resources().get("CPU", 1)), len(todo)))
-        actor = ray.remote(num_cpus=1)(_RayWorker)
-        pool = ActorPool([actor.remote() for _ in range(n)])
-        # Ctrl-C: the shutdown below ends the actors (they die with their driver).
-        for row in pool.map_unordered(lambda a, p: a.run.remote(p, sets), todo):
-            done(row)
-        return n
-    finally:
-        ray.shutdown()
-
-
-class _RayWorker:
-    """A ray actor: compiled code loaded once, then one :func:`run_point` per call."""
-
-    def __init__(self) -> None:
-        import os
-
-        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-        warm_up()
-
-    def run(self, point: Point, sets: tuple[str, ...]) -> dict[str, Any]:
-        return run_point(point, sets)
-
-
 #: The executors of ``nvsc sweep --executor``: name -> runner.
-EXECUTORS: dict[str, Callable[..., int]] = {"local": _local, "dask": _dask, "ray": _ray}
+EXECUTORS: dict[str, Callable[..., int]] = {"local": _local, "dask": _dask}
 
 
 # ---------------------------------------------------------------------------------------

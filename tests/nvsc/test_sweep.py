@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -133,26 +132,21 @@ def test_dask_gives_the_same_rows(local_rows: tuple[Path, list[dict[str, Any]]],
     assert same_rows(read_rows(out), local_rows[1])
 
 
-@pytest.mark.skipif(importlib.util.find_spec("ray") is None,
-                    reason="ray is not installed (an optional extra: pip install 'nvsc[ray]')")  # fmt: skip
-def test_ray_gives_the_same_rows(local_rows: tuple[Path, list[dict[str, Any]]],
-                                 tmp_path: Path) -> None:  # fmt: skip
-    out = tmp_path / "r.parquet"
-    r = invoke("sweep", "paper-dos", "paper-dos-zim", "--seeds", "0-9", "-o", str(out),
-               "--executor", "ray", "--jobs", "2", "--json")  # fmt: skip
-    assert r.exit_code == 0, r.output
-    assert json.loads(r.stdout)["workers"] == 2
-    assert same_rows(read_rows(out), local_rows[1])
-
-
 def test_an_executor_that_is_not_installed_is_one_line(tmp_path: Path, monkeypatch) -> None:
-    for mod in ("ray", "ray.util"):
-        monkeypatch.setitem(sys.modules, mod, None)  # import fails as if not installed
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)  # as if it were not installed
     r = invoke("sweep", "paper-dos", "--seeds", "0", "-o", str(tmp_path / "r.parquet"),
-               "--executor", "ray")  # fmt: skip
+               "--executor", "dask")  # fmt: skip
     assert r.exit_code == 2
     assert r.output.strip().splitlines() == [
-        "nvsc: error: --executor: ray is not installed: pip install 'nvsc[ray]'"]  # fmt: skip
+        "nvsc: error: --executor: dask needs dask.distributed: pip install 'nvsc[dask]'"]  # fmt: skip
+
+
+def test_the_executor_choices_are_the_registry() -> None:
+    from nvsc.campaigns.sweep import EXECUTORS
+
+    r = invoke("sweep", "paper-dos", "-o", "x.parquet", "--executor", "nope")
+    assert r.exit_code == 2
+    assert all(f"'{name}'" in r.output for name in EXECUTORS)
 
 
 def test_ctrl_c_keeps_the_finished_rows_and_resume_runs_only_the_rest(tmp_path: Path) -> None:
