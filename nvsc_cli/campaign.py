@@ -84,7 +84,8 @@ def register(cli: click.Group) -> None:
     @click.option("--transports", default=None, metavar="can,zenoh",
                   help="Redo the fault tables of these transports only.")  # fmt: skip
     @click.option("--placements", default="auto", show_default=True, metavar="node,vehicle,...",
-                  help="Placements the process faults run in (auto: node, as kills make it).")  # fmt: skip
+                  help="Placements the frame faults and the process faults run in (auto: "
+                  "what nvsc run takes: side for frame faults, node for kills).")  # fmt: skip
     @click.option("-o", "--output", type=click.Path(dir_okay=False),
                   default="docs/reliability.md", show_default=True)  # fmt: skip
     @json_option

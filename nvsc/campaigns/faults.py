@@ -222,7 +222,9 @@ def verdict_of(tables: str) -> tuple[bool, list[str]]:
     zero, collided, title = True, [], ""
     for ln in tables.splitlines():
         if ln.startswith("### "):
-            title = ln[4:].split(" (speed")[0] + ", " + ln.split(": ")[-1].split(" link")[0]
+            where = ln.split(" placement ")[1].split(")")[0] if " placement " in ln else ""
+            title = (ln[4:].split(" (speed")[0] + (f" {where}" if where else "") + ", "
+                     + ln.split(": ")[-1].split(" link")[0])  # fmt: skip
         cells = [c.strip() for c in ln.strip("|").split("|")]
         if len(cells) == 9 and cells[3].startswith("**"):
             zero &= cells[3] == "**0**"
@@ -237,7 +239,13 @@ def faults_section(
     step: Callable[[str], None],
     only: set[str] | None = None,
     old: str = "",
+    placements: Sequence[str] = ("auto",),
 ) -> tuple[str, bool, list[str], list[str]]:
+    """The frame-fault tables: every fault of :data:`COMMAND_FAULTS` and
+    :data:`STATE_FAULTS` on each transport (those not in ``only`` kept from ``old``), in each
+    placement (``auto``: the one ``nvsc run`` takes), and the E2E forgery without the MAC."""
+    from nvsc.runtime.placement import resolve
+
     sections, no_mac = [], []
     for tname, transport, iface, speed in TRANSPORTS:
         if only is not None and transport not in only:
@@ -245,11 +253,15 @@ def faults_section(
             sections += blocks
             no_mac += rows
             continue
-        for link, table in (("command", COMMAND_FAULTS), ("state", STATE_FAULTS)):
+        for placement, link, table in ((p, lk, t) for p in placements for lk, t in
+                                       (("command", COMMAND_FAULTS), ("state", STATE_FAULTS))):  # fmt: skip
             rows = []
+            where = placement
             for label, spec, mac in table:
                 out, setup = run(transport, iface, speed,
-                                 sets_for(spec, link, seconds, key_file if mac else None))  # fmt: skip
+                                 sets_for(spec, link, seconds, key_file if mac else None),
+                                 placement=placement)  # fmt: skip
+                where = resolve(placement, setup, False, False)
                 r = fault_row(out, setup, link)
                 reasons = ", ".join(f"{k} {v}" for k, v in r["by_reason"].items() if v)
                 load = "-" if r["load"] is None else f"{100 * r['load']:.0f} %"
@@ -260,15 +272,18 @@ def faults_section(
             who = ("the plant" if link == "command"
                    else f"the controllers that listen to vehicle {VEHICLE}")  # fmt: skip
             sections.append(
-                f"### {tname} (speed {speed}): {link} link of vehicle {VEHICLE}\n\n"
+                f"### {tname} (speed {speed}, placement {where}): {link} link of vehicle "
+                f"{VEHICLE}\n\n"
                 f"| fault | frames injected | rejected by {who} (by reason) | applied while "
                 "invalid | plant hold ticks | controller ticks with a stale source | bus load "
                 "| collision | min gap (m) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
                 + "\n".join(rows)
             )  # fmt: skip
-        # What E2E alone lets through: the same forgery without the MAC.
+        # What E2E alone lets through: the same forgery without the MAC (it does not depend
+        # on where the nodes run: once, in the first placement).
         out, setup = run(transport, iface, speed,
-                         sets_for('{mode="forge", forge="valid"}', "command", seconds, None))  # fmt: skip
+                         sets_for('{mode="forge", forge="valid"}', "command", seconds, None),
+                         placement=placements[0])  # fmt: skip
         r = fault_row(out, setup, "command")
         no_mac.append(f"| {tname} | {r['injected']} | {r['applied_invalid']} | "
                       f"{'yes' if r['collided'] else 'no'} | {r['min_gap']:.3f} |")  # fmt: skip
@@ -381,8 +396,8 @@ class Campaign:
     transports
         Redo the fault tables of these transports only (``None``: all).
     placements
-        Placements the process faults run in (``auto``: the one ``[[kills]]`` make,
-        ``node``).
+        Placements the frame faults and the process faults run in (``auto``: the one
+        ``nvsc run`` takes, ``side`` for frame faults and ``node`` for kills).
     """
 
     out: Path
@@ -396,8 +411,8 @@ class Campaign:
     def runs(self) -> int:
         """How many runs the campaign makes (for a progress bar)."""
         redo = [t for t in TRANSPORTS if not self.transports or t[1] in self.transports]
-        return (len(redo) * (len(COMMAND_FAULTS) + len(STATE_FAULTS) + 1)
-                * (self.only in (None, "faults"))
+        return (len(redo) * ((len(COMMAND_FAULTS) + len(STATE_FAULTS)) * len(self.placements)
+                             + 1) * (self.only in (None, "faults"))
                 + len(kill_cases(self.placements)) * (self.only in (None, "kills"))
                 + 2 * (self.only in (None, "soak")))  # fmt: skip
 
@@ -430,8 +445,9 @@ def regenerate(
         if c.only in (None, "faults"):
             t_f = time.time()
             only = set(c.transports) if c.transports else None
-            tables, all_zero, collided, no_mac = faults_section(c.seconds, str(key_file), step,
-                                                                only, old)  # fmt: skip
+            tables, all_zero, collided, no_mac = faults_section(
+                c.seconds, str(key_file), step, only, old, c.placements
+            )
             verdict = ("Every \"applied while invalid\" cell is "
                        f"{'0' if all_zero else 'NOT 0: see the rows in bold'}. "
                        + ("No run collided." if not collided
@@ -443,7 +459,12 @@ def regenerate(
                 "applied | collision | min gap (m) |\n| --- | --- | --- | --- | --- |\n"
                 + "\n".join(no_mac)
             )  # fmt: skip
-            faults = measured(t_f, "--only faults") + "\n\n" + faults
+            how = (
+                "--only faults"
+                + (f" --transports {','.join(c.transports)}" if c.transports else "")
+                + (f" --placements {','.join(c.placements)}" if c.placements != ("auto",) else "")
+            )
+            faults = measured(t_f, how) + "\n\n" + faults
         else:
             faults = keep("Faults and attacks")
         if c.only in (None, "kills"):
