@@ -148,14 +148,14 @@ def fault_row(out: RunOutcome, setup: RunSetup, link: str) -> dict[str, Any]:
     j = out.merged.journals
     bad = (applied_while_invalid_command(j, VEHICLE) if link == "command"
            else applied_while_invalid_state(j, setup))  # fmt: skip
-    reasons = lk.get("invalid_by_reason", {}) | {"stale": lk.get("stale", 0),
-                                                 "sm_rejected": lk.get("sm_rejected", 0),
-                                                 "late": lk.get("late", 0)}  # fmt: skip
+    refused = ("stale", "conflict", "rate", "quarantined")
+    reasons = (lk.get("invalid_by_reason", {}) | {k: lk.get(k, 0) for k in refused}
+               | {"sm_rejected": lk.get("sm_rejected", 0), "late": lk.get("late", 0)})  # fmt: skip
     load = b.get("bus_load", {}).get("plant" if link == "command" else "ctrl", {})
     load = load.get("busiest", load)  # the attacked vehicle's channel, per-vehicle
     return {
         "injected": injected,
-        "detected": lk.get("invalid", 0) + lk.get("stale", 0),
+        "detected": lk.get("invalid", 0) + sum(lk.get(k, 0) for k in refused),
         "by_reason": reasons,
         "applied_invalid": bad,
         "hold_ticks": int(out.merged.result.hold[:, VEHICLE - 1].sum()),
@@ -500,9 +500,12 @@ the drop rows.
   next to which it sent a replayed, forged or junk frame (a state pair is two frames).
 - *rejected by ...*: frames the E2E checks refused: `crc`, `length`, `repeated`,
   `wrong_sequence` (alive counter), `mac`, and `stale` (a valid frame for another tick: late,
-  replayed or duplicated); `sm_rejected`: good frames not used because the receiver's E2E state
-  machine was not VALID; `late` (state links): pairs that came a tick or more late but were
-  still the newest, so were used. For a state link the counts are summed over the controllers that
+  replayed or duplicated), and the intrusion checks (docs/security.md): `conflict` (a second
+  valid frame for a tick that already had one), `rate` (frames beyond the link's rate) and
+  `quarantined` (frames of a link quarantined after an alert, for 100 ticks: its plant holds);
+  `sm_rejected`: good frames not used because the receiver's E2E state machine was not VALID
+  (not in the sum); `late` (state links): pairs that came a tick or more late but were still
+  the newest, so were used (not in the sum). For a state link the counts are summed over the controllers that
   listen to that vehicle. A lost command also shows as plant hold ticks, a lost state as
   controller ticks with a stale source.
 - *applied while invalid*: for a command link, ticks at which the plant applied a command
