@@ -240,10 +240,13 @@ def faults_section(
     only: set[str] | None = None,
     old: str = "",
     placements: Sequence[str] = ("auto",),
+    stamp: str = "",
 ) -> tuple[str, bool, list[str], list[str]]:
     """The frame-fault tables: every fault of :data:`COMMAND_FAULTS` and
     :data:`STATE_FAULTS` on each transport (those not in ``only`` kept from ``old``), in each
-    placement (``auto``: the one ``nvsc run`` takes), and the E2E forgery without the MAC."""
+    placement (``auto``: the one ``nvsc run`` takes), and the E2E forgery without the MAC.
+    ``stamp`` (when and at which commit) ends each table: a table kept from an earlier
+    report keeps its own."""
     from nvsc.runtime.placement import resolve
 
     sections, no_mac = [], []
@@ -278,6 +281,7 @@ def faults_section(
                 "invalid | plant hold ticks | controller ticks with a stale source | bus load "
                 "| collision | min gap (m) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
                 + "\n".join(rows)
+                + (f"\n\n_This table: {stamp}._" if stamp else "")
             )  # fmt: skip
         # What E2E alone lets through: the same forgery without the MAC (it does not depend
         # on where the nodes run: once, in the first placement).
@@ -425,9 +429,11 @@ def regenerate(
     t0 = time.time()
     old = c.out.read_text() if c.out.exists() else ""
 
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                          text=True, check=False).stdout.strip() or "unknown"  # fmt: skip
+    stamp = f"measured {time.strftime('%Y-%m-%d')} at commit {head}"
+
     def measured(t_start: float, how: str) -> str:  # kept with its section by keep()
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=False).stdout.strip() or "unknown"  # fmt: skip
         return (f"_Measured {time.strftime('%Y-%m-%d')} at commit {head} (`{how}`, "
                 f"{time.time() - t_start:.0f} s)._")  # fmt: skip
 
@@ -446,7 +452,7 @@ def regenerate(
             t_f = time.time()
             only = set(c.transports) if c.transports else None
             tables, all_zero, collided, no_mac = faults_section(
-                c.seconds, str(key_file), step, only, old, c.placements
+                c.seconds, str(key_file), step, only, old, c.placements, stamp
             )
             verdict = ("Every \"applied while invalid\" cell is "
                        f"{'0' if all_zero else 'NOT 0: see the rows in bold'}. "
