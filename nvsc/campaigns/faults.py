@@ -459,9 +459,14 @@ def regenerate(
                        + ("No run collided." if not collided
                           else "Runs that collided: " + "; ".join(collided) + "."))  # fmt: skip
             faults = f"{verdict}\n\n{WHY}\n\n{tables}\n\n### What E2E alone lets through\n\n" + (
-                "The same E2E-valid forgery with `e2e.mac = false`: the plant cannot tell it "
-                "from its controller's command, so it applies it (3 m/s^2 above the genuine "
-                "input) in every period of the window.\n\n| transport | forged frames | "
+                "The same E2E-valid forgery with `e2e.mac = false`: E2E alone cannot tell it "
+                "from the controller's command (both pass every check). What stops it is the "
+                "conflict check (docs/security.md): the genuine command of the same tick makes "
+                "two valid commands with different data, an alert that quarantines the link, "
+                "and the plant holds its input. *applied*: forged commands the plant applied, "
+                "at most the ones that came before the first conflict. With `e2e.mac = true` "
+                "(the rows \"forged, valid for E2E (MAC on)\" above) none is.\n\n"
+                "| transport | forged frames | "
                 "applied | collision | min gap (m) |\n| --- | --- | --- | --- | --- |\n"
                 + "\n".join(no_mac)
             )  # fmt: skip
