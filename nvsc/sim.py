@@ -285,7 +285,8 @@ def _run_kernel(
         for i in range(n):
             hold[k, i] = timed_out[i]
             frozen[k, i] = st_frozen[i] or predicted[k, i]
-        _eta_norms(st_eta, eta_norm[ki])
+        if es.shape[0] > 1:  # kept only with the internals
+            _eta_norms(st_eta, eta_norm[k])
         if use_dist:
             for j in range(n_sub):
                 tt[j] = t_ns[k] * 1e-9 + sub_t[j]
@@ -461,7 +462,8 @@ def simulate(
             fhat[ki] = out.fhat
             uhat[ki] = out.uhat
             u_d[ki] = out.u_d
-            _eta_norms(state.eta, eta_norm[ki])
+            if internals:
+                _eta_norms(state.eta, eta_norm[k])
             if advance is None:
                 x = plant.advance(x, applied, int(t_ns[k]), p_sub)
                 # The plant steps of (t_k, t_k+1]; t_k itself closed the period before.
