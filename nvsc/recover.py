@@ -16,6 +16,7 @@ most the messages of its last flush interval.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import struct
@@ -33,6 +34,7 @@ from mcap.writer import CompressionType, Writer
 from nvsc import __version__
 from nvsc.errors import ConfigError, LogError
 from nvsc.files import atomic_output, read_input
+from nvsc.runtime.clocksync import ClockOffset
 
 #: What reading a cut or damaged MCAP raises (lz4 raises RuntimeError on a bad frame).
 _CUT = (McapError, ValueError, EOFError, struct.error, KeyError, zstandard.ZstdError,
@@ -170,6 +172,20 @@ def recover_file(
                      len(raw))  # fmt: skip
 
 
+def clock_offsets_of(run: dict[str, Any], where: Path) -> dict[str, ClockOffset]:
+    """The hosts' clock offsets a run recorded (``run.json`` ``clock_offsets``)."""
+    names = {f.name for f in dataclasses.fields(ClockOffset)}
+    out = {}
+    for host, rec in (run.get("clock_offsets") or {}).items():
+        if not isinstance(rec, dict):
+            raise LogError(f"{where}: clock_offsets.{host}: not an object")
+        try:
+            out[host] = ClockOffset(**{k: v for k, v in rec.items() if k in names})
+        except TypeError as exc:
+            raise LogError(f"{where}: clock_offsets.{host}: {exc}") from exc
+    return out
+
+
 def recover_run(
     workdir: Path, output: Path, progress: Callable[[int, int | None], None] | None = None
 ) -> Recovered:
@@ -200,7 +216,7 @@ def recover_run(
     if not any(j.get("/tick") for j in journals.values()):
         raise LogError(f"{workdir}: the journals hold no tick: the run never started")
     wall = float(run.get("wall_s") or 0.0)
-    merged = merge_run(setup, journals, wall)
+    merged = merge_run(setup, journals, wall, clock_offsets_of(run, workdir / "run.json"))
     meta = run_log_meta(run)
     if not run.get("finished"):
         meta["recovered"] = "the supervisor did not finish this run"

@@ -180,6 +180,11 @@ def bus_text(b: dict[str, Any]) -> str:
         "controller ticks computed with a stale frame: "
         + ", ".join(f"{v}: {n}" for v, n in b["stale_controller_ticks"].items()),
     ]
+    lc = b.get("latency_clock") or {}
+    if lc.get("cross_host_commands"):
+        out.insert(2, f"  of which {lc['cross_host_commands']} crossed hosts: on this host's "
+                   "clock through the measured offsets, within "
+                   f"{_f(lc['uncertainty_us'], 0)} us")  # fmt: skip
     skipped = {v: n for v, n in b.get("skipped_controller_ticks", {}).items() if n}
     if skipped:
         out.append("controller ticks skipped (woke a whole period late): "

@@ -79,6 +79,11 @@ class Transport(ABC):
         host that waits on many endpoints at once (``None``: none; see :meth:`set_waker`)."""
         return None
 
+    def router_ids(self) -> list[str]:
+        """The ids of the zenoh routers this endpoint's session is connected to (a run over
+        several hosts places a node on its host by them); empty for other transports."""
+        return []
+
     def set_waker(self, wake: Callable[[], None] | None) -> bool:
         """Call ``wake`` (from any thread) whenever a frame arrives; ``False`` if this
         transport cannot (its frames are then found by polling, or by :meth:`fileno`)."""

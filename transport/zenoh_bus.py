@@ -174,6 +174,12 @@ class ZenohTransport(Transport):
         if wake is not None:
             wake()
 
+    def router_ids(self) -> list[str]:
+        try:
+            return sorted(str(z) for z in self.session.info.routers_zid())
+        except zenoh.ZError as exc:
+            raise TransportError(f"cannot list the session's routers: {exc}") from exc
+
     def set_waker(self, wake: Callable[[], None] | None) -> bool:
         self._wake = wake
         return True

@@ -40,19 +40,26 @@ class ClockOffset:
         ``rtt_ns / 2`` of the truth.
     samples
         Exchanges that were answered.
+    router_zid
+        The zenoh id of the host's router (how a node's journal, which records the routers
+        its session is connected to, is placed on its host; empty from routers of earlier
+        versions).
     """
 
     host: str
     offset_ns: int
     rtt_ns: int
     samples: int
+    router_zid: str = ""
 
 
 def serve_clock(session: Any, host: str) -> Any:
     """Answer clock queries for ``host`` on ``session`` (keep the returned queryable)."""
 
+    zid = str(session.info.zid())
+
     def reply(query: Any) -> None:
-        query.reply(clock_key(host), json.dumps({"unix_ns": time.time_ns()}))
+        query.reply(clock_key(host), json.dumps({"unix_ns": time.time_ns(), "zid": zid}))
 
     return session.declare_queryable(clock_key(host), reply)
 
@@ -62,6 +69,7 @@ def measure_offsets(
 ) -> dict[str, ClockOffset]:
     """Every answering host's offset (hosts that do not answer are left out)."""
     best: dict[str, tuple[int, int, int]] = {}  # host -> (rtt, offset, answered)
+    zids: dict[str, str] = {}
     for _ in range(samples):
         t1 = time.time_ns()
         got: list[tuple[str, int]] = []
@@ -70,17 +78,21 @@ def measure_offsets(
             if ok is None:
                 continue
             try:
-                t2 = int(json.loads(ok.payload.to_bytes())["unix_ns"])
+                body = json.loads(ok.payload.to_bytes())
+                t2 = int(body["unix_ns"])
             except (ValueError, KeyError, TypeError):
                 continue
-            got.append((str(ok.key_expr).rsplit("/", 1)[-1], t2))
+            host = str(ok.key_expr).rsplit("/", 1)[-1]
+            got.append((host, t2))
+            if isinstance(body.get("zid"), str):
+                zids[host] = body["zid"]
         t4 = time.time_ns()
         for host, t2 in got:
             rtt, off = t4 - t1, t2 - (t1 + t4) // 2
             prev = best.get(host)
             n = (prev[2] if prev else 0) + 1
             best[host] = (rtt, off, n) if prev is None or rtt < prev[0] else (*prev[:2], n)
-    return {h: ClockOffset(h, off, rtt, n) for h, (rtt, off, n) in best.items()}
+    return {h: ClockOffset(h, off, rtt, n, zids.get(h, "")) for h, (rtt, off, n) in best.items()}
 
 
 __all__ = ["CLOCK_KEYS", "ClockOffset", "clock_key", "measure_offsets", "serve_clock"]

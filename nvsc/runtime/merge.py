@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from nvsc.errors import LogError
 from nvsc.mcaplog import Entry, RunLogWriter, write_simulation
 from nvsc.metrics import History, compute_metrics, gaps
+from nvsc.runtime.clocksync import ClockOffset
 from nvsc.runtime.journal import JournalData, raw_frames, read_journal
 from nvsc.setup import RunSetup
 from nvsc.sim import Divergence, SimResult, divergence
@@ -96,8 +97,57 @@ def read_journals(
     return out
 
 
-def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) -> Merged:
-    """Arrays, metrics and bus figures of a run from its journals."""
+@dataclass(frozen=True)
+class _Clock:
+    """Where a journal's monotonic times are: its host (``""``: the supervisor's) and how
+    they map onto the supervisor's Unix clock."""
+
+    host: str
+    t0_mono_ns: int
+    t0_unix_ns: int
+    offset_ns: int  # the host's Unix clock minus the supervisor's
+
+    def on_supervisor_clock(self, mono_ns: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Monotonic times of this journal's host as Unix times of the supervisor's (ns).
+
+        A node's run clock starts at its host's Unix time ``t0_unix_ns``, which is the
+        supervisor's Unix time ``t0_unix_ns - offset_ns``.
+        """
+        return mono_ns - self.t0_mono_ns + self.t0_unix_ns - self.offset_ns
+
+
+def journal_clocks(
+    journals: Mapping[str, JournalData], offsets: Mapping[str, ClockOffset] | None = None
+) -> dict[str, _Clock]:
+    """Each started journal's host and clock mapping. A node is on the host whose router
+    its session was connected to (``/start`` ``routers``, matched to the offsets' router
+    ids); nodes on the supervisor's host, or on no zenoh session, are on host ``""``."""
+    by_zid = {o.router_zid: o for o in (offsets or {}).values() if o.router_zid}
+    out = {}
+    for name, j in journals.items():
+        st = j.get("/start")
+        if not st:
+            continue
+        r = st[0][1]
+        hosts = sorted({by_zid[z].host for z in r.get("routers", []) if z in by_zid})
+        host = hosts[0] if hosts else ""
+        off = offsets[host].offset_ns if host and offsets else 0
+        out[name] = _Clock(host, int(r["t0_mono_ns"]), int(r["t0_unix_ns"]), int(off))
+    return out
+
+
+def merge_run(
+    setup: RunSetup,
+    journals: dict[str, JournalData],
+    wall_s: float,
+    clock_offsets: Mapping[str, ClockOffset] | None = None,
+) -> Merged:
+    """Arrays, metrics and bus figures of a run from its journals.
+
+    ``clock_offsets`` (a run over several hosts) put the controller-to-plant latencies of
+    commands that crossed hosts on the supervisor's clock: without them such a latency is
+    a difference of two hosts' monotonic clocks.
+    """
     n, k_all = setup.n, setup.n_ticks
     nan = np.nan
     x = np.full((k_all, n, 3), nan)
@@ -108,6 +158,13 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
     rejected = np.zeros((k_all, n), np.bool_)
     rx_mono = np.full((k_all, n), -1, np.int64)
     send_mono = np.full((k_all, n), -1, np.int64)
+    # The same instants on the supervisor's Unix clock, and the host of each (for
+    # commands that crossed hosts).
+    rx_sup = np.zeros((k_all, n), np.int64)
+    send_sup = np.zeros((k_all, n), np.int64)
+    rx_host = np.full((k_all, n), "", dtype=object)
+    send_host = np.full((k_all, n), "", dtype=object)
+    clocks = journal_clocks(journals, clock_offsets)
     dropped = np.zeros((k_all, n), np.bool_)
     frozen = np.zeros((k_all, n), np.bool_)
     eo = np.full((k_all, n, 3), nan)
@@ -129,6 +186,7 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
         i = int(j.meta.get("index", "0") or 0)
         ticks = j.get("/tick")
         lateness[name] = [r["late_ns"] for _, r in ticks]
+        clk = clocks.get(name)
         if role == "plant" and 1 <= i <= n:
             for _, r in ticks:
                 k = r["k"]
@@ -139,6 +197,9 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
                     rx[k, i - 1] = r["rx"]
                     rejected[k, i - 1] = r.get("rejected", False)
                     rx_mono[k, i - 1] = r["rx_mono_ns"]
+            if clk is not None:
+                rx_sup[:, i - 1] = clk.on_supervisor_clock(rx_mono[:, i - 1])
+                rx_host[:, i - 1] = clk.host
             for _, r in j.get("/counts"):
                 counts[f"command/{i}"] = {k: int(v) for k, v in r.items() if k != "sm"}
         elif role == "controller" and 1 <= i <= n:
@@ -152,6 +213,9 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
                     fhat[k, c], eta[k, c], frozen[k, c] = r["fhat"], r["eta_norm"], r["frozen"]
                     send_mono[k, c] = r["send_mono_ns"]
                     stale_ticks[c] += bool(r["stale"])
+                    if clk is not None:  # a restarted controller's ticks are its own
+                        send_sup[k, c] = clk.on_supervisor_clock(np.int64(r["send_mono_ns"]))
+                        send_host[k, c] = clk.host
             for _, r in j.get("/skip"):
                 skipped[i - 1] += int(r["to"]) - int(r["from"])
             for _, r in j.get("/counts"):
@@ -216,7 +280,22 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
     metrics["ticks_logged"] = k_ok
 
     # Bus figures.
-    lat = (rx_mono - send_mono)[(rx_mono > 0) & (send_mono > 0)]
+    # On one host the two monotonic stamps compare as they are; across hosts both go onto
+    # the supervisor's clock through the hosts' measured offsets (each within half its
+    # exchange's round trip).
+    across = rx_host != send_host
+    both = (rx_mono > 0) & (send_mono > 0)
+    lat = np.where(across, rx_sup - send_sup, rx_mono - send_mono)[both]
+    hosts_across = sorted({h for h in (*rx_host[both & across], *send_host[both & across]) if h})
+    latency_clock = {
+        "cross_host_commands": int((both & across).sum()),
+        # The bound the offsets put on those latencies (us): a host's offset is within half
+        # its exchange's round trip, and a latency between two hosts takes one or two.
+        "uncertainty_us": round(sum(clock_offsets[h].rtt_ns / 2 for h in hosts_across) / 1e3, 3)
+        if clock_offsets
+        else 0.0,
+        "hosts": {nm: c.host for nm, c in sorted(clocks.items()) if c.host},
+    }
     # A miss: the controller sent command k, the proxy let it through, the plant lacked it.
     # Not a miss: a tick at which the link's frames came and were refused (an attack on the
     # frames, not a late bus).
@@ -299,6 +378,7 @@ def merge_run(setup: RunSetup, journals: dict[str, JournalData], wall_s: float) 
     bus: dict[str, Any] = {
         "links": links,
         "latency_us": _pct(lat, 1e-3),
+        "latency_clock": latency_clock,
         "deadline_misses": {
             "count": int(miss.sum()),
             "rate": round(float(miss.sum() / max(1, has_ctrl[:k_ok].sum())), 6),

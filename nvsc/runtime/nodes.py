@@ -168,9 +168,12 @@ class Node(ABC):
             except Stopped as exc:
                 raise RunAborted(f"{self.name}: stopped before the start") from exc
             cpu0 = self.cpu_s()
+            # Its routers place the node on its host in a run over several hosts (the merge
+            # puts cross-host latencies on one clock with that host's measured offset).
+            routers = sorted({z for t in self.ports.values() for z in t.router_ids()})
             self.log("/start", {"t0_unix_ns": self.clock.t0_unix_ns,
                                 "t0_mono_ns": self.clock.t0_mono_ns, "speed": self.clock.speed,
-                                "ignored_starts": self.ignored_starts})  # fmt: skip
+                                "ignored_starts": self.ignored_starts, "routers": routers})  # fmt: skip
             with contextlib.suppress(Stopped):  # asked to stop at a wait: ends there
                 yield from self.main(self.clock, stop)
             cpu = self.cpu_s()

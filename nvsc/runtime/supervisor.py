@@ -609,7 +609,7 @@ class Supervisor:
                     "the start)"
                 )
         if started and any(j.get("/tick") for j in journals.values()):
-            merged = merge_run(setup, journals, wall)
+            merged = merge_run(setup, journals, wall, self._clock_offsets)
             merged.bus["process_faults"] = {
                 "kills": [vars(k) for k in self._kills],
                 "restarts": [vars(r) for r in self._restarts],

@@ -131,6 +131,12 @@ def test_a_run_over_two_hosts_merges_into_one_log_with_their_clock_offset(
     # The namespaces share one kernel clock: the true offset is 0, and the estimate is
     # within half the round trip of its exchange by construction.
     assert abs(off["offset_ns"]) <= off["rtt_ns"] / 2 and off["samples"] >= 8
+    # Each remote node is placed on host-b by the router it was connected to, and every
+    # command crossed the hosts: its latency is on the supervisor's clock through the offset.
+    lc = body["bus"]["latency_clock"]
+    assert lc["hosts"] == dict.fromkeys(sorted(REMOTE), "host-b")
+    assert lc["cross_host_commands"] == body["bus"]["latency_us"]["n"] > 0
+    assert lc["uncertainty_us"] == round(off["rtt_ns"] / 2 / 1e3, 3)
     m = body["metrics"]
     assert not m["collided"]
     links = body["bus"]["links"]
