@@ -241,6 +241,8 @@ def design(
     tau0: float,
     in_degree: NDArray[np.float64],
     delta: NDArray[np.float64],
+    are: Callable[[NDArray[np.float64], NDArray[np.float64], float, float], NDArray[np.float64]]
+    | None = None,
 ) -> NvscDesign:
     """Compute the per-vehicle matrices of the controller.
 
@@ -256,7 +258,11 @@ def design(
         ``s_i`` per follower, shape ``(n,)``; all must be > 0.
     delta
         Formation offsets ``delta_i`` (m, m/s, m/s^2), shape ``(n, 3)``.
+    are
+        Solver of the ARE (17) with :func:`solve_are`'s signature (default: it); a caller
+        that designs the same controllers many times may pass a memo of it.
     """
+    are = solve_are if are is None else are
     n = len(taus)
     if np.any(in_degree <= 0):
         raise ConfigError("topology", "", "every follower needs at least one neighbour (s_i > 0)")
@@ -269,7 +275,7 @@ def design(
     eps = np.diag(np.asarray(cfg.eps, dtype=np.float64))
     for i, tau in enumerate(taus):
         a[i], b[i] = cav_matrices(float(tau))
-        p[i] = solve_are(a[i], b[i], cfg.psi, float(in_degree[i]))
+        p[i] = are(a[i], b[i], cfg.psi, float(in_degree[i]))
         g = np.linalg.inv(np.outer(b[i], b[i]) + eps)
         eps_g[i] = eps @ g
         g_ubar[i] = b[i] @ g

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers.nvsc import CONTROLLERS, NvscDesign, cav_matrices, design
+from controllers.nvsc import CONTROLLERS, NvscDesign, cav_matrices, design, solve_are
 from nvsc import dos
 from nvsc.errors import ConfigError, DesignError, ScheduleError, TopologyError
 from nvsc.seeding import STREAM_DISTURBANCE, STREAM_DOS, STREAM_KILLS, STREAM_RADAR, stream
@@ -277,6 +277,26 @@ def _gib(b: float) -> str:
     return f"{b / 2**20:.3g} MiB"
 
 
+#: Solutions of the ARE (17) by their inputs: a sweep over seeds designs the same controllers
+#: run after run (the ARE was 7 of the 11 ms of a paper-dos set-up). A bounded cache of a
+#: pure function (a failing solve is not kept: it raises each time).
+_ARE: dict[tuple[bytes, bytes, float, float], NDArray[np.float64]] = {}
+_ARE_MAX = 4096
+
+
+def _cached_are(
+    a: NDArray[np.float64], b: NDArray[np.float64], psi: float, s: float
+) -> NDArray[np.float64]:
+    key = (np.ascontiguousarray(a).tobytes(), np.ascontiguousarray(b).tobytes(), psi, s)
+    p = _ARE.get(key)
+    if p is None:
+        p = solve_are(a, b, psi, s)
+        if len(_ARE) >= _ARE_MAX:
+            _ARE.clear()
+        _ARE[key] = p
+    return p.copy()
+
+
 def build_setup(sc: Scenario, check_sampling: bool = True, with_run: bool = True) -> RunSetup:
     """Build the :class:`RunSetup` of a scenario.
 
@@ -305,7 +325,7 @@ def build_setup(sc: Scenario, check_sampling: bool = True, with_run: bool = True
         raise ConfigError(f"scenario {sc.scenario.name}", "topology", str(exc)) from exc
     cfg = CONTROLLERS[sc.controller.kind](resolve_controller(sc.controller))
     try:
-        des = design(cfg, platoon.tau, sc.leader.tau_s, topo.in_degree, delta)
+        des = design(cfg, platoon.tau, sc.leader.tau_s, topo.in_degree, delta, _cached_are)
     except DesignError as exc:
         raise ConfigError(f"scenario {sc.scenario.name}", "controller", str(exc)) from exc
     if sc.timing.check_sampling and check_sampling:
