@@ -313,7 +313,10 @@ def design(
 
 
 def neighbour_sums(
-    alpha_rows: NDArray[np.float64], e_all: NDArray[np.float64], varrho: float
+    alpha_rows: NDArray[np.float64],
+    e_all: NDArray[np.float64],
+    varrho: float,
+    rows: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``sum_j alpha_ij E_j`` and ``sum_j alpha_ij Ebar_j`` for the rows ``alpha_rows``.
 
@@ -325,8 +328,10 @@ def neighbour_sums(
         Errors of every node, leader first (its error is zero), shape ``(N+1, 3)``.
     varrho
         Shape parameter of ``Ebar``.
+    rows
+        ``sparse_rows(alpha_rows)``, for a caller that sums over the same rows every tick.
     """
-    ptr, cols, vals = sparse_rows(alpha_rows)
+    ptr, cols, vals = sparse_rows(alpha_rows) if rows is None else rows
     out_e = np.empty((len(ptr) - 1, 3))
     out_eb = np.empty((len(ptr) - 1, 3))
     sparse_neighbour_sums(ptr, cols, vals, np.ascontiguousarray(e_all, dtype=np.float64),

@@ -25,6 +25,7 @@ from controllers.nvsc import (
     TickOutputs,
     heard_view,
     neighbour_sums,
+    sparse_rows,
     view_sums,
 )
 from nvsc.setup import RunSetup
@@ -80,6 +81,7 @@ class ControllerTick:
         self.cfg = setup.design.config
         self.own = np.asarray(own, dtype=np.int64)
         self.alpha_rows = np.ascontiguousarray(setup.topology.alpha[self.own])
+        self._rows = sparse_rows(self.alpha_rows)
         self.delta = setup.delta
         self.varrho = self.cfg.varrho
         self.period_s = period
@@ -97,7 +99,7 @@ class ControllerTick:
         if age is None or not age.any():
             # Every state of this tick: the stale rule changes nothing (bit for bit).
             self._e_all[1:] = x_heard[1:] - x_heard[0] - self.delta
-            e, eb = neighbour_sums(self.alpha_rows, self._e_all, self.varrho)
+            e, eb = neighbour_sums(self.alpha_rows, self._e_all, self.varrho, self._rows)
             return Sums(e, eb, self._ones, x_heard[0])
         view = heard_view(self.cfg, self.alpha_rows, self.own, x_heard, age, self.period_s)
         e, eb = view_sums(view, self.delta, self.varrho)

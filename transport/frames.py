@@ -241,12 +241,30 @@ def encode_pair(state: LeaderState | VehicleState, status: LeaderRef | PlantStat
     return (sid, sdata), encode(status, companion=sdata)
 
 
+#: Frames decoded lately, by ``(can_id, data, companion)``: the nodes a process hosts hear
+#: the same frames (every controller of a side the leader's pair), and a frame is a frozen
+#: value. Only frames that decoded are kept (a bad one raises each time). Bounded.
+_DECODED: dict[tuple[int, bytes, bytes | None], Frame] = {}
+_DECODED_MAX = 4096
+
+
 def decode(can_id: int, data: bytes, companion: bytes | None = None) -> Frame:
     """Decode a payload received with identifier ``can_id``.
 
     A command's CRC is always checked; a ``LeaderRef``'s or ``PlantStatus``'s when the
     payload of the state frame it protects is given as ``companion``.
     """
+    key = (can_id, bytes(data), None if companion is None else bytes(companion))
+    got = _DECODED.get(key)
+    if got is None:
+        got = _decode(can_id, key[1], key[2])
+        if len(_DECODED) >= _DECODED_MAX:
+            _DECODED.clear()
+        _DECODED[key] = got
+    return got
+
+
+def _decode(can_id: int, data: bytes, companion: bytes | None) -> Frame:
     try:
         kind, vehicle = ids.lookup(can_id)
     except KeyError as exc:

@@ -15,6 +15,7 @@ Times are ``time.monotonic_ns()`` of this host.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import os
 import queue
@@ -120,8 +121,10 @@ class _Select:
     file descriptor (udp_multicast) or a waker (zenoh), so one wait covers them all and each
     is read on this thread. With descriptors, a ``poll`` says which are readable (no
     ``FD_SETSIZE`` limit) and only those are read, starting with a different one each time
-    (a flooded channel starves no other); the deadline is checked after every round, so
-    frames an endpoint filters out cannot hold the wait past it."""
+    (a flooded channel starves no other); a round takes one frame from every readable one
+    (one ``poll`` for them all, not one per frame) and hands them out in turn; the deadline is
+    checked after every round, so frames an endpoint filters out cannot hold the wait past
+    it."""
 
     def __init__(self, ports: tuple[tuple[str, Transport], ...]) -> None:
         self.ports = ports
@@ -129,6 +132,7 @@ class _Select:
         self.by_fd = {fd: sp for fd, sp in zip(fds, ports, strict=True) if fd is not None}
         self.event = threading.Event()
         self._next = 0
+        self._pending: collections.deque[tuple[str, RawFrame]] = collections.deque()
         self._waked: list[Transport] = []
         self._poll = select.poll()
         for fd in self.by_fd:
@@ -148,11 +152,12 @@ class _Select:
             return None
         start = self._next % k
         self._next += 1
+        pending = self._pending
         for side, p in candidates[start:] + candidates[:start]:
             f = p.recv(0.0)
             if f is not None:
-                return side, f
-        return None
+                pending.append((side, f))
+        return pending.popleft() if pending else None
 
     def _wait(self, timeout_ms: int) -> list[tuple[str, Transport]]:
         try:
@@ -163,6 +168,8 @@ class _Select:
             raise TransportError(f"waiting for frames failed: {exc}") from exc
 
     def get(self, until_ns: int) -> tuple[str, RawFrame] | None:
+        if self._pending:  # read in an earlier round: older than anything still queued
+            return self._pending.popleft()
         if self._waked:
             while True:
                 self.event.clear()  # before the poll: a frame after it sets it again
@@ -197,7 +204,7 @@ class _Select:
 
 def drive(body: Body) -> None:
     """Run ``body`` on this thread, performing each wait by blocking."""
-    muxes: dict[tuple[int, ...], _Mux | _Select] = {}
+    muxes = _Muxes()
     value: Any = None
     error: BaseException | None = None
     try:
@@ -217,7 +224,35 @@ def drive(body: Body) -> None:
             m.close()
 
 
-def _perform(op: Op, muxes: dict[tuple[int, ...], _Mux | _Select]) -> Any:
+class _Muxes:
+    """The blocking driver's muxes, one per set of ports waited on together."""
+
+    def __init__(self) -> None:
+        self.by_key: dict[tuple[int, ...], _Mux | _Select] = {}
+        # A body waits on the same tuple of ports wait after wait (a node's channels): the
+        # last one is found by identity, without building its key.
+        self._last: tuple[tuple[tuple[str, Transport], ...], _Mux | _Select] | None = None
+
+    def get(self, ports: tuple[tuple[str, Transport], ...]) -> _Mux | _Select:
+        last = self._last
+        if last is not None and last[0] is ports:
+            return last[1]
+        key = tuple(id(p) for _, p in ports)
+        mux = self.by_key.get(key)
+        if mux is None:
+            try:
+                mux = _Select(ports)
+            except ValueError:  # e.g. python-can virtual: a reader thread per endpoint
+                mux = _Mux(ports)
+            self.by_key[key] = mux
+        self._last = (ports, mux)
+        return mux
+
+    def values(self) -> list[_Mux | _Select]:
+        return list(self.by_key.values())
+
+
+def _perform(op: Op, muxes: _Muxes) -> Any:
     if isinstance(op, Sleep):
         while (left := op.until_ns - time.monotonic_ns()) > 0:
             time.sleep(left / 1e9)
@@ -228,15 +263,7 @@ def _perform(op: Op, muxes: dict[tuple[int, ...], _Mux | _Select]) -> Any:
         left = (op.until_ns - time.monotonic_ns()) / 1e9
         # Late: what is already queued came in time (the scheduler delivers it too).
         return op.port.recv(max(left, 0.0))
-    key = tuple(id(p) for _, p in op.ports)
-    mux = muxes.get(key)
-    if mux is None:
-        try:
-            mux = _Select(op.ports)
-        except ValueError:  # e.g. python-can virtual: a reader thread per endpoint
-            mux = _Mux(op.ports)
-        muxes[key] = mux
-    return mux.get(op.until_ns)
+    return muxes.get(op.ports).get(op.until_ns)
 
 
 @dataclass(eq=False)

@@ -195,3 +195,29 @@ def test_peek_tick_reads_what_decode_reads(v: int, tick: int, leader: bool):
     assert peek_tick(cid, data) == tick == decode(cid, data).tick
     assert peek_tick(cid, data[:7]) is None
     assert peek_tick(ids.COMMAND.can_id(v), bytes(8)) is None
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 32), st.integers(0, 65535), st.floats(-15, 15), st.integers(0, 15),
+       st.integers(0, 7), st.integers(0, 255))  # fmt: skip
+def test_a_frame_decoded_again_is_the_same_and_a_corrupt_one_fails_every_time(
+    v: int, seq: int, u: float, alive: int, byte: int, flip: int
+) -> None:
+    from transport import frames as fr
+
+    cid, data = encode(Command(v, seq, u, alive))
+    first = decode(cid, data)
+    assert decode(cid, bytearray(data)) == first == decode(cid, data)
+    bad = bytearray(data)
+    bad[byte] ^= flip or 1
+    # one flipped byte: the CRC (or a signal's range) refuses it, however often it comes
+    for _ in range(2):
+        try:
+            got = decode(cid, bytes(bad))
+        except FrameError:
+            continue
+        assert got != first  # never the good frame's value under a corrupt payload
+    # a full memo starts again and still decodes
+    fr._DECODED.clear()
+    fr._DECODED.update({(i, b"", None): first for i in range(fr._DECODED_MAX)})
+    assert decode(cid, data) == first and len(fr._DECODED) == 1

@@ -3,6 +3,7 @@ one; both give a body the same outcomes for the same frames."""
 
 from __future__ import annotations
 
+import select
 import threading
 import time
 import uuid
@@ -277,3 +278,46 @@ def test_the_blocking_driver_waits_on_udp_endpoints_fairly_and_keeps_its_deadlin
         th.join(10)
         for t in (rx1, rx2, tx1, tx2):
             t.close()
+
+
+def test_the_blocking_driver_hands_out_a_rounds_frames_in_turn_and_loses_none() -> None:
+    """A round reads one frame of every readable endpoint (one poll for all of them): with
+    frames queued on two channels, the body gets them alternately, each channel's in its
+    order, and the ones read ahead before anything queued after them."""
+    group = f"ff11::4e56:{uuid.uuid4().hex[:4]}:3"
+    p1, p2 = free_port(), free_port()
+    rx1 = CanTransport("udp_multicast", group, port=p1, hop_limit=0)
+    rx2 = CanTransport("udp_multicast", group, port=p2, hop_limit=0)
+    tx1 = CanTransport("udp_multicast", group, port=p1, hop_limit=0)
+    tx2 = CanTransport("udp_multicast", group, port=p2, hop_limit=0)
+    got: list[Any] = []
+    ports = (("a", rx1), ("b", rx2))
+
+    def body() -> Body:
+        for k in range(4):
+            tx1.send(0x100, bytes([k]))
+        for k in range(2):
+            tx2.send(0x200, bytes([k]))
+        # both channels readable before the first wait (an event, not a delay)
+        readable, _, _ = select.select([rx1.fileno(), rx2.fileno()], [], [], 60)
+        while len(readable) < 2:
+            readable, _, _ = select.select([rx1.fileno(), rx2.fileno()], [], [], 60)
+        for _ in range(6):
+            got.append((yield RecvAny(ports, time.monotonic_ns() + FAR_NS)))
+        tx2.send(0x200, b"\x09")
+        got.append((yield RecvAny(ports, time.monotonic_ns() + FAR_NS)))
+        got.append((yield RecvAny(ports, time.monotonic_ns())))  # nothing left: None
+
+    try:
+        drive(body())
+    finally:
+        for t in (rx1, rx2, tx1, tx2):
+            t.close()
+    seen = [(side, f.data[0]) for side, f in got[:7]]
+    assert sorted(seen) == [("a", 0), ("a", 1), ("a", 2), ("a", 3), ("b", 0), ("b", 1), ("b", 9)]
+    for side in "ab":  # a channel's frames in their order
+        mine = [d for s, d in seen if s == side]
+        assert mine == sorted(mine)
+    # the first round, with both readable, took one frame of each
+    assert {seen[0][0], seen[1][0]} == {"a", "b"}
+    assert seen[6] == ("b", 9) and got[7] is None
