@@ -79,6 +79,12 @@ class Transport(ABC):
         host that waits on many endpoints at once (``None``: none; see :meth:`set_waker`)."""
         return None
 
+    def pending(self) -> bool:
+        """Whether frames of this endpoint were read from the wire already and wait in its
+        queue (an endpoint that shares a socket with others of its process): then
+        :meth:`fileno` may not become readable for them, and a host must not wait on it."""
+        return False
+
     def router_ids(self) -> list[str]:
         """The ids of the zenoh routers this endpoint's session is connected to (a run over
         several hosts places a node on its host by them); empty for other transports."""

@@ -8,10 +8,13 @@ group (``ff11::/16``) with ``hop_limit = 0``, so no frame leaves the machine.
 
 from __future__ import annotations
 
+import collections
+import os
 import queue
 import select
 import socket
 import struct
+import threading
 import time
 import uuid
 from typing import Any
@@ -72,6 +75,90 @@ MAX_DISCARD = 256
 MAX_DISCARD_POLL = 4096
 
 
+#: Frames an endpoint's queue holds for it (read from a shared socket on behalf of all its
+#: endpoints) before the oldest is dropped and counted as an overrun, as a socket's buffer
+#: would.
+INBOX_FRAMES = 4096
+#: Datagrams one read of a shared socket takes at most (the rest wait for the next read).
+DRAIN_BATCH = 64
+
+
+class _SharedUdp:
+    """One udp_multicast socket of this process, read once for every endpoint on it.
+
+    The endpoints of one process on one channel (a host's controllers, each listening to its
+    predecessor's and the leader's channels) would otherwise each get a copy of every
+    datagram from the kernel and read it, most of them to drop it. Here a datagram is read
+    and unpacked once and handed to each endpoint that takes it (its own filters, echo tag,
+    identifier map, queue and counters), as python-can's virtual bus hands a frame to each of
+    its endpoints.
+    """
+
+    def __init__(self, bus: can.BusABC, sock: socket.socket, dest: Any, bufsize: int,
+                 stamp: int) -> None:  # fmt: skip
+        self.bus, self.sock, self.dest, self.bufsize, self.stamp = bus, sock, dest, bufsize, stamp
+        self.members: list[CanTransport] = []
+        self.lock = threading.Lock()
+
+    def drain(self) -> int:
+        """Read what the socket holds (at most :data:`DRAIN_BATCH` datagrams) into the
+        members' queues; the number of datagrams read."""
+        sock, bufsize, stamp = self.sock, self.bufsize, self.stamp
+        for n in range(DRAIN_BATCH):
+            try:
+                if stamp:
+                    dgram, anc, _, _ = sock.recvmsg(bufsize, stamp, socket.MSG_DONTWAIT)
+                else:
+                    dgram, anc = sock.recv(bufsize, socket.MSG_DONTWAIT), []
+            except BlockingIOError:
+                return n
+            except OSError as exc:
+                raise TransportError(f"CAN receive failed: {exc}") from exc
+            now = time.monotonic_ns()
+            if anc:
+                level, kind, ts = anc[0]
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(ts) == 16:
+                    sec, ns = _TIMESPEC.unpack(ts)
+                    # Wall clock to this host's monotonic one; never later than now.
+                    now = min(now, now - (time.time_ns() - (sec * 1_000_000_000 + ns)))
+            try:
+                d = msgpack.unpackb(dgram, raw=False)
+                aid, data = d["arbitration_id"], d["data"]
+                ok = (isinstance(aid, int) and isinstance(data, bytes) and 0 <= aid <= 0x7FF
+                      and len(data) <= 8 and d.get("dlc", len(data)) == len(data)
+                      and not (d.get("is_extended_id") or d.get("is_remote_frame")
+                               or d.get("is_error_frame") or d.get("is_fd")))  # fmt: skip
+            except (ValueError, TypeError, KeyError, AttributeError, msgpack.UnpackException):
+                # a datagram that does not unpack to a frame: foreign, counted, dropped
+                ok = False
+            if not ok:
+                for m in self.members:
+                    m.rx_malformed += 1
+                continue
+            tag = d.get("channel")
+            for m in self.members:
+                if tag != m._tag and (m._filters is None or aid in m._filters):
+                    own = m._own_id(aid)
+                    if own is not None:
+                        box = m._inbox
+                        if len(box) >= INBOX_FRAMES:
+                            box.popleft()
+                            m.rx_overruns += 1
+                        box.append(RawFrame(own, data, now))
+        return DRAIN_BATCH
+
+
+#: This process's shared udp_multicast sockets, by what python-can opened them with (a
+#: forked child starts with none of its parent's).
+_SHARED: dict[tuple[Any, ...], _SharedUdp] = {}
+_SHARED_PID = [os.getpid()]
+_SHARED_LOCK = threading.Lock()
+
+
+def _shared_key(channel: str, config: dict[str, Any]) -> tuple[Any, ...]:
+    return (channel, *sorted((k, repr(v)) for k, v in config.items()))
+
+
 @TRANSPORTS.register("can")
 class CanTransport(Transport):
     """An endpoint on a python-can bus.
@@ -121,12 +208,23 @@ class CanTransport(Transport):
         sw_filters = config.get("can_filters")
         if interface in SOFTWARE_FILTERED:
             config.pop("can_filters", None)
-        try:
-            self.bus = can.Bus(interface=interface, channel=channel, **config)
-        except (can.CanError, OSError, ValueError, ImportError) as exc:
-            raise TransportError(
-                f"cannot open CAN interface {interface!r} channel {channel!r}: {exc}"
-            ) from exc
+        self._inbox: collections.deque[RawFrame] = collections.deque()
+        self._shared: _SharedUdp | None = None
+        if interface == "udp_multicast":
+            with _SHARED_LOCK:
+                if _SHARED_PID[0] != os.getpid():  # a forked child: its parent's are not its
+                    _SHARED.clear()
+                    _SHARED_PID[0] = os.getpid()
+                key = _shared_key(channel, config)
+                self._shared = _SHARED.get(key)
+                if self._shared is None:
+                    self._shared = self._open_shared(channel, config)
+                    if self._shared is not None:
+                        _SHARED[key] = self._shared
+                if self._shared is not None:
+                    self.bus = self._shared.bus
+        if self._shared is None:
+            self.bus = self._open_bus(interface, channel, config)
         self.interface = interface
         # python-can's virtual bus is a queue per endpoint: read it directly (its generic
         # ``recv`` costs 7 us a frame, and every endpoint of a virtual channel receives, and
@@ -141,23 +239,48 @@ class CanTransport(Transport):
         # receive_own_messages=False there); the packed message carries its channel field,
         # so each endpoint tags what it sends and drops its own echoes.
         self._tag = f"nvsc-{uuid.uuid4().hex}" if interface == "udp_multicast" else None
-        # udp_multicast: frames are read and written on python-can's socket directly, in its
-        # wire format (a msgpack map of can.Message's fields). Its generic path (select,
-        # recvmsg, unpack, can.Message with checks, BusABC.recv) cost 35 us a frame here and
-        # every frame is read by several nodes; this one takes a third of that. Where
-        # python-can's internals are not as expected, its own path is used.
-        mc = getattr(self.bus, "_multicast", None)
+        # udp_multicast: frames are read and written on python-can's socket directly
+        # (:meth:`_open_shared`), one socket for this process's endpoints on the channel.
+        self._udp: tuple[socket.socket, Any, int] | None = None
+        if self._shared is not None:
+            sh = self._shared
+            self._udp = (sh.sock, sh.dest, sh.bufsize)
+            with sh.lock:  # last: a drain on another thread may hand it frames from now on
+                sh.members.append(self)
+
+    @staticmethod
+    def _open_bus(interface: str, channel: str, config: dict[str, Any]) -> can.BusABC:
+        try:
+            return can.Bus(interface=interface, channel=channel, **config)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise TransportError(
+                f"cannot open CAN interface {interface!r} channel {channel!r}: {exc}"
+            ) from exc
+
+    @classmethod
+    def _open_shared(cls, channel: str, config: dict[str, Any]) -> _SharedUdp | None:
+        """python-can's udp_multicast bus on ``channel``, read on its socket directly, in its
+        wire format (a msgpack map of can.Message's fields): its generic path (select,
+        recvmsg, unpack, can.Message with checks, BusABC.recv) cost 35 us a frame here, this
+        one a third of that. ``None`` where python-can's internals are not as expected (its
+        own path is then used, an endpoint per bus)."""
+        bus = cls._open_bus("udp_multicast", channel, config)
+        mc = getattr(bus, "_multicast", None)
         sock = getattr(mc, "_socket", None)
         dest = getattr(mc, "_send_destination", None)
-        self._udp: tuple[socket.socket, Any, int] | None = None
-        if interface == "udp_multicast" and isinstance(sock, socket.socket) and dest:
-            self._udp = (sock, dest, int(getattr(mc, "max_buffer", 4096)))
+        if not (isinstance(sock, socket.socket) and dest):
+            bus.shutdown()
+            return None
         # The kernel's receive time of each datagram (SO_TIMESTAMPNS, which python-can turns
         # on): a frame's arrival, however late a busy node reads it (the DoS proxy judges a
         # frame by it, the latency figures start from it).
-        self._stamp = 0
-        if self._udp is not None and getattr(mc, "timestamp_nanosecond", False):
-            self._stamp = int(getattr(mc, "received_ancillary_buffer_size", 0))
+        stamp = 0
+        if getattr(mc, "timestamp_nanosecond", False):
+            stamp = int(getattr(mc, "received_ancillary_buffer_size", 0))
+        return _SharedUdp(bus, sock, dest, int(getattr(mc, "max_buffer", 4096)), stamp)
+
+    def pending(self) -> bool:
+        return bool(self._inbox)
 
     def send(self, can_id: int, data: bytes) -> None:
         wire = self._to_wire.get(can_id, can_id) if self._to_wire else can_id
@@ -235,59 +358,30 @@ class CanTransport(Transport):
         return None if wire in self._to_wire else wire
 
     def _recv_udp(self, timeout_s: float | None) -> RawFrame | None:
-        """:meth:`recv` on python-can's udp_multicast socket, with the checks python-can's
+        """:meth:`recv` on the shared udp_multicast socket, with the checks python-can's
         ``unpack_message(check=True)`` makes of what nvsc accepts (a classic 11-bit frame)."""
-        assert self._udp is not None
-        sock, _, bufsize = self._udp
+        sh = self._shared
+        assert sh is not None
+        box = self._inbox
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        discarded = 0
         while True:
-            try:
-                if self._stamp:
-                    dgram, anc, _, _ = sock.recvmsg(bufsize, self._stamp, socket.MSG_DONTWAIT)
-                else:
-                    dgram, anc = sock.recv(bufsize, socket.MSG_DONTWAIT), []
-            except BlockingIOError:
-                left = None if deadline is None else deadline - time.monotonic()
-                if left is not None and left <= 0:
-                    return None
-                try:
-                    select.select([sock], [], [], left)
-                except InterruptedError:
-                    pass
-                except (OSError, ValueError) as exc:
-                    raise TransportError(f"CAN receive failed: {exc}") from exc
-                continue
-            except OSError as exc:
-                raise TransportError(f"CAN receive failed: {exc}") from exc
-            now = time.monotonic_ns()
-            if anc:
-                level, kind, stamp = anc[0]
-                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(stamp) == 16:
-                    sec, ns = _TIMESPEC.unpack(stamp)
-                    # Wall clock to this host's monotonic one; never later than now.
-                    now = min(now, now - (time.time_ns() - (sec * 1_000_000_000 + ns)))
-            try:
-                d = msgpack.unpackb(dgram, raw=False)
-                aid, data = d["arbitration_id"], d["data"]
-                ok = (isinstance(aid, int) and isinstance(data, bytes) and 0 <= aid <= 0x7FF
-                      and len(data) <= 8 and d.get("dlc", len(data)) == len(data)
-                      and not (d.get("is_extended_id") or d.get("is_remote_frame")
-                               or d.get("is_error_frame") or d.get("is_fd")))  # fmt: skip
-            except (ValueError, TypeError, KeyError, AttributeError, msgpack.UnpackException):
-                # a datagram that does not unpack to a frame: foreign, counted, dropped
-                ok = False
-            if not ok:
-                self.rx_malformed += 1
-            elif d.get("channel") != self._tag and (self._filters is None or aid in self._filters):
-                own = self._own_id(aid)
-                if own is not None:
-                    return RawFrame(own, data, now)
-            discarded += 1
-            if discarded > (MAX_DISCARD if timeout_s else MAX_DISCARD_POLL) and (
-                deadline is not None and time.monotonic() >= deadline
-            ):
+            if box:
+                return box.popleft()
+            with sh.lock:
+                read = sh.drain()
+            if box:
+                return box.popleft()
+            if read == DRAIN_BATCH:
+                continue  # more queued: none of these was this endpoint's
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
                 return None
+            try:
+                select.select([sh.sock], [], [], left)
+            except InterruptedError:
+                pass
+            except (OSError, ValueError) as exc:
+                raise TransportError(f"CAN receive failed: {exc}") from exc
 
     def fileno(self) -> int | None:
         if self._vq is not None:
@@ -317,4 +411,16 @@ class CanTransport(Transport):
         return min(now, now - (time.time_ns() - round(msg.timestamp * 1e9)))
 
     def _close(self) -> None:
-        self.bus.shutdown()
+        sh = self._shared
+        if sh is None:
+            self.bus.shutdown()
+            return
+        with _SHARED_LOCK, sh.lock:
+            if self in sh.members:
+                sh.members.remove(self)
+            if sh.members:
+                return  # the other endpoints on the socket keep it
+            for k, v in list(_SHARED.items()):
+                if v is sh:
+                    del _SHARED[k]
+        sh.bus.shutdown()

@@ -129,7 +129,11 @@ class _Select:
     def __init__(self, ports: tuple[tuple[str, Transport], ...]) -> None:
         self.ports = ports
         fds = [p.fileno() for _, p in ports]
-        self.by_fd = {fd: sp for fd, sp in zip(fds, ports, strict=True) if fd is not None}
+        # endpoints of one process on one channel share a socket
+        self.by_fd: dict[int, list[tuple[str, Transport]]] = {}
+        for fd, sp in zip(fds, ports, strict=True):
+            if fd is not None:
+                self.by_fd.setdefault(fd, []).append(sp)
         self.event = threading.Event()
         self._next = 0
         self._pending: collections.deque[tuple[str, RawFrame]] = collections.deque()
@@ -139,7 +143,7 @@ class _Select:
             self._poll.register(fd, select.POLLIN)
         self._fds = list(self.by_fd)
         self._fds_small = all(fd < 1024 for fd in self._fds)  # FD_SETSIZE
-        if len(self.by_fd) != len(ports):
+        if any(fd is None for fd in fds):
             for _, p in ports:
                 if not p.set_waker(self.event.set):
                     self.close()
@@ -160,12 +164,20 @@ class _Select:
         return pending.popleft() if pending else None
 
     def _wait(self, timeout_ms: int) -> list[tuple[str, Transport]]:
+        """The ports with something to read: queued already (:meth:`Transport.pending`, then
+        without waiting) or, after waiting up to ``timeout_ms``, readable."""
+        queued = [sp for sp in self.ports if sp[1].pending()]
+        if queued:
+            timeout_ms = 0
         try:
-            return [self.by_fd[fd] for fd, _ in self._poll.poll(timeout_ms)]
+            ready = {fd for fd, _ in self._poll.poll(timeout_ms)}
         except InterruptedError:
-            return []
+            return queued
         except (OSError, ValueError) as exc:
             raise TransportError(f"waiting for frames failed: {exc}") from exc
+        if not queued:
+            return [sp for fd in ready for sp in self.by_fd[fd]]
+        return [sp for sp in self.ports if sp in queued or sp[1].fileno() in ready]
 
     def get(self, until_ns: int) -> tuple[str, RawFrame] | None:
         if self._pending:  # read in an earlier round: older than anything still queued
@@ -185,6 +197,8 @@ class _Select:
             left = until_ns - time.monotonic_ns()
             if left <= 0:
                 return None
+            if any(p.pending() for _, p in self.ports):
+                continue  # read ahead for it by another endpoint of its socket
             if self._fds_small:  # select's timeout is in us, poll's in ms
                 try:
                     select.select(self._fds, [], [], left / 1e9)
@@ -377,6 +391,8 @@ class Scheduler:
         left = until_ns - time.monotonic_ns()
         if left <= 0:
             return
+        if any(p.pending() for p in ports):
+            return  # frames read ahead for a waiting body by another endpoint of its socket
         self.sleeps += 1
         self.went_idle.set()
         if self._pipe is None:
@@ -478,15 +494,15 @@ class Scheduler:
     def _find_quiet(self, live: list[Task]) -> None:
         """Which waited-on endpoints have nothing to read: one ``select`` for all of them,
         rather than a receive call each (a udp_multicast poll costs 10 us)."""
-        by_fd: dict[int, int] = {}
+        by_fd: dict[int, list[int]] = {}  # endpoints of one process may share a socket
         for t in live:
             op = t._op
             ports = (op.port,) if isinstance(op, Recv) else (
                 tuple(p for _, p in op.ports) if isinstance(op, RecvAny) else ())  # fmt: skip
             for p in ports:
                 fd = self._fd_of(p)
-                if fd is not None:
-                    by_fd[fd] = id(p)
+                if fd is not None and not p.pending():  # queued frames: not quiet
+                    by_fd.setdefault(fd, []).append(id(p))
         self._quiet = set()
         if not by_fd:
             return
@@ -494,7 +510,7 @@ class Scheduler:
             readable, _, _ = select.select(list(by_fd), [], [], 0)
         except (OSError, ValueError):  # a port closed meanwhile: poll them all
             return
-        self._quiet = {pid for fd, pid in by_fd.items() if fd not in readable}
+        self._quiet = {pid for fd, pids in by_fd.items() if fd not in readable for pid in pids}
 
     def _poll(self, port: Transport) -> RawFrame | None:
         return None if id(port) in self._quiet else port.recv(0.0)
