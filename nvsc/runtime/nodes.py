@@ -24,6 +24,7 @@ Each node writes a journal (:mod:`nvsc.runtime.journal`); the supervisor merges 
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import heapq
 import os
@@ -817,11 +818,13 @@ class ProxyNode(Node):
 
     def main(self, clock: RunClock, stop: threading.Event) -> Body:
         s = self.setup
-        windows: dict[tuple[str, int], np.ndarray] = {}
+        spans: dict[tuple[str, int], list[tuple[int, int]]] = {}
         for link in s.links:
             w = np.asarray(link.schedule.windows_ns, np.int64).reshape(-1, 2)
-            key = (link.link, link.vehicle)
-            windows[key] = np.concatenate([windows[key], w]) if key in windows else w
+            spans.setdefault((link.link, link.vehicle), []).extend(map(tuple, w.tolist()))
+        # Each link's windows as disjoint sorted spans (their union: a time is in one of
+        # them iff it is in a window), searched by bisection for every frame.
+        windows = {key: _disjoint(ws) for key, ws in spans.items()}
         start = ids.RUN_START.can_id()
         # What each channel may bring, and which channel of the other side takes it: the
         # counterpart of the frame's vehicle (its identifier says which).
@@ -847,17 +850,21 @@ class ProxyNode(Node):
         self.dropped: dict[int, int] = {}
         end_ns = s.n_ticks * s.period_ns + s.period_ns
 
+        link_of: dict[int, tuple[tuple[str, int], tuple[list[int], list[int]]] | None] = {}
+
         def attacked(cid: int, t_run: int) -> tuple[str, int] | None:
-            kind, v = ids.lookup(cid)
-            link = "command" if kind is ids.COMMAND else "state"
-            if kind in (ids.LEADER_STATE, ids.LEADER_REF, ids.LEADER_AUTH):
+            if cid not in link_of:
+                kind, v = ids.lookup(cid)
+                key = ("command" if kind is ids.COMMAND else "state", v)
+                leader = kind in (ids.LEADER_STATE, ids.LEADER_REF, ids.LEADER_AUTH)
+                w = None if leader else windows.get(key)
+                link_of[cid] = (key, w) if w and w[0] else None
+            got = link_of[cid]
+            if got is None:
                 return None
-            w = windows.get((link, v))
-            if w is None or not len(w):
-                return None
-            if np.any((w[:, 0] <= t_run) & (t_run < w[:, 1])):
-                return link, v
-            return None
+            starts, ends = got[1]
+            i = bisect.bisect_right(starts, t_run) - 1
+            return got[0] if i >= 0 and t_run < ends[i] else None
 
         from nvsc.runtime.faults import FaultInjector
 
@@ -1069,6 +1076,20 @@ def warm_up(setup: RunSetup) -> None:
         (ia, da), (ib, db) = frames.encode_pair(a, b)
         frames.decode(ia, da)
         frames.decode(ib, db, companion=da)
+
+
+def _disjoint(windows: list[tuple[int, int]]) -> tuple[list[int], list[int]]:
+    """Half-open windows ``[start, end)`` (ns) as the sorted starts and ends of disjoint
+    spans with the same union."""
+    starts: list[int] = []
+    ends: list[int] = []
+    for a, b in sorted(w for w in windows if w[1] > w[0]):
+        if starts and a <= ends[-1]:
+            ends[-1] = max(ends[-1], b)
+        else:
+            starts.append(a)
+            ends.append(b)
+    return starts, ends
 
 
 def max_delta_of(s: RunSetup) -> int:
