@@ -3,7 +3,9 @@
 Each placement returns the run's nodes in groups; a group of one is a node process
 (``nvsc node ROLE``), a larger one a host process (``nvsc node host``) that runs its nodes
 on one scheduler thread (:mod:`nvsc.runtime.sched`), each with its own endpoints, E2E state,
-deadline monitor and journal. (Light on imports: the CLI builds its choice list from here.)
+deadline monitor and journal (udp_multicast endpoints of one process on one channel share its
+socket, :class:`transport.can_bus.CanTransport`). (Light on imports: the CLI builds its choice
+list from here.)
 """
 
 from __future__ import annotations
