@@ -162,9 +162,11 @@ def merge_run(
     # commands that crossed hosts).
     rx_sup = np.zeros((k_all, n), np.int64)
     send_sup = np.zeros((k_all, n), np.int64)
-    rx_host = np.full((k_all, n), "", dtype=object)
-    send_host = np.full((k_all, n), "", dtype=object)
     clocks = journal_clocks(journals, clock_offsets)
+    # hosts as small numbers (0: the supervisor's)
+    host_no = {h: k for k, h in enumerate(sorted({c.host for c in clocks.values()} | {""}))}
+    rx_host = np.zeros((k_all, n), np.int64)
+    send_host = np.zeros((k_all, n), np.int64)
     dropped = np.zeros((k_all, n), np.bool_)
     frozen = np.zeros((k_all, n), np.bool_)
     eo = np.full((k_all, n, 3), nan)
@@ -199,7 +201,7 @@ def merge_run(
                     rx_mono[k, i - 1] = r["rx_mono_ns"]
             if clk is not None:
                 rx_sup[:, i - 1] = clk.on_supervisor_clock(rx_mono[:, i - 1])
-                rx_host[:, i - 1] = clk.host
+                rx_host[:, i - 1] = host_no[clk.host]
             for _, r in j.get("/counts"):
                 counts[f"command/{i}"] = {k: int(v) for k, v in r.items() if k != "sm"}
         elif role == "controller" and 1 <= i <= n:
@@ -215,7 +217,7 @@ def merge_run(
                     stale_ticks[c] += bool(r["stale"])
                     if clk is not None:  # a restarted controller's ticks are its own
                         send_sup[k, c] = clk.on_supervisor_clock(np.int64(r["send_mono_ns"]))
-                        send_host[k, c] = clk.host
+                        send_host[k, c] = host_no[clk.host]
             for _, r in j.get("/skip"):
                 skipped[i - 1] += int(r["to"]) - int(r["from"])
             for _, r in j.get("/counts"):
@@ -286,7 +288,9 @@ def merge_run(
     across = rx_host != send_host
     both = (rx_mono > 0) & (send_mono > 0)
     lat = np.where(across, rx_sup - send_sup, rx_mono - send_mono)[both]
-    hosts_across = sorted({h for h in (*rx_host[both & across], *send_host[both & across]) if h})
+    name_of = {k: h for h, k in host_no.items()}
+    touched = set(np.unique(rx_host[both & across])) | set(np.unique(send_host[both & across]))
+    hosts_across = sorted(name_of[int(k)] for k in touched if int(k) != host_no[""])
     latency_clock = {
         "cross_host_commands": int((both & across).sum()),
         # The bound the offsets put on those latencies (us): a host's offset is within half
