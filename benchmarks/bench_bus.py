@@ -21,6 +21,10 @@ from nvsc.runtime.supervisor import Supervisor
 from nvsc.setup import build_setup
 from scenarios import dump_toml, load_scenario
 
+#: The columns of the CPU by role, and the nodes each sums.
+ROLES = (("ctrl", ("controller",)), ("plant", ("plant", "leader")), ("proxy", ("proxy",)),
+         ("log", ("logger",)))  # fmt: skip
+
 
 def run(
     transport: str, iface: str, n: int, seconds: float, speed: float = 1.0, placement: str = "node",
@@ -47,6 +51,11 @@ def run(
         "collided": out.merged.metrics["collided"],
         # CPU of the nodes per second of run time (s/s: 1.0 is a whole core).
         "cpu_per_run_s": sum(b["cpu_s"].values()) / seconds,
+        # ... and by role (controllers, plants with the leader, proxy, logger).
+        "cpu_by_role": {
+            role: sum(v for k, v in b["cpu_s"].items() if k.split("-")[0] in of) / seconds
+            for role, of in ROLES
+        },
         "procs": len({c.proc.pid for c in sup.children if c.proc is not None}) or 1,
         "stopped": out.stopped_by is not None,
     }
@@ -68,7 +77,7 @@ def main() -> None:
     cases = [tuple([*c.split("/"), ""][:2]) for c in a.cases.split(",")]
     print(f"{'transport':18} {'layout':11} {'placement':9} {'N':>3} {'procs':>5} {'cpu/run s':>9} "
           f"{'p50 us':>8} {'p99 us':>8} {'miss %':>7} {'stale':>6} {'late p99 us':>11} "
-          f"{'busiest channel load (ctrl/plant)':>34}")  # fmt: skip
+          f"{'busiest channel load (ctrl/plant)':>34}  cpu by role (ctrl/plant/proxy/log)")  # fmt: skip
     for transport, iface in cases:
         places = ["single"] if iface == "virtual" else a.placements.split(",")
         for layout, placement in ((lay, p) for lay in a.layouts.split(",") for p in places):
@@ -79,7 +88,8 @@ def main() -> None:
                 print(f"{name:18} {layout:11} {placement:9} {n:>3} {r['procs']:>5} "
                       f"{r['cpu_per_run_s']:>9.2f} {r['p50_us']!s:>8} {r['p99_us']!s:>8} "
                       f"{100 * r['miss_rate']:>7.3f} {r['stale']:>6} {r['late_p99_us']:>11.0f} "
-                      f"{load:>34}{'  stopped (runaway)' if r['stopped'] else ''}",
+                      f"{load:>34}  {'/'.join(f'{v:.2f}' for v in r['cpu_by_role'].values())}"
+                      f"{'  stopped (runaway)' if r['stopped'] else ''}",
                       flush=True)  # fmt: skip
                 if r["miss_rate"] > 0.01:
                     break  # larger platoons only get worse
