@@ -4,22 +4,16 @@ latencies on one clock."""
 
 from __future__ import annotations
 
-import socket
 import uuid
 
+from nvsc.runtime.busspec import free_port
 from nvsc.runtime.clocksync import measure_offsets, serve_clock
 from transport.can_bus import CanTransport
 from transport.zenoh_bus import ZenohTransport, open_session
 
 
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_a_routers_clock_reply_names_its_zenoh_id_and_nodes_name_their_routers() -> None:
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     router = open_session([ep], [], "router")
     rs = router.acquire()
     q = serve_clock(rs, "host-x")
