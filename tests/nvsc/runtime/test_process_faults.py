@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -17,7 +18,7 @@ import pytest
 
 from nvsc.errors import ConfigError, NvscError
 from nvsc.runtime.busspec import BusSpec
-from nvsc.runtime.journal import JournalData
+from nvsc.runtime.journal import JournalData, read_journal
 from nvsc.runtime.supervisor import RunOutcome, Supervisor
 from nvsc.setup import build_setup
 from scenarios import dump_toml, load_scenario
@@ -127,6 +128,18 @@ def test_random_kill_times_are_seeded() -> None:
     assert a == b != c and 5e9 <= a <= 15e9
 
 
+def _wait_exit(pid: int) -> None:
+    """Until process ``pid`` has ended (an event: its pidfd turns readable); 60 s at most."""
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:
+        return  # gone already
+    try:
+        select.select([fd], [], [], 60)
+    finally:
+        os.close(fd)
+
+
 def test_a_killed_supervisor_leaves_journals_that_recover_into_the_run_log(
     tmp_path: Path,
 ) -> None:
@@ -144,7 +157,10 @@ def test_a_killed_supervisor_leaves_journals_that_recover_into_the_run_log(
         time.sleep(0.2)
     p.kill()
     p.wait(10)
-    time.sleep(1.0)  # the nodes get SIGTERM from the kernel and finish their journals
+    # The nodes get SIGTERM from the kernel and finish their journals: wait for each to end
+    # (its process's pidfd becomes readable when it exits; the pid is in its journal).
+    for j in sorted(jdir.glob("*.mcap")):
+        _wait_exit(int(read_journal(j).meta["pid"]))
     assert not log.exists() and jdir.is_dir()
     r = subprocess.run([sys.executable, "-m", "nvsc_cli", "log", "recover", str(jdir), "--json"],
                        capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
