@@ -151,8 +151,8 @@ class _SharedUdp:
 #: This process's shared udp_multicast sockets, by what python-can opened them with (a
 #: forked child starts with none of its parent's).
 _SHARED: dict[tuple[Any, ...], _SharedUdp] = {}
-_SHARED_PID = [os.getpid()]
 _SHARED_LOCK = threading.Lock()
+os.register_at_fork(after_in_child=_SHARED.clear)
 
 
 def _shared_key(channel: str, config: dict[str, Any]) -> tuple[Any, ...]:
@@ -212,9 +212,6 @@ class CanTransport(Transport):
         self._shared: _SharedUdp | None = None
         if interface == "udp_multicast":
             with _SHARED_LOCK:
-                if _SHARED_PID[0] != os.getpid():  # a forked child: its parent's are not its
-                    _SHARED.clear()
-                    _SHARED_PID[0] = os.getpid()
                 key = _shared_key(channel, config)
                 self._shared = _SHARED.get(key)
                 if self._shared is None:

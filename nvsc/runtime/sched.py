@@ -137,6 +137,10 @@ class _Select:
         self.event = threading.Event()
         self._next = 0
         self._pending: collections.deque[tuple[str, RawFrame]] = collections.deque()
+        # The ports that gave a frame in the last round: the only ones that can hold frames
+        # read ahead (:meth:`Transport.pending`), as a driver's one node has each of its
+        # channels on a socket of its own, so only a port's own reads queue frames for it.
+        self._gave: list[tuple[str, Transport]] = []
         self._waked: list[Transport] = []
         self._poll = select.poll()
         for fd in self.by_fd:
@@ -157,27 +161,31 @@ class _Select:
         start = self._next % k
         self._next += 1
         pending = self._pending
+        gave = []
         for side, p in candidates[start:] + candidates[:start]:
             f = p.recv(0.0)
             if f is not None:
                 pending.append((side, f))
+                gave.append((side, p))
+        self._gave = gave
         return pending.popleft() if pending else None
 
     def _wait(self, timeout_ms: int) -> list[tuple[str, Transport]]:
         """The ports with something to read: queued already (:meth:`Transport.pending`, then
         without waiting) or, after waiting up to ``timeout_ms``, readable."""
-        queued = [sp for sp in self.ports if sp[1].pending()]
+        queued = [sp for sp in self._gave if sp[1].pending()]
         if queued:
             timeout_ms = 0
         try:
-            ready = {fd for fd, _ in self._poll.poll(timeout_ms)}
+            ready = [sp for fd, _ in self._poll.poll(timeout_ms) for sp in self.by_fd[fd]]
         except InterruptedError:
             return queued
         except (OSError, ValueError) as exc:
             raise TransportError(f"waiting for frames failed: {exc}") from exc
         if not queued:
-            return [sp for fd in ready for sp in self.by_fd[fd]]
-        return [sp for sp in self.ports if sp in queued or sp[1].fileno() in ready]
+            return ready
+        hit = {id(p) for _, p in (*queued, *ready)}
+        return [sp for sp in self.ports if id(sp[1]) in hit]
 
     def get(self, until_ns: int) -> tuple[str, RawFrame] | None:
         if self._pending:  # read in an earlier round: older than anything still queued
@@ -197,8 +205,6 @@ class _Select:
             left = until_ns - time.monotonic_ns()
             if left <= 0:
                 return None
-            if any(p.pending() for _, p in self.ports):
-                continue  # read ahead for it by another endpoint of its socket
             if self._fds_small:  # select's timeout is in us, poll's in ms
                 try:
                     select.select(self._fds, [], [], left / 1e9)
