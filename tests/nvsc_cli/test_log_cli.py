@@ -95,7 +95,7 @@ def test_can_exports_carry_the_runs_wall_clock_time_identical_in_every_format(
     t0_ns = int(read_metadata(bus_log)["nvsc"]["t0_unix_ns"])
     assert abs(t0_ns / 1e9 - bus_log.stat().st_mtime) < 3600  # the run's wall clock, not 1970
     first = next(m for m in iter_messages(bus_log, ["/bus/raw"]) if m.data["side"] == "plant")
-    want = round((t0_ns + first.log_time_ns) / 1e9, 6)
+    want_us = (t0_ns + first.log_time_ns) / 1e3
     firsts = {}
     for fmt in ("asc", "blf", "log", "csv"):
         out = tmp_path / fmt
@@ -103,11 +103,11 @@ def test_can_exports_carry_the_runs_wall_clock_time_identical_in_every_format(
                    "--can-format", fmt)  # fmt: skip
         assert r.exit_code == 0, r.output
         kw = {"relative_timestamp": False} if fmt == "asc" else {}  # ASCReader: add the date
-        firsts[fmt] = round(next(iter(can.LogReader(str(out / f"bus_raw_plant.{fmt}"), **kw)))
-                            .timestamp, 6)  # fmt: skip
-    # Identical to the microsecond that ASC and candump print (a float's last digit may round
-    # either way there).
-    assert all(abs(v - want) <= 1.001e-6 for v in firsts.values()), (want, firsts)
+        firsts[fmt] = next(iter(can.LogReader(str(out / f"bus_raw_plant.{fmt}"), **kw))).timestamp
+    # Identical to the microsecond that ASC and candump print (rounded or cut there), compared in
+    # microseconds: a float Unix time in seconds resolves only 0.24 us, so a bound of 1 us in
+    # seconds failed at random on that last bit.
+    assert all(abs(v * 1e6 - want_us) < 1.5 for v in firsts.values()), (want_us, firsts)
     # The ASC header is dated by the run (to the millisecond), not by the export.
     date = datetime.datetime.fromtimestamp(t0_ns // 1_000_000 / 1e3)
     head = (tmp_path / "asc" / "bus_raw_plant.asc").read_text().splitlines()[:4]
