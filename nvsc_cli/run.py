@@ -338,6 +338,11 @@ def register(cli: click.Group) -> None:
         )
         from scenarios import dump_toml, load_scenario
 
+        if not (can_interface == "virtual" and transport == "can"):
+            from nvsc.runtime.forkserver import warm_parent
+            from nvsc.runtime.supervisor import node_env
+
+            warm_parent(node_env())  # it imports and warms while this process sets up
         sc = load_scenario(scenario, sets, seed)
         setup = build_setup(sc)
         can_port, can_bitrate, extra = bus_kwargs_options(bus_kwargs, can_interface, can_port,
@@ -536,11 +541,17 @@ def register(cli: click.Group) -> None:
         _router(zenoh_listen, zenoh_connect, host, zenoh_config, stop)
 
     @cli.command("node-server", hidden=True)
-    @click.argument("scenario_toml", type=click.Path(dir_okay=False, exists=True))
-    @click.option("--bus-json", required=True)
+    @click.argument("scenario_toml", type=click.Path(dir_okay=False, exists=True),
+                    required=False)  # fmt: skip
+    @click.option("--bus-json")
     @click.option("--fd", type=int, required=True, help="Its end of the supervisor's socket.")
-    def node_server(scenario_toml: str, bus_json: str, fd: int) -> None:
-        """Fork the node processes of a run (started by ``nvsc run``, one per run)."""
+    def node_server(scenario_toml: str | None, bus_json: str | None, fd: int) -> None:
+        """Fork the node processes of a run (started by ``nvsc run``, one per run); without
+        a scenario, fork runs' servers (a warm parent)."""
+        if (scenario_toml is None) != (bus_json is None):
+            raise ConfigError(
+                "node-server", "--bus-json", "goes with a scenario file, and only with one"
+            )
         _node_server(scenario_toml, bus_json, fd)
 
     @cli.command()
@@ -679,8 +690,9 @@ def register(cli: click.Group) -> None:
                             "exit_code": status})  # fmt: skip
 
 
-def _node_server(scenario_toml: str, bus_json: str, fd: int) -> None:
-    """The fork server of one run's node processes (``nvsc/runtime/forkserver.py``)."""
+def _node_server(scenario_toml: str | None, bus_json: str | None, fd: int) -> None:
+    """The fork server of one run's node processes, or without a scenario the warm parent
+    of runs' servers (``nvsc/runtime/forkserver.py``)."""
     import socket
 
     from nvsc.runtime import forkserver
@@ -693,7 +705,10 @@ def _node_server(scenario_toml: str, bus_json: str, fd: int) -> None:
         sock = socket.socket(fileno=fd)
     except OSError as exc:
         raise ConfigError("--fd", "", f"{fd}: not a socket ({exc.strerror})") from exc
-    forkserver.preload(build_setup(load_scenario(scenario_toml)), BusSpec.from_json(bus_json))
+    if scenario_toml is None or bus_json is None:
+        forkserver.preload_any()
+    else:
+        forkserver.preload(build_setup(load_scenario(scenario_toml)), BusSpec.from_json(bus_json))
 
     def run_child(argv: list[str]) -> int:
         sys.argv = argv

@@ -13,7 +13,11 @@ from scenarios.loader import (
 )
 from scenarios.schema import Scenario
 
+#: The scenario ``make run`` runs and warm node processes are warmed on.
+DEFAULT_SCENARIO = "paper-dos"
+
 __all__ = [
+    "DEFAULT_SCENARIO",
     "SCENARIOS",
     "Scenario",
     "describe_scenarios",

@@ -22,10 +22,19 @@ The children are the server's. When the client closes its end the server sends S
 to the children still running and reports their statuses before it ends; if the server
 dies, they get SIGTERM as their parent-death signal, and finish their journals as a node
 does when its supervisor dies (their statuses are then lost: reported as 1).
+
+A run's server is itself forked, where it can be, from a **warm parent**
+(:func:`warm_parent`): ``nvsc node-server`` without a scenario, a server that has imported
+and warmed what every run needs (numba's cached kernels take a fresh interpreter about a
+second to load) and forks one run's server per request, its socket passed as the child's
+standard input. A process that starts several runs (a test session, ``--speed auto``, the
+fault and soak campaigns) keeps one warm parent; ``nvsc run`` starts it before it builds its
+own set-up, so the two overlap.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
 import importlib
@@ -36,6 +45,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import traceback
@@ -118,6 +128,21 @@ def preload(setup: RunSetup, bus: BusSpec) -> None:
     warm_up(setup)
     gc.collect()
     gc.freeze()
+
+
+def preload_any() -> None:
+    """What a warm parent does once: import every transport and python-can interface a run
+    opens here, and warm the kernels and codecs (on the default scenario: the jitted code
+    is typed by its arrays, not by a scenario's values)."""
+    from nvsc.runtime.busspec import BusSpec
+    from nvsc.setup import build_setup
+    from scenarios import DEFAULT_SCENARIO, load_scenario
+
+    setup = build_setup(load_scenario(DEFAULT_SCENARIO, env={}))
+    with contextlib.suppress(ImportError):  # where zenoh does not load, runs are on CAN
+        importlib.import_module("transport.zenoh_bus")
+    for iface in ("udp_multicast", "virtual"):
+        preload(setup, BusSpec.local("can", iface))
 
 
 def serve(sock: socket.socket, run_child: Callable[[list[str]], int]) -> None:
@@ -303,7 +328,13 @@ class ForkServer:
         Where the server's standard error goes.
     """
 
-    def __init__(self, cmd: list[str], env: dict[str, str], stderr_path: Path) -> None:
+    def __init__(
+        self, cmd: list[str], env: dict[str, str], stderr_path: Path, *,
+        via: ForkServer | None = None, wait: bool = True,
+    ) -> None:  # fmt: skip
+        """``via``: fork the server from that warm parent (``cmd`` is then its command line
+        as ``nvsc`` sees it, without the interpreter); ``wait=False``: return at once, and
+        wait for the server to be ready at the first :meth:`spawn`."""
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         self._sock = ours
         self.stderr_path = stderr_path
@@ -314,26 +345,55 @@ class ForkServer:
         self._children: dict[int, ForkedProcess] = {}
         self._early: dict[int, int] = {}  # exits heard before their pid reply was handled
         self._closed = False
-        with stderr_path.open("wb") as err:
-            self.proc = subprocess.Popen(
-                [*cmd, "--fd", str(theirs.fileno())], pass_fds=(theirs.fileno(),),
-                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err, env=env,
-                start_new_session=True, preexec_fn=detach_child,
-            )  # fmt: skip
-        theirs.close()
-        ours.settimeout(READY_TIMEOUT_S)
+        self._ready = False
+        self._reader: threading.Thread | None = None
+        self.proc: subprocess.Popen[bytes] | ForkedProcess
+        try:
+            if via is not None:
+                # Its end of the socket becomes the server's standard input.
+                self.proc = via.spawn([*cmd, "--fd", "0"], env, stderr_path,
+                                      name="node-server", pass_fd=theirs.fileno())  # fmt: skip
+            else:
+                with stderr_path.open("wb") as err:
+                    self.proc = subprocess.Popen(
+                        [*cmd, "--fd", str(theirs.fileno())], pass_fds=(theirs.fileno(),),
+                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
+                        env=env, start_new_session=True, preexec_fn=detach_child,
+                    )  # fmt: skip
+        except BaseException:
+            ours.close()
+            raise
+        finally:
+            theirs.close()
+        if wait:
+            self._await_ready()
+
+    def _await_ready(self) -> None:
+        """Wait for the server's first message (it is warm), once."""
+        if self._ready:
+            return
+        self._sock.settimeout(READY_TIMEOUT_S)
         try:
             first = self._recv()
         except TimeoutError:
             first = {"error": f"not ready within {READY_TIMEOUT_S:.0f} s"}
-        ours.settimeout(None)
+        except OSError as exc:
+            first = {"error": str(exc)}
+        self._sock.settimeout(None)
         if first is None or not first.get("ready"):
             self.proc.kill()
             self.proc.wait()
+            self._closed = True
             why = first.get("error") if first else self._stderr_tail()
             raise ForkServerError(f"the node fork server did not start: {why}")
+        self._ready = True
         self._reader = threading.Thread(target=self._read, name="forkserver", daemon=True)
         self._reader.start()
+
+    @property
+    def alive(self) -> bool:
+        """Whether the server still takes requests."""
+        return not self._closed and self.proc.poll() is None
 
     def _stderr_tail(self) -> str:
         try:
@@ -392,22 +452,25 @@ class ForkServer:
 
     def spawn(
         self, argv: list[str], env: dict[str, str], stderr_path: Path, *, name: str = "",
-        stdin_pipe: bool = False,
+        stdin_pipe: bool = False, pass_fd: int | None = None,
     ) -> ForkedProcess:  # fmt: skip
         """Fork a process that runs ``argv`` (the node's command line, as it would be
         started with ``python -m nvsc_cli``) with ``env``, its standard error to
         ``stderr_path`` and, with ``stdin_pipe``, its standard input from a pipe (the
-        returned process's ``stdin``)."""
+        returned process's ``stdin``), or with ``pass_fd``, that descriptor (the caller's
+        stays open)."""
         r = w = None
         if stdin_pipe:
             r, w = os.pipe()
         req = {"argv": argv, "env": env, "stderr": str(stderr_path), "name": name}
+        fds = [r] if r is not None else ([pass_fd] if pass_fd is not None else None)
         try:
             with self._requests:
+                self._await_ready()
                 if self._closed:
                     raise ForkServerError("the node fork server has ended")
                 try:
-                    _send(self._sock, req, [r] if r is not None else None)
+                    _send(self._sock, req, fds)
                 except OSError as exc:
                     raise ForkServerError(f"the node fork server: {exc}") from exc
                 with self._reply:
@@ -440,13 +503,74 @@ class ForkServer:
         and wait for it."""
         with contextlib.suppress(OSError):
             self._sock.shutdown(socket.SHUT_WR)
+        if self._reader is None:  # never ready (still warming): it has forked nothing
+            self.proc.kill()
         try:
             self.proc.wait(10.0)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
-        self._reader.join(5.0)
+        if self._reader is not None:
+            self._reader.join(5.0)
+        self._closed = True
         self._sock.close()
+
+
+#: The warm parent of this process and the environment it was started with.
+_PARENT: list[tuple[dict[str, str], ForkServer, Path]] = []
+_PARENT_LOCK = threading.Lock()
+
+
+def warm_parent(env: dict[str, str]) -> ForkServer | None:
+    """This process's warm parent for run servers with environment ``env``, started if
+    there is none (or the one there has ended, or has another environment); ``None`` in a
+    thread other than the main one.
+
+    A parent-death signal follows the thread that started the process, so a parent started
+    by a thread that ends would take the runs it serves with it: only the main thread
+    starts or uses one. It is not waited for here (``nvsc run`` goes on with its set-up);
+    the first server forked from it waits. It ends when this process does.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    with _PARENT_LOCK:
+        if _PARENT:
+            have, parent, err = _PARENT[0]
+            if have == env and parent.alive:
+                return parent
+            _PARENT.clear()
+            _close_parent(parent, err)
+        fd, name = tempfile.mkstemp(prefix="nvsc-node-parent-", suffix=".stderr")
+        os.close(fd)
+        err = Path(name)
+        try:
+            parent = ForkServer([sys.executable, "-m", "nvsc_cli", "node-server"], env, err,
+                                wait=False)  # fmt: skip
+        except OSError:
+            err.unlink(missing_ok=True)
+            return None
+        if not _ATEXIT:
+            atexit.register(close_warm_parent)
+            _ATEXIT.append(True)
+        _PARENT.append((dict(env), parent, err))
+        return parent
+
+
+_ATEXIT: list[bool] = []
+
+
+def close_warm_parent() -> None:
+    """End this process's warm parent, if it has one (the runs it forked have ended)."""
+    with _PARENT_LOCK:
+        for _, parent, err in _PARENT:
+            _close_parent(parent, err)
+        _PARENT.clear()
+
+
+def _close_parent(parent: ForkServer, err: Path) -> None:
+    with contextlib.suppress(OSError, ForkServerError):
+        parent.close()
+    err.unlink(missing_ok=True)
 
 
 def _exists(pid: int) -> bool:

@@ -28,7 +28,13 @@ from typing import Any
 
 from nvsc.errors import EXIT_DIVERGED, ConfigError, LogError, NvscError, TransportError
 from nvsc.runtime.busspec import BusSpec, free_port
-from nvsc.runtime.forkserver import ForkedProcess, ForkServer, ForkServerError, detach_child
+from nvsc.runtime.forkserver import (
+    ForkedProcess,
+    ForkServer,
+    ForkServerError,
+    detach_child,
+    warm_parent,
+)
 from nvsc.runtime.journal import JournalData
 from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
 from nvsc.runtime.nodes import NODES, Node, warm_up
@@ -48,6 +54,16 @@ ZENOH_NODE_RUNTIME = (
     "(rx: (handover: app), acc: (handover: app), net: (handover: app), "
     "app: (worker_threads: 1, max_blocking_threads: 1), tx: (worker_threads: 1))"
 )
+
+
+def node_env() -> dict[str, str]:
+    """The environment of a run's node processes (and of the fork servers they come from)."""
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    # A node's zenoh session needs few threads; a dozen sessions with zenoh's default
+    # pools (sized for the whole machine) thrash two cores.
+    env.setdefault("ZENOH_RUNTIME", ZENOH_NODE_RUNTIME)
+    # The scenario file is already resolved; the environment must not override it twice.
+    return {k: v for k, v in env.items() if not k.startswith("NVSC_")}
 
 
 class RunError(NvscError):
@@ -766,12 +782,7 @@ class Supervisor:
                     self._take_over(target, -signal.SIGKILL, self._toml)
 
     def _node_env(self) -> dict[str, str]:
-        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
-        # A node's zenoh session needs few threads; a dozen sessions with zenoh's default
-        # pools (sized for the whole machine) thrash two cores.
-        env.setdefault("ZENOH_RUNTIME", ZENOH_NODE_RUNTIME)
-        # The scenario file is already resolved; the environment must not override it twice.
-        return {k: v for k, v in env.items() if not k.startswith("NVSC_")}
+        return node_env()
 
     def _spawn(self, role: str, index: int, toml: Path) -> _Child:
         assert self.workdir is not None
@@ -822,12 +833,21 @@ class Supervisor:
             )  # fmt: skip
 
     def _start_fork_server(self, toml: Path) -> None:
-        """Start the run's fork server; without one (it failed) nodes start from scratch."""
+        """Start the run's fork server, forked from this process's warm parent where it can
+        be; without one (it failed) nodes start from scratch."""
         assert self.workdir is not None
-        cmd = [sys.executable, "-m", "nvsc_cli", "node-server", str(toml),
-               "--bus-json", self.bus.to_json()]  # fmt: skip
+        args = ["node-server", str(toml), "--bus-json", self.bus.to_json()]
+        env, err = self._node_env(), self.workdir / "node-server.stderr"
+        parent = warm_parent(env)
+        if parent is not None:
+            try:
+                self._forks = ForkServer(["nvsc", *args], env, err, via=parent)
+                self._spawned_by = "fork server"
+                return
+            except ForkServerError:
+                pass  # the parent failed: a server of its own, which says why if it fails
         try:
-            self._forks = ForkServer(cmd, self._node_env(), self.workdir / "node-server.stderr")
+            self._forks = ForkServer([sys.executable, "-m", "nvsc_cli", *args], env, err)
             self._spawned_by = "fork server"
         except ForkServerError as exc:
             self._spawned_by = f"exec ({exc})"

@@ -30,6 +30,8 @@ from transport import frames, ids, quant
 from transport.base import open_transport
 
 SHORT = ("scenario.duration_s=6", "metrics.window_s=[3,6]")
+#: The virtual-bus run (two jams of vehicle 1's command link; at speed 0.5 it takes 8 s).
+VSHORT = ("scenario.duration_s=4", "metrics.window_s=[2,4]")
 
 
 def _sim(name: str, sets: tuple[str, ...]) -> dict:
@@ -98,18 +100,18 @@ def virtual_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
             port.close()
 
     # Speed 0.5: one scheduler thread hosts every node (0 misses at 0.5 on a slow day).
-    return _run("paper-dos", SHORT, bus, 0.5, tmp, inject)
+    return _run("paper-dos", VSHORT, bus, 0.5, tmp, inject)
 
 
 def test_virtual_bus_run_matches_the_simulation(virtual_run: RunOutcome) -> None:
-    _assert_close_to_simulation(virtual_run, _sim("paper-dos", SHORT))
+    _assert_close_to_simulation(virtual_run, _sim("paper-dos", VSHORT))
 
 
 def test_virtual_bus_run_tracks_the_quantised_simulation(virtual_run: RunOutcome) -> None:
     """The bus computes what the simulation does with the DBC's rounding; late frames and
     the proxy judging a window's edge by its receive time keep the difference to cm."""
     assert virtual_run.merged is not None
-    setup = build_setup(load_scenario("paper-dos", (*SHORT, "bus.quantise=true"), env={}))
+    setup = build_setup(load_scenario("paper-dos", (*VSHORT, "bus.quantise=true"), env={}))
     ref = simulate(setup)
     res = virtual_run.merged.result
     misses = virtual_run.merged.bus["deadline_misses"]["rate"]
@@ -121,7 +123,7 @@ def test_virtual_bus_run_tracks_the_quantised_simulation(virtual_run: RunOutcome
 def test_slow_bus_run_equals_the_quantised_simulation(tmp_path: Path) -> None:
     """With time to spare (speed 0.1: 100 ms of wall time per period) no frame is late, and
     a bus run reproduces the quantised simulation's states to float precision."""
-    sets = ("scenario.duration_s=1.5", "metrics.window_s=[0.5,1.5]")
+    sets = ("scenario.duration_s=1", "metrics.window_s=[0.5,1]")
     out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 0.1, tmp_path)
     assert out.merged is not None
     # A shared CI machine can still stall a thread for 50 ms now and then: the claim is
@@ -334,7 +336,7 @@ def test_zenoh_run_matches_the_simulation_whatever_a_foreign_session_puts(tmp_pa
     simulation's."""
     from nvsc.campaigns.security import ForeignZenoh
 
-    sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]")
+    sets = ("scenario.duration_s=3", "metrics.window_s=[1.5,3]")
     sc = load_scenario("paper-dos", sets, env={})
     put = threading.Event()
     foreign: list[ForeignZenoh] = []
@@ -353,7 +355,7 @@ def test_zenoh_run_matches_the_simulation_whatever_a_foreign_session_puts(tmp_pa
 
         threading.Thread(target=run, daemon=True).start()
 
-    sup = Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("zenoh"), speed=0.25,
+    sup = Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("zenoh"), speed=0.5,
                      workdir=tmp_path / "journals", on_bus=junk)  # fmt: skip
     try:
         out = sup.run(tmp_path / "run.mcap")
@@ -393,10 +395,10 @@ def test_zim_over_a_bus_loses_the_gap_as_in_simulation(tmp_path: Path) -> None:
 
 
 def test_killed_controller_plant_holds_and_run_reports_it(tmp_path: Path) -> None:
-    # The supervisor kills it at 2 s of run time (a [[kills]] entry: on the run's own clock,
+    # The supervisor kills it at 1.5 s of run time (a [[kills]] entry: on the run's own clock,
     # whatever the start-up took on a loaded machine).
-    sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]", "dos.links=[]",
-            'kills=[{node="controller-3", at_s=2.0}]')  # fmt: skip
+    sets = ("scenario.duration_s=3", "metrics.window_s=[1.5,3]", "dos.links=[]",
+            'kills=[{node="controller-3", at_s=1.5}]')  # fmt: skip
     out = _run("paper-dos", sets, BusSpec.local("can", "udp_multicast"), 0.5, tmp_path)
     assert [d.name for d in out.dead] == ["controller-3"]
     assert out.dead[0].returncode == -9
@@ -421,8 +423,8 @@ def test_killed_controller_plant_holds_and_run_reports_it(tmp_path: Path) -> Non
 # Placements in the bus tests: side is nvsc run's default (the CLI's bus runs), a host process
 # of six nodes is in test_multihost.py, vehicle is here.
 def test_a_kill_in_a_shared_process_kills_every_node_it_hosts(tmp_path: Path) -> None:
-    sets = ("scenario.duration_s=4", "metrics.window_s=[2,4]", "dos.links=[]",
-            'kills=[{node="controller-3", at_s=2.0}]')  # fmt: skip
+    sets = ("scenario.duration_s=3", "metrics.window_s=[1.5,3]", "dos.links=[]",
+            'kills=[{node="controller-3", at_s=1.5}]')  # fmt: skip
     out = _run("paper-dos", sets, BusSpec.local("can", "udp_multicast"), 0.5, tmp_path,
                placement="vehicle")  # fmt: skip
     assert [k.node for k in out.kills] == ["controller-3"]
@@ -431,7 +433,7 @@ def test_a_kill_in_a_shared_process_kills_every_node_it_hosts(tmp_path: Path) ->
     assert out.merged is not None
     # The other vehicles' hosts ran to the end.
     assert out.merged.journals["plant-1"].complete
-    assert out.merged.journals["plant-1"].get("/tick")[-1][1]["k"] == 399
+    assert out.merged.journals["plant-1"].get("/tick")[-1][1]["k"] == 299
 
 
 def test_restart_needs_the_node_placement(tmp_path: Path) -> None:
@@ -533,7 +535,9 @@ def test_a_forger_with_the_crc_and_a_guessed_counter_is_detected_and_held_off(
                                    is_extended_id=False))  # fmt: skip
                 forged_seqs.append(f.seq)
 
-    out = _run("paper-dos", SHORT, bus, 0.5, tmp_path, forge)
+    # 3.5 s: the forgeries go out at 1.5-1.7 s, the link is attacked for ATTACK_TICKS after.
+    sets = ("scenario.duration_s=3.5", "metrics.window_s=[1.5,3.5]")
+    out = _run("paper-dos", sets, bus, 0.5, tmp_path, forge)
     assert out.merged is not None and not out.dead and len(forged_seqs) == 20
     link = out.merged.bus["links"]["command/2"]
     assert link["conflict"] >= 1 and link["quarantined"] > 0, link

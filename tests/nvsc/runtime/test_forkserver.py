@@ -143,3 +143,85 @@ def test_children_of_a_killed_server_get_sigterm_and_are_reported_ended(tmp_path
     with pytest.raises(ForkServerError, match="ended"):
         fs.spawn(["nvsc", "exit", "0"], dict(os.environ), err)
     fs.close()
+
+
+def _run_server_via(parent: ForkServer, tmp_path: Path, env: dict[str, str]) -> ForkServer:
+    """A run's server (``nvsc node-server SCENARIO``) forked from ``parent``."""
+    from nvsc.runtime.busspec import BusSpec
+    from scenarios import dump_toml, load_scenario
+
+    toml = tmp_path / "s.toml"
+    toml.write_text(dump_toml(load_scenario("paper-nodos", (), env={})))
+    args = [
+        "nvsc",
+        "node-server",
+        str(toml),
+        "--bus-json",
+        BusSpec.local("can", "virtual").to_json(),
+    ]
+    return ForkServer(args, env, tmp_path / "node-server.stderr", via=parent)
+
+
+def test_a_warm_parent_forks_run_servers_whose_children_report_their_exit(tmp_path: Path) -> None:
+    """The chain a run uses: this process, its warm parent, the run's server forked from it
+    (its socket passed as standard input), and a child of that server running an ``nvsc``
+    command line; the child's exit status comes back, and a second run's server comes
+    from the same parent."""
+    from nvsc.runtime import forkserver
+
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "NVSC_TEST_PARENT": "1"}
+    parent = forkserver.warm_parent(env)
+    try:
+        assert parent is not None and forkserver.warm_parent(dict(env)) is parent
+        for run in ("a", "b"):
+            (tmp_path / run).mkdir()
+            fs = _run_server_via(parent, tmp_path / run, env)
+            try:
+                assert isinstance(fs.proc, forkserver.ForkedProcess)  # the parent's child
+                ok = fs.spawn(["nvsc", "scenarios"], env, tmp_path / run / "ok.stderr")
+                bad = fs.spawn(["nvsc", "scenarios", "show", "no-such-scenario"], env,
+                               tmp_path / run / "bad.stderr")  # fmt: skip
+                assert ok.wait(60) == 0
+                assert bad.wait(60) == 2  # a bad argument, in one line
+                assert "no-such-scenario" in (tmp_path / run / "bad.stderr").read_text()
+            finally:
+                fs.close()
+            assert fs.proc.wait(30) == 0  # the run's server ended when its client did
+        assert forkserver.warm_parent(env) is parent and parent.alive
+    finally:
+        forkserver.close_warm_parent()
+    assert not parent.alive
+
+
+def test_a_warm_parent_that_died_or_has_another_environment_is_replaced(tmp_path: Path) -> None:
+    from nvsc.runtime import forkserver
+
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    try:
+        first = forkserver.warm_parent(env)
+        assert first is not None
+        first.proc.kill()
+        assert first.proc.wait(30) == -signal.SIGKILL
+        second = forkserver.warm_parent(env)
+        assert second is not None and second is not first
+        fs = _run_server_via(second, tmp_path, env)  # it works
+        fs.close()
+        third = forkserver.warm_parent({**env, "NVSC_TEST_OTHER": "1"})
+        assert third is not None and third is not second
+        assert second.proc.wait(30) is not None and not second.alive  # one parent at a time
+    finally:
+        forkserver.close_warm_parent()
+
+
+def test_only_the_main_thread_gets_a_warm_parent() -> None:
+    """A parent-death signal follows the thread that forked: a parent started by a thread
+    that ends would end the runs it serves."""
+    import threading
+
+    from nvsc.runtime import forkserver
+
+    got: list[object] = []
+    t = threading.Thread(target=lambda: got.append(forkserver.warm_parent(dict(os.environ))))
+    t.start()
+    t.join()
+    assert got == [None]

@@ -18,7 +18,7 @@ import pytest
 
 from nvsc.mcaplog import iter_messages, read_metadata
 
-SETS = ["--set", "scenario.duration_s=3", "--set", "metrics.window_s=[1.5,3]"]
+SETS = ["--set", "scenario.duration_s=2", "--set", "metrics.window_s=[1,2]"]
 REMOTE = ["leader", *(f"plant-{i}" for i in range(1, 6))]
 
 
