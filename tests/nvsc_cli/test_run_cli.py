@@ -88,32 +88,67 @@ def test_dead_node_is_named_and_the_run_exits_1(tmp_path) -> None:
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     victim = None
     t_end = time.monotonic() + 120
+    seen: set[int] = set()  # every process of the run: its nodes and fork servers
     while victim is None and time.monotonic() < t_end and p.poll() is None:
-        # The run's node processes carry its directory in their command line (each is forked
-        # from the run's fork server, started with the run's scenario file) and their name.
-        out = subprocess.run(["pgrep", "-x", "controller-2"], capture_output=True, text=True)
-        pids = [int(x) for x in out.stdout.split() if _cmdline_has(int(x), str(jdir))]
+        # The run's node processes descend from it (forked by the run's fork server, itself
+        # forked by the run's warm parent) and carry their node's name.
+        tree = _descendants(p.pid)
+        seen |= tree
         jp = jdir / "controller-2.mcap"
         # Its first journal chunk is on disk once it has run some 40 ticks: it is running.
+        pids = [q for q in tree if _comm(q) == "controller-2"]
         if pids and jp.exists() and jp.stat().st_size > 4096:
             victim = pids[0]
         time.sleep(0.05)
     assert victim is not None
+    assert len(seen) >= 13  # the 13 nodes, at least
     os.kill(victim, signal.SIGKILL)
     stdout, stderr = p.communicate(timeout=120)
     assert p.returncode == 1, stderr
     assert "node controller-2 died (exit code -9)" in stderr
     assert "collisions" in stdout  # the metrics are still reported
-    left = subprocess.run(["pgrep", "-f", str(jdir)], capture_output=True, text=True).stdout
-    assert left.strip() == "", "a node outlived its run"
+    left = [q for q in seen if _running(q)]
+    assert left == [], f"outlived their run: {[_comm(q) for q in left]}"
 
 
-def _cmdline_has(pid: int, text: str) -> bool:
+def _ppid_and_state(pid: int) -> tuple[int, str] | None:
     try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return text.encode() in f.read()
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return int(fields[1]), fields[0]
+
+
+def _comm(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/comm", encoding="utf-8", errors="replace") as f:
+            return f.read().strip()
     except OSError:
-        return False
+        return ""
+
+
+def _running(pid: int) -> bool:
+    st = _ppid_and_state(pid)
+    return st is not None and st[1] not in ("Z", "X")
+
+
+def _descendants(root: int) -> set[int]:
+    """Every live process below ``root`` (Linux /proc)."""
+    import os
+
+    parent = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit() and (st := _ppid_and_state(int(d))) is not None:
+            parent[int(d)] = st[0]
+    out: set[int] = set()
+    for pid in parent:
+        q, hops = pid, 0
+        while q in parent and q != root and hops < 64:
+            q, hops = parent[q], hops + 1
+        if q == root and pid != root:
+            out.add(pid)
+    return out
 
 
 def _moved_dbc(tmp_path, moves: dict[str, int]):
