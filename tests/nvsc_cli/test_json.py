@@ -47,20 +47,17 @@ def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return p
 
 
-def _cases(sim: Path, bus: Path, out: Path) -> dict[tuple[str, ...], list[str]]:
+def _cases(sim: Path, out: Path) -> dict[tuple[str, ...], list[str]]:
+    """The commands that need no bus run (they run in parallel with other tests)."""
     return {
         ("scenarios",): ["scenarios"],
         ("scenarios", "show"): ["scenarios", "show", "paper-dos"],
         ("simulate",): ["simulate", "paper-dos", *SHORT],
         ("check",): ["check", "paper-dos", "--no-run"],
         ("log", "info"): ["log", "info", str(sim), "--check"],
-        ("log", "export"): ["log", "export", str(bus), "-o", str(out / "x"), "--can-format", "asc"],
         ("log", "recover"): ["log", "recover", str(sim), "-o", str(out / "r.mcap")],
         ("log", "rerun"): ["log", "rerun", str(sim)],
         ("log", "plot"): ["log", "plot", str(sim), "-o", str(out / "p")],
-        ("log", "compare"): ["log", "compare", str(sim), str(bus), "-o", str(out / "c")],
-        ("log", "replay"): ["log", "replay", str(bus), "--can-interface", "virtual",
-                            "--ignore-timestamps"],
         ("report",): ["report", str(sim), "-o", str(out / "r.html")],
         ("sweep", "run"): ["sweep", "paper-dos", "--set", "scenario.duration_s=0.5", "--set",
                            "metrics.window_s=[]", "--jobs", "1", "-o", str(out / "s.parquet")],
@@ -71,25 +68,53 @@ def _cases(sim: Path, bus: Path, out: Path) -> dict[tuple[str, ...], list[str]]:
     }  # fmt: skip
 
 
-def test_each_command_prints_one_json_object(
-    sim_log: Path, bus_log: Path, tmp_path: Path, jam_duty_rows: list[dict]
-) -> None:
-    from nvsc.campaigns.sweep import write_rows
+def _bus_cases(sim: Path, bus: Path, out: Path) -> dict[tuple[str, ...], list[str]]:
+    """The commands that read a bus run's log (the ``bus_log`` fixture's)."""
+    return {
+        ("log", "export"): ["log", "export", str(bus), "-o", str(out / "x"), "--can-format", "asc"],
+        ("log", "compare"): ["log", "compare", str(sim), str(bus), "-o", str(out / "c")],
+        ("log", "replay"): ["log", "replay", str(bus), "--can-interface", "virtual",
+                            "--ignore-timestamps"],
+    }  # fmt: skip
 
-    (tmp_path / "m").mkdir()
-    write_rows(tmp_path / "m" / "jam-duty.parquet", jam_duty_rows)
-    cases = _cases(sim_log, bus_log, tmp_path)
-    assert set(cases) | RUN_ELSEWHERE | {("router",)} == set(COMMANDS)
+
+def _keys_of(cases: dict[tuple[str, ...], list[str]]) -> dict[tuple[str, ...], set[str]]:
     keys = {}
     for path, args in cases.items():
         r = CliRunner().invoke(cli, [*args, "--json"], env={"NVSC_SEED": None})
         assert r.exit_code == 0, (path, r.output)
         keys[path] = set(_one_object(r.stdout))
+    return keys
+
+
+def test_the_cases_cover_every_command() -> None:
+    here = Path()
+    cases = set(_cases(here, here)) | set(_bus_cases(here, here, here))
+    assert cases | RUN_ELSEWHERE | {("router",)} == set(COMMANDS)
+
+
+def test_each_command_prints_one_json_object(
+    sim_log: Path, tmp_path: Path, jam_duty_rows: list[dict]
+) -> None:
+    from nvsc.campaigns.sweep import write_rows
+
+    (tmp_path / "m").mkdir()
+    write_rows(tmp_path / "m" / "jam-duty.parquet", jam_duty_rows)
+    keys = _keys_of(_cases(sim_log, tmp_path))
     assert {"scenarios"} <= keys[("scenarios",)]
     assert {"scenario", "resolved", "toml"} <= keys[("scenarios", "show")]
-    assert {"files"} <= keys[("log", "export")] and {"figures"} <= keys[("log", "plot")]
-    assert {"figures"} <= keys[("log", "compare")] and {"output", "logs"} <= keys[("report",)]
+    assert {"figures"} <= keys[("log", "plot")]
+    assert {"output", "logs"} <= keys[("report",)]
     assert {"check", "channels"} <= keys[("log", "info")]
+
+
+def test_each_command_on_a_bus_log_prints_one_json_object(
+    sim_log: Path, bus_log: Path, tmp_path: Path
+) -> None:
+    keys = _keys_of(_bus_cases(sim_log, bus_log, tmp_path))
+    assert {"files"} <= keys[("log", "export")]
+    assert {"figures"} <= keys[("log", "compare")]
+    assert keys[("log", "replay")]
 
 
 def test_router_prints_one_json_object_at_its_start(tmp_path: Path) -> None:

@@ -82,7 +82,7 @@ def test_dead_node_is_named_and_the_run_exits_1(tmp_path) -> None:
     jdir = tmp_path / "journals"
     cmd = [
         sys.executable, "-m", "nvsc_cli", "run", "paper-nodos", "--keep-journals", str(jdir),
-        "--set", "scenario.duration_s=3", "--set", "metrics.window_s=[1,3]", "--speed", "0.5",
+        "--set", "scenario.duration_s=2", "--set", "metrics.window_s=[1,2]", "--speed", "0.5",
         "-o", str(tmp_path / "run.mcap"), "--placement", "node",
     ]  # fmt: skip
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -123,7 +123,7 @@ def test_virtual_bus_run_tracks_the_quantised_simulation(virtual_run: RunOutcome
 def test_slow_bus_run_equals_the_quantised_simulation(tmp_path: Path) -> None:
     """With time to spare (speed 0.1: 100 ms of wall time per period) no frame is late, and
     a bus run reproduces the quantised simulation's states to float precision."""
-    sets = ("scenario.duration_s=1", "metrics.window_s=[0.5,1]")
+    sets = ("scenario.duration_s=0.7", "metrics.window_s=[0.35,0.7]")
     out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 0.1, tmp_path)
     assert out.merged is not None
     # A shared CI machine can still stall a thread for 50 ms now and then: the claim is

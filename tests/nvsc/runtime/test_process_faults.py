@@ -31,7 +31,7 @@ PERIOD_S = 0.01
 FLUSH_S = 0.1
 
 
-def run(tmp: Path, sets: list[str], restart: bool = False, seconds: float = 4.0) -> RunOutcome:
+def run(tmp: Path, sets: list[str], restart: bool = False, seconds: float = 3.0) -> RunOutcome:
     base = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]"]
     sc = load_scenario("paper-dos", [*base, *sets], env={})
     sup = Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("can", "udp_multicast"),
@@ -61,7 +61,7 @@ def test_kills_are_scheduled_named_and_lose_at_most_one_flush_interval(tmp_path:
         # One flush interval, one period of the node's own pace, and the kill's own delay.
         assert lost_wall <= FLUSH_S + PERIOD_S / SPEED + 0.02, (node, lost_wall)
     # The other nodes ran on: plant 1's journal covers the whole run.
-    assert out.merged.journals["plant-1"].get("/tick")[-1][1]["k"] == 399
+    assert out.merged.journals["plant-1"].get("/tick")[-1][1]["k"] == 299
     # The run log is written and names the dead nodes; metrics stop where plant 5 died.
     assert out.log_path is not None and out.log_path.exists()
     from nvsc.logtools import log_info
