@@ -29,12 +29,13 @@ _BUS_MODULES = ("tests/nvsc_cli/test_run_cli.py", "tests/nvsc/test_soak.py")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark ``bus`` every test that runs nodes in real time (a bus run, or the ``bus_log``
-    fixture's): ``pytest -m "not bus" -n 2`` may run the rest in parallel, these not."""
+    """Mark ``bus`` every test that runs nodes in real time and checks what they did in it:
+    ``pytest -m "not bus" -n 2`` may run the rest in parallel, these not. The log tools'
+    tests read the ``bus_log`` fixture's log, made slowly enough to be made under load, and
+    check the tools, not the run: they run with the rest."""
     for item in items:
         rel = Path(str(item.path)).relative_to(config.rootpath).as_posix()
-        if (rel.startswith(_BUS_DIRS) or rel in _BUS_MODULES
-                or "bus_log" in getattr(item, "fixturenames", ())):  # fmt: skip
+        if rel.startswith(_BUS_DIRS) or rel in _BUS_MODULES:
             item.add_marker(pytest.mark.bus)
 
 
@@ -60,10 +61,11 @@ def bus_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     p = tmp_path_factory.mktemp("bus") / "bus.mcap"
     # The log tools are under test, not real time. python-can's virtual bus, its nodes on one
-    # scheduler thread, keeps up at speed 0.5 (docs/performance.md); with a thread per node
-    # a CI machine once missed 59 % there and the platoon ran away (exit 4).
+    # scheduler thread, keeps up at speed 0.5 on an idle machine (docs/performance.md); this
+    # log is made while other tests load both cores (pytest-xdist), so at 0.25. With a
+    # thread per node a CI machine once missed 59 % at 0.5 and the platoon ran away (exit 4).
     r = CliRunner().invoke(
-        cli, ["run", "paper-dos", "--can-interface", "virtual", "--speed", "0.5",
+        cli, ["run", "paper-dos", "--can-interface", "virtual", "--speed", "0.25",
               "--set", "scenario.duration_s=3", "--set", "metrics.window_s=[1,3]",
               "--allow-overrun", "-o", str(p)],
         env={"NVSC_SEED": None}, catch_exceptions=False,

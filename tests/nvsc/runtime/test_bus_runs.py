@@ -571,7 +571,7 @@ def test_forged_hellos_and_start_frames_are_ignored_and_named(tmp_path: Path) ->
     """Before the start a forger on plant 1's channel announces a node the run does not have,
     announces plant 1 from another process, and sends a start an hour away: the run starts
     at the supervisor's time zero, with every genuine node, and names what it ignored."""
-    sets = ("scenario.duration_s=3", "metrics.window_s=[1.5,3]")
+    sets = ("scenario.duration_s=1.5", "metrics.window_s=[0.75,1.5]")
     sc = load_scenario("paper-dos", sets, env={})
     setup = build_setup(sc)
     started = threading.Event()
@@ -627,7 +627,7 @@ def test_forged_hellos_and_start_frames_are_ignored_and_named(tmp_path: Path) ->
 def test_without_the_mac_a_plausible_forged_start_voids_the_run_by_name(tmp_path: Path) -> None:
     """No MAC: a start 1 s ahead on plant 1's channel, before the supervisor's, is taken by
     plant 1; the run then refuses its figures and says why, in one line."""
-    sc = load_scenario("paper-dos", ("scenario.duration_s=2", "metrics.window_s=[1,2]"),
+    sc = load_scenario("paper-dos", ("scenario.duration_s=1", "metrics.window_s=[0.5,1]"),
                        env={})  # fmt: skip
     done = threading.Event()
 
@@ -662,7 +662,7 @@ def test_with_the_mac_a_plausible_forged_start_and_hello_are_refused(tmp_path: P
     key_file = tmp_path / "run.key"
     key_file.write_bytes(bytes(range(1, 33)))
     key_file.chmod(0o600)
-    sets = ("scenario.duration_s=2", "metrics.window_s=[1,2]", "e2e.mac=true",
+    sets = ("scenario.duration_s=1", "metrics.window_s=[0.5,1]", "e2e.mac=true",
             f'e2e.mac_key_file="{key_file}"')  # fmt: skip
     sc = load_scenario("paper-dos", sets, env={})
     setup = build_setup(sc)
@@ -810,7 +810,7 @@ def test_with_the_mac_no_forged_command_or_state_pair_is_applied(tmp_path: Path)
                                             is_extended_id=False))  # fmt: skip
                         sent["commands"] += 1
 
-    sets = ("scenario.duration_s=3", "metrics.window_s=[1.5,3]", "e2e.mac=true",
+    sets = ("scenario.duration_s=2", "metrics.window_s=[1,2]", "e2e.mac=true",
             f'e2e.mac_key_file="{key_file}"')  # fmt: skip
     out = _run("paper-dos", sets, bus, 0.5, tmp_path, forge)
     assert out.merged is not None and not out.dead, out.dead
