@@ -36,13 +36,13 @@ from nvsc.metrics import result_metrics
 from nvsc.setup import build_setup
 from nvsc.sim import simulate
 from scenarios import load_scenario
-n, internals = int(sys.argv[1]), sys.argv[2] == "1"
+n, mode = int(sys.argv[1]), sys.argv[2]
 sets = [f"platoon.n_followers={n}", "topology.kind=PF", "platoon.initial_position_error_m=[]",
         "platoon.initial_velocity_error_mps=[]"]
 t0 = time.perf_counter()
 setup = build_setup(load_scenario("paper-dos", sets, env={}))
 t1 = time.perf_counter()
-r = simulate(setup, internals=internals)
+r = simulate(setup, internals=mode == "internals", histories=mode != "stream")
 m = result_metrics(r)
 t2 = time.perf_counter()
 rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -50,9 +50,14 @@ print(f"{t1 - t0:.2f} {r.wall_s:.2f} {t2 - t1 - r.wall_s:.2f} {rss:.0f} {m['coll
 """
 
 
-def big_run(n: int, internals: bool) -> tuple[float, float, float, float]:
+#: The ways of keeping a run: metrics streamed (no histories, a sweep's runs), the states'
+#: histories without the controller's internals, and everything (what a log needs).
+MODES = ("stream", "histories", "internals")
+
+
+def big_run(n: int, mode: str) -> tuple[float, float, float, float]:
     """One run of ``n`` followers in a fresh process: set-up s, loop s, rest s, peak RSS MiB."""
-    out = subprocess.run([sys.executable, "-c", _BIG, str(n), "1" if internals else "0"],
+    out = subprocess.run([sys.executable, "-c", _BIG, str(n), mode],
                          check=True, capture_output=True, text=True).stdout.split()  # fmt: skip
     return float(out[0]), float(out[1]), float(out[2]), float(out[3])
 
@@ -111,9 +116,9 @@ def main() -> None:
 
     for n in [int(x) for x in args.big.split(",") if int(x) > 0]:
         print(f"\n{n} followers (PF, 40 s), one run in a fresh process")
-        for internals in (False, True):
-            su, lp, rest, rss = big_run(n, internals)
-            print(f"  internals={internals!s:5}: set-up {su:.2f} s, loop {lp:.2f} s (RTF "
+        for mode in MODES:
+            su, lp, rest, rss = big_run(n, mode)
+            print(f"  {mode:9}: set-up {su:.2f} s, loop {lp:.2f} s (RTF "
                   f"{sim_s / lp:.2f}), metrics {rest:.2f} s, peak RSS {rss:.0f} MiB")  # fmt: skip
 
     if not args.skip_ivp:

@@ -26,6 +26,7 @@ from controllers.nvsc import (
     sparse_rows,
     view_sums,
 )
+from nvsc.metrics import Stream, stream_tick, window_ns
 from nvsc.setup import RunSetup
 from nvsc.tick import ControllerTick, PlantTick, Sums
 from plants import deadline
@@ -78,12 +79,12 @@ class SimResult:
     t_ns: NDArray[np.int64]
     x0: NDArray[np.float64]  # (K, 3)
     f0: NDArray[np.float64]  # (K,)
-    x: NDArray[np.float64]  # (K, N, 3)
-    u_cmd: NDArray[np.float64]  # (K, N)
-    u_applied: NDArray[np.float64]  # (K, N)
+    x: NDArray[np.float64] | None  # (K, N, 3); None without histories (also u_cmd to frozen)
+    u_cmd: NDArray[np.float64] | None  # (K, N)
+    u_applied: NDArray[np.float64] | None  # (K, N)
     hold: NDArray[np.bool_]  # (K, N)
     dropped: NDArray[np.bool_]  # (K, N)
-    frozen: NDArray[np.bool_]  # (K, N)
+    frozen: NDArray[np.bool_] | None  # (K, N)
     e: NDArray[np.float64] | None  # (K, N, 3)
     eo: NDArray[np.float64] | None  # (K, N, 3)
     fhat: NDArray[np.float64] | None  # (K, N)
@@ -97,6 +98,9 @@ class SimResult:
     contact_ns: NDArray[np.int64] | None = None  # (N,)
     diverged: Divergence | None = None
     kernel: bool = False  # every tick ran in one compiled call (:func:`_run_kernel`)
+    #: The metrics taken tick by tick, for a run without histories (``x`` to ``frozen``
+    #: and ``predicted``, ``gap_min`` are then ``None``: ``simulate(..., histories=False)``).
+    stream: Stream | None = None
 
 
 #: ``advance(x, u, t0_s) -> x`` integrates the plants over one control period.
@@ -242,12 +246,14 @@ def _run_kernel(
     mon, action, substitute, dist, sub_t, plant, h, h_ns, lengths_ahead, lengths_own,
     a_max, u_max,
     xs, u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm,
-    gap_min, contact_ns,
+    gap_min, contact_ns, acc, lengths_all, w0, w1, stream,
 ):  # pragma: no cover - jitted  # fmt: skip
     """The closed loop of :func:`simulate` for every tick in one call (Python out of the
     loop): the same tick functions in the same order, for the runs
     :func:`kernel_unsupported` admits. Returns ``(ticks run, bound code, row)`` of
-    :func:`_first_bound` (code 0: ran to the end)."""
+    :func:`_first_bound` (code 0: ran to the end). With one row in ``xs`` (a run without
+    histories) each tick's row is written over and taken into the metrics' stream ``acc``
+    (:func:`nvsc.metrics.stream_tick`) over the window ``[w0, w1]``."""
     n = x.shape[0]
     n_sub = sub_t.shape[0]
     deadline_ns, last_rx, u_last, last_seq, timed_out, since = mon
@@ -268,36 +274,40 @@ def _run_kernel(
     st_eta = st[1]
     for k in range(t_ns.shape[0]):
         x0 = lx[k]
+        kr = 0 if stream else k
         for i in range(n):
             for r in range(3):
                 e_all[i + 1, r] = x[i, r] - x0[r] - delta[i, r]
         sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, nbr_e, nbr_eb)
-        xs[k] = x
+        xs[kr] = x
         ki = k if es.shape[0] > 1 else 0  # one row: the run keeps no internals
         _tick(x, x0, lf0[k], nbr_e, nbr_eb, timed_out, last_seq, u_prev, k, k > 0, fresh,
-              params, st, u_cmd[k], es[ki], eos[ki], fhat[ki], uhat[ki], u_d[ki],
-              predicted[k])  # fmt: skip
+              params, st, u_cmd[kr], es[ki], eos[ki], fhat[ki], uhat[ki], u_d[ki],
+              predicted[kr])  # fmt: skip
         for i in range(n):
             received[i] = not attacked[k, i]
             seqs[i] = k
-        deadline.update(t_ns[k], received, u_cmd[k], seqs, deadline_ns, action, substitute,
-                        last_rx, u_last, last_seq, timed_out, since, u_app[k])  # fmt: skip
+        deadline.update(t_ns[k], received, u_cmd[kr], seqs, deadline_ns, action, substitute,
+                        last_rx, u_last, last_seq, timed_out, since, u_app[kr])  # fmt: skip
         for i in range(n):
             hold[k, i] = timed_out[i]
-            frozen[k, i] = st_frozen[i] or predicted[k, i]
+            frozen[kr, i] = st_frozen[i] or predicted[kr, i]
         if es.shape[0] > 1:  # kept only with the internals
             _eta_norms(st_eta, eta_norm[k])
         if use_dist:
             for j in range(n_sub):
                 tt[j] = t_ns[k] * 1e-9 + sub_t[j]
             w = multisine(tt, amp, omega, phase, namp, nomega, nphase)
-        rk4_advance(x, p_sub, no_rev, u_app[k], w, h, tau, k_drag, k_mech, f_roll, gp, gr)
-        _step_gaps(lead_sub[k], p_sub, lengths_ahead, gap_min[k], first_neg)
+        rk4_advance(x, p_sub, no_rev, u_app[kr], w, h, tau, k_drag, k_mech, f_roll, gp, gr)
+        _step_gaps(lead_sub[k], p_sub, lengths_ahead, gap_min[kr], first_neg)
         for i in range(n):
             if first_neg[i] >= 0 and contact_ns[i] < 0:
                 contact_ns[i] = t_ns[k] + (first_neg[i] + 1) * h_ns
-            u_prev[i] = u_app[k, i]
-        code, row = _first_bound(x, u_app[k], gap_min[k], lengths_own, a_max, u_max)
+            u_prev[i] = u_app[kr, i]
+        if stream:
+            stream_tick(acc, k, t_ns[k], x0, xs[0], delta, lengths_all, u_cmd[0], gap_min[0],
+                        w0, w1)  # fmt: skip
+        code, row = _first_bound(x, u_app[kr], gap_min[kr], lengths_own, a_max, u_max)
         if code != 0:
             return k + 1, code, row
     return t_ns.shape[0], 0, -1
@@ -308,6 +318,7 @@ def simulate(
     advance: Advance | None = None,
     kernel: bool | None = None,
     internals: bool = True,
+    histories: bool = True,
 ) -> SimResult:
     """Run the closed loop of ``setup`` over its whole duration, or until it diverges.
 
@@ -327,7 +338,16 @@ def simulate(
     internals
         Keep the histories of the controller's internals (errors, observer, estimator),
         which a log and ``nvsc check`` need; without them a run keeps what its metrics use.
+    histories
+        Keep the states' and inputs' histories; without them (a sweep's runs) the metrics
+        are taken tick by tick (:attr:`SimResult.stream`) and only the timeout flags are
+        kept (the detection latencies), so memory does not grow with the platoon times the
+        run's length. Implies ``internals=False``. A run that ended before its evaluation
+        window held two ticks (it ran away) is run again with its histories, which the
+        metrics of a run cut short need.
     """
+    if not histories:
+        internals = False
     n, k_ticks, n_sub = setup.n, setup.n_ticks, setup.n_sub
     pc = setup.scenario.plant
     core = ControllerTick(setup, range(1, n + 1), quantise=setup.scenario.bus.quantise)
@@ -349,12 +369,13 @@ def simulate(
         lf0_seen = np.array([quant.f0(v) for v in lf0])
 
     t_ns = setup.tick_ns
-    xs = np.empty((k_ticks, n, 3))
-    u_cmd = np.empty((k_ticks, n))
-    u_app = np.empty((k_ticks, n))
+    k_h = k_ticks if histories else 1  # without histories, one row written over and over
+    xs = np.empty((k_h, n, 3))
+    u_cmd = np.empty((k_h, n))
+    u_app = np.empty((k_h, n))
     hold = np.empty((k_ticks, n), np.bool_)
-    frozen = np.empty((k_ticks, n), np.bool_)
-    predicted = np.zeros((k_ticks, n), np.bool_)
+    frozen = np.empty((k_h, n), np.bool_)
+    predicted = np.zeros((k_h, n), np.bool_)
     k_in = k_ticks if internals else 1  # without internals, one row written over and over
     es = np.empty((k_in, n, 3))
     eos = np.empty((k_in, n, 3))
@@ -362,8 +383,9 @@ def simulate(
     uhat = np.empty((k_in, n, 3))
     u_d = np.empty((k_in, n, 3))
     eta_norm = np.empty((k_in, n))
-    gap_min = np.empty((k_ticks, n))
+    gap_min = np.empty((k_h, n))
     contact_ns = np.full(n, -1, np.int64)
+    stream = Stream.start(n, window_ns(setup))
 
     x = setup.x_init.copy()
     x_seen = quant.state(x) if quantise else x.copy()
@@ -417,11 +439,12 @@ def simulate(
             np.ascontiguousarray(setup.lengths[1 : n + 1]),
             float(mc.diverged_accel_mps2), float(mc.diverged_input_mps2),
             xs, u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm,
-            gap_min, contact_ns,
+            gap_min, contact_ns, stream.arrays, setup.lengths, *stream.window_ns,
+            not histories,
         )  # fmt: skip
         if code:
-            last = k_end - 1
-            div = _divergence(setup, int(t_ns[last]), code, row, x, u_app[last],
+            last = k_end - 1 if histories else 0
+            div = _divergence(setup, int(t_ns[k_end - 1]), code, row, x, u_app[last],
                               gap_min[last], 1)  # fmt: skip
     else:
         for k in range(k_ticks):
@@ -450,12 +473,13 @@ def simulate(
             if plant.act is not None:
                 ahead = np.concatenate([lx[k : k + 1], x[:-1]])
                 applied = plant.actuate(k, applied, monitor.timed_out, x, ahead)
-            xs[k] = x
-            u_cmd[k] = u_sent
-            u_app[k] = applied
+            kr = k if histories else 0
+            xs[kr] = x
+            u_cmd[kr] = u_sent
+            u_app[kr] = applied
             hold[k] = monitor.timed_out
-            frozen[k] = out.frozen
-            predicted[k] = out.predicted
+            frozen[kr] = out.frozen
+            predicted[kr] = out.predicted
             ki = k if internals else 0
             es[ki] = out.e
             eos[ki] = out.eo
@@ -467,20 +491,32 @@ def simulate(
             if advance is None:
                 x = plant.advance(x, applied, int(t_ns[k]), p_sub)
                 # The plant steps of (t_k, t_k+1]; t_k itself closed the period before.
-                _step_gaps(lead_sub[k], p_sub, lengths_ahead, gap_min[k], first_neg)
+                _step_gaps(lead_sub[k], p_sub, lengths_ahead, gap_min[kr], first_neg)
             else:
                 x = advance(x, applied, t_ns[k] * 1e-9)
-                _step_gaps(lead_sub[k, -1:], x[None, :, 0], lengths_ahead, gap_min[k], first_neg)
+                _step_gaps(lead_sub[k, -1:], x[None, :, 0], lengths_ahead, gap_min[kr], first_neg)
             touch = (first_neg >= 0) & (contact_ns < 0)
             if touch.any():
                 contact_ns[touch] = t_ns[k] + (first_neg[touch] + 1) * setup.h_ns
             u_prev = applied
-            div = divergence(setup, int(t_ns[k]), x, applied, gap_min[k])
+            if not histories:
+                stream_tick(stream.arrays, k, t_ns[k], lx[k], xs[0], setup.delta, setup.lengths,
+                            u_cmd[0], gap_min[0], *stream.window_ns)  # fmt: skip
+            div = divergence(setup, int(t_ns[k]), x, applied, gap_min[kr])
             if div is not None:
                 k_end = k + 1
                 break
     wall = time.perf_counter() - wall0
     cut = slice(0, k_end)
+    if not histories:
+        if stream.window_ticks < 2:  # it ran away before its window: the metrics need it all
+            return simulate(setup, advance, kernel, internals=False)
+        return SimResult(
+            setup=setup, t_ns=t_ns[cut], x0=lx[cut], f0=lf0[cut], x=None, u_cmd=None,
+            u_applied=None, hold=hold[cut], dropped=attacked[cut], frozen=None, e=None, eo=None,
+            fhat=None, uhat=None, u_d=None, eta_norm=None, f_true=None, wall_s=wall,
+            contact_ns=contact_ns, diverged=div, kernel=use_kernel, stream=stream,
+        )  # fmt: skip
     xs_c = xs[cut]
     # The gap at t = 0, which no period's plant steps cover.
     if k_end and n:

@@ -460,7 +460,7 @@ def check(
         )
         from nvsc.metrics import result_metrics
 
-        m = result_metrics(run(build_setup(short, check_sampling=False), internals=False))
+        m = result_metrics(run(build_setup(short, check_sampling=False), histories=False))
         c["sampling"]["confirming_run"] = {
             "period_s": t, "duration_s": short.scenario.duration_s,
             "diverged": m["diverged"], "collided": m["collided"],

@@ -252,7 +252,7 @@ def run_point(point: Point, sets: tuple[str, ...]) -> dict[str, Any]:
     try:
         sc = load_scenario(point.scenario, [*sets, *point.sets()], point.seed, env={})
         row["scenario_hash"] = hashlib.sha256(dump_toml(sc).encode()).hexdigest()[:16]
-        row.update(flatten_metrics(result_metrics(simulate(build_setup(sc), internals=False))))
+        row.update(flatten_metrics(result_metrics(simulate(build_setup(sc), histories=False))))
         row["error"] = None
     except NvscError as exc:
         row["error"] = str(exc)

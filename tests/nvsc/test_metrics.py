@@ -88,3 +88,118 @@ def test_a_run_cut_short_is_evaluated_over_two_samples_at_least(setup3, logged):
         assert (m == inside).all()
     u = np.random.default_rng(0).normal(size=(logged, 3))
     assert np.isfinite(chattering_index(u[m])).all() == (logged >= 2)
+
+
+# -- the metrics taken tick by tick against a transcription over whole histories ----------
+
+
+def _reference(setup, hist) -> dict:
+    """The per-vehicle metrics of SPEC 10 transcribed over whole histories with numpy, as
+    nvsc computed them before they were taken tick by tick (two-pass statistics, a sort of
+    every tick's positions, masks over the histories)."""
+    from nvsc.metrics import window_mask
+
+    t_ns = hist.t_ns
+    e = hist.x - hist.x0[:, None, :] - setup.delta[None]
+    win = window_mask(setup, t_ns)
+    ew = e[win]
+    g = gaps(setup, hist.x0, hist.x)
+    if hist.gap_min is not None and len(hist.gap_min) == len(g):
+        g = np.minimum(g, hist.gap_min)
+    p = np.concatenate([hist.x0[:, None, 0], hist.x[:, :, 0]], axis=1)
+    order = np.argsort(-p, axis=1, kind="stable")
+    ps = np.take_along_axis(p, order, axis=1)
+    overlap = (ps - setup.lengths[order])[:, :-1] < ps[:, 1:]
+    first: dict[tuple[int, int], float] = {}
+    for k, slot in zip(*np.nonzero(overlap), strict=True):
+        i, j = int(order[k, slot]), int(order[k, slot + 1])
+        first.setdefault((min(i, j), max(i, j)), float(t_ns[k] / 1e9))
+    for i in range(setup.n):
+        t_touch = None
+        if hist.contact_ns is not None and hist.contact_ns[i] >= 0:
+            t_touch = float(hist.contact_ns[i] / 1e9)
+        elif g[:, i].min() < 0:
+            t_touch = float(t_ns[int(np.argmax(g[:, i] < 0))] / 1e9)
+        if t_touch is not None:
+            first[(i, i + 1)] = min(first.get((i, i + 1), np.inf), t_touch)
+    u = hist.u_cmd[win]
+    du = np.diff(u, axis=0)
+    num = np.sqrt(np.mean(du**2, axis=0))
+    den = np.sqrt(np.mean((u - u.mean(axis=0)) ** 2, axis=0))
+    chat = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+    return {
+        "collisions": sorted((t, i, j) for (i, j), t in first.items()),
+        "min_gap_m": g.min(axis=0),
+        "rms_spacing_error_m": np.sqrt(np.mean(ew[:, :, 0] ** 2, axis=0)),
+        "max_abs": np.abs(ew).max(axis=0),
+        "chattering_index": chat,
+        "window": (float(t_ns[win][0] / 1e9), float(t_ns[win][-1] / 1e9)),
+    }
+
+
+def _stream_cases() -> list[tuple[str, int, tuple[str, ...]]]:
+    from scenarios import SCENARIOS
+
+    big = ("platoon.n_followers=40", "topology.kind=TPF", "platoon.initial_position_error_m=[]",
+           "platoon.initial_velocity_error_mps=[]")  # fmt: skip
+    return [(name, 0, ()) for name in sorted(SCENARIOS)] + [
+        ("paper-dos-zim", 5, ()),  # runs away inside its window (at 24 s): streamed
+        ("paper-dos-zim", 9, ()),  # runs away before it (14.8 s): run again with histories
+        ("paper-dos", 1, ("bus.quantise=true",)),  # the tick loop, not the kernel
+        ("paper-dos", 0, big),
+    ]
+
+
+@pytest.mark.parametrize("name,seed,sets", _stream_cases())
+def test_metrics_taken_tick_by_tick_equal_a_transcription_over_the_histories(name, seed, sets):
+    from nvsc.metrics import History, compute_metrics
+    from nvsc.sim import simulate
+
+    setup = build_setup(load_scenario(name, sets, seed, env={}))
+    res = simulate(setup, internals=False)
+    hist = History.of(res)
+    m = compute_metrics(setup, hist)
+    ref = _reference(setup, hist)
+    got = [(c["t"], c["i"], c["j"]) for c in m["collisions"]]
+    assert got == ref["collisions"] and m["collided"] == bool(ref["collisions"])
+    for key, want, nd in (("min_gap_m", ref["min_gap_m"], 4),
+                          ("rms_spacing_error_m", ref["rms_spacing_error_m"], 6),
+                          ("max_abs_spacing_error_m", ref["max_abs"][:, 0], 6),
+                          ("max_abs_velocity_error_mps", ref["max_abs"][:, 1], 6),
+                          ("max_abs_accel_error_mps2", ref["max_abs"][:, 2], 6),
+                          ("chattering_index", ref["chattering_index"], 4)):  # fmt: skip
+        vals = np.array([m[key][str(i + 1)] for i in range(setup.n)])
+        # Rounded as the metrics are: a last digit may round the other way at the boundary.
+        assert np.abs(vals - np.round(want, nd)).max() <= 1.01 * 10.0**-nd, key
+        assert np.abs(vals - want).max() <= 0.51 * 10.0**-nd + 1e-9, key
+    assert tuple(m["evaluation_window_s"]) == pytest.approx(ref["window"], abs=1e-9)
+    # A run without histories (a sweep's) gives the same metrics, from its stream.
+    lean = simulate(setup, histories=False)
+    if lean.stream is not None:
+        assert lean.x is None and lean.u_cmd is None and lean.gap_min is None
+        assert lean.stream.ticks == len(lean.t_ns)
+    drop = {"wall_s", "real_time_factor"}
+    mine = {k: v for k, v in result_metrics_of(lean).items() if k not in drop}
+    assert mine == {k: v for k, v in m.items() if k not in drop}
+    if (name, seed) == ("paper-dos-zim", 9):
+        assert lean.stream is None and lean.x is not None  # it stopped before its window
+
+
+def result_metrics_of(res) -> dict:
+    from nvsc.metrics import result_metrics
+
+    return result_metrics(res)
+
+
+def test_a_run_without_histories_keeps_one_row_and_refuses_to_be_a_history():
+    from nvsc.metrics import History
+    from nvsc.sim import simulate
+
+    setup = build_setup(load_scenario("paper-dos", ("scenario.duration_s=2",
+                                                    "metrics.window_s=[1,2]"), env={}))  # fmt: skip
+    res = simulate(setup, histories=False)
+    assert res.stream is not None and res.stream.ticks == setup.n_ticks
+    assert res.stream.window_ticks == 100  # ticks 1.00 s .. 1.99 s (the run ends at 2 s)
+    assert res.hold.shape == (setup.n_ticks, setup.n)
+    with pytest.raises(ValueError, match="without histories"):
+        History.of(res)
