@@ -395,7 +395,7 @@ def simulate(
       nvsc simulate paper-dos-zim --seed 4 --json
       nvsc simulate paper-nodos -o nodos.mcap
     """
-    from nvsc.metrics import History, compute_metrics
+    from nvsc.metrics import result_metrics
     from nvsc.setup import build_setup
     from nvsc.sim import simulate as run
     from nvsc_cli.format import metrics_text
@@ -404,8 +404,8 @@ def simulate(
     check_output_file("--output", output, [scenario])
     sc = load_scenario(scenario, sets, seed)
     setup = build_setup(sc)
-    res = run(setup, internals=bool(output))
-    m = compute_metrics(setup, History.of(res), res.wall_s)
+    res = run(setup, internals=bool(output), histories=bool(output))
+    m = result_metrics(res)
     if output:
         from nvsc.mcaplog import write_simulation
 
