@@ -80,12 +80,13 @@ def window_mask(setup: RunSetup, t_ns: NDArray[np.int64]) -> NDArray[np.bool_]:
 def chattering_index(u: NDArray[np.float64]) -> NDArray[np.float64]:
     """``RMS(u[k+1] - u[k]) / RMS(u - mean(u))`` per column; ~1.4 white noise, ~0 smooth;
     NaN with fewer than two samples (a run that ran away at once: undefined)."""
+    shape = u.shape[1:]
     u = np.ascontiguousarray(u, np.float64).reshape(u.shape[0], -1)
     n = u.shape[1]
     mean, m2, du2, last = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
     for k in range(u.shape[0]):
         _chatter_update(k + 1, u[k], last, mean, m2, du2)
-    return _chatter_ratio(u.shape[0], du2, m2)
+    return _chatter_ratio(u.shape[0], du2, m2).reshape(shape)
 
 
 @njit(cache=True)
@@ -184,7 +185,9 @@ def stream_tick(acc, k, t, x0, x, delta, lengths, u, gap_min, w0, w1):  # pragma
     the leader's state ``x0`` (3,), the followers' ``x`` (N, 3) sampled at ``t``, their
     formation offsets ``delta`` (N, 3), every body's length ``lengths`` (N+1, leader first),
     the commands ``u`` (N,) computed from ``x``, and the smallest gaps over the period's plant
-    steps ``gap_min`` (N,; empty: gaps at the ticks only); ``[w0, w1]`` is the window."""
+    steps ``gap_min`` (N,; empty: gaps at the ticks only); ``[w0, w1]`` is the window.
+    Finite values only: a run stops at its first non-finite state (a bus run's merge cuts
+    its history there), so no NaN reaches the largest and smallest values kept here."""
     cnt, sum_ep2, max_e, u_mean, u_m2, du2, u_last, gmin, first_neg, pair_k, p, neg = acc
     n = x.shape[0]
     cnt[0] += 1

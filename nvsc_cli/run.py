@@ -338,7 +338,8 @@ def register(cli: click.Group) -> None:
         )
         from scenarios import dump_toml, load_scenario
 
-        if not (can_interface == "virtual" and transport == "can"):
+        if not (can_interface == "virtual" and transport == "can") and not remote.strip():
+            # (With --remote, the supervisor starts one only if some node is local.)
             from nvsc.runtime.forkserver import warm_parent
             from nvsc.runtime.supervisor import node_env
 

@@ -226,6 +226,7 @@ def _serve_one(
         req = json.loads(data)
         argv, env = list(req["argv"]), dict(req["env"])
         stderr_path, name = str(req["stderr"]), str(req.get("name", ""))
+        cwd = req.get("cwd")
         n_threads = threads_of_this_process()
         if n_threads != 1:
             raise ForkServerError(f"the server has {n_threads} threads: it will not fork")
@@ -244,13 +245,18 @@ def _serve_one(
             signal.set_wakeup_fd(-1)
             for sig in (signal.SIGCHLD, signal.SIGTERM):
                 signal.signal(sig, signal.SIG_DFL)
+            # Opened while the socket still holds its descriptor: a server whose socket is its
+            # standard input (one forked from a warm parent) would otherwise get /dev/null as
+            # descriptor 0, and the dup2 below would put its child's stdin on stdout.
+            null = os.open(os.devnull, os.O_RDWR)
             sock.close()
             for fd in own:
                 os.close(fd)
             os.setsid()
             detach_child()
             _set_name(name)
-            null = os.open(os.devnull, os.O_RDWR)
+            if cwd is not None:
+                os.chdir(str(cwd))
             os.dup2(fds[0] if fds else null, 0)
             os.dup2(null, 1)
             os.dup2(err_fd, 2)
@@ -384,6 +390,7 @@ class ForkServer:
             self.proc.kill()
             self.proc.wait()
             self._closed = True
+            self._sock.close()
             why = first.get("error") if first else self._stderr_tail()
             raise ForkServerError(f"the node fork server did not start: {why}")
         self._ready = True
@@ -462,7 +469,10 @@ class ForkServer:
         r = w = None
         if stdin_pipe:
             r, w = os.pipe()
-        req = {"argv": argv, "env": env, "stderr": str(stderr_path), "name": name}
+        # The child works where this process does (a warm parent started elsewhere would
+        # otherwise lend it its own directory, and relative paths would land there).
+        req = {"argv": argv, "env": env, "stderr": str(stderr_path), "name": name,
+               "cwd": os.getcwd()}  # fmt: skip
         fds = [r] if r is not None else ([pass_fd] if pass_fd is not None else None)
         try:
             with self._requests:
@@ -516,30 +526,41 @@ class ForkServer:
         self._sock.close()
 
 
-#: The warm parent of this process and the environment it was started with.
-_PARENT: list[tuple[dict[str, str], ForkServer, Path]] = []
+#: This process's warm parents, by the part of their environment that shapes what they load
+#: (:func:`_parent_key`), with their standard error files.
+_PARENTS: dict[tuple[tuple[str, str], ...], tuple[ForkServer, Path]] = {}
 _PARENT_LOCK = threading.Lock()
+#: Variables read as a parent imports and warms (the rest each request sets in its child).
+_LOAD_VARS = ("PYTHON", "OPENBLAS_", "OMP_", "MKL_", "NUMBA_", "LD_", "VIRTUAL_ENV")
+
+
+def _parent_key(env: dict[str, str]) -> tuple[tuple[str, str], ...]:
+    return tuple(sorted((k, v) for k, v in env.items() if k.startswith(_LOAD_VARS) or k == "PATH"))
 
 
 def warm_parent(env: dict[str, str]) -> ForkServer | None:
     """This process's warm parent for run servers with environment ``env``, started if
-    there is none (or the one there has ended, or has another environment); ``None`` in a
-    thread other than the main one.
+    there is none for it (or the one there has ended); ``None`` in a thread other than the
+    main one.
 
-    A parent-death signal follows the thread that started the process, so a parent started
-    by a thread that ends would take the runs it serves with it: only the main thread
-    starts or uses one. It is not waited for here (``nvsc run`` goes on with its set-up);
-    the first server forked from it waits. It ends when this process does.
+    Parents are told apart by what their imports and warm-up read (``PYTHON*``,
+    ``OPENBLAS_*``, ``NUMBA_*``, ``PATH``, ...): the rest of ``env`` each request sets in its
+    child, so runs whose environments differ elsewhere (pytest's per-test variables) share
+    one. A parent-death signal follows the thread that started the process, so a parent
+    started by a thread that ends would take the runs it serves with it: only the main
+    thread starts or uses one. It is not waited for here (``nvsc run`` goes on with its
+    set-up); the first server forked from it waits. Parents end when this process does.
     """
     if threading.current_thread() is not threading.main_thread():
         return None
+    key = _parent_key(env)
     with _PARENT_LOCK:
-        if _PARENT:
-            have, parent, err = _PARENT[0]
-            if have == env and parent.alive:
-                return parent
-            _PARENT.clear()
-            _close_parent(parent, err)
+        have = _PARENTS.get(key)
+        if have is not None:
+            if have[0].alive:
+                return have[0]
+            del _PARENTS[key]
+            _close_parent(*have)
         fd, name = tempfile.mkstemp(prefix="nvsc-node-parent-", suffix=".stderr")
         os.close(fd)
         err = Path(name)
@@ -552,7 +573,7 @@ def warm_parent(env: dict[str, str]) -> ForkServer | None:
         if not _ATEXIT:
             atexit.register(close_warm_parent)
             _ATEXIT.append(True)
-        _PARENT.append((dict(env), parent, err))
+        _PARENTS[key] = (parent, err)
         return parent
 
 
@@ -560,11 +581,11 @@ _ATEXIT: list[bool] = []
 
 
 def close_warm_parent() -> None:
-    """End this process's warm parent, if it has one (the runs it forked have ended)."""
+    """End this process's warm parents (the runs they forked have ended)."""
     with _PARENT_LOCK:
-        for _, parent, err in _PARENT:
+        for parent, err in _PARENTS.values():
             _close_parent(parent, err)
-        _PARENT.clear()
+        _PARENTS.clear()
 
 
 def _close_parent(parent: ForkServer, err: Path) -> None:

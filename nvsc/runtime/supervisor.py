@@ -844,8 +844,11 @@ class Supervisor:
                 self._forks = ForkServer(["nvsc", *args], env, err, via=parent)
                 self._spawned_by = "fork server"
                 return
-            except ForkServerError:
-                pass  # the parent failed: a server of its own, which says why if it fails
+            except ForkServerError as exc:
+                if parent.alive:  # the run's server itself failed: so would one of its own
+                    self._spawned_by = f"exec ({exc})"
+                    return
+                # the parent failed: a server of its own, which says why if it fails
         try:
             self._forks = ForkServer([sys.executable, "-m", "nvsc_cli", *args], env, err)
             self._spawned_by = "fork server"

@@ -31,6 +31,9 @@ def child(argv):
     if what == "env":
         sys.stderr.write(os.environ.get("NVSC_TEST_X", "-"))
         return 0
+    if what == "cwd":
+        sys.stderr.write(os.getcwd())
+        return 0
     if what == "who":
         with open("/proc/self/comm") as f:
             sys.stderr.write(f"{f.read().strip()} {os.getsid(0) == os.getpid()} {sys.argv[1]}")
@@ -193,7 +196,13 @@ def test_a_warm_parent_forks_run_servers_whose_children_report_their_exit(tmp_pa
     assert not parent.alive
 
 
-def test_a_warm_parent_that_died_or_has_another_environment_is_replaced(tmp_path: Path) -> None:
+def test_a_warm_parent_that_died_is_replaced_and_one_serves_any_other_environment(
+    tmp_path: Path,
+) -> None:
+    """A dead parent is replaced. Environments that differ only where each request sets the
+    child's own (pytest's per-test variables, NVSC_*) share a parent; one that differs in
+    what imports read (OPENBLAS_NUM_THREADS) gets its own, and the first stays up (it may
+    serve a run still going)."""
     from nvsc.runtime import forkserver
 
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
@@ -206,11 +215,42 @@ def test_a_warm_parent_that_died_or_has_another_environment_is_replaced(tmp_path
         assert second is not None and second is not first
         fs = _run_server_via(second, tmp_path, env)  # it works
         fs.close()
-        third = forkserver.warm_parent({**env, "NVSC_TEST_OTHER": "1"})
-        assert third is not None and third is not second
-        assert second.proc.wait(30) is not None and not second.alive  # one parent at a time
+        assert forkserver.warm_parent({**env, "PYTEST_CURRENT_TEST": "x", "NVSC_X": "1"}) is second
+        third = forkserver.warm_parent({**env, "OPENBLAS_NUM_THREADS": "2"})
+        assert third is not None and third is not second and second.alive
     finally:
         forkserver.close_warm_parent()
+    assert not second.alive
+
+
+def test_children_of_a_server_on_standard_input_get_their_streams_right(tmp_path: Path) -> None:
+    """A server whose socket is its standard input (as one forked from a warm parent): a
+    child with a stdin pipe still has /dev/null as its stdout, not the pipe."""
+    import socket
+
+    ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    code = (SERVER.replace("serve(socket.socket(fileno=int(sys.argv[-1])), child)",
+                           "serve(socket.socket(fileno=0), child)")
+            .replace('    if what == "env":', '    if what == "stdout":\n'
+                     '        os.write(1, b"x")\n        return 0\n    if what == "env":'))  # fmt: skip
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    server = subprocess.Popen([sys.executable, "-c", code], stdin=theirs.fileno(), env=env)
+    theirs.close()
+    try:
+        import json
+
+        assert json.loads(ours.recv(4096)) == {"ready": True}
+        r, w = os.pipe()
+        req = {"argv": ["nvsc", "stdout"], "env": env, "stderr": str(tmp_path / "c.stderr")}
+        socket.send_fds(ours, [json.dumps(req).encode()], [r])
+        os.close(r)
+        pid = json.loads(ours.recv(4096))["pid"]
+        os.close(w)
+        done = json.loads(ours.recv(4096))
+        assert done == {"exit": pid, "code": 0}, (tmp_path / "c.stderr").read_text()
+    finally:
+        ours.close()
+        server.wait(30)
 
 
 def test_only_the_main_thread_gets_a_warm_parent() -> None:
@@ -225,3 +265,19 @@ def test_only_the_main_thread_gets_a_warm_parent() -> None:
     t.start()
     t.join()
     assert got == [None]
+
+
+def test_a_child_works_in_the_directory_of_the_process_that_asked_for_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Not the server's (a warm parent started elsewhere would lend its children its own,
+    and a run's relative paths would land there)."""
+    fs = _server(tmp_path)
+    try:
+        (tmp_path / "here").mkdir()
+        monkeypatch.chdir(tmp_path / "here")
+        p = fs.spawn(["nvsc", "cwd"], dict(os.environ), tmp_path / "c.stderr")
+        assert p.wait(30) == 0
+        assert (tmp_path / "c.stderr").read_text() == str(tmp_path / "here")
+    finally:
+        fs.close()
