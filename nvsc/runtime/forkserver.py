@@ -336,11 +336,13 @@ class ForkServer:
 
     def __init__(
         self, cmd: list[str], env: dict[str, str], stderr_path: Path, *,
-        via: ForkServer | None = None, wait: bool = True,
+        via: ForkServer | None = None, wait: bool = True, keep_stderr: bool = True,
     ) -> None:  # fmt: skip
         """``via``: fork the server from that warm parent (``cmd`` is then its command line
         as ``nvsc`` sees it, without the interpreter); ``wait=False``: return at once, and
-        wait for the server to be ready at the first :meth:`spawn`."""
+        wait for the server to be ready at the first :meth:`spawn`; ``keep_stderr=False``:
+        remove ``stderr_path`` once the server is ready (it says why it failed to start
+        there; a file that outlived a killed process would be left behind)."""
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         self._sock = ours
         self.stderr_path = stderr_path
@@ -352,6 +354,7 @@ class ForkServer:
         self._early: dict[int, int] = {}  # exits heard before their pid reply was handled
         self._closed = False
         self._ready = False
+        self._keep_stderr = keep_stderr
         self._reader: threading.Thread | None = None
         self.proc: subprocess.Popen[bytes] | ForkedProcess
         try:
@@ -394,6 +397,8 @@ class ForkServer:
             why = first.get("error") if first else self._stderr_tail()
             raise ForkServerError(f"the node fork server did not start: {why}")
         self._ready = True
+        if not self._keep_stderr:
+            self.stderr_path.unlink(missing_ok=True)  # the server keeps writing to it, unnamed
         self._reader = threading.Thread(target=self._read, name="forkserver", daemon=True)
         self._reader.start()
 
@@ -566,7 +571,7 @@ def warm_parent(env: dict[str, str]) -> ForkServer | None:
         err = Path(name)
         try:
             parent = ForkServer([sys.executable, "-m", "nvsc_cli", "node-server"], env, err,
-                                wait=False)  # fmt: skip
+                                wait=False, keep_stderr=False)  # fmt: skip
         except OSError:
             err.unlink(missing_ok=True)
             return None

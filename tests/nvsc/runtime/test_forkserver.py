@@ -186,6 +186,9 @@ def test_a_warm_parent_forks_run_servers_whose_children_report_their_exit(tmp_pa
                                tmp_path / run / "bad.stderr")  # fmt: skip
                 assert ok.wait(60) == 0
                 assert bad.wait(60) == 2  # a bad argument, in one line
+                # A warm parent's standard error file goes once it is ready (a kill of this
+                # process, which skips its exit handlers, would leave it behind).
+                assert not parent.stderr_path.exists()
                 assert "no-such-scenario" in (tmp_path / run / "bad.stderr").read_text()
             finally:
                 fs.close()
