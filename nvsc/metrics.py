@@ -137,10 +137,6 @@ def detection_latencies(
     return out, undetected
 
 
-#: The end of an evaluation window that has none (a run cut short: from a tick on).
-_NO_END = np.iinfo(np.int64).max
-
-
 @dataclass(frozen=True)
 class Stream:
     """What the metrics keep of a run as it goes (:func:`stream_tick`), instead of its
@@ -253,9 +249,8 @@ def stream_of(setup: RunSetup, hist: History) -> Stream:
     """The :class:`Stream` of a whole history, over :func:`window_mask`'s window (that of a
     run cut short before its window too)."""
     t_ns = np.ascontiguousarray(hist.t_ns, np.int64)
-    t0, t1 = window_ns(setup)
-    if int(((t_ns >= t0) & (t_ns <= t1)).sum()) < 2 and len(t_ns):
-        t0, t1 = int(t_ns[max(0, min(len(t_ns) // 2, len(t_ns) - 2))]), int(_NO_END)
+    win = np.flatnonzero(window_mask(setup, t_ns))  # a run of consecutive ticks
+    t0, t1 = (int(t_ns[win[0]]), int(t_ns[win[-1]])) if len(win) else (0, -1)
     st = Stream.start(setup.n, (t0, t1))
     gm = hist.gap_min
     gm = np.zeros((0, setup.n)) if gm is None else np.ascontiguousarray(gm, np.float64)

@@ -385,7 +385,8 @@ def simulate(
     eta_norm = np.empty((k_in, n))
     gap_min = np.empty((k_h, n))
     contact_ns = np.full(n, -1, np.int64)
-    stream = Stream.start(n, window_ns(setup))
+    # (A run with its histories passes the kernel an empty stream: it reduces them after.)
+    stream = Stream.start(n if not histories else 0, window_ns(setup))
 
     x = setup.x_init.copy()
     x_seen = quant.state(x) if quantise else x.copy()

@@ -110,21 +110,22 @@ def _send(sock: socket.socket, msg: dict[str, Any], fds: list[int] | None = None
 # -- the server ------------------------------------------------------------------------
 
 
-def preload(setup: RunSetup, bus: BusSpec) -> None:
-    """What the server does once so that no child has to: import the run's transport (and
-    python-can's interface module, which it imports when a bus of it opens), warm the
+def preload(setup: RunSetup, *buses: BusSpec) -> None:
+    """What the server does once so that no child has to: import the buses' transports (and
+    python-can's interface modules, which it imports when a bus of one opens), warm the
     run's kernels and codecs, and take what it holds out of the cyclic collector (a
     collection would write to every shared page and undo the copy-on-write sharing)."""
     import gc
 
     from nvsc.runtime.nodes import warm_up
 
-    if bus.transport == "can":
-        importlib.import_module("transport.can_bus")
-        with contextlib.suppress(ImportError):
-            importlib.import_module(f"can.interfaces.{bus.can_interface}")
-    else:
-        importlib.import_module("transport.zenoh_bus")
+    for bus in buses:
+        if bus.transport == "can":
+            importlib.import_module("transport.can_bus")
+            with contextlib.suppress(ImportError):
+                importlib.import_module(f"can.interfaces.{bus.can_interface}")
+        else:
+            importlib.import_module("transport.zenoh_bus")
     warm_up(setup)
     gc.collect()
     gc.freeze()
@@ -138,11 +139,11 @@ def preload_any() -> None:
     from nvsc.setup import build_setup
     from scenarios import DEFAULT_SCENARIO, load_scenario
 
-    setup = build_setup(load_scenario(DEFAULT_SCENARIO, env={}))
-    with contextlib.suppress(ImportError):  # where zenoh does not load, runs are on CAN
-        importlib.import_module("transport.zenoh_bus")
-    for iface in ("udp_multicast", "virtual"):
-        preload(setup, BusSpec.local("can", iface))
+    preload(
+        build_setup(load_scenario(DEFAULT_SCENARIO, env={})),
+        BusSpec.local("zenoh"),
+        *(BusSpec.local("can", iface) for iface in ("udp_multicast", "virtual")),
+    )
 
 
 def serve(sock: socket.socket, run_child: Callable[[list[str]], int]) -> None:
@@ -532,8 +533,8 @@ class ForkServer:
 
 
 #: This process's warm parents, by the part of their environment that shapes what they load
-#: (:func:`_parent_key`), with their standard error files.
-_PARENTS: dict[tuple[tuple[str, str], ...], tuple[ForkServer, Path]] = {}
+#: (:func:`_parent_key`).
+_PARENTS: dict[tuple[tuple[str, str], ...], ForkServer] = {}
 _PARENT_LOCK = threading.Lock()
 #: Variables read as a parent imports and warms (the rest each request sets in its child).
 _LOAD_VARS = ("PYTHON", "OPENBLAS_", "OMP_", "MKL_", "NUMBA_", "LD_", "VIRTUAL_ENV")
@@ -562,10 +563,10 @@ def warm_parent(env: dict[str, str]) -> ForkServer | None:
     with _PARENT_LOCK:
         have = _PARENTS.get(key)
         if have is not None:
-            if have[0].alive:
-                return have[0]
+            if have.alive:
+                return have
             del _PARENTS[key]
-            _close_parent(*have)
+            _close_parent(have)
         fd, name = tempfile.mkstemp(prefix="nvsc-node-parent-", suffix=".stderr")
         os.close(fd)
         err = Path(name)
@@ -575,28 +576,25 @@ def warm_parent(env: dict[str, str]) -> ForkServer | None:
         except OSError:
             err.unlink(missing_ok=True)
             return None
-        if not _ATEXIT:
-            atexit.register(close_warm_parent)
-            _ATEXIT.append(True)
-        _PARENTS[key] = (parent, err)
+        _PARENTS[key] = parent
         return parent
-
-
-_ATEXIT: list[bool] = []
 
 
 def close_warm_parent() -> None:
     """End this process's warm parents (the runs they forked have ended)."""
     with _PARENT_LOCK:
-        for parent, err in _PARENTS.values():
-            _close_parent(parent, err)
+        for parent in _PARENTS.values():
+            _close_parent(parent)
         _PARENTS.clear()
 
 
-def _close_parent(parent: ForkServer, err: Path) -> None:
+atexit.register(close_warm_parent)
+
+
+def _close_parent(parent: ForkServer) -> None:
     with contextlib.suppress(OSError, ForkServerError):
         parent.close()
-    err.unlink(missing_ok=True)
+    parent.stderr_path.unlink(missing_ok=True)
 
 
 def _exists(pid: int) -> bool:
