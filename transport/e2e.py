@@ -160,8 +160,8 @@ class StateMachine:
                 return self.state
             self.state = SmState.INIT
         self._window.append(status)
-        ok = sum(s is CheckStatus.OK for s in self._window)
-        err = sum(s is CheckStatus.ERROR for s in self._window)
+        ok = self._window.count(CheckStatus.OK)  # enum members compare by identity
+        err = self._window.count(CheckStatus.ERROR)
         if self.state is SmState.INIT:
             if err <= c.max_error_init and ok >= c.min_ok_init:
                 self.state = SmState.VALID

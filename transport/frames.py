@@ -13,6 +13,7 @@ pair frame is decoded unchecked (for tools that only look), never by a receiver.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -55,14 +56,24 @@ def peek_tick(can_id: int, data: bytes) -> int | None:
     """The ``tick`` signal of a ``LeaderRef`` or ``PlantStatus`` payload, unchecked (what a
     receiver needs to find the state frame it pairs with before it checks the pair); ``None``
     for another frame or a wrong length."""
-    try:
-        kind, _ = ids.lookup(can_id)
-    except KeyError:
+    got = _TICK_FIELD.get(can_id)
+    if got is None:
+        try:
+            kind, _ = ids.lookup(can_id)
+        except KeyError:
+            return None
+        got = (kind.dlc, *_field(kind.name, "tick")) if kind in ids.PAIRS else (-1, 0, 0)
+        if 0 <= can_id <= 0x7FF:
+            _TICK_FIELD[can_id] = got
+    dlc, start, length = got
+    if len(data) != dlc:
         return None
-    if kind not in ids.PAIRS or len(data) != kind.dlc:
-        return None
-    start, length = _field(kind.name, "tick")
     return (int.from_bytes(data, "little") >> start) & ((1 << length) - 1)
+
+
+#: Per identifier: the pair frame's length and its tick signal's start and length
+#: (``(-1, 0, 0)``: not a pair's).
+_TICK_FIELD: dict[int, tuple[int, int, int]] = {}
 
 
 class CrcError(FrameError):
@@ -206,6 +217,41 @@ def _crc_of(kind: ids.FrameKind, vehicle: int, data: bytes, companion: bytes) ->
     return crc8(ids.e2e_data_id(vehicle, kind), companion + data[:i] + data[i + 1 :])
 
 
+@cache
+def _bounds(name: str) -> tuple[frozenset[str], tuple[tuple[str, float, float], ...]] | None:
+    """The signals of message ``name`` and the physical range cantools' strict encode
+    accepts for each (its own formula: the DBC's limits widened by a millionth of a step);
+    ``None`` for a message whose check is not only that (value tables)."""
+    msg = database().get_message_by_name(name)
+    if msg.is_container or msg.is_multiplexed():
+        return None
+    out = []
+    for sig in msg.signals:
+        if sig.conversion.choices:
+            return None
+        tol = abs(sig.conversion.scale) * 1e-6
+        out.append((sig.name, -math.inf if sig.minimum is None else sig.minimum - tol,
+                    math.inf if sig.maximum is None else sig.maximum + tol))  # fmt: skip
+    return frozenset(s for s, _, _ in out), tuple(out)
+
+
+def _encodable(msg: Any, sig: dict[str, Any]) -> bool:
+    """Whether cantools' strict check would pass ``sig`` for ``msg``: exactly its signals,
+    each a plain number within its range. ``False`` means "not known to pass": the caller
+    then lets cantools check (and word the error), so the check costs no behaviour."""
+    b = _bounds(msg.name)
+    if b is None or sig.keys() != b[0]:
+        return False
+    for name, lo, hi in b[1]:
+        v = sig[name]
+        if type(v) not in _PLAIN or not lo <= v <= hi:  # NaN fails here too
+            return False
+    return True
+
+
+_PLAIN = (int, float, bool)
+
+
 def encode(frame: Frame, companion: bytes | None = None) -> tuple[int, bytes]:
     """The CAN identifier and payload of ``frame``.
 
@@ -221,8 +267,16 @@ def encode(frame: Frame, companion: bytes | None = None) -> tuple[int, bytes]:
         sig = _signals(frame)
         if kind.name in ids.CRC_BYTE:
             sig["crc"] = 0
-        data = bytearray(msg.encode(sig, strict=True, scaling=True))
-    except (ValueError, KeyError, cantools.database.errors.EncodeError) as exc:
+        # What cantools' strict mode checks, checked here first (its check took two thirds
+        # of an encode); anything not known to pass gets cantools' own check and error.
+        data = bytearray(msg.encode(sig, strict=not _encodable(msg, sig), scaling=True))
+    except (
+        ValueError,
+        KeyError,
+        TypeError,
+        OverflowError,
+        cantools.database.errors.EncodeError,
+    ) as exc:  # OverflowError: an infinite value
         raise FrameError(f"cannot encode {name}: {exc}") from exc
     if kind.name in ids.CRC_BYTE:
         if kind in ids.PAIRS and (companion is None or len(companion) != ids.PAIRS[kind].dlc):
@@ -269,33 +323,52 @@ def _decode(can_id: int, data: bytes, companion: bytes | None) -> Frame:
         kind, vehicle = ids.lookup(can_id)
     except KeyError as exc:
         raise FrameError(f"unknown frame id 0x{can_id:03X}") from exc
-    name = kind.message_name(vehicle)
     if len(data) != kind.dlc:
+        name = kind.message_name(vehicle)
         raise FrameError(f"{name} (0x{can_id:03X}): length {len(data)}, expected {kind.dlc}")
-    if kind.name in ids.CRC_BYTE and (kind not in ids.PAIRS or companion is not None):
-        i = ids.CRC_BYTE[kind.name]
-        if kind in ids.PAIRS and len(companion or b"") != ids.PAIRS[kind].dlc:
-            raise CrcError(f"{name} (0x{can_id:03X}): the state frame it protects has "
-                           f"{len(companion or b'')} bytes")  # fmt: skip
+    plan = _PLANS.get(can_id)
+    if plan is None:
+        plan = _PLANS[can_id] = _plan(kind, can_id)
+    crc_i, msg, cls, ints, bools, pair_dlc = plan
+    if crc_i is not None and (pair_dlc is None or companion is not None):
+        if pair_dlc is not None and len(companion or b"") != pair_dlc:
+            raise CrcError(f"{kind.message_name(vehicle)} (0x{can_id:03X}): the state frame it "
+                           f"protects has {len(companion or b'')} bytes")  # fmt: skip
         want = _crc_of(kind, vehicle, bytes(data), companion or b"")
-        if data[i] != want:
-            raise CrcError(f"{name} (0x{can_id:03X}): CRC 0x{data[i]:02X}, expected 0x{want:02X}")
-    msg = _codec(kind, can_id)
+        if data[crc_i] != want:
+            raise CrcError(f"{kind.message_name(vehicle)} (0x{can_id:03X}): CRC "
+                           f"0x{data[crc_i]:02X}, expected 0x{want:02X}")  # fmt: skip
     try:
         sig = msg.decode(bytes(data), decode_choices=False, scaling=True)
     except cantools.database.errors.DecodeError as exc:
-        raise FrameError(f"{name} (0x{can_id:03X}): {exc}") from exc
-    cls = _CLASS[kind.name]
+        raise FrameError(f"{kind.message_name(vehicle)} (0x{can_id:03X}): {exc}") from exc
     sig.pop("crc", None)
-    if cls is PlantStatus:
-        sig["hold"] = bool(sig["hold"])
-        sig["valid"] = bool(sig["valid"])
-    for k in ("tick", "last_seq", "seq", "alive", "role", "index", "state", "mac", "tag"):
-        if k in sig:
-            sig[k] = int(sig[k])
-    for k in ("pid", "t0_ns"):
-        if k in sig:
-            sig[k] = int(sig[k])
+    for k in bools:
+        sig[k] = bool(sig[k])
+    for k in ints:
+        sig[k] = int(sig[k])
     if kind.per_vehicle:
         sig["vehicle"] = vehicle
     return cls(**sig)
+
+
+#: Signals decoded as integers and as flags (the frames' fields of those types).
+_INT_FIELDS = ("tick", "last_seq", "seq", "alive", "role", "index", "state", "mac", "tag", "pid",
+               "t0_ns")  # fmt: skip
+_BOOL_FIELDS = {PlantStatus: ("hold", "valid")}
+
+
+#: :func:`_plan` by identifier (an identifier is one kind's).
+_PLANS: dict[int, tuple[Any, ...]] = {}
+
+
+def _plan(kind: ids.FrameKind, can_id: int) -> tuple[Any, ...]:
+    """How a frame of ``kind`` at ``can_id`` decodes: its CRC byte (``None``: no CRC), the
+    cantools message, the class, which signals become integers and flags, and the length
+    of the state frame it protects (``None``: not a pair's)."""
+    msg = _codec(kind, can_id)
+    names = {s.name for s in msg.signals}
+    cls = _CLASS[kind.name]
+    pair = ids.PAIRS.get(kind)
+    return (ids.CRC_BYTE.get(kind.name), msg, cls, tuple(k for k in _INT_FIELDS if k in names),
+            _BOOL_FIELDS.get(cls, ()), None if pair is None else pair.dlc)  # fmt: skip

@@ -104,6 +104,18 @@ TO_CONTROLLER: tuple[FrameKind, ...] = (
 
 def lookup(can_id: int) -> tuple[FrameKind, int]:
     """``(kind, vehicle)`` of a CAN identifier; ``KeyError`` if it is not an nvsc frame."""
+    got = _LOOKED_UP.get(can_id)
+    if got is None:
+        got = _lookup(can_id)
+        if 0 <= can_id <= 0x7FF:  # every receiver asks for every frame: remembered
+            _LOOKED_UP[can_id] = got
+    return got
+
+
+_LOOKED_UP: dict[int, tuple[FrameKind, int]] = {}
+
+
+def _lookup(can_id: int) -> tuple[FrameKind, int]:
     for kind in KINDS:
         if kind.per_vehicle:
             v = can_id - kind.base_id

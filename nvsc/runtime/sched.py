@@ -365,6 +365,9 @@ class Scheduler:
         self._fds: dict[int, int | None] = {}  # id(port) -> fd, None: waker or polled
         self._polled: set[int] = set()
         self._quiet: set[int] = set()  # ports with nothing to read at this pass's start
+        self._by_fd: dict[int, list[Transport]] = {}  # this pass's waited-on ports by fd
+        # RecvAny ports tuple (by id, with the tuple kept) -> its endpoints, with their fds
+        self._waits: dict[int, tuple[Any, ...]] = {}
         self._waked: list[Transport] = []
         self._pipe: tuple[int, int] | None = None
         if external:
@@ -391,6 +394,28 @@ class Scheduler:
                     self._polled.add(key)
             self._fds[key] = fd
         return self._fds[key]
+
+    def _ports_of(self, op: Recv | RecvAny) -> tuple[Transport, ...]:
+        """The endpoints a receive waits on (found once per ports tuple: a node waits on
+        the same one every time)."""
+        if isinstance(op, Recv):
+            return (op.port,)
+        got = self._waits.get(id(op.ports))
+        if got is None or got[0] is not op.ports:
+            got = self._waits[id(op.ports)] = (op.ports, tuple(p for _, p in op.ports), None)
+        return got[1]
+
+    def _fds_of(self, op: Recv | RecvAny) -> tuple[tuple[int, Transport], ...]:
+        """The endpoints a receive waits on that have a file descriptor, with it."""
+        if isinstance(op, Recv):
+            fd = self._fd_of(op.port)
+            return () if fd is None else ((fd, op.port),)
+        ports = self._ports_of(op)
+        got = self._waits[id(op.ports)]
+        if got[2] is None:
+            fds = tuple((fd, p) for p in ports if (fd := self._fd_of(p)) is not None)
+            got = self._waits[id(op.ports)] = (got[0], ports, fds)
+        return got[2]
 
     def _idle(self, until_ns: int, ports: list[Transport]) -> None:
         """Wait until ``until_ns`` or, with external senders, a frame on ``ports``."""
@@ -465,9 +490,7 @@ class Scheduler:
             if self._pipe is not None:
                 self._find_quiet(live)
             now = time.monotonic_ns()
-            wake = now + IDLE_NS
             progressed = False
-            waiting_ports: list[Transport] = []
             for background in (False, True):
                 if background and progressed:
                     break
@@ -483,43 +506,57 @@ class Scheduler:
                         now = time.monotonic_ns()
                         if t.done:
                             break
-                    if not t.done:
-                        op = t._op
-                        until = getattr(op, "until_ns", None)
-                        if until is not None:
-                            wake = min(wake, until)
-                        if isinstance(op, Recv):
-                            waiting_ports.append(op.port)
-                        elif isinstance(op, RecvAny):
-                            waiting_ports.extend(p for _, p in op.ports)
             if progressed:
                 self.passes += 1
                 continue
+            # Nothing could be resumed: every body waits, as it did when it was last looked at.
+            wake = now + IDLE_NS
+            waiting_ports: list[Transport] = []
+            for t in live:
+                if t.done:
+                    continue
+                op = t._op
+                until = getattr(op, "until_ns", None)
+                if until is not None:
+                    wake = min(wake, until)
+                if isinstance(op, Recv | RecvAny):
+                    waiting_ports.extend(self._ports_of(op))
             self._idle(wake, waiting_ports)
 
     def _find_quiet(self, live: list[Task]) -> None:
         """Which waited-on endpoints have nothing to read: one ``select`` for all of them,
         rather than a receive call each (a udp_multicast poll costs 10 us)."""
-        by_fd: dict[int, list[int]] = {}  # endpoints of one process may share a socket
+        by_fd: dict[int, list[Transport]] = {}  # endpoints of one process may share a socket
         for t in live:
             op = t._op
-            ports = (op.port,) if isinstance(op, Recv) else (
-                tuple(p for _, p in op.ports) if isinstance(op, RecvAny) else ())  # fmt: skip
-            for p in ports:
-                fd = self._fd_of(p)
-                if fd is not None and not p.pending():  # queued frames: not quiet
-                    by_fd.setdefault(fd, []).append(id(p))
+            if isinstance(op, Recv | RecvAny):
+                for fd, p in self._fds_of(op):
+                    if not p.pending():  # queued frames: not quiet
+                        by_fd.setdefault(fd, []).append(p)
         self._quiet = set()
+        self._by_fd = by_fd
         if not by_fd:
             return
         try:
             readable, _, _ = select.select(list(by_fd), [], [], 0)
         except (OSError, ValueError):  # a port closed meanwhile: poll them all
             return
-        self._quiet = {pid for fd, pids in by_fd.items() if fd not in readable for pid in pids}
+        self._quiet = {id(p) for fd, ps in by_fd.items() if fd not in readable for p in ps}
 
     def _poll(self, port: Transport) -> RawFrame | None:
-        return None if id(port) in self._quiet else port.recv(0.0)
+        if id(port) in self._quiet:
+            return None
+        f = port.recv(0.0)
+        if f is None:
+            # The poll read the socket until it was empty: what it held for the other
+            # endpoints on it is in their queues now, and the rest of them are quiet for
+            # this pass (each would read the empty socket again, a system call apiece).
+            fd = self._fds.get(id(port))
+            if fd is not None:
+                for p in self._by_fd.get(fd, ()):
+                    if not p.pending():
+                        self._quiet.add(id(p))
+        return f
 
     def _ready(self, t: Task, now: int) -> tuple[bool, Any]:
         """Whether ``t`` can be resumed, and with what (a receive's error is raised in the

@@ -146,6 +146,8 @@ def test_a_status_with_another_vehicles_or_ticks_state_fails_its_crc():
 def test_strict_errors_name_the_frame():
     with pytest.raises(FrameError, match="Command_2"):
         encode(Command(2, 1, 400.0, 0))  # out of the int16 range at 0.01
+    with pytest.raises(FrameError, match="Command_2"):
+        encode(Command(2, 1, float("inf"), 0))
     with pytest.raises(FrameError, match="unknown frame id 0x7FF"):
         decode(0x7FF, bytes(8))
     cid, data = encode(VehicleState(1, 0.0, 0.0, 0.0))
@@ -221,3 +223,49 @@ def test_a_frame_decoded_again_is_the_same_and_a_corrupt_one_fails_every_time(
     fr._DECODED.clear()
     fr._DECODED.update({(i, b"", None): first for i in range(fr._DECODED_MAX)})
     assert decode(cid, data) == first and len(fr._DECODED) == 1
+
+
+def _strict(msg, sig):
+    try:
+        return msg.encode(sig, strict=True, scaling=True)
+    except (
+        cantools.database.errors.EncodeError,
+        ValueError,
+        KeyError,
+        TypeError,
+        OverflowError,
+    ) as exc:
+        return type(exc)
+
+
+_value = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True), st.integers(-(2**40), 2**40), st.booleans(),
+    st.just("1"), st.none(),
+)  # fmt: skip
+
+
+@settings(max_examples=400)
+@given(st.sampled_from([k for k in ids.KINDS]), st.data())
+def test_the_fast_strict_check_passes_only_what_cantools_strict_mode_encodes(kind, data):
+    """The encoder's own range check lets cantools skip its strict one only where that one
+    passes, and the bytes are then the strict ones; everything else goes to cantools."""
+    from transport.frames import _codec, _encodable
+
+    msg = _codec(kind, kind.can_id(1) if kind.per_vehicle else kind.can_id())
+    names = [s.name for s in msg.signals]
+    sig = {}
+    for s in msg.signals:
+        lo, hi = s.minimum, s.maximum
+        near = st.floats(lo - abs(hi - lo) * 1e-3 - 1, hi + abs(hi - lo) * 1e-3 + 1)
+        sig[s.name] = data.draw(st.one_of(near, near.map(float), _value) if lo is not None
+                                else _value)  # fmt: skip
+    if data.draw(st.booleans()) and names:  # a missing or an extra signal
+        if data.draw(st.booleans()):
+            del sig[data.draw(st.sampled_from(names))]
+        else:
+            sig["extra"] = 0
+    if _encodable(msg, sig):
+        assert msg.encode(sig, strict=False, scaling=True) == _strict(msg, sig)
+    # and the encoder as a whole is cantools' strict encoder where that one fails
+    if not isinstance(_strict(msg, sig), bytes):
+        assert not _encodable(msg, sig)
