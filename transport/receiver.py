@@ -349,7 +349,7 @@ class CommandReceiver:
             self.vehicle,
             bool(self.monitor.timed_out[0]),
             seq % 65536 if seq >= 0 else 0,
-            float(np.clip(u, *quant.APPLIED_LIMITS)),
+            min(max(u, quant.APPLIED_LIMITS[0]), quant.APPLIED_LIMITS[1]),  # np.clip, as a float
             tick=tick % 65536,
             valid=seq >= 0,
             alive=tick % 16,
