@@ -380,7 +380,9 @@ def register(cli: click.Group) -> None:
                                   connect=list(zenoh_connect))  # fmt: skip
             where = f"zenoh {prefix}/** ({', '.join(zenoh_listen or zenoh_connect)})"
         stop = threading.Event()
-        old = signal.signal(signal.SIGINT, lambda *_: stop.set())
+        from nvsc.runtime.signals import stop_on_signals
+
+        relay = stop_on_signals(stop, (signal.SIGINT,))
         try:
             if not as_json:
                 click.echo(f"replaying {path} on {where}", err=True)
@@ -389,7 +391,7 @@ def register(cli: click.Group) -> None:
                                 loops, ignore_timestamps, stop,
                                 lambda n: bar(n, n_frames * loops))  # fmt: skip
         finally:
-            signal.signal(signal.SIGINT, old)
+            relay.restore()
             port.close()
         body = {"frames": rep.frames, "loops": rep.loops, "wall_s": round(rep.wall_s, 3),
                 "timing_error_us": rep.error_us, "interrupted": rep.interrupted}  # fmt: skip

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import threading
 from collections.abc import Callable
@@ -14,6 +13,7 @@ import click
 
 from nvsc.errors import EXIT_DIVERGED, ConfigError
 from nvsc.files import SMALL_LIMIT
+from nvsc.runtime.signals import stop_on_signals
 from nvsc_cli.main import InputFile
 
 if TYPE_CHECKING:
@@ -530,8 +530,7 @@ def register(cli: click.Group) -> None:
 
         check_zenoh_endpoints(zenoh_connect, zenoh_listen, zenoh_config, "router", allow_network)
         stop = threading.Event()
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: stop.set())
+        stop_on_signals(stop)
         host = name or socket.gethostname()
         if as_json:  # one object, at the start: a router runs until it is stopped
             _dump_json({"router": host, "listen": list(zenoh_listen),
@@ -666,8 +665,7 @@ def register(cli: click.Group) -> None:
         gc.collect()
         gc.freeze()  # the setup's objects never need the cyclic collector again
         stop = threading.Event()
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: stop.set())
+        stop_on_signals(stop)  # never a handler that sets it: a host gets one per node
         status = 0
         try:
             if standby is not None:

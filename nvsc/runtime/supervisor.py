@@ -41,6 +41,7 @@ from nvsc.runtime.nodes import NODES, Node, warm_up
 from nvsc.runtime.placement import PLACEMENTS, node_names
 from nvsc.runtime.placement import resolve as resolve_placement
 from nvsc.runtime.sched import Scheduler, Task
+from nvsc.runtime.signals import SignalRelay
 from nvsc.setup import RunSetup
 from transport import frames, ids, secoc
 from transport.base import Transport
@@ -310,11 +311,13 @@ class _Child:
             return lines[-STDERR_LINES:]
         return []
 
-    def terminate(self) -> None:
+    def terminate(self, signal_proc: bool = True) -> None:
+        """Ask the node to stop (``signal_proc``: with SIGTERM to its process; the nodes of
+        a host share one, which needs one signal, not one per node)."""
         if self.proc is not None and self.proc.stdin is not None:
             with contextlib.suppress(OSError):
                 self.proc.stdin.close()  # a standby waiting for its order reads EOF
-        if self.proc is not None and self.proc.poll() is None:
+        if signal_proc and self.proc is not None and self.proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 self.proc.send_signal(signal.SIGTERM)
         self.stop.set()
@@ -946,8 +949,10 @@ class Supervisor:
             if self._standby is not None:
                 self.children.append(self._standby)
                 self._standby = None
+        signalled: set[int] = set()
         for c in self.children:
-            c.terminate()
+            c.terminate(signal_proc=id(c.proc) not in signalled)
+            signalled.add(id(c.proc))
         give_up = time.monotonic() + 10.0
         for c in self.children:
             if c.proc is not None:
@@ -999,18 +1004,15 @@ def run_log_meta(run: dict[str, Any]) -> dict[str, str]:
     }
 
 
-def install_signal_handlers(sup: Supervisor) -> dict[int, Any]:
-    """Route SIGINT and SIGTERM to :meth:`Supervisor.interrupt`; returns the old handlers."""
-    old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        old[sig] = signal.signal(sig, lambda *_: sup.interrupt())
-    return old
+def install_signal_handlers(sup: Supervisor) -> SignalRelay:
+    """Route SIGINT and SIGTERM to :meth:`Supervisor.interrupt` (through a relay: a handler
+    must not take the lock of an event the main thread may be setting)."""
+    return SignalRelay(lambda _signum: sup.interrupt())
 
 
-def restore_signal_handlers(old: dict[int, Any]) -> None:
+def restore_signal_handlers(old: SignalRelay) -> None:
     """Undo :func:`install_signal_handlers`."""
-    for sig, h in old.items():
-        signal.signal(sig, h)
+    old.restore()
 
 
 __all__ = [

@@ -1,0 +1,83 @@
+"""Signal handlers that never take a lock.
+
+A Python signal handler runs in the main thread between two bytecodes, so it can run inside
+a ``threading.Event.set`` of the very event it sets, or inside any other code holding a lock
+it needs: it then waits for a lock its own thread holds, for ever. That hung the node hosts:
+the supervisor sends SIGTERM to a host once per node it hosts, and fifteen of them in a row
+caught the host inside the first one's ``stop.set()`` (the supervisor killed it after its
+grace and reported fifteen dead nodes instead of the runaway that had ended the run).
+
+:class:`SignalRelay`'s handler only writes the signal's number to a pipe, a system call
+that takes no lock; a watcher thread reads it and performs the action.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import threading
+from collections.abc import Callable, Iterable
+from typing import Any
+
+#: What a stop is asked with.
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+class SignalRelay:
+    """Call ``action(signum)`` on a watcher thread for each of ``signals`` received.
+
+    Must be created on the main thread (Python installs handlers only there). Signals that
+    arrive faster than the watcher runs may be folded into one call (as the kernel folds
+    a pending signal); the action must be idempotent, as setting an event is.
+
+    Parameters
+    ----------
+    action
+        Called with the signal's number, on the watcher thread.
+    signals
+        The signals relayed (default: SIGTERM and SIGINT).
+    """
+
+    def __init__(self, action: Callable[[int], Any], signals: Iterable[int] = STOP_SIGNALS) -> None:
+        self._action = action
+        self._r, self._w = os.pipe()
+        os.set_blocking(self._w, False)
+        self._thread = threading.Thread(target=self._watch, name="signals", daemon=True)
+        self._thread.start()
+        self._old = {s: signal.signal(s, self._on_signal) for s in signals}
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        # A full pipe drops the byte: a call for this signal is on its way already.
+        with contextlib.suppress(OSError):
+            os.write(self._w, bytes([signum]))
+
+    def _watch(self) -> None:
+        while True:
+            try:
+                data = os.read(self._r, 64)
+            except OSError:
+                return
+            if not data:  # closed by restore()
+                return
+            for signum in dict.fromkeys(data):  # each signal once per read, in order
+                self._action(signum)
+
+    def restore(self) -> None:
+        """Put the previous handlers back and end the watcher (main thread only)."""
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old = {}
+        with contextlib.suppress(OSError):
+            os.close(self._w)
+        self._thread.join(5.0)
+        with contextlib.suppress(OSError):
+            os.close(self._r)
+
+
+def stop_on_signals(stop: threading.Event, signals: Iterable[int] = STOP_SIGNALS) -> SignalRelay:
+    """Set ``stop`` when one of ``signals`` comes (SIGTERM, SIGINT by default)."""
+    return SignalRelay(lambda _signum: stop.set(), signals)
+
+
+__all__ = ["STOP_SIGNALS", "SignalRelay", "stop_on_signals"]
