@@ -82,8 +82,11 @@ def register(cli: click.Group) -> None:
                   help="Parquet file of the rows (DuckDB, polars and pandas read it).")  # fmt: skip
     @click.option("--executor", type=click.Choice(list(EXECUTORS)), default="local",
                   show_default=True, help="local: a warm process per core; dask: "
-                  "dask.distributed (--address, or a LocalCluster on 127.0.0.1).")  # fmt: skip
-    @click.option("--address", default=None, help="A dask scheduler (tcp://HOST:PORT).")
+                  "dask.distributed (--address, or a LocalCluster on 127.0.0.1); ray: a ray "
+                  "cluster (--address, or a local one, which listens on every interface: "
+                  "docs/sweep.md; pip install 'nvsc[ray]').")  # fmt: skip
+    @click.option("--address", default=None, help="A dask scheduler (tcp://HOST:PORT) or a "
+                  "ray cluster (HOST:PORT).")  # fmt: skip
     @click.option("--jobs", type=click.IntRange(1, 4096), default=None,
                   help="Worker processes (default: every core).")  # fmt: skip
     @click.option("--resume", is_flag=True, help="Keep the rows already in --output and run "
@@ -170,7 +173,8 @@ def register(cli: click.Group) -> None:
                   help="Directory for NAME.parquet, NAME.png and NAME.json.")  # fmt: skip
     @click.option("--executor", type=click.Choice(list(EXECUTORS)), default="local",
                   show_default=True)  # fmt: skip
-    @click.option("--address", default=None, help="A dask scheduler (tcp://HOST:PORT).")
+    @click.option("--address", default=None, help="A dask scheduler (tcp://HOST:PORT) or a "
+                  "ray cluster (HOST:PORT).")  # fmt: skip
     @click.option("--jobs", type=click.IntRange(1, 4096), default=None,
                   help="Worker processes (default: every core).")  # fmt: skip
     @click.option("--resume", is_flag=True, help="Run only the cells not in NAME.parquet.")

@@ -451,8 +451,72 @@ def _worker_init_dask() -> None:
     warm_up()
 
 
+def _ray(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: str | None,
+         done: Callable[[dict[str, Any]], None]) -> int:  # fmt: skip
+    """Ray: a cluster at ``address`` (``HOST:PORT``, ``ray://HOST:PORT``, ``auto``), or a
+    local one started for the sweep; one warm actor per worker.
+
+    A local Ray cluster listens on every interface, whatever node address it is given
+    (docs/sweep.md): where that must not happen, run the sweep in a network namespace that
+    has only loopback (what the test does).
+    """
+    import os
+
+    # Ray reports usage to its makers unless told not to: nothing leaves this machine.
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    try:
+        import ray
+        from ray.util import ActorPool
+    except ImportError as exc:
+        raise ConfigError("--executor", "", "ray is not installed: pip install "
+                          "'nvsc[ray]'") from exc  # fmt: skip
+    env = {"env_vars": {"OPENBLAS_NUM_THREADS": "1", "RAY_USAGE_STATS_ENABLED": "0"}}
+    n = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
+    try:
+        if address is None:
+            # A small object store: rows are small, and Ray's default takes 30 % of the RAM.
+            ray.init(num_cpus=n, include_dashboard=False, log_to_driver=False,
+                     configure_logging=False, runtime_env=env,
+                     object_store_memory=RAY_OBJECT_STORE_BYTES)  # fmt: skip
+        else:
+            ray.init(address=address, log_to_driver=False, configure_logging=False,
+                     runtime_env=env)  # fmt: skip
+    except (OSError, RuntimeError, ValueError) as exc:  # ConnectionError is an OSError
+        where = "a local ray cluster did not start" if address is None else (
+            f"no ray cluster at {address}")  # fmt: skip
+        raise ConfigError("--address" if address else "--executor", "", f"{where}: {exc}") from exc
+    try:
+        if address is not None:
+            n = max(1, min(jobs or int(ray.cluster_resources().get("CPU", 1)), len(todo)))
+        actor = ray.remote(num_cpus=1)(_RayWorker)
+        pool = ActorPool([actor.remote() for _ in range(n)])
+        # Ctrl-C: the shutdown below ends the actors (they die with their driver).
+        for row in pool.map_unordered(lambda a, p: a.run.remote(p, sets), todo):
+            done(row)
+        return n
+    finally:
+        ray.shutdown()
+
+
+#: The object store of a local Ray cluster (bytes).
+RAY_OBJECT_STORE_BYTES = 100 * 1024 * 1024
+
+
+class _RayWorker:
+    """A ray actor: compiled code loaded once, then one :func:`run_point` per call."""
+
+    def __init__(self) -> None:
+        import os
+
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        warm_up()
+
+    def run(self, point: Point, sets: tuple[str, ...]) -> dict[str, Any]:
+        return run_point(point, sets)
+
+
 #: The executors of ``nvsc sweep --executor``: name -> runner.
-EXECUTORS: dict[str, Callable[..., int]] = {"local": _local, "dask": _dask}
+EXECUTORS: dict[str, Callable[..., int]] = {"local": _local, "dask": _dask, "ray": _ray}
 
 
 # ---------------------------------------------------------------------------------------

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import os
+import shutil
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -132,6 +137,47 @@ def test_dask_gives_the_same_rows(local_rows: tuple[Path, list[dict[str, Any]]],
     assert same_rows(read_rows(out), local_rows[1])
 
 
+def _loopback_only_namespace() -> str | None:
+    """Why a network namespace with only loopback cannot be made here (``None``: it can)."""
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return "unshare or ip (util-linux, iproute2) is missing"
+    r = subprocess.run(["unshare", "-n", "ip", "link", "set", "lo", "up"], capture_output=True,
+                       text=True, check=False)  # fmt: skip
+    return None if r.returncode == 0 else f"cannot make a network namespace: {r.stderr.strip()}"
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None,
+                    reason="ray is not installed (an optional extra: pip install 'nvsc[ray]')")  # fmt: skip
+def test_ray_gives_the_same_rows_in_a_namespace_with_only_loopback(
+    local_rows: tuple[Path, list[dict[str, Any]]], tmp_path: Path, request: pytest.FixtureRequest
+) -> None:
+    """A local Ray cluster listens on every interface it has (docs/sweep.md), so the sweep
+    runs where loopback is the only one: nothing it opens can be reached from, or reach,
+    anywhere else."""
+    why = _loopback_only_namespace()
+    if why is not None:
+        pytest.skip(why)
+    out = tmp_path / "r.parquet"
+    home = tmp_path / "home"  # Ray keeps a token in ~/.ray
+    home.mkdir()
+    # Ray's sockets live under TMPDIR, and a socket's path has at most 107 bytes.
+    short = Path(tempfile.mkdtemp(prefix="nvray", dir="/tmp"))
+    request.addfinalizer(lambda: shutil.rmtree(short, ignore_errors=True))
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("NVSC_", "RAY_"))}
+    env.update(HOME=str(home), OPENBLAS_NUM_THREADS="1", RAY_USAGE_STATS_ENABLED="0",
+               TMPDIR=str(short))  # fmt: skip
+    nvsc = str(Path(sys.executable).with_name("nvsc"))
+    script = ('ip link set lo up && ip -o link show && exec "$0" sweep paper-dos paper-dos-zim '
+              '--seeds 0-9 -o "$1" --executor ray --jobs 2 --json')  # fmt: skip
+    r = subprocess.run(["unshare", "-n", "sh", "-c", script, nvsc, str(out)], env=env,
+                       capture_output=True, text=True, check=False, timeout=600)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    links, _, body = r.stdout.partition("{")
+    assert [ln.split(":")[1].strip() for ln in links.strip().splitlines()] == ["lo"]
+    assert json.loads("{" + body)["workers"] == 2
+    assert same_rows(read_rows(out), local_rows[1])
+
+
 def test_an_executor_that_is_not_installed_is_one_line(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "dask.distributed", None)  # as if it were not installed
     r = invoke("sweep", "paper-dos", "--seeds", "0", "-o", str(tmp_path / "r.parquet"),
@@ -139,6 +185,16 @@ def test_an_executor_that_is_not_installed_is_one_line(tmp_path: Path, monkeypat
     assert r.exit_code == 2
     assert r.output.strip().splitlines() == [
         "nvsc: error: --executor: dask needs dask.distributed: pip install 'nvsc[dask]'"]  # fmt: skip
+
+
+def test_ray_not_installed_is_one_line(tmp_path: Path, monkeypatch) -> None:
+    for mod in ("ray", "ray.util"):
+        monkeypatch.setitem(sys.modules, mod, None)  # import fails as if not installed
+    r = invoke("sweep", "paper-dos", "--seeds", "0", "-o", str(tmp_path / "r.parquet"),
+               "--executor", "ray")  # fmt: skip
+    assert r.exit_code == 2
+    assert r.output.strip().splitlines() == [
+        "nvsc: error: --executor: ray is not installed: pip install 'nvsc[ray]'"]  # fmt: skip
 
 
 def test_the_executor_choices_are_the_registry() -> None:
