@@ -94,6 +94,10 @@ def recover(
     if not src.exists():
         raise LogError(f"{src}: no such file or directory")
     out = Path(output) if output is not None else default_output(src)
+    if output is None and out.exists():
+        # RUN.mcap beside RUN.mcap.part: a finished log of that name is another run's (or
+        # an earlier recovery): replaced only when asked for by name
+        raise LogError(f"{out} exists: name the output with -o (or remove it first)")
     if out.resolve() == src.resolve():
         raise LogError(f"{out}: the output would overwrite the input")
     if src.is_dir():

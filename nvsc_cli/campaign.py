@@ -8,7 +8,14 @@ from pathlib import Path
 
 import click
 
-from nvsc_cli.main import FiniteFloat, _dump_json, check_output_dir, check_output_file, json_option
+from nvsc_cli.main import (
+    FiniteFloat,
+    _dump_json,
+    check_distinct_outputs,
+    check_output_dir,
+    check_output_file,
+    json_option,
+)
 
 #: Transports a soak runs over (as ``nvsc run --transport``).
 SOAK_TRANSPORTS = ("can", "zenoh")
@@ -59,6 +66,7 @@ def register(cli: click.Group) -> None:
 
         check_output_file("--report", report)
         check_output_file("--output", output)
+        check_distinct_outputs(("--output", output), ("--report", report))
         check_output_dir("--keep-journals", keep_journals)  # last: it creates the directory
         with progress_bar("soak", "s of run time") as bar:  # on a terminal only
             r = run_soak(minutes, transport, seed, state_faults=not no_state_faults,
@@ -174,6 +182,7 @@ def _register_tune(cli: click.Group) -> None:
         seed_list = parse_seeds(seeds)
         check_output_file("--study", study)
         check_output_file("--report", report)
+        check_distinct_outputs(("--study", study), ("--report", report))
         load_scenario("paper-dos", list(sets), env={})  # a bad --set fails here, in one line
         cfg = TuneConfig(Path(study), trials, seed_list, sets, sampler, pruner, sampler_seed,
                          jobs)  # fmt: skip

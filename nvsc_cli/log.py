@@ -163,6 +163,8 @@ def register(cli: click.Group) -> None:
 
         if start is not None and end is not None and start > end:
             raise ConfigError("--start", "", f"{start:g} s is after --end {end:g} s")
+        if not out_dir:
+            raise ConfigError("--output", "", "an empty path")
         out = Path(out_dir)
         with staged(out) as tmp:  # the tables and the CAN files land together, or neither
             with progress_bar("exporting", "messages") as bar:
@@ -268,9 +270,12 @@ def register(cli: click.Group) -> None:
         """
         from pathlib import Path
 
+        from nvsc.errors import ConfigError
         from nvsc.plots import log_arrays
         from nvsc.plots import plot as draw
 
+        if not out_dir:
+            raise ConfigError("--output", "", "an empty path")
         _files_out(draw([(Path(path).stem, log_arrays(path))], out_dir), as_json, "figures")
 
     @log.command()
@@ -287,9 +292,12 @@ def register(cli: click.Group) -> None:
         """
         from pathlib import Path
 
+        from nvsc.errors import ConfigError
         from nvsc.plots import log_arrays
         from nvsc.plots import plot as draw
 
+        if not out_dir:
+            raise ConfigError("--output", "", "an empty path")
         runs = [(Path(a).stem, log_arrays(a)), (Path(b).stem, log_arrays(b))]
         _files_out(draw(runs, out_dir), as_json, "figures")
 

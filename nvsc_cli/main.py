@@ -125,6 +125,19 @@ def check_output_file(option: str, path: str | None, inputs: Sequence[str] = ())
     _check_writable(option, out.parent)
 
 
+def check_distinct_outputs(*outputs: tuple[str, str | None]) -> None:
+    """Refuse two outputs of one command that are one file (the second would replace the
+    first: a report written over the study database), existing or not."""
+    seen: dict[Path, str] = {}
+    for option, path in outputs:
+        if not path:
+            continue
+        key = Path(path).resolve()
+        if key in seen:
+            raise ConfigError(option, "", f"{path} is also the {seen[key]} file: name another")
+        seen[key] = option
+
+
 def check_output_dir(option: str, path: str | None) -> None:
     """Create an output directory (as the command would) and check it can be written."""
     if path is None:

@@ -28,16 +28,69 @@ def _sweep_file(path: Path) -> dict[str, Any] | None:
         data = tomllib.loads(read_input(path, SCENARIO_LIMIT).decode("utf-8"))
     except (ValueError, UnicodeDecodeError) as exc:
         raise ConfigError(str(path), "", f"invalid TOML: {exc}") from exc
+    except RecursionError as exc:
+        raise ConfigError(str(path), "", "invalid TOML: values nested too deeply") from exc
     sw = data.get("sweep")
     if sw is None:
         return None
     known = {"scenarios", "grid", "random", "samples", "seeds", "sets", "sample_seed"}
-    if not isinstance(sw, dict) or set(sw) - known or set(data) - {"sweep"}:
-        bad = sorted((set(sw) - known) if isinstance(sw, dict) else ["sweep"]) or sorted(
-            set(data) - {"sweep"})  # fmt: skip
-        raise ConfigError(str(path), f"sweep.{bad[0]}" if isinstance(sw, dict) else "sweep",
+    if set(data) - {"sweep"}:
+        raise ConfigError(str(path), sorted(set(data) - {"sweep"})[0],
+                          "unknown key (a sweep file holds one [sweep] table)")  # fmt: skip
+    if not isinstance(sw, dict):
+        raise ConfigError(str(path), "sweep", "expected a table ([sweep])")
+    if set(sw) - known:
+        raise ConfigError(str(path), f"sweep.{sorted(set(sw) - known)[0]}",
                           f"unknown key (known: {', '.join(sorted(known))})")  # fmt: skip
+    _check_types(path, sw)
     return sw
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _check_types(path: Path, sw: dict[str, Any]) -> None:
+    """The value types of a ``[sweep]`` table, each error naming the file and key."""
+    from nvsc.errors import ConfigError
+
+    def bad(key: str, want: str) -> ConfigError:
+        return ConfigError(str(path), f"sweep.{key}", f"expected {want}, got {sw[key]!r}")
+
+    def strings(key: str) -> None:
+        if key in sw and not (isinstance(sw[key], list)
+                              and all(isinstance(x, str) for x in sw[key])):  # fmt: skip
+            raise bad(key, "an array of strings")
+
+    strings("scenarios")
+    strings("sets")
+    if "scenarios" in sw and not sw["scenarios"]:
+        raise bad("scenarios", "at least one scenario")
+    for key in ("samples", "sample_seed"):
+        lo = 1 if key == "samples" else 0
+        if key in sw and not (isinstance(sw[key], int) and not isinstance(sw[key], bool)
+                              and sw[key] >= lo):  # fmt: skip
+            raise bad(key, f"an integer >= {lo}")
+
+    def seed(x: Any) -> bool:
+        return isinstance(x, int) and not isinstance(x, bool) and x >= 0
+
+    seeds = sw.get("seeds")
+    ok = (
+        isinstance(seeds, str) or seed(seeds) or (isinstance(seeds, list) and all(map(seed, seeds)))
+    )
+    if seeds is not None and not ok:
+        raise bad("seeds", '"A-B", a seed or an array of seeds')
+    if "grid" in sw:
+        g = sw["grid"]
+        if not isinstance(g, dict) or not all(isinstance(v, list) and v for v in g.values()):
+            raise bad("grid", "a table of non-empty arrays ({KEY = [V1, V2]})")
+    if "random" in sw:
+        r = sw["random"]
+        if not isinstance(r, dict) or not all(
+            isinstance(v, list) and len(v) == 2 and all(map(_num, v)) for v in r.values()
+        ):
+            raise bad("random", "a table of [LO, HI] number pairs")
 
 
 class _RunByDefault(click.Group):
@@ -75,7 +128,7 @@ def register(cli: click.Group) -> None:
     @click.option("--samples", type=click.IntRange(1, 1_000_000), default=None,
                   help="Number of random points (with --random).")  # fmt: skip
     @click.option("--seeds", default=None, metavar="A-B", help="Seeds: 0-9, 3 or 1,4,7 "
-                  "(default: the scenario's, 0).")  # fmt: skip
+                  "(default: 0; each run's seed is its row's, whatever the scenario's).")  # fmt: skip
     @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
                   help="An override for every run; repeatable.")  # fmt: skip
     @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
@@ -126,13 +179,21 @@ def register(cli: click.Group) -> None:
 
         check_output_file("--output", output, scenarios)
         spec = _sweep_file(Path(scenarios[0])) if len(scenarios) == 1 else None
+        sample_seed = 0
         if spec is not None:
+            # the scenarios it names are inputs too: -o must not be one of them
+            if not spec.get("scenarios"):
+                raise ConfigError(scenarios[0], "sweep.scenarios", "no scenario to sweep")
+            check_output_file("--output", output, (*scenarios, *spec.get("scenarios", ())))
+            sample_seed = spec.get("sample_seed", 0)
             grid_items = [f"{k}={','.join(map(_toml, v))}" for k, v in spec.get("grid", {}).items()]
             rnd_items = [f"{k}={lo}:{hi}" for k, (lo, hi) in spec.get("random", {}).items()]
             grids, randoms = (*grid_items, *grids), (*rnd_items, *randoms)
             scenarios = tuple(spec.get("scenarios", ()))
             samples = samples or spec.get("samples")
             raw = spec.get("seeds")
+            if isinstance(raw, int):
+                raw = [raw]
             seeds = seeds or (",".join(map(str, raw)) if isinstance(raw, list) else raw)
             sets = (*spec.get("sets", ()), *sets)
         rnd = parse_random(randoms)
@@ -141,7 +202,8 @@ def register(cli: click.Group) -> None:
         if samples and not rnd:
             raise ConfigError("--samples", "", "only with --random")
         sw = Sweep(tuple(scenarios), parse_grid(grids), rnd, samples or 0,
-                   parse_seeds(seeds) if seeds else (0,), tuple(sets))  # fmt: skip
+                   parse_seeds(seeds) if seeds is not None else (0,), tuple(sets),
+                   sample_seed=sample_seed)  # fmt: skip
         out = Path(output)
         previous = read_rows(out) if resume and out.exists() else None
         with progress_bar("sweep", "runs") as bar:

@@ -48,6 +48,8 @@ def _read_toml(path: Path) -> dict[str, Any]:
     try:
         # A FIFO, /dev/zero or a directory: refused before it is opened (nvsc.files).
         return tomllib.loads(read_input(path, SCENARIO_LIMIT).decode("utf-8"))
+    except RecursionError as exc:  # tomllib descends one level of nesting per call
+        raise ConfigError(str(path), "", "invalid TOML: values nested too deeply") from exc
     except ValueError as exc:
         if isinstance(exc, tomllib.TOMLDecodeError):
             raise ConfigError(str(path), "", f"invalid TOML: {exc}") from exc
@@ -56,12 +58,15 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(str(path), "", str(exc)) from exc
 
 
-def parse_value(text: str) -> Any:
-    """A ``--set`` or environment value: a TOML value, else a bare string."""
+def parse_value(text: str, src: str = "--set", key: str = "") -> Any:
+    """A ``--set`` or environment value: a TOML value, else a bare string (``src`` and
+    ``key`` name it in an error)."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text
+    except RecursionError as exc:
+        raise ConfigError(src, key, "a value nested too deeply") from exc
 
 
 def _set_path(data: dict[str, Any], key: str, value: Any, src: str) -> None:
@@ -105,7 +110,7 @@ def _env_overrides(env: Mapping[str, str]) -> list[tuple[str, Any, str]]:
                 ) from exc
         elif "__" in name:
             key = name[len(ENV_PREFIX) :].lower().replace("__", ".")
-            out.append((key, parse_value(env[name]), name))
+            out.append((key, parse_value(env[name], name, key), name))
     return out
 
 
@@ -148,7 +153,7 @@ def load_scenario(
             raise ConfigError("--set", item, "expected dotted.key=value")
         k, _, v = item.partition("=")
         k = k.strip()
-        _set_path(data, k, parse_value(v.strip()), "--set")
+        _set_path(data, k, parse_value(v.strip(), "--set", k), "--set")
         sources[k] = "--set"
     if seed is not None:
         _set_path(data, "scenario.seed", seed, "--seed")
@@ -167,7 +172,11 @@ MIN_KEY_BYTES = 16
 def _file_of(value: str, key: str, path: Path | None, sources: Sources) -> Path:
     """The file a path-valued key names: relative to the scenario file when it was set there
     (``--set`` and ``NVSC_*`` values are relative to the working directory)."""
-    f = Path(value).expanduser()
+    try:
+        f = Path(value).expanduser()
+    except RuntimeError as exc:  # ~user/ of a user this machine does not have
+        raise ConfigError(sources.get(key, str(path) if path else "scenario"), key,
+                          f"{value}: {exc}") from exc  # fmt: skip
     if not f.is_absolute() and key not in sources and path is not None:
         f = path.parent / f
     return f
@@ -370,6 +379,11 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
     w = sc.metrics.window_s
     if w and (len(w) != 2 or not 0 <= w[0] < w[1]):
         raise err("metrics.window_s", "expected [start_s, end_s] with 0 <= start < end")
+    period = sc.timing.control_period_s
+    if w and w[1] - w[0] < 2 * period - 1e-12:
+        # (the second half of the run stands in only for a run cut short before it)
+        raise err("metrics.window_s", f"shorter than two control periods ({2 * period:g} s): "
+                  "no metric can be taken over it")  # fmt: skip
     if w and w[1] > sc.scenario.duration_s + 1e-9:
         raise err(
             "metrics.window_s",
@@ -385,6 +399,8 @@ def _check_schedule(link: DosLinkCfg, key: str, err: Callable[..., ConfigError])
         raise err(f"{key}.duty_min", "must be <= duty_max", f"{key}.duty_max")
     if link.on_min_s > link.on_max_s:
         raise err(f"{key}.on_min_s", "must be <= on_max_s", f"{key}.on_max_s")
+    if link.start_s >= link.end_s:  # no time is left to attack in
+        raise err(f"{key}.start_s", "must be < end_s", f"{key}.end_s")
     t_max = _bounds(ScenarioMeta, "duration_s")[1]
     for j, w in enumerate(link.windows):
         if len(w) != 2 or not 0 <= w[0] < w[1] <= t_max:

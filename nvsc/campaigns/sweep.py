@@ -117,6 +117,10 @@ class Sweep:
         return out
 
 
+#: The most seeds a sweep takes (a range a digit too long would fill the memory first).
+MAX_SEEDS = 1_000_000
+
+
 def parse_seeds(text: str) -> tuple[int, ...]:
     """``0-9``, ``3``, ``1,4,7`` or ``0-4,10`` as seeds."""
     out: list[int] = []
@@ -125,7 +129,10 @@ def parse_seeds(text: str) -> tuple[int, ...]:
         if m is None or (m.group(2) is not None and int(m.group(2)) < int(m.group(1))):
             raise ConfigError("--seeds", "", f"expected A-B, N or a comma list, got {text!r}")
         a = int(m.group(1))
-        out += range(a, int(m.group(2)) + 1) if m.group(2) is not None else [a]
+        b = int(m.group(2)) if m.group(2) is not None else a
+        if len(out) + b - a + 1 > MAX_SEEDS:
+            raise ConfigError("--seeds", "", f"{text!r}: more than {MAX_SEEDS:,} seeds")
+        out += range(a, b + 1)
     if len(set(out)) != len(out):
         raise ConfigError("--seeds", "", f"a seed twice in {text!r}")
     return tuple(out)
@@ -140,7 +147,7 @@ def parse_grid(items: Iterable[str]) -> tuple[tuple[str, tuple[Any, ...]], ...]:
         key, eq, raw = item.partition("=")
         if not eq or not key.strip() or not raw.strip():
             raise ConfigError("--grid", item, "expected KEY=V1,V2,...")
-        vals = tuple(parse_value(v.strip()) for v in _split_top(raw))
+        vals = tuple(parse_value(v.strip(), "--grid", key.strip()) for v in _split_top(raw))
         out.append((key.strip(), vals))
     _distinct([k for k, _ in out], "--grid")
     return tuple(out)
@@ -162,6 +169,23 @@ def parse_random(items: Iterable[str]) -> tuple[tuple[str, float, float], ...]:
         out.append((key.strip(), a, b))
     _distinct([k for k, _, _ in out], "--random")
     return tuple(out)
+
+
+def check_varied(sweep: Sweep) -> None:
+    """What a sweep may not vary or set: a key both in the grid and drawn at random (the
+    draw would replace the grid's values), and the seed (a run's seed is its point's:
+    ``--seeds``)."""
+    grid = {k for k, _ in sweep.grid}
+    both = next((k for k, _, _ in sweep.random if k in grid), None)
+    if both is not None:
+        raise ConfigError("--random", both, "also in --grid: vary a key one way")
+    for opt, keys in (("--grid", grid), ("--random", [k for k, _, _ in sweep.random]),
+                      ("--set", [s.partition("=")[0].strip() for s in sweep.sets])):  # fmt: skip
+        if "scenario.seed" in keys:
+            raise ConfigError(opt, "scenario.seed", "a sweep's seeds are --seeds (each run's "
+                              "seed is its row's)")  # fmt: skip
+    if not sweep.scenarios:
+        raise ConfigError("scenarios", "", "no scenario to sweep")
 
 
 def _distinct(keys: list[str], opt: str) -> None:
@@ -307,9 +331,10 @@ def run_sweep(
     runner = EXECUTORS.get(executor)
     if runner is None:
         raise ConfigError("--executor", "", f"unknown {executor!r}; known: {', '.join(EXECUTORS)}")
+    check_varied(sweep)
     points = sweep.points()
     check_points(sweep, points)
-    rows = {r["run"]: r for r in previous or []}
+    rows = {r["run"]: r for r in _resumable(previous or [], sweep, points)}
     have = {_row_key(r, sweep) for r in rows.values()}
     todo = [p for p in points if _point_key(p, sweep) not in have]
     out = Outcome([], skipped=len(points) - len(todo), executor=executor)
@@ -343,6 +368,26 @@ def run_sweep(
         if save is not None:
             save(out.rows)
     return out
+
+
+def _resumable(previous: list[dict[str, Any]], sweep: Sweep,
+               points: list[Point]) -> list[dict[str, Any]]:  # fmt: skip
+    """The rows ``--resume`` keeps: every one must be a row of one of this sweep's points
+    (rows of another sweep would be dropped from the file it rewrites)."""
+    need = ("run", "scenario", "seed", *sweep.varied())
+    missing = next((c for c in need if previous and c not in previous[0]), None)
+    if missing is not None:
+        raise ConfigError("--resume", "", f"the file's rows are not this sweep's (no column "
+                          f"{missing!r}): name another --output")  # fmt: skip
+    want = {_point_key(p, sweep): p.index for p in points}
+    foreign = [r for r in previous if _row_key(r, sweep) not in want]
+    if foreign:
+        raise ConfigError("--resume", "", f"{len(foreign)} of the file's {len(previous)} rows "
+                          "are not points of this sweep (another sweep's rows; resuming "
+                          "would drop them): name another --output")  # fmt: skip
+    # A sweep grown since (more seeds, values) numbers its points anew: a kept row takes
+    # its point's number, so no new row lands on it.
+    return [{**r, "run": want[_row_key(r, sweep)]} for r in previous]
 
 
 def _hashable(v: Any) -> Any:

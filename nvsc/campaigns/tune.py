@@ -256,7 +256,9 @@ def open_study(cfg: TuneConfig, worker: int = 0) -> Any:
                                     sampler=_sampler(cfg, worker), pruner=_pruner(cfg),
                                     direction="minimize", load_if_exists=True)  # fmt: skip
     except Exception as exc:  # optuna and SQLAlchemy raise many kinds; all mean the file
-        raise ConfigError("--study", "", f"{cfg.study}: not a study file ({exc})") from exc
+        # SQLAlchemy's message runs over lines (the SQL, a link): its first line says it
+        why = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
+        raise ConfigError("--study", "", f"{cfg.study}: not a study file ({why})") from exc
     if worker == 0 and not study.trials:
         study.set_user_attr("seeds", list(cfg.seeds))
         study.set_user_attr("sets", list(cfg.sets))
