@@ -331,6 +331,8 @@ class _Raise:
 #: Frames a body may take in a row before the others get their turn (a flooded endpoint
 #: must not starve the rest of the process).
 BURST = 32
+#: Ports tuples whose endpoints a scheduler remembers (a node waits on one for its life).
+WAITS_KEPT = 1024
 #: The longest a scheduler sleeps without looking at its bodies' stop events (ns).
 IDLE_NS = 20_000_000
 
@@ -366,6 +368,7 @@ class Scheduler:
         self._polled: set[int] = set()
         self._quiet: set[int] = set()  # ports with nothing to read at this pass's start
         self._by_fd: dict[int, list[Transport]] = {}  # this pass's waited-on ports by fd
+        self._drained: set[int] = set()  # ports whose socket a poll emptied since a resume
         # RecvAny ports tuple (by id, with the tuple kept) -> its endpoints, with their fds
         self._waits: dict[int, tuple[Any, ...]] = {}
         self._waked: list[Transport] = []
@@ -402,6 +405,8 @@ class Scheduler:
             return (op.port,)
         got = self._waits.get(id(op.ports))
         if got is None or got[0] is not op.ports:
+            if len(self._waits) >= WAITS_KEPT:  # bodies that build a tuple per wait
+                self._waits.clear()
             got = self._waits[id(op.ports)] = (op.ports, tuple(p for _, p in op.ports), None)
         return got[1]
 
@@ -534,6 +539,7 @@ class Scheduler:
                     if not p.pending():  # queued frames: not quiet
                         by_fd.setdefault(fd, []).append(p)
         self._quiet = set()
+        self._drained.clear()
         self._by_fd = by_fd
         if not by_fd:
             return
@@ -544,18 +550,19 @@ class Scheduler:
         self._quiet = {id(p) for fd, ps in by_fd.items() if fd not in readable for p in ps}
 
     def _poll(self, port: Transport) -> RawFrame | None:
-        if id(port) in self._quiet:
+        if id(port) in self._quiet or id(port) in self._drained:
             return None
         f = port.recv(0.0)
         if f is None:
             # The poll read the socket until it was empty: what it held for the other
-            # endpoints on it is in their queues now, and the rest of them are quiet for
-            # this pass (each would read the empty socket again, a system call apiece).
+            # endpoints on it is in their queues now, and the rest of them need not read
+            # the empty socket again (a system call apiece) until a body runs, which may
+            # send to one of them.
             fd = self._fds.get(id(port))
             if fd is not None:
                 for p in self._by_fd.get(fd, ()):
                     if not p.pending():
-                        self._quiet.add(id(p))
+                        self._drained.add(id(p))
         return f
 
     def _ready(self, t: Task, now: int) -> tuple[bool, Any]:
@@ -592,6 +599,7 @@ class Scheduler:
         return (True, _Raise(Stopped())) if t.stop.is_set() else (False, None)
 
     def _resume(self, t: Task, value: Any) -> None:
+        self._drained.clear()  # the body may send to an endpoint of this process
         c0 = time.thread_time_ns()
         try:
             if not t._started:

@@ -78,3 +78,58 @@ def test_stop_on_signals_sets_the_event():
         assert stop.wait(30)  # a hang guard
     finally:
         relay.restore()
+
+
+def test_a_forked_child_gets_the_old_handlers_and_restore_ends_the_watcher_at_once():
+    """A child forked after the relay has no watcher: its SIGTERM must not reach the
+    parent's (through the inherited pipe), and the parent's restore() must not wait for
+    the child to close that pipe."""
+    stop = threading.Event()
+    relay = stop_on_signals(stop)
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: says it runs, then SIGTERM's default action ends it
+        os.write(w, b"r")
+        signal.pause()
+        os._exit(0)
+    try:
+        assert os.read(r, 1) == b"r"
+        os.kill(pid, signal.SIGTERM)
+        for _ in range(600):  # a hang guard (a child that ignored it)
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                break
+            threading.Event().wait(0.05)
+        else:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            raise AssertionError("the child did not end on SIGTERM")
+        assert os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGTERM
+        assert not stop.is_set()
+    finally:
+        os.close(r)
+        os.close(w)
+        relay.restore()
+        relay.restore()  # twice: no effect
+    assert not relay._thread.is_alive()
+
+
+def test_an_action_that_raises_does_not_end_the_relay():
+    calls: list[int] = []
+    came = threading.Event()
+
+    def action(signum: int) -> None:
+        calls.append(signum)
+        if len(calls) == 2:
+            came.set()
+        raise RuntimeError("a bad action")
+
+    relay = SignalRelay(action, (signal.SIGUSR1,))
+    try:
+        os.kill(os.getpid(), signal.SIGUSR1)
+        while not calls:  # the first call, before the second signal (else they fold)
+            threading.Event().wait(0.01)
+        os.kill(os.getpid(), signal.SIGUSR1)
+        assert came.wait(30)  # a hang guard
+    finally:
+        relay.restore()
