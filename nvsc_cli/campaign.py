@@ -174,8 +174,9 @@ def _register_tune(cli: click.Group) -> None:
         import time
 
         from nvsc.campaigns.sweep import parse_seeds
-        from nvsc.campaigns.tune import TuneConfig, importances, summary, to_markdown
+        from nvsc.campaigns.tune import SPACE, TuneConfig, importances, summary, to_markdown
         from nvsc.campaigns.tune import tune as run_tune
+        from nvsc.errors import ConfigError
         from nvsc_cli.progress import progress_bar
         from scenarios import load_scenario
 
@@ -184,6 +185,11 @@ def _register_tune(cli: click.Group) -> None:
         check_output_file("--report", report)
         check_distinct_outputs(("--study", study), ("--report", report))
         load_scenario("paper-dos", list(sets), env={})  # a bad --set fails here, in one line
+        for item in sets:  # each trial sets the tuned gains: a --set of one would be dropped
+            key = item.partition("=")[0].strip()
+            if key.startswith("controller.") and key.split(".")[1] in SPACE:
+                raise ConfigError("--set", key, "a tuned gain: each trial draws it (tuned: "
+                                  f"{', '.join(SPACE)})")  # fmt: skip
         cfg = TuneConfig(Path(study), trials, seed_list, sets, sampler, pruner, sampler_seed,
                          jobs)  # fmt: skip
         t0 = time.perf_counter()

@@ -635,6 +635,10 @@ def register(cli: click.Group) -> None:
             if can_channel is None and transport == "can":
                 raise ConfigError("--can-channel", "", "a node needs the run's channels "
                                   "(nvsc run prints them)")  # fmt: skip
+            if transport == "can" and can_interface == "virtual":  # it would wait for ever
+                raise ConfigError("--can-interface", "", "python-can's virtual bus reaches "
+                                  "only its own process: a node started alone hears no run "
+                                  "(udp_multicast, socketcan or zenoh)")  # fmt: skip
             can_port, can_bitrate, extra = bus_kwargs_options(bus_kwargs, can_interface,
                                                               can_port, can_bitrate)  # fmt: skip
             if can_port is None and transport == "can" and can_interface == "udp_multicast":

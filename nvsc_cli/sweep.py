@@ -299,7 +299,14 @@ def register(cli: click.Group) -> None:
         name = name or Path(path).stem
         if name not in MAPS:
             raise ConfigError("--map", "", f"{path}: which map? (known: {', '.join(MAPS)})")
-        files = plot_map(read_rows(Path(path)), MAPS[name], out)
+        rows = read_rows(Path(path))
+        m = MAPS[name]
+        need = (m.x[0], m.y[0], "plant.timeout_action")
+        missing = next((c for c in need if not rows or c not in rows[0]), None)
+        if missing is not None:  # any other Parquet file drew an empty map
+            raise ConfigError(path, "", f"not the rows of map {name} (no column {missing!r}"
+                              f"{'' if rows else ', no row'}): made by nvsc sweep map {name}")  # fmt: skip
+        files = plot_map(rows, m, out)
         if as_json:
             _dump_json({"map": name, "files": [str(f) for f in files]})
         else:

@@ -27,8 +27,10 @@ at 0 m/s^2, an explicit matrix of the wrong shape, attack windows past the longe
 
 Precedence, highest first: `--set dotted.key=value` and `--seed N` on the command line, then
 `NVSC_*` environment variables (`NVSC_SEED`, or the dotted key upper-cased with `__` between
-levels: `NVSC_CONTROLLER__PSI=20`, `NVSC_DOS__LINKS__0__DUTY_MAX=0.3`), then the file, then
-the defaults. Values of `--set` and of the variables are TOML (`[1, 2, 3]`, `true`, `0.5`);
+levels: `NVSC_CONTROLLER__PSI=20`, `NVSC_DOS__LINKS__0__DUTY_MAX=0.3`; any other `NVSC_`
+name is an error, so that `NVSC_CONTROLLER_PSI` is not ignored), then the file, then
+the defaults (an empty scenario file is an error, not the defaults). Values of `--set`
+and of the variables are TOML (`[1, 2, 3]`, `true`, `0.5`);
 a bare word is a string. Array elements are addressed by index (`dos.links.0.duty_max`).
 
 `nvsc scenarios show NAME` prints the resolved scenario (every key explicit, the gain preset

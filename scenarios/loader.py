@@ -47,7 +47,7 @@ def describe_scenarios() -> list[tuple[str, str]]:
 def _read_toml(path: Path) -> dict[str, Any]:
     try:
         # A FIFO, /dev/zero or a directory: refused before it is opened (nvsc.files).
-        return tomllib.loads(read_input(path, SCENARIO_LIMIT).decode("utf-8"))
+        data = tomllib.loads(read_input(path, SCENARIO_LIMIT).decode("utf-8"))
     except RecursionError as exc:  # tomllib descends one level of nesting per call
         raise ConfigError(str(path), "", "invalid TOML: values nested too deeply") from exc
     except ValueError as exc:
@@ -56,6 +56,9 @@ def _read_toml(path: Path) -> dict[str, Any]:
         if isinstance(exc, UnicodeDecodeError):
             raise ConfigError(str(path), "", "not a text file (a scenario is TOML)") from exc
         raise ConfigError(str(path), "", str(exc)) from exc
+    if not data:  # a failed write, or the wrong file: not the default scenario
+        raise ConfigError(str(path), "", "an empty scenario (no key, no table)")
+    return data
 
 
 def parse_value(text: str, src: str = "--set", key: str = "") -> Any:
@@ -111,6 +114,9 @@ def _env_overrides(env: Mapping[str, str]) -> list[tuple[str, Any, str]]:
         elif "__" in name:
             key = name[len(ENV_PREFIX) :].lower().replace("__", ".")
             out.append((key, parse_value(env[name], name, key), name))
+        else:  # NVSC_CONTROLLER_PSI for NVSC_CONTROLLER__PSI would else be ignored
+            raise ConfigError(name, "", "not a setting: NVSC_SEED, or NVSC_SECTION__KEY with "
+                              "two underscores between levels (NVSC_CONTROLLER__PSI)")  # fmt: skip
     return out
 
 
@@ -400,7 +406,8 @@ def _check_schedule(link: DosLinkCfg, key: str, err: Callable[..., ConfigError])
     if link.on_min_s > link.on_max_s:
         raise err(f"{key}.on_min_s", "must be <= on_max_s", f"{key}.on_max_s")
     if link.start_s >= link.end_s:  # no time is left to attack in
-        raise err(f"{key}.start_s", "must be < end_s", f"{key}.end_s")
+        raise err(f"{key}.start_s", f"start_s ({link.start_s:g} s) must be before end_s "
+                  f"({link.end_s:g} s)", f"{key}.end_s")  # fmt: skip
     t_max = _bounds(ScenarioMeta, "duration_s")[1]
     for j, w in enumerate(link.windows):
         if len(w) != 2 or not 0 <= w[0] < w[1] <= t_max:

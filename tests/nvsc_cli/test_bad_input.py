@@ -37,7 +37,7 @@ from nvsc_cli.main import cli
 from scenarios import dump_toml, load_scenario
 
 SHORT = ("scenario.duration_s=1", "metrics.window_s=[0.5,1]")
-EXAMPLES = int(os.environ.get("NVSC_FUZZ_EXAMPLES", "80"))
+EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "80"))
 
 
 def invoke(*args: str) -> Result:

@@ -55,7 +55,7 @@ def _mutate(doc: dict, op: str, path: str, value: object) -> None:
         node[last + "_typo"] = value
 
 
-EXAMPLES = int(os.environ.get("NVSC_FUZZ_EXAMPLES", "120"))
+EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "120"))
 SLOW_OK = [HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
 
 

@@ -1,0 +1,196 @@
+"""Mistakes an audit of the CLI found taken silently, destroying files or ending in a
+traceback; each is now one line naming the file, option or key, exit 2."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner, Result
+
+from nvsc_cli.main import cli
+
+SHORT = ("--set", "scenario.duration_s=1", "--set", "metrics.window_s=[0.5,1]")
+
+
+def invoke(*args: str, env: dict[str, str | None] | None = None) -> Result:
+    return CliRunner().invoke(cli, list(args), env={"NVSC_SEED": None, **(env or {})})
+
+
+def one_line(r: Result, *needles: str) -> str:
+    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("nvsc: error: "), r.output
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    ("body", "key"),
+    [
+        ("grid = [1, 2]", "sweep.grid"),
+        ('grid = {"controller.psi" = 5}', "sweep.grid"),
+        ('random = {"controller.psi" = [5]}', "sweep.random"),
+        ('random = {"controller.psi" = 5}', "sweep.random"),
+        ("samples = -3", "sweep.samples"),
+        ("samples = 1.5", "sweep.samples"),
+        ('samples = "2"', "sweep.samples"),
+        ("seeds = {a = 1}", "sweep.seeds"),
+        ("seeds = [1, true]", "sweep.seeds"),
+        ("sets = [1]", "sweep.sets"),
+        ('sets = "scenario.duration_s=1"', "sweep.sets"),
+        ('scenarios = "paper-dos"', "sweep.scenarios"),
+        ("scenarios = []", "sweep.scenarios"),
+    ],
+)
+def test_a_sweep_files_values_are_checked(tmp_path: Path, body: str, key: str) -> None:
+    scen = "" if body.startswith("scenarios") else 'scenarios = ["paper-dos"]\n'
+    f = tmp_path / "s.toml"
+    f.write_text(f"[sweep]\n{scen}{body}\n")
+    one_line(invoke("sweep", str(f), "-o", str(tmp_path / "o.parquet")), str(f), key)
+    assert not (tmp_path / "o.parquet").exists()
+
+
+def test_a_sweep_file_may_not_write_over_a_scenario_it_lists(tmp_path: Path) -> None:
+    my = tmp_path / "my.toml"
+    my.write_text('[scenario]\nname = "mine"\n')
+    f = tmp_path / "s.toml"
+    f.write_text(f'[sweep]\nscenarios = ["{my}"]\n')
+    one_line(invoke("sweep", str(f), "-o", str(my)), "--output", "an input of this command")
+    assert my.read_text() == '[scenario]\nname = "mine"\n'
+
+
+def test_a_seed_in_a_sweep_file_may_be_a_number(tmp_path: Path) -> None:
+    f = tmp_path / "s.toml"
+    f.write_text('[sweep]\nscenarios = ["paper-dos"]\nseeds = 3\n'
+                 'sets = ["scenario.duration_s=1", "metrics.window_s=[0.5,1]"]\n')  # fmt: skip
+    r = invoke("sweep", str(f), "-o", str(tmp_path / "o.parquet"), "--jobs", "1", "--json")
+    assert r.exit_code == 0, r.output
+    from nvsc.campaigns.sweep import read_rows
+
+    assert [row["seed"] for row in read_rows(tmp_path / "o.parquet")] == [3]
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (("--seeds", "0-999999999999"), ("--seeds", "more than 1,000,000 seeds")),
+        (("--grid", "controller.psi=10,20", "--random", "controller.psi=5:50", "--samples", "2"),
+         ("--random", "controller.psi", "also in --grid")),
+        (("--grid", "scenario.seed=1,2"), ("--grid", "scenario.seed", "--seeds")),
+        (("--set", "scenario.seed=5"), ("--set", "scenario.seed", "--seeds")),
+    ],
+)  # fmt: skip
+def test_sweep_options_that_were_taken_silently(tmp_path: Path, args, needles) -> None:
+    one_line(invoke("sweep", "paper-dos", *args, *SHORT, "-o", str(tmp_path / "o.parquet")),
+             *needles)  # fmt: skip
+
+
+def test_resume_refuses_rows_that_are_not_this_sweeps(tmp_path: Path) -> None:
+    from nvsc.campaigns.sweep import read_rows
+
+    out = tmp_path / "r.parquet"
+    r = invoke("sweep", "paper-dos", "--seeds", "0-1", *SHORT, "--jobs", "1", "-o", str(out))
+    assert r.exit_code == 0, r.output
+    before = read_rows(out)
+    r = invoke("sweep", "paper-dos", "--grid", "controller.psi=10,20", *SHORT, "--jobs", "1",
+               "-o", str(out), "--resume")  # fmt: skip
+    one_line(r, "--resume", "not this sweep's")  # (it has no controller.psi column)
+    assert read_rows(out) == before  # nothing dropped
+    r = invoke("sweep", "paper-dos", "--seeds", "5-6", *SHORT, "--jobs", "1", "-o", str(out),
+               "--resume")  # fmt: skip
+    one_line(r, "--resume", "2 of the file's 2 rows are not points of this sweep")
+    assert read_rows(out) == before
+    # A grown sweep keeps the rows it had, numbered as its own points.
+    r = invoke("sweep", "paper-dos", "--seeds", "0-2", *SHORT, "--jobs", "1", "-o", str(out),
+               "--resume", "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    rows = read_rows(out)
+    assert [(x["run"], x["seed"]) for x in rows] == [(0, 0), (1, 1), (2, 2)]
+    assert rows[:2] == before
+
+
+def test_resume_refuses_a_parquet_file_that_is_not_a_sweeps(tmp_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    out = tmp_path / "f.parquet"
+    pq.write_table(pa.table({"t": [1.0, 2.0]}), out)
+    r = invoke("sweep", "paper-dos", *SHORT, "--jobs", "1", "-o", str(out), "--resume")
+    one_line(r, "--resume", "not this sweep's (no column 'run')")
+    pq.write_table(pa.table({"t": [1.0, 2.0]}), tmp_path / "jam-duty.parquet")
+    r = invoke("sweep", "plot", str(tmp_path / "jam-duty.parquet"), "-o", str(tmp_path / "p"))
+    one_line(r, "not the rows of map jam-duty")
+
+
+def test_tune_report_may_not_be_the_study(tmp_path: Path) -> None:
+    db = tmp_path / "t.db"
+    r = invoke("tune", "--study", str(db), "--report", str(db), "--trials", "1", "--seeds", "0",
+               *SHORT)  # fmt: skip
+    one_line(r, "--report", "also the --study file")
+    assert not db.exists()
+
+
+def test_tune_refuses_a_set_of_a_tuned_gain(tmp_path: Path) -> None:
+    r = invoke("tune", "--study", str(tmp_path / "t.db"), "--trials", "1", "--seeds", "0",
+               *SHORT, "--set", "controller.psi=3")  # fmt: skip
+    one_line(r, "--set", "controller.psi", "a tuned gain")
+
+
+def test_a_study_file_that_is_not_one_is_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "x.db"
+    bad.write_bytes(b"not sqlite at all, just bytes" * 10)
+    one_line(invoke("tune", "--study", str(bad), "--trials", "1", "--seeds", "0", *SHORT),
+             "--study", "not a study file")  # fmt: skip
+
+
+def test_recover_does_not_replace_a_finished_log_it_was_not_named(tmp_path: Path) -> None:
+    log = tmp_path / "run.mcap"
+    r = invoke("simulate", "paper-dos", *SHORT, "-o", str(log))
+    assert r.exit_code == 0, r.output
+    shutil.copy(log, tmp_path / "run.mcap.part")
+    other = tmp_path / "other.mcap"
+    r = invoke("simulate", "paper-dos", *SHORT, "--seed", "1", "-o", str(other))
+    assert r.exit_code == 0, r.output
+    shutil.copy(other, log)  # a finished run.mcap that is not the .part's run
+    before = log.read_bytes()
+    one_line(invoke("log", "recover", str(tmp_path / "run.mcap.part")), "run.mcap exists", "-o")
+    assert log.read_bytes() == before
+
+
+@pytest.mark.parametrize("cmd", ["export", "plot"])
+def test_an_empty_output_directory_is_refused(tmp_path: Path, cmd: str) -> None:
+    log = tmp_path / "run.mcap"
+    assert invoke("simulate", "paper-dos", *SHORT, "-o", str(log)).exit_code == 0
+    one_line(invoke("log", cmd, str(log), "-o", ""), "--output", "an empty path")
+
+
+def test_scenario_values_the_loader_took_silently_or_crashed_on(tmp_path: Path) -> None:
+    one_line(invoke("simulate", "paper-dos", "--set", "e2e.mac=true",
+                    "--set", 'e2e.mac_key_file="~nosuchuser-nvsc/k"'),
+             "e2e.mac_key_file", "~nosuchuser-nvsc/k")  # fmt: skip
+    deep = tmp_path / "deep.toml"
+    deep.write_text("[scenario]\nname = " + "[" * 3000 + "]" * 3000 + "\n")
+    one_line(invoke("simulate", str(deep)), str(deep), "nested too deeply")
+    one_line(invoke("scenarios", "show", "paper-dos", "--set",
+                    "scenario.name=" + "[" * 3000 + "]" * 3000),
+             "--set", "scenario.name", "nested too deeply")  # fmt: skip
+    empty = tmp_path / "empty.toml"
+    empty.write_text("# nothing\n")
+    one_line(invoke("simulate", str(empty)), str(empty), "an empty scenario")
+    one_line(invoke("simulate", "paper-dos", "--set", "dos.links.0.end_s=1"),
+             "dos.links.0.end_s", "start_s (2 s) must be before end_s (1 s)")  # fmt: skip
+    one_line(invoke("simulate", "paper-dos", "--set", "scenario.duration_s=4",
+                    "--set", "metrics.window_s=[0.001,0.019]"),
+             "metrics.window_s", "shorter than two control periods")  # fmt: skip
+    one_line(invoke("scenarios", "show", "paper-dos", env={"NVSC_CONTROLLER_PSI": "3"}),
+             "NVSC_CONTROLLER_PSI", "two underscores")  # fmt: skip
+
+
+def test_a_node_alone_on_the_virtual_bus_is_refused(tmp_path: Path) -> None:
+    r = invoke("node", "leader", "paper-dos", "--transport", "can", "--can-interface", "virtual",
+               "-c", ",".join(f"v{i}" for i in range(12)))  # fmt: skip
+    one_line(r, "--can-interface", "virtual bus reaches only its own process")
