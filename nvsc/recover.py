@@ -27,8 +27,17 @@ from typing import Any
 
 import zstandard
 from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    Schema,
+)
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from nvsc import __version__
@@ -61,6 +70,9 @@ class Recovered:
     journals
         For a run directory: each journal's recovered state (``complete``, ``messages``,
         ``last_log_time_ns``).
+    damaged_chunks
+        Chunks of a file skipped because they could not be read (a CRC that does not
+        match, data that does not decompress); the records after them are kept.
     """
 
     output: Path
@@ -70,6 +82,7 @@ class Recovered:
     bytes_read: int = 0
     bytes_total: int = 0
     journals: dict[str, dict[str, Any]] = field(default_factory=dict)
+    damaged_chunks: int = 0
 
 
 def default_output(path: Path) -> Path:
@@ -116,8 +129,10 @@ def recover_file(
     if not raw.startswith(b"\x89MCAP"):
         raise LogError(f"{path}: not an MCAP file (no magic)")
     stream = io.BytesIO(raw)
-    # CRCs checked: a damaged chunk ends the copy there, as a cut does.
-    reader = StreamReader(stream, skip_magic=False, emit_chunks=False, validate_crcs=True,
+    # Chunks come whole and are opened here, each with its CRC checked: a damaged chunk is
+    # skipped (its length still leads to the next record); a damaged record outside a
+    # chunk, or a cut, ends the copy there.
+    reader = StreamReader(stream, skip_magic=False, emit_chunks=True, validate_crcs=True,
                           record_size_limit=len(raw))  # fmt: skip
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -125,8 +140,20 @@ def recover_file(
     profile, library = "", f"nvsc {__version__} (recovered)"
     complete = False
     read_ok = 0
+    damaged = 0
+
+    def opened(rec: Any) -> list[Any]:
+        nonlocal damaged
+        if not isinstance(rec, Chunk):
+            return [rec]
+        try:
+            return breakup_chunk(rec, validate_crc=True)
+        except _CUT:
+            damaged += 1
+            return []
+
     try:
-        for rec in reader.records:
+        for rec in (r for top in reader.records for r in opened(top)):
             if isinstance(rec, Footer):
                 complete = True
                 break
@@ -172,8 +199,8 @@ def recover_file(
                 w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type,
                                  rec.data)  # fmt: skip
         w.finish()
-    return Recovered(output, complete, messages, last, read_ok if not complete else len(raw),
-                     len(raw))  # fmt: skip
+    return Recovered(output, complete and not damaged, messages, last,
+                     read_ok if not complete else len(raw), len(raw), damaged_chunks=damaged)  # fmt: skip
 
 
 def clock_offsets_of(run: dict[str, Any], where: Path) -> dict[str, ClockOffset]:

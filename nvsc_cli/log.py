@@ -211,6 +211,7 @@ def register(cli: click.Group) -> None:
                     "bytes_read": r.bytes_read,
                     "bytes_total": r.bytes_total,
                     "journals": r.journals,
+                    "damaged_chunks": r.damaged_chunks,
                 }
             )
             return
@@ -220,6 +221,9 @@ def register(cli: click.Group) -> None:
             state = f"{len(r.journals)} journals ({cut} cut short) merged"
         else:
             state = "was complete" if r.complete else "was cut short"
+            if r.damaged_chunks:
+                whole = "finished" if r.bytes_read == r.bytes_total else "cut short"
+                state = f"was {whole}, {r.damaged_chunks} damaged chunks skipped"
         click.echo(f"{path}: {state}: {n} messages recovered into {r.output}")
         if r.last_log_time_ns is not None and not r.journals:
             click.echo(f"last message at log time {r.last_log_time_ns / 1e9:.3f} s; "

@@ -194,3 +194,30 @@ def test_a_node_alone_on_the_virtual_bus_is_refused(tmp_path: Path) -> None:
     r = invoke("node", "leader", "paper-dos", "--transport", "can", "--can-interface", "virtual",
                "-c", ",".join(f"v{i}" for i in range(12)))  # fmt: skip
     one_line(r, "--can-interface", "virtual bus reaches only its own process")
+
+
+def test_recover_skips_a_damaged_chunk_and_keeps_the_rest(tmp_path: Path) -> None:
+    import json
+
+    from mcap.reader import make_reader
+
+    log = tmp_path / "run.mcap"
+    assert invoke("simulate", "paper-dos", "-o", str(log)).exit_code == 0
+    with log.open("rb") as fh:
+        chunks = [c for c in make_reader(fh).get_summary().chunk_indexes]
+        total = sum(1 for _ in make_reader(fh).iter_messages())
+    assert len(chunks) > 2
+    raw = bytearray(log.read_bytes())
+    c = chunks[1]  # bytes inside the second chunk's records, past its header
+    at = c.chunk_start_offset + c.chunk_length - 64
+    raw[at : at + 32] = bytes(b ^ 0xFF for b in raw[at : at + 32])
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(raw))
+    r = invoke("log", "recover", str(bad), "-o", str(tmp_path / "rec.mcap"), "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.output)
+    assert out["damaged_chunks"] == 1 and not out["complete"]
+    kept = sum(out["messages"].values())
+    with (tmp_path / "rec.mcap").open("rb") as fh:
+        assert sum(1 for _ in make_reader(fh).iter_messages()) == kept
+    assert 0 < kept < total  # what that chunk held is lost, the rest kept
