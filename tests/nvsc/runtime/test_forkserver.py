@@ -172,7 +172,7 @@ def test_a_warm_parent_forks_run_servers_whose_children_report_their_exit(tmp_pa
     from the same parent."""
     from nvsc.runtime import forkserver
 
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "NVSC_TEST_PARENT": "1"}
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
     parent = forkserver.warm_parent(env)
     try:
         assert parent is not None and forkserver.warm_parent(dict(env)) is parent
