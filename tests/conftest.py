@@ -26,6 +26,9 @@ settings.load_profile("nvsc")
 #: runs them after the rest, which runs on every core).
 _BUS_DIRS = ("tests/nvsc/runtime/",)
 _BUS_MODULES = ("tests/nvsc_cli/test_run_cli.py", "tests/nvsc/test_soak.py")
+#: Modules of those directories that run no node (files, merges, signals): with the rest.
+_NOT_BUS = tuple(f"tests/nvsc/runtime/test_{m}.py" for m in ("journal", "merge", "placement",
+                                                            "signals"))  # fmt: skip
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -35,7 +38,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     check the tools, not the run: they run with the rest."""
     for item in items:
         rel = Path(str(item.path)).relative_to(config.rootpath).as_posix()
-        if rel.startswith(_BUS_DIRS) or rel in _BUS_MODULES:
+        if (rel.startswith(_BUS_DIRS) and rel not in _NOT_BUS) or rel in _BUS_MODULES:
             item.add_marker(pytest.mark.bus)
 
 

@@ -223,8 +223,9 @@ def udp_run(tmp_path_factory: pytest.TempPathFactory) -> RunOutcome:
                              hop_limit=0) as b2:  # fmt: skip
                     b2._multicast.send(bad_dgram)
 
-    # Speed 1: per-vehicle channels and kernel receive stamps hold it (docs/performance.md).
-    return _run("paper-dos", SHORT, bus, 1.0, tmp_path_factory.mktemp("udp"), attack)
+    # Speed 0.5: at speed 1 a busy moment of the shared CI machine made commands a period
+    # late, and the checks below (drops, the simulation) judge the protocol, not the host.
+    return _run("paper-dos", SHORT, bus, 0.5, tmp_path_factory.mktemp("udp"), attack)
 
 
 def test_an_outside_attacker_on_the_bus_gets_nothing_applied(udp_run: RunOutcome) -> None:
