@@ -221,3 +221,14 @@ def test_recover_skips_a_damaged_chunk_and_keeps_the_rest(tmp_path: Path) -> Non
     with (tmp_path / "rec.mcap").open("rb") as fh:
         assert sum(1 for _ in make_reader(fh).iter_messages()) == kept
     assert 0 < kept < total  # what that chunk held is lost, the rest kept
+
+
+def test_a_mac_key_file_others_can_read_is_refused_in_a_simulation_too(tmp_path: Path) -> None:
+    key = tmp_path / "k"
+    key.write_bytes(bytes(range(32)))
+    key.chmod(0o644)
+    args = ("simulate", "paper-dos", *SHORT, "--set", "e2e.mac=true",
+            "--set", f'e2e.mac_key_file="{key}"')  # fmt: skip
+    one_line(invoke(*args), "e2e.mac_key_file", "mode 0644: other users can read it")
+    key.chmod(0o600)
+    assert invoke(*args).exit_code == 0
