@@ -348,7 +348,7 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
         if fault.link == "state" and fault.mode == "forge" and fault.forge == "valid":
             raise err(f"faults.{i}.forge", "'valid' forgeries need a MAC: only commands carry one",
                       f"faults.{i}.link")  # fmt: skip
-        _check_schedule(fault, f"faults.{i}", err)
+        _check_schedule(fault, f"faults.{i}", err, sc.timing.control_period_s)
     for i, kill in enumerate(sc.kills):
         role, _, idx = kill.node.partition("-")
         ok = role in ("leader", "proxy", "logger") and not idx
@@ -376,7 +376,7 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
                 f"must be <= {n} (platoon.n_followers)",
                 "platoon.n_followers",
             )
-        _check_schedule(link, f"dos.links.{i}", err)
+        _check_schedule(link, f"dos.links.{i}", err, sc.timing.control_period_s)
         if link.receiver and link.link != "state":
             raise err(f"dos.links.{i}.receiver", "only state links have a receiver",
                       f"dos.links.{i}.link")  # fmt: skip
@@ -403,8 +403,13 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
         raise err("topology.matrix", "is required when topology.kind = 'explicit'")
 
 
-def _check_schedule(link: DosLinkCfg, key: str, err: Callable[..., ConfigError]) -> None:
+def _check_schedule(link: DosLinkCfg, key: str, err: Callable[..., ConfigError],
+                    control_period_s: float) -> None:  # fmt: skip
     """The relations between a DoS link's or a fault's schedule keys."""
+    if link.schedule == "periodic-random-duty" and link.period_s < control_period_s:
+        # (1e-6 s made a 40 s run take minutes: millions of windows no tick can tell apart)
+        raise err(f"{key}.period_s", f"{link.period_s:g} s is shorter than a control period "
+                  f"({control_period_s:g} s)")  # fmt: skip
     if link.duty_min > link.duty_max:
         raise err(f"{key}.duty_min", "must be <= duty_max", f"{key}.duty_max")
     if link.on_min_s > link.on_max_s:

@@ -232,3 +232,8 @@ def test_a_mac_key_file_others_can_read_is_refused_in_a_simulation_too(tmp_path:
     one_line(invoke(*args), "e2e.mac_key_file", "mode 0644: other users can read it")
     key.chmod(0o600)
     assert invoke(*args).exit_code == 0
+
+
+def test_a_dos_period_shorter_than_a_control_period_is_refused() -> None:
+    one_line(invoke("simulate", "paper-dos", "--set", "dos.links.0.period_s=1e-6"),
+             "dos.links.0.period_s", "shorter than a control period (0.01 s)")  # fmt: skip

@@ -189,7 +189,7 @@ VALUES = [
       "platoon.initial_position_error_m=[]", "--set", "platoon.initial_velocity_error_mps=[]"),
      ("platoon.n_followers", "GiB of memory")),
     (("simulate", "paper-dos", "--set", "dos.links.0.period_s=1e-9"),
-     ("dos.links.0.period_s", "attack windows")),
+     ("dos.links.0.period_s", "shorter than a control period")),
     (("simulate", "paper-dos", "--set", 'dos.links.0.schedule="windows"', "--set",
       "dos.links.0.windows=[[1,1e11]]"), ("dos.links.0.windows.0.1", "1e+09")),
     (("simulate", "paper-dos", "--set", 'dos.links.0.schedule="windows"', "--set",
