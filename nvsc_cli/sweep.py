@@ -62,10 +62,10 @@ def _check_types(path: Path, sw: dict[str, Any]) -> None:
                               and all(isinstance(x, str) for x in sw[key])):  # fmt: skip
             raise bad(key, "an array of strings")
 
+    if not sw.get("scenarios"):  # missing or empty
+        raise ConfigError(str(path), "sweep.scenarios", "no scenario to sweep")
     strings("scenarios")
     strings("sets")
-    if "scenarios" in sw and not sw["scenarios"]:
-        raise bad("scenarios", "at least one scenario")
     for key in ("samples", "sample_seed"):
         lo = 1 if key == "samples" else 0
         if key in sw and not (isinstance(sw[key], int) and not isinstance(sw[key], bool)
@@ -182,9 +182,7 @@ def register(cli: click.Group) -> None:
         sample_seed = 0
         if spec is not None:
             # the scenarios it names are inputs too: -o must not be one of them
-            if not spec.get("scenarios"):
-                raise ConfigError(scenarios[0], "sweep.scenarios", "no scenario to sweep")
-            check_output_file("--output", output, (*scenarios, *spec.get("scenarios", ())))
+            check_output_file("--output", output, (*scenarios, *spec["scenarios"]))
             sample_seed = spec.get("sample_seed", 0)
             grid_items = [f"{k}={','.join(map(_toml, v))}" for k, v in spec.get("grid", {}).items()]
             rnd_items = [f"{k}={lo}:{hi}" for k, (lo, hi) in spec.get("random", {}).items()]

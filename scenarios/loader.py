@@ -205,9 +205,9 @@ def _resolve_key_file(sc: Scenario, path: Path | None, sources: Sources, src: st
     if n < MIN_KEY_BYTES:
         raise ConfigError(where, key, f"{f} holds {n} bytes; a key needs >= {MIN_KEY_BYTES}")
     if e.mac:  # the bus run's check, here too: a simulation took a key others can read
-        from transport.secoc import _check_private
+        from transport.secoc import check_private
 
-        _check_private(f, key)
+        check_private(f, key)
     return dataclasses.replace(sc, e2e=dataclasses.replace(e, mac_key_file=str(f.resolve())))
 
 

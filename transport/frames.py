@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import cantools
 from cantools.database.can import Database
@@ -56,24 +56,14 @@ def peek_tick(can_id: int, data: bytes) -> int | None:
     """The ``tick`` signal of a ``LeaderRef`` or ``PlantStatus`` payload, unchecked (what a
     receiver needs to find the state frame it pairs with before it checks the pair); ``None``
     for another frame or a wrong length."""
-    got = _TICK_FIELD.get(can_id)
-    if got is None:
-        try:
-            kind, _ = ids.lookup(can_id)
-        except KeyError:
-            return None
-        got = (kind.dlc, *_field(kind.name, "tick")) if kind in ids.PAIRS else (-1, 0, 0)
-        if 0 <= can_id <= 0x7FF:
-            _TICK_FIELD[can_id] = got
-    dlc, start, length = got
-    if len(data) != dlc:
+    try:
+        plan = _plan_of(can_id)
+    except KeyError:
         return None
+    if plan.tick is None or len(data) != plan.kind.dlc:
+        return None
+    start, length = plan.tick
     return (int.from_bytes(data, "little") >> start) & ((1 << length) - 1)
-
-
-#: Per identifier: the pair frame's length and its tick signal's start and length
-#: (``(-1, 0, 0)``: not a pair's).
-_TICK_FIELD: dict[int, tuple[int, int, int]] = {}
 
 
 class CrcError(FrameError):
@@ -235,6 +225,10 @@ def _bounds(name: str) -> tuple[frozenset[str], tuple[tuple[str, float, float], 
     return frozenset(s for s, _, _ in out), tuple(out)
 
 
+#: The value types cantools' strict check takes as plain numbers.
+_PLAIN = (int, float, bool)
+
+
 def _encodable(msg: Any, sig: dict[str, Any]) -> bool:
     """Whether cantools' strict check would pass ``sig`` for ``msg``: exactly its signals,
     each a plain number within its range. ``False`` means "not known to pass": the caller
@@ -247,9 +241,6 @@ def _encodable(msg: Any, sig: dict[str, Any]) -> bool:
         if type(v) not in _PLAIN or not lo <= v <= hi:  # NaN fails here too
             return False
     return True
-
-
-_PLAIN = (int, float, bool)
 
 
 def encode(frame: Frame, companion: bytes | None = None) -> tuple[int, bytes]:
@@ -320,36 +311,33 @@ def decode(can_id: int, data: bytes, companion: bytes | None = None) -> Frame:
 
 def _decode(can_id: int, data: bytes, companion: bytes | None) -> Frame:
     try:
-        kind, vehicle = ids.lookup(can_id)
+        p = _plan_of(can_id)
     except KeyError as exc:
         raise FrameError(f"unknown frame id 0x{can_id:03X}") from exc
+    kind, vehicle, msg = p.kind, p.vehicle, p.msg
     if len(data) != kind.dlc:
         name = kind.message_name(vehicle)
         raise FrameError(f"{name} (0x{can_id:03X}): length {len(data)}, expected {kind.dlc}")
-    plan = _PLANS.get(can_id)
-    if plan is None:
-        plan = _PLANS[can_id] = _plan(kind, can_id)
-    crc_i, msg, cls, ints, bools, pair_dlc = plan
-    if crc_i is not None and (pair_dlc is None or companion is not None):
-        if pair_dlc is not None and len(companion or b"") != pair_dlc:
+    if p.crc_byte is not None and (p.pair_dlc is None or companion is not None):
+        if p.pair_dlc is not None and len(companion or b"") != p.pair_dlc:
             raise CrcError(f"{kind.message_name(vehicle)} (0x{can_id:03X}): the state frame it "
                            f"protects has {len(companion or b'')} bytes")  # fmt: skip
         want = _crc_of(kind, vehicle, bytes(data), companion or b"")
-        if data[crc_i] != want:
+        if data[p.crc_byte] != want:
             raise CrcError(f"{kind.message_name(vehicle)} (0x{can_id:03X}): CRC "
-                           f"0x{data[crc_i]:02X}, expected 0x{want:02X}")  # fmt: skip
+                           f"0x{data[p.crc_byte]:02X}, expected 0x{want:02X}")  # fmt: skip
     try:
         sig = msg.decode(bytes(data), decode_choices=False, scaling=True)
     except cantools.database.errors.DecodeError as exc:
         raise FrameError(f"{kind.message_name(vehicle)} (0x{can_id:03X}): {exc}") from exc
     sig.pop("crc", None)
-    for k in bools:
+    for k in p.bools:
         sig[k] = bool(sig[k])
-    for k in ints:
+    for k in p.ints:
         sig[k] = int(sig[k])
     if kind.per_vehicle:
         sig["vehicle"] = vehicle
-    return cls(**sig)
+    return p.cls(**sig)
 
 
 #: Signals decoded as integers and as flags (the frames' fields of those types).
@@ -358,17 +346,37 @@ _INT_FIELDS = ("tick", "last_seq", "seq", "alive", "role", "index", "state", "ma
 _BOOL_FIELDS = {PlantStatus: ("hold", "valid")}
 
 
-#: :func:`_plan` by identifier (an identifier is one kind's).
-_PLANS: dict[int, tuple[Any, ...]] = {}
+class _Plan(NamedTuple):
+    """How a frame at one identifier decodes, found once per identifier."""
+
+    kind: ids.FrameKind
+    vehicle: int
+    msg: Any  # the cantools message
+    cls: type
+    crc_byte: int | None  # None: no CRC
+    ints: tuple[str, ...]  # signals decoded as integers
+    bools: tuple[str, ...]  # and as flags
+    pair_dlc: int | None  # the length of the state frame it protects (None: not a pair's)
+    tick: tuple[int, int] | None  # a pair frame's tick signal: start bit, length
 
 
-def _plan(kind: ids.FrameKind, can_id: int) -> tuple[Any, ...]:
-    """How a frame of ``kind`` at ``can_id`` decodes: its CRC byte (``None``: no CRC), the
-    cantools message, the class, which signals become integers and flags, and the length
-    of the state frame it protects (``None``: not a pair's)."""
-    msg = _codec(kind, can_id)
-    names = {s.name for s in msg.signals}
-    cls = _CLASS[kind.name]
-    pair = ids.PAIRS.get(kind)
-    return (ids.CRC_BYTE.get(kind.name), msg, cls, tuple(k for k in _INT_FIELDS if k in names),
-            _BOOL_FIELDS.get(cls, ()), None if pair is None else pair.dlc)  # fmt: skip
+#: :class:`_Plan` by identifier (11-bit nvsc identifiers only: bounded).
+_PLANS: dict[int, _Plan] = {}
+
+
+def _plan_of(can_id: int) -> _Plan:
+    """The plan of ``can_id``; ``KeyError`` for an identifier that is no nvsc frame's."""
+    p = _PLANS.get(can_id)
+    if p is None:
+        kind, vehicle = ids.lookup(can_id)
+        msg = _codec(kind, can_id)
+        names = {s.name for s in msg.signals}
+        cls = _CLASS[kind.name]
+        pair = ids.PAIRS.get(kind)
+        p = _PLANS[can_id] = _Plan(
+            kind, vehicle, msg, cls, ids.CRC_BYTE.get(kind.name),
+            tuple(k for k in _INT_FIELDS if k in names), _BOOL_FIELDS.get(cls, ()),
+            None if pair is None else pair.dlc,
+            _field(kind.name, "tick") if pair is not None else None,
+        )  # fmt: skip
+    return p

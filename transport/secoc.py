@@ -67,7 +67,7 @@ LINK_KEY_BYTES = 16
 KEYRING_FORMAT = "nvsc-keyring-1"
 
 
-def _check_private(path: Path, what: str) -> None:
+def check_private(path: Path, what: str) -> None:
     """Refuse a key file that other users can read or write (``chmod 600`` fixes it)."""
     try:
         st = path.stat()
@@ -85,7 +85,7 @@ def _check_private(path: Path, what: str) -> None:
 def load_key(path: str | Path) -> bytes:
     """The run key in ``path`` (its raw bytes; at least 16; the file private to its owner)."""
     path = Path(path)
-    _check_private(path, "e2e.mac_key_file")
+    check_private(path, "e2e.mac_key_file")
     try:
         key = read_input(path, SMALL_LIMIT)
     except ValueError as exc:
@@ -160,7 +160,7 @@ class KeyRing:
     def read(cls, path: str | Path) -> KeyRing:
         """The ring written by :meth:`write` (refused if other users can read it)."""
         path = Path(path)
-        _check_private(path, "--keys")
+        check_private(path, "--keys")
         try:
             body = json.loads(read_input(path, SMALL_LIMIT))
             if body.get("format") != KEYRING_FORMAT:

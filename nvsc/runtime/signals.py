@@ -17,7 +17,6 @@ import contextlib
 import os
 import signal
 import threading
-import weakref
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -30,8 +29,9 @@ class SignalRelay:
 
     Must be created on the main thread (Python installs handlers only there). Signals that
     arrive faster than the watcher runs may be folded into one call (as the kernel folds
-    a pending signal); the action must be idempotent, as setting an event is. A child
-    forked from this process gets the previous handlers back (it has no watcher thread).
+    a pending signal); the action must be idempotent, as setting an event is. In a child
+    forked from this process a relayed signal goes to the handler from before the relay
+    (the child has no watcher thread).
 
     Parameters
     ----------
@@ -51,19 +51,20 @@ class SignalRelay:
         self._old = {s: signal.signal(s, self._on_signal) for s in signals}
         self._thread = threading.Thread(target=self._watch, name="signals", daemon=True)
         self._thread.start()
-        _RELAYS.add(self)
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         if os.getpid() != self._pid:
-            # A forked child, before its at-fork undo ran (that undo is Python code, and a
-            # pending signal is handled inside it): what the child had before the relay.
+            # A forked child: it has no watcher, and the pipe leads to the parent's. It gets
+            # what it had before the relay, and this signal goes there.
             old = self._old.get(signum, signal.SIG_DFL)
-            with contextlib.suppress(ValueError, OSError):
+            try:
                 signal.signal(signum, old)
-                if callable(old):
-                    old(signum, frame)
-                elif old == signal.SIG_DFL:
-                    os.kill(os.getpid(), signum)
+            except ValueError:  # forked off the main thread: nothing can be put back
+                return
+            if callable(old):
+                old(signum, frame)
+            elif old == signal.SIG_DFL:
+                os.kill(os.getpid(), signum)
             return
         # A full pipe drops the byte: a call for this signal is on its way already.
         with contextlib.suppress(OSError):
@@ -91,7 +92,6 @@ class SignalRelay:
         for s, h in self._old.items():
             signal.signal(s, h)
         self._old = {}
-        _RELAYS.discard(self)
         with contextlib.suppress(OSError):
             os.write(self._w, bytes([_STOP]))  # ends the watcher whoever else holds the pipe
         self._thread.join(5.0)
@@ -101,31 +101,9 @@ class SignalRelay:
             with contextlib.suppress(OSError):
                 os.close(self._r)
 
-    def _after_fork_in_child(self) -> None:
-        """The child has no watcher: its signals get the handlers from before the relay
-        (a write to the inherited pipe would reach the parent's watcher)."""
-        for s, h in self._old.items():
-            with contextlib.suppress(ValueError, OSError):  # forked off the main thread
-                signal.signal(s, h)
-        self._old = {}
-        for fd in (self._r, self._w):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
 
 #: A byte no signal number is: restore()'s word to the watcher.
 _STOP = 0
-#: The relays of this process, for a forked child to undo.
-_RELAYS: weakref.WeakSet[SignalRelay] = weakref.WeakSet()
-
-
-def _relays_after_fork() -> None:
-    for r in list(_RELAYS):
-        r._after_fork_in_child()
-    _RELAYS.clear()
-
-
-os.register_at_fork(after_in_child=_relays_after_fork)
 
 
 def stop_on_signals(stop: threading.Event, signals: Iterable[int] = STOP_SIGNALS) -> SignalRelay:
