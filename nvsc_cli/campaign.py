@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -35,6 +36,14 @@ def register(cli: click.Group) -> None:
           nvsc campaign soak --minutes 10 --transport can
           nvsc campaign faults --only kills
         """
+        from nvsc.errors import ConfigError
+        from scenarios.loader import nvsc_env
+
+        # Its runs are the campaign's own scenarios (a report's figures are of those): a
+        # setting from the environment would be ignored, so it is refused.
+        for name, _ in nvsc_env(os.environ):
+            raise ConfigError(name, "", "a campaign runs its own scenarios and reads no NVSC_* "
+                              "setting: unset it")  # fmt: skip
 
     @campaign.command()
     @click.option("--minutes", type=FiniteFloat(0.1, 24 * 60), default=10.0,
@@ -179,17 +188,25 @@ def _register_tune(cli: click.Group) -> None:
         from nvsc.errors import ConfigError
         from nvsc_cli.progress import progress_bar
         from scenarios import load_scenario
+        from scenarios.loader import env_sets, nvsc_env
 
         seed_list = parse_seeds(seeds)
         check_output_file("--study", study)
         check_output_file("--report", report)
         check_distinct_outputs(("--study", study), ("--report", report))
-        load_scenario("paper-dos", list(sets), env={})  # a bad --set fails here, in one line
-        for item in sets:  # each trial sets the tuned gains: a --set of one would be dropped
+        load_scenario("paper-dos", list(sets))  # a bad --set or NVSC_* fails here, in one line
+        env = dict(nvsc_env(os.environ))
+        for src, item in [*zip(env, env_sets(env), strict=True), *(("--set", x) for x in sets)]:
+            # Each trial sets the tuned gains and its seed: an override of one would be dropped.
             key = item.partition("=")[0].strip()
             if key.startswith("controller.") and key.split(".")[1] in SPACE:
-                raise ConfigError("--set", key, "a tuned gain: each trial draws it (tuned: "
+                raise ConfigError(src, key, "a tuned gain: each trial draws it (tuned: "
                                   f"{', '.join(SPACE)})")  # fmt: skip
+            if key == "scenario.seed":
+                raise ConfigError(src, key, "a trial's seeds are --seeds")
+        # The trials load their scenarios with env={}: the variables go with them as
+        # overrides (and into the report's command).
+        sets = (*env_sets(env), *sets)
         cfg = TuneConfig(Path(study), trials, seed_list, sets, sampler, pruner, sampler_seed,
                          jobs)  # fmt: skip
         t0 = time.perf_counter()

@@ -358,9 +358,18 @@ def register(cli: click.Group) -> None:
         from nvsc.logtools import replay_frames, wire_ids
         from nvsc.mcaplog import read_metadata
         from nvsc.replay import replay as do_replay
-        from nvsc_cli.main import check_zenoh_endpoints
+        from nvsc_cli.main import check_zenoh_endpoints, refuse_given
         from transport.base import open_transport
 
+        if transport == "can":
+            refuse_given(("zenoh_listen", "zenoh_connect", "prefix"),
+                         "with --transport can (a zenoh option)")  # fmt: skip
+            if can_interface != "udp_multicast":
+                refuse_given(("can_port",), f"with --can-interface {can_interface} (only "
+                             "udp_multicast has ports)")  # fmt: skip
+        else:
+            refuse_given(("can_interface", "can_channel", "can_port"),
+                         "with --transport zenoh (a CAN option)")  # fmt: skip
         if transport == "zenoh":
             check_zenoh_endpoints(zenoh_connect, zenoh_listen)
             if not re.fullmatch(r"[^/*$?#]+(/[^/*$?#]+)*", prefix):
@@ -411,8 +420,11 @@ def register(cli: click.Group) -> None:
             _dump_json(body)
         else:
             e = rep.error_us
-            click.echo(f"{rep.frames} frames in {rep.wall_s:.2f} s ({rep.loops} loop(s)); timing "
-                       f"error p50 {e['p50']} us, p99 {e['p99']} us, max {e['max']} us")  # fmt: skip
+            timing = ("sent as fast as possible (--ignore-timestamps)" if e["p50"] is None
+                      else f"timing error p50 {e['p50']} us, p99 {e['p99']} us, max "
+                      f"{e['max']} us")  # fmt: skip
+            click.echo(f"{rep.frames} frames in {rep.wall_s:.2f} s ({rep.loops} loop(s)); "
+                       f"{timing}")  # fmt: skip
 
     @cli.command()
     @click.argument("paths", nargs=-1, required=True, type=LOG)

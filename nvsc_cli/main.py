@@ -98,6 +98,32 @@ class FiniteFloat(click.FloatRange):
 # Checks of options that would otherwise fail late: after the work, or in node processes.
 
 
+def note_bus_only(sc: Any) -> None:
+    """Say on stderr that a simulation leaves out the scenario's ``[[faults]]`` and
+    ``[[kills]]`` (the bus proxy and the supervisor make them; the simulation models drops
+    alone), rather than ignore them without a word."""
+    parts = [f"[[{name}]] ({len(getattr(sc, name))})" for name in ("faults", "kills")
+             if getattr(sc, name)]  # fmt: skip
+    if parts:
+        click.echo(f"nvsc: warning: {' and '.join(parts)} act in bus runs only (nvsc run); "
+                   "this simulation leaves them out", err=True)  # fmt: skip
+
+
+def refuse_given(names: Iterable[str], why: str) -> None:
+    """Refuse the first of the current command's options ``names`` the user gave (on the
+    command line or through its environment variable): this invocation would not read it.
+    ``why`` ends the one-line error."""
+    from click.core import ParameterSource
+
+    ctx = click.get_current_context()
+    for name in names:
+        if ctx.get_parameter_source(name) in (ParameterSource.COMMANDLINE,
+                                             ParameterSource.ENVIRONMENT):  # fmt: skip
+            opt = next(p for p in ctx.command.params if p.name == name)
+            flag = max(opt.opts, key=len)
+            raise ConfigError(flag, "", f"not read {why}")
+
+
 def check_output_file(option: str, path: str | None, inputs: Sequence[str] = ()) -> None:
     """Refuse an output file whose directory cannot be written (checked by creating and
     removing a temporary file there), or that is one of the command's ``inputs`` (writing
@@ -417,6 +443,7 @@ def simulate(
     check_output_file("--output", output, [scenario])
     sc = load_scenario(scenario, sets, seed)
     setup = build_setup(sc)
+    note_bus_only(sc)
     res = run(setup, internals=bool(output), histories=bool(output))
     m = result_metrics(res)
     if output:

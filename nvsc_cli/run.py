@@ -119,6 +119,29 @@ def bus_kwargs_options(
     return can_port, can_bitrate, rest
 
 
+#: Options of one transport that the other does not read (``nvsc run``, ``nvsc node``).
+CAN_OPTIONS = ("can_interface", "can_channel", "can_port", "can_bitrate", "bus_kwargs")
+ZENOH_OPTIONS = ("zenoh_connect", "zenoh_listen", "zenoh_mode", "zenoh_config", "zenoh_prefix")
+
+
+def refuse_other_transport(transport: str) -> None:
+    """A CAN option given with ``--transport zenoh``, or a zenoh one with CAN: an error (each
+    would be ignored)."""
+    from nvsc_cli.main import refuse_given
+
+    if transport == "can":
+        refuse_given(ZENOH_OPTIONS, "with --transport can (a zenoh option)")
+    else:
+        refuse_given(CAN_OPTIONS, "with --transport zenoh (a CAN option)")
+
+
+def check_bitrate(can_interface: str, can_bitrate: int | None) -> None:
+    """A bitrate for an interface without one (it would be ignored)."""
+    if can_bitrate is not None and can_interface in ("udp_multicast", "virtual"):
+        raise ConfigError("--can-bitrate", "", f"{can_interface} has no bitrate (it sets a "
+                          "real bus's; loads are reported against 500 kbit/s)")  # fmt: skip
+
+
 def make_bus(
     transport: str,
     can_interface: str,
@@ -338,6 +361,17 @@ def register(cli: click.Group) -> None:
         )
         from scenarios import dump_toml, load_scenario
 
+        refuse_other_transport(transport)
+        if (
+            transport == "can"
+            and can_interface == "virtual"
+            and placement not in ("auto", "single")
+        ):
+            raise ConfigError("--placement", "", f"{placement}: python-can's virtual bus reaches "
+                              "only its own process, so every node runs in this one (single)")  # fmt: skip
+        can_port, can_bitrate, extra = bus_kwargs_options(bus_kwargs, can_interface, can_port,
+                                                          can_bitrate)  # fmt: skip
+        check_bitrate(can_interface, can_bitrate)
         if not (can_interface == "virtual" and transport == "can") and not remote.strip():
             # (With --remote, the supervisor starts one only if some node is local.)
             from nvsc.runtime.forkserver import warm_parent
@@ -346,8 +380,6 @@ def register(cli: click.Group) -> None:
             warm_parent(node_env())  # it imports and warms while this process sets up
         sc = load_scenario(scenario, sets, seed)
         setup = build_setup(sc)
-        can_port, can_bitrate, extra = bus_kwargs_options(bus_kwargs, can_interface, can_port,
-                                                          can_bitrate)  # fmt: skip
         bus = make_bus(transport, can_interface, can_channel, can_bitrate,
                        zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config, can_port, extra)  # fmt: skip
         if zenoh_prefix:
@@ -639,8 +671,10 @@ def register(cli: click.Group) -> None:
                 raise ConfigError("--can-interface", "", "python-can's virtual bus reaches "
                                   "only its own process: a node started alone hears no run "
                                   "(udp_multicast, socketcan or zenoh)")  # fmt: skip
+            refuse_other_transport(transport)
             can_port, can_bitrate, extra = bus_kwargs_options(bus_kwargs, can_interface,
                                                               can_port, can_bitrate)  # fmt: skip
+            check_bitrate(can_interface, can_bitrate)
             if can_port is None and transport == "can" and can_interface == "udp_multicast":
                 raise ConfigError("--can-port", "", "a udp_multicast node needs the run's "
                                   "ports (nvsc run prints them)")  # fmt: skip

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,17 @@ def _sweep_file(path: Path) -> dict[str, Any] | None:
                           f"unknown key (known: {', '.join(sorted(known))})")  # fmt: skip
     _check_types(path, sw)
     return sw
+
+
+def _beside(sweep_file: Path, scenario: str) -> str:
+    """A sweep file's scenario: a built-in name, or a path relative to the sweep file (as a
+    scenario's ``bus.dbc`` is to the scenario)."""
+    from scenarios.loader import SCENARIOS
+
+    if scenario in SCENARIOS:
+        return scenario
+    p = Path(scenario).expanduser()
+    return str(p if p.is_absolute() else sweep_file.parent / p)
 
 
 def _num(v: Any) -> bool:
@@ -176,18 +188,20 @@ def register(cli: click.Group) -> None:
         )
         from nvsc.errors import ConfigError
         from nvsc_cli.progress import progress_bar
+        from scenarios.loader import nvsc_env
 
         check_output_file("--output", output, scenarios)
         spec = _sweep_file(Path(scenarios[0])) if len(scenarios) == 1 else None
         sample_seed = 0
         if spec is not None:
             # the scenarios it names are inputs too: -o must not be one of them
-            check_output_file("--output", output, (*scenarios, *spec["scenarios"]))
+            named = tuple(_beside(Path(scenarios[0]), x) for x in spec["scenarios"])
+            check_output_file("--output", output, (*scenarios, *named))
             sample_seed = spec.get("sample_seed", 0)
             grid_items = [f"{k}={','.join(map(_toml, v))}" for k, v in spec.get("grid", {}).items()]
             rnd_items = [f"{k}={lo}:{hi}" for k, (lo, hi) in spec.get("random", {}).items()]
             grids, randoms = (*grid_items, *grids), (*rnd_items, *randoms)
-            scenarios = tuple(spec.get("scenarios", ()))
+            scenarios = named
             samples = samples or spec.get("samples")
             raw = spec.get("seeds")
             if isinstance(raw, int):
@@ -201,8 +215,14 @@ def register(cli: click.Group) -> None:
             raise ConfigError("--samples", "", "only with --random")
         sw = Sweep(tuple(scenarios), parse_grid(grids), rnd, samples or 0,
                    parse_seeds(seeds) if seeds is not None else (0,), tuple(sets),
-                   sample_seed=sample_seed)  # fmt: skip
+                   sample_seed=sample_seed, env=nvsc_env(os.environ))  # fmt: skip
         out = Path(output)
+        if not as_json:
+            from nvsc_cli.main import note_bus_only
+            from scenarios import load_scenario
+
+            for name in sw.scenarios:  # ([[faults]] and [[kills]] are not in its runs)
+                note_bus_only(load_scenario(name, sw.sets, env=dict(sw.env)))
         previous = read_rows(out) if resume and out.exists() else None
         with progress_bar("sweep", "runs") as bar:
             res = run_sweep(sw, executor, jobs, address, previous,

@@ -23,7 +23,15 @@ products of settings overflow. A scenario file must be a regular file of at most
 whose run would not fit in this machine's free memory is refused with the estimate, naming
 the key to change (`scenario.duration_s`, `platoon.n_followers`, a DoS period); relations
 the ranges cannot say are checked too (a leader profile that reverses, a braking profile
-at 0 m/s^2, an explicit matrix of the wrong shape, attack windows past the longest run).
+at 0 m/s^2, an explicit matrix of the wrong shape, attack windows past the longest run,
+overlapping leader segments, a `windows` schedule without a window).
+
+Some keys are read by one kind of their section only (marked "read only with" below: a
+`windows` schedule's `windows`, a `sinusoidal` leader's `period_s`, an `explicit`
+topology's `matrix`, a `delay` fault's `delay_s`). Such a key given a value other than its
+default with another kind is an error, since it would be ignored (`start_s` and `end_s` of a
+`windows` schedule, say: its windows are the attack). `[[faults]]` and `[[kills]]` act in bus
+runs only; `nvsc simulate` and `nvsc sweep` say so on stderr when a scenario has them.
 
 Precedence, highest first: `--set dotted.key=value` and `--seed N` on the command line, then
 `NVSC_*` environment variables (`NVSC_SEED`, or the dotted key upper-cased with `__` between
@@ -32,6 +40,8 @@ name is an error, so that `NVSC_CONTROLLER_PSI` is not ignored), then the file, 
 the defaults (an empty scenario file is an error, not the defaults). Values of `--set`
 and of the variables are TOML (`[1, 2, 3]`, `true`, `0.5`);
 a bare word is a string. Array elements are addressed by index (`dos.links.0.duty_max`).
+`nvsc sweep` carries the `NVSC_*` variables of its shell to every run, on any executor
+(`NVSC_SEED` is refused there: a row's seed is its `--seeds` value).
 
 `nvsc scenarios show NAME` prints the resolved scenario (every key explicit, the gain preset
 applied); that output loads back unchanged.
@@ -71,6 +81,8 @@ def render_markdown() -> str:
                 rng.append(f"{'>' if meta.get('lo_open') else '>='} {meta['lo']:g}")
             if meta.get("hi") is not None:
                 rng.append(f"<= {meta['hi']:g}")
+            if meta.get("when"):
+                rng.append(_when(meta["when"]))
             extra = f" ({'; '.join(rng)})" if rng else ""
             shown = "preset" if default is None else f"`{default!r}`".replace("'", '"')
             out.append(f"| `{f.name}.{key}` | `{tp}` | {shown} | {doc}{extra} |")
@@ -81,9 +93,15 @@ def render_markdown() -> str:
         out += [f"### `{name}.N`", "", (cls.__doc__ or "").strip(), ""]
         out += ["| key | default | meaning |", "| --- | --- | --- |"]
         for key, default, meta in iter_fields(cls):
-            out.append(f"| `{key}` | `{default!r}` | {meta.get('doc', '')} |".replace("'", '"'))
+            doc = meta.get("doc", "") + (f" ({_when(meta['when'])})" if meta.get("when") else "")
+            out.append(f"| `{key}` | `{default!r}` | {doc} |".replace("'", '"'))
         out.append("")
     return "\n".join(out).rstrip() + "\n"
+
+
+def _when(when: tuple[str, tuple[str, ...]]) -> str:
+    sibling, values = when
+    return f"read only with `{sibling}` = " + " or ".join(f"`{v}`" for v in values)
 
 
 if __name__ == "__main__":

@@ -120,11 +120,27 @@ def _env_overrides(env: Mapping[str, str]) -> list[tuple[str, Any, str]]:
     return out
 
 
+def env_sets(env: Mapping[str, str]) -> tuple[str, ...]:
+    """The ``NVSC_*`` settings of ``env`` as ``KEY=VALUE`` overrides: what runs in other
+    processes (a sweep's workers, which load with ``env={}``) apply in their place, in
+    front of the ``--set`` ones (which take precedence). Each is checked as it is read."""
+    out = []
+    for key, _, name in _env_overrides(env):
+        out.append(f"{key}={env[name]}")
+    return tuple(out)
+
+
+def nvsc_env(env: Mapping[str, str]) -> tuple[tuple[str, str], ...]:
+    """The ``NVSC_*`` variables of ``env``, sorted (what a sweep carries to its workers)."""
+    return tuple(sorted((k, v) for k, v in env.items() if k.startswith(ENV_PREFIX)))
+
+
 def load_scenario(
     name_or_path: str | Path,
     sets: Sequence[str] = (),
     seed: int | None = None,
     env: Mapping[str, str] | None = None,
+    labelled: Sequence[tuple[str, str]] = (),
 ) -> Scenario:
     """Resolve a scenario from its name or path, the environment and CLI overrides.
 
@@ -138,6 +154,9 @@ def load_scenario(
         Replaces ``scenario.seed`` (highest precedence).
     env
         Environment to read ``NVSC_*`` from; ``os.environ`` by default.
+    labelled
+        ``(source, "dotted.key=value")`` overrides after ``sets``, each blamed on its own
+        source in an error (a sweep's ``--grid`` and ``--random`` values).
     """
     key = str(name_or_path)
     if key in SCENARIOS:
@@ -154,13 +173,13 @@ def load_scenario(
     for k, v, s in _env_overrides(os.environ if env is None else env):
         _set_path(data, k, v, s)
         sources[k] = s
-    for item in sets:
+    for src_i, item in [*(("--set", x) for x in sets), *labelled]:
         if "=" not in item:
-            raise ConfigError("--set", item, "expected dotted.key=value")
+            raise ConfigError(src_i, item, "expected dotted.key=value")
         k, _, v = item.partition("=")
         k = k.strip()
-        _set_path(data, k, parse_value(v.strip(), "--set", k), "--set")
-        sources[k] = "--set"
+        _set_path(data, k, parse_value(v.strip(), src_i, k), src_i)
+        sources[k] = src_i
     if seed is not None:
         _set_path(data, "scenario.seed", seed, "--seed")
         sources["scenario.seed"] = "--seed"
@@ -318,6 +337,15 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
     for i, row in enumerate(sc.leader.segments):
         if len(row) != 3 or not row[0] < row[1]:
             raise err(f"leader.segments.{i}", "expected [t_start_s, t_end_s, accel_mps2]")
+    if sc.leader.profile == "piecewise":
+        if not sc.leader.segments:
+            raise err("leader.segments", "leader.profile = 'piecewise' needs at least one "
+                      "segment ('constant' is the profile without any)", "leader.profile")  # fmt: skip
+        segs = sorted((r[0], r[1], i) for i, r in enumerate(sc.leader.segments))
+        for (_, e0, i0), (s1, _, i1) in itertools.pairwise(segs):
+            if s1 < e0:  # the profile would add their accelerations: say so instead
+                raise err(f"leader.segments.{i1}", f"overlaps segment {i0} (from {s1:g} s, "
+                          f"before its end at {e0:g} s)")  # fmt: skip
     if (
         sc.leader.profile in ("emergency-braking", "accel-cruise-brake")
         and sc.leader.decel_mps2 <= 0
@@ -417,6 +445,9 @@ def _check_schedule(link: DosLinkCfg, key: str, err: Callable[..., ConfigError],
     if link.start_s >= link.end_s:  # no time is left to attack in
         raise err(f"{key}.start_s", f"start_s ({link.start_s:g} s) must be before end_s "
                   f"({link.end_s:g} s)", f"{key}.end_s")  # fmt: skip
+    if link.schedule == "windows" and not link.windows:
+        raise err(f"{key}.windows", "schedule = 'windows' needs at least one window (without "
+                  "one the link is never attacked)", f"{key}.schedule")  # fmt: skip
     t_max = _bounds(ScenarioMeta, "duration_s")[1]
     for j, w in enumerate(link.windows):
         if len(w) != 2 or not 0 <= w[0] < w[1] <= t_max:

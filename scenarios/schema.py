@@ -31,9 +31,15 @@ def fld(
     hi: float | None = None,
     lo_open: bool = False,
     choices: tuple[str, ...] | None = None,
+    when: tuple[str, tuple[str, ...]] | None = None,
 ) -> Any:
-    """A dataclass field with its documentation and bounds (inclusive unless ``lo_open``)."""
-    meta = {"doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices}
+    """A dataclass field with its documentation and bounds (inclusive unless ``lo_open``).
+
+    ``when = (sibling, values)``: the key is read only while the sibling key has one of
+    ``values``; a value other than its default given with any other is an error (it would be
+    ignored without a word).
+    """
+    meta = {"doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "when": when}
     if isinstance(default, list | dict):
         return field(default_factory=lambda: type(default)(default), metadata=meta)
     if dataclasses.is_dataclass(default):
@@ -116,14 +122,23 @@ class LeaderCfg:
     initial_speed_mps: float = fld(20.0, "leader speed at t = 0 (m/s)", lo=0.0, hi=100.0)
     tau_s: float = fld(0.1, "leader drivetrain constant tau_0 (s)", lo=1e-3, hi=10.0)
     tau_a_s: float = fld(0.05, "reference-tracking lag tau_a (s)", lo=1e-3, hi=10.0)
-    accel_mps2: float = fld(1.0, "accel-cruise-brake: acceleration (m/s^2)", lo=0.0, hi=20.0)
-    decel_mps2: float = fld(2.0, "braking profiles: deceleration (m/s^2)", lo=0.0, hi=20.0)
-    ramp_s: float = fld(1.0, "raised-cosine edge of acceleration steps (s)", lo=0.0, hi=60.0)
-    amplitude_mps2: float = fld(1.0, "sinusoidal: amplitude (m/s^2)", lo=0.0, hi=20.0)
-    period_s: float = fld(10.0, "sinusoidal: period (s)", lo=0.0, lo_open=True, hi=1e4)
-    start_s: float = fld(2.0, "sinusoidal: start (s)", lo=0.0)
-    brake_time_s: float = fld(10.0, "emergency-braking: brake onset (s)", lo=0.0)
-    segments: list[list[float]] = fld([], "piecewise: [[t_start_s, t_end_s, accel_mps2], ...]")
+    accel_mps2: float = fld(1.0, "accel-cruise-brake: acceleration (m/s^2)", lo=0.0, hi=20.0,
+                            when=("profile", ("accel-cruise-brake",)))  # fmt: skip
+    decel_mps2: float = fld(2.0, "braking profiles: deceleration (m/s^2)", lo=0.0, hi=20.0,
+                            when=("profile", ("accel-cruise-brake", "emergency-braking")))  # fmt: skip
+    ramp_s: float = fld(1.0, "raised-cosine edge of acceleration steps (s)", lo=0.0, hi=60.0,
+                        when=("profile", ("accel-cruise-brake", "emergency-braking",
+                                          "piecewise")))  # fmt: skip
+    amplitude_mps2: float = fld(1.0, "sinusoidal: amplitude (m/s^2)", lo=0.0, hi=20.0,
+                                when=("profile", ("sinusoidal",)))  # fmt: skip
+    period_s: float = fld(10.0, "sinusoidal: period (s)", lo=0.0, lo_open=True, hi=1e4,
+                          when=("profile", ("sinusoidal",)))  # fmt: skip
+    start_s: float = fld(2.0, "sinusoidal: start (s)", lo=0.0, when=("profile", ("sinusoidal",)))
+    brake_time_s: float = fld(10.0, "emergency-braking: brake onset (s)", lo=0.0,
+                              when=("profile", ("emergency-braking",)))  # fmt: skip
+    segments: list[list[float]] = fld([], "piecewise: [[t_start_s, t_end_s, accel_mps2], ...] "
+                                      "(at least one; they may not overlap)",
+                                      when=("profile", ("piecewise",)))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -131,7 +146,8 @@ class TopologyCfg:
     """``[topology]``: the communication graph (SPEC 3)."""
 
     kind: str = fld("LPF", "graph", choices=("LPF", "PF", "BD", "BDL", "TPF", "TPLF", "explicit"))
-    matrix: list[list[float]] = fld([], "explicit: (N+1)x(N+1) adjacency, leader first")
+    matrix: list[list[float]] = fld([], "explicit: (N+1)x(N+1) adjacency, leader first",
+                                    when=("kind", ("explicit",)))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -270,6 +286,11 @@ class PlantCfg:
     fallback: FallbackCfgT = fld(FallbackCfgT(), "the fallback ACC")
 
 
+_PERIODIC = ("schedule", ("periodic-random-duty",))
+_RANDOM = ("schedule", ("random",))
+_DRAWN = ("schedule", ("periodic-random-duty", "random"))
+
+
 @dataclass(frozen=True)
 class DosLinkCfg:
     """``[[dos.links]]``: the schedule of one attacked link."""
@@ -285,23 +306,30 @@ class DosLinkCfg:
         "periodic-random-duty", "schedule type",
         choices=("windows", "periodic-random-duty", "random"),
     )  # fmt: skip
-    windows: list[list[float]] = fld([], "windows: [[start_s, end_s], ...]")
-    period_s: float = fld(2.0, "periodic: period (s)", lo=0.0, lo_open=True)
-    duty_min: float = fld(0.05, "periodic: smallest duty cycle", lo=0.0, hi=1.0)
-    duty_max: float = fld(0.6, "periodic: largest duty cycle", lo=0.0, hi=1.0)
-    start_s: float = fld(2.0, "first possible attack (s)", lo=0.0)
-    end_s: float = fld(1e9, "no attack from this time on (s)", lo=0.0)
+    windows: list[list[float]] = fld([], "windows: [[start_s, end_s], ...] (at least one)",
+                                     when=("schedule", ("windows",)))  # fmt: skip
+    period_s: float = fld(2.0, "periodic: period (s)", lo=0.0, lo_open=True, when=_PERIODIC)
+    duty_min: float = fld(0.05, "periodic: smallest duty cycle", lo=0.0, hi=1.0, when=_PERIODIC)
+    duty_max: float = fld(0.6, "periodic: largest duty cycle", lo=0.0, hi=1.0, when=_PERIODIC)
+    start_s: float = fld(2.0, "periodic, random: first possible attack (s)", lo=0.0,
+                         when=_DRAWN)  # fmt: skip
+    end_s: float = fld(1e9, "periodic, random: no attack from this time on (s)", lo=0.0,
+                       when=_DRAWN)  # fmt: skip
     receiver: int = fld(
         0, "state links: the controller that does not hear them (1-based); 0 = every "
         "controller (simulation only)", lo=0,
     )  # fmt: skip
-    mean_off_s: float = fld(2.0, "random: mean off time (s)", lo=0.0, lo_open=True)
-    off_min_s: float = fld(0.0, "random: shortest off time (s)", lo=0.0)
-    on_min_s: float = fld(0.1, "random: shortest attack (s)", lo=0.0)
-    on_max_s: float = fld(1.2, "random: longest attack (s)", lo=0.0)
+    mean_off_s: float = fld(2.0, "random: mean off time (s)", lo=0.0, lo_open=True, when=_RANDOM)
+    off_min_s: float = fld(0.0, "random: shortest off time (s)", lo=0.0, when=_RANDOM)
+    on_min_s: float = fld(0.1, "random: shortest attack (s)", lo=0.0, when=_RANDOM)
+    on_max_s: float = fld(1.2, "random: longest attack (s)", lo=0.0, when=_RANDOM)
 
 
 FAULT_MODES = ("delay", "duplicate", "reorder", "corrupt", "replay", "forge", "flood")
+
+
+def _mode(mode: str) -> tuple[str, tuple[str, ...]]:
+    return ("mode", (mode,))
 
 
 @dataclass(frozen=True)
@@ -312,17 +340,19 @@ class FaultCfg(DosLinkCfg):
 
     mode: str = fld("corrupt", "what the proxy does to each frame in a window",
                     choices=FAULT_MODES)  # fmt: skip
-    delay_s: float = fld(0.005, "delay: fixed delay (s)", lo=0.0, hi=10.0)
-    jitter_s: float = fld(0.0, "delay: uniform extra delay up to this (s)", lo=0.0, hi=10.0)
-    copies: int = fld(2, "duplicate: copies forwarded", lo=2, hi=100)
-    bit_flips: int = fld(1, "corrupt: bits flipped per frame", lo=1, hi=64)
-    replay_age_s: float = fld(0.5, "replay: age of the re-sent frame (s)", lo=0.0, hi=600.0)
+    delay_s: float = fld(0.005, "delay: fixed delay (s)", lo=0.0, hi=10.0, when=_mode("delay"))
+    jitter_s: float = fld(0.0, "delay: uniform extra delay up to this (s)", lo=0.0, hi=10.0,
+                          when=_mode("delay"))  # fmt: skip
+    copies: int = fld(2, "duplicate: copies forwarded", lo=2, hi=100, when=_mode("duplicate"))
+    bit_flips: int = fld(1, "corrupt: bits flipped per frame", lo=1, hi=64, when=_mode("corrupt"))
+    replay_age_s: float = fld(0.5, "replay: age of the re-sent frame (s)", lo=0.0, hi=600.0,
+                              when=_mode("replay"))  # fmt: skip
     forge: str = fld("counter", "forge: a valid CRC with a wrong counter, a CRC for another "
                      "vehicle's data ID, or a frame valid for E2E (CRC, counter, sequence) sent "
                      "ahead of the genuine one, which only the MAC can reject",
-                     choices=("counter", "data_id", "valid"))  # fmt: skip
+                     choices=("counter", "data_id", "valid"), when=_mode("forge"))  # fmt: skip
     flood_frames: int = fld(20, "flood: junk frames (id 0x001) sent per forwarded frame",
-                            lo=1, hi=1000)  # fmt: skip
+                            lo=1, hi=1000, when=_mode("flood"))  # fmt: skip
 
 
 KILL_ROLES = ("leader", "plant", "controller", "proxy", "logger")
@@ -513,7 +543,29 @@ def build(cls: type, data: Any, sources: Sources, prefix: str = "", default_src:
         kwargs[f.name] = _convert(
             hints[f.name], data[f.name], f.metadata, sources, key, default_src
         )
-    return cls(**kwargs)
+    obj = cls(**kwargs)
+    for f in dataclasses.fields(cls):
+        when = f.metadata.get("when")
+        if when is None or f.name not in kwargs:
+            continue
+        sibling, values = when
+        if getattr(obj, sibling) in values or kwargs[f.name] == _default_of(f):
+            continue
+        key = f"{prefix}.{f.name}" if prefix else f.name
+        sib = f"{prefix}.{sibling}" if prefix else sibling
+        # Blamed on what was overridden: the key, else the sibling that made it unread.
+        src_of = _source(sources, key, "") or _source(sources, sib, default_src)
+        only = ", ".join(repr(v) for v in values)
+        raise ConfigError(src_of, key,
+                          f"not read with {sibling} = {getattr(obj, sibling)!r} (only with "
+                          f"{only}): it would be ignored")  # fmt: skip
+    return obj
+
+
+def _default_of(f: dataclasses.Field[Any]) -> Any:
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return f.default
 
 
 #: No number of a scenario is larger (in SI units): beyond it, products and sums of settings
@@ -524,6 +576,15 @@ MAX_MAGNITUDE = 1e9
 def _tname(v: Any) -> str:
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
             list: "an array", dict: "a table"}.get(type(v), type(v).__name__)  # fmt: skip
+
+
+def _shown(v: Any) -> str:
+    """What was given, for an error: its type, and its value where that is short."""
+    if isinstance(v, bool | int | float | str) and len(repr(v)) <= 40:
+        return (
+            f"{_tname(v)} ({v!r})" if not isinstance(v, bool) else f"{_tname(v)} ({str(v).lower()})"
+        )
+    return _tname(v)
 
 
 def _convert(tp: Any, v: Any, meta: Any, sources: Sources, key: str, dsrc: str) -> Any:
@@ -543,16 +604,16 @@ def _convert(tp: Any, v: Any, meta: Any, sources: Sources, key: str, dsrc: str) 
         return [_convert(item, x, {}, sources, f"{key}.{i}", dsrc) for i, x in enumerate(v)]
     if tp is bool:
         if not isinstance(v, bool):
-            raise ConfigError(src, key, f"expected true or false, got {_tname(v)}")
+            raise ConfigError(src, key, f"expected true or false, got {_shown(v)}")
         return v
     if tp is int:
         if isinstance(v, bool) or not isinstance(v, int):
-            raise ConfigError(src, key, f"expected an integer, got {_tname(v)}")
+            raise ConfigError(src, key, f"expected an integer, got {_shown(v)}")
         _check_range(float(v), meta, src, key)
         return v
     if tp is float:
         if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ConfigError(src, key, f"expected a number, got {_tname(v)}")
+            raise ConfigError(src, key, f"expected a number, got {_shown(v)}")
         try:
             fv = float(v)
         except OverflowError:  # an integer beyond any float
@@ -566,7 +627,7 @@ def _convert(tp: Any, v: Any, meta: Any, sources: Sources, key: str, dsrc: str) 
         return fv
     if tp is str:
         if not isinstance(v, str):
-            raise ConfigError(src, key, f"expected a string, got {_tname(v)}")
+            raise ConfigError(src, key, f"expected a string, got {_shown(v)}")
         choices = meta.get("choices") if meta else None
         if choices and v not in choices:
             raise ConfigError(src, key, f"must be one of {', '.join(choices)}; got {v!r}")

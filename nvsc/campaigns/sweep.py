@@ -78,6 +78,9 @@ class Sweep:
     cases
         Explicit points, each ``((key, value), ...)``, crossed with the rest: keys varied
         together (a map's axes and the keys they set); a key ``@name`` only labels the row.
+    env
+        The caller's ``NVSC_*`` variables ``(name, value)``: every run reads them as a
+        scenario loaded in the caller's process would (below ``sets``), on any worker.
     """
 
     scenarios: tuple[str, ...]
@@ -88,6 +91,13 @@ class Sweep:
     sets: tuple[str, ...] = ()
     sample_seed: int = 0
     cases: tuple[tuple[tuple[str, Any], ...], ...] = ()
+    env: tuple[tuple[str, str], ...] = ()
+
+    def run_sets(self) -> tuple[str, ...]:
+        """The overrides every run applies: the ``NVSC_*`` ones, then ``sets``."""
+        from scenarios.loader import env_sets
+
+        return (*env_sets(dict(self.env)), *self.sets)
 
     def varied(self) -> list[str]:
         """The varied keys, in column order."""
@@ -117,6 +127,9 @@ class Sweep:
         return out
 
 
+#: The largest seed (``scenario.seed``'s bound).
+MAX_SEED = 2**63 - 1
+
 #: The most seeds a sweep takes (a range a digit too long would fill the memory first).
 MAX_SEEDS = 1_000_000
 
@@ -130,6 +143,8 @@ def parse_seeds(text: str) -> tuple[int, ...]:
             raise ConfigError("--seeds", "", f"expected A-B, N or a comma list, got {text!r}")
         a = int(m.group(1))
         b = int(m.group(2)) if m.group(2) is not None else a
+        if b > MAX_SEED:
+            raise ConfigError("--seeds", "", f"{b} is beyond the largest seed ({MAX_SEED})")
         if len(out) + b - a + 1 > MAX_SEEDS:
             raise ConfigError("--seeds", "", f"{text!r}: more than {MAX_SEEDS:,} seeds")
         out += range(a, b + 1)
@@ -148,6 +163,11 @@ def parse_grid(items: Iterable[str]) -> tuple[tuple[str, tuple[Any, ...]], ...]:
         if not eq or not key.strip() or not raw.strip():
             raise ConfigError("--grid", item, "expected KEY=V1,V2,...")
         vals = tuple(parse_value(v.strip(), "--grid", key.strip()) for v in _split_top(raw))
+        seen = [(isinstance(v, bool), _hashable(v)) for v in vals]  # (true is not 1)
+        twice = next((raw_v for raw_v, h in zip(_split_top(raw), seen, strict=True)
+                      if seen.count(h) > 1), None)  # fmt: skip
+        if twice is not None:  # every run of it would be made twice
+            raise ConfigError("--grid", key.strip(), f"the value {twice.strip()} twice")
         out.append((key.strip(), vals))
     _distinct([k for k, _ in out], "--grid")
     return tuple(out)
@@ -179,13 +199,18 @@ def check_varied(sweep: Sweep) -> None:
     both = next((k for k, _, _ in sweep.random if k in grid), None)
     if both is not None:
         raise ConfigError("--random", both, "also in --grid: vary a key one way")
+    env = {n: ["scenario.seed"] for n, _ in sweep.env if n in ("NVSC_SEED", "NVSC_SCENARIO__SEED")}
     for opt, keys in (("--grid", grid), ("--random", [k for k, _, _ in sweep.random]),
-                      ("--set", [s.partition("=")[0].strip() for s in sweep.sets])):  # fmt: skip
+                      ("--set", [s.partition("=")[0].strip() for s in sweep.sets]),
+                      *env.items()):  # fmt: skip
         if "scenario.seed" in keys:
             raise ConfigError(opt, "scenario.seed", "a sweep's seeds are --seeds (each run's "
                               "seed is its row's)")  # fmt: skip
     if not sweep.scenarios:
         raise ConfigError("scenarios", "", "no scenario to sweep")
+    twice = next((sc for sc in sweep.scenarios if sweep.scenarios.count(sc) > 1), None)
+    if twice is not None:
+        raise ConfigError("SCENARIO", twice, "given twice (each of its runs would be made twice)")
 
 
 def _distinct(keys: list[str], opt: str) -> None:
@@ -219,13 +244,17 @@ def check_points(sweep: Sweep, points: list[Point]) -> None:
     not a failed row an hour in."""
     from scenarios import load_scenario
 
+    src = {k: "--grid" for k, _ in sweep.grid} | {k: "--random" for k, _, _ in sweep.random}
     seen: set[tuple[str, ...]] = set()
     for p in points:
         key = (p.scenario, *p.sets())
         if key in seen:
             continue
         seen.add(key)
-        load_scenario(p.scenario, [*sweep.sets, *p.sets()], p.seed, env={})
+        # Each varied value blamed on the option it came from, in an error.
+        labelled = [(src.get(item.partition("=")[0], "a case of the sweep"), item)
+                    for item in p.sets()]  # fmt: skip
+        load_scenario(p.scenario, sweep.sets, p.seed, env=dict(sweep.env), labelled=labelled)
 
 
 def flatten_metrics(m: dict[str, Any]) -> dict[str, Any]:
@@ -268,15 +297,19 @@ def run_point(point: Point, sets: tuple[str, ...]) -> dict[str, Any]:
     from nvsc.metrics import result_metrics
     from nvsc.setup import build_setup
     from nvsc.sim import simulate
-    from scenarios import dump_toml, load_scenario
+    from scenarios import load_scenario
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {"run": point.index, "scenario": point.scenario, "seed": point.seed,
                            **dict(point.values)}  # fmt: skip
     try:
         sc = load_scenario(point.scenario, [*sets, *point.sets()], point.seed, env={})
-        row["scenario_hash"] = hashlib.sha256(dump_toml(sc).encode()).hexdigest()[:16]
-        row.update(flatten_metrics(result_metrics(simulate(build_setup(sc), histories=False))))
+        row["scenario_hash"] = scenario_hash(sc)
+        m = flatten_metrics(result_metrics(simulate(build_setup(sc), histories=False)))
+        # The point's columns stay its own: the metrics' "scenario" is the scenario's name
+        # (a file's differs from its path, which --resume matches rows by).
+        m["scenario_name"] = m.pop("scenario", None)
+        row.update({k: v for k, v in m.items() if k not in row})
         row["error"] = None
     except NvscError as exc:
         row["error"] = str(exc)
@@ -358,7 +391,7 @@ def run_sweep(
 
     try:
         if todo:
-            out.workers = runner(todo, sweep.sets, jobs, address, done)
+            out.workers = runner(todo, sweep.run_sets(), jobs, address, done)
     except KeyboardInterrupt:
         out.interrupted = True
     finally:
@@ -385,9 +418,40 @@ def _resumable(previous: list[dict[str, Any]], sweep: Sweep,
         raise ConfigError("--resume", "", f"{len(foreign)} of the file's {len(previous)} rows "
                           "are not points of this sweep (another sweep's rows; resuming "
                           "would drop them): name another --output")  # fmt: skip
+    _check_same_runs(previous, sweep, {_point_key(p, sweep): p for p in points})
     # A sweep grown since (more seeds, values) numbers its points anew: a kept row takes
     # its point's number, so no new row lands on it.
     return [{**r, "run": want[_row_key(r, sweep)]} for r in previous]
+
+
+def scenario_hash(sc: Any) -> str:
+    """A row's ``scenario_hash``: of the resolved scenario's TOML."""
+    from scenarios import dump_toml
+
+    return hashlib.sha256(dump_toml(sc).encode()).hexdigest()[:16]
+
+
+def _check_same_runs(previous: list[dict[str, Any]], sweep: Sweep,
+                     points: dict[tuple[Any, ...], Point]) -> None:  # fmt: skip
+    """A kept row must be what its point runs now: a point's key holds only the varied
+    values, so another ``--set``, ``NVSC_*`` variable or scenario file would mix runs of two
+    sweeps in one file. Checked on one row per scenario and varied values (the seed only
+    changes ``scenario.seed``), by the resolved scenario's hash."""
+    from scenarios import load_scenario
+
+    seen: set[tuple[Any, ...]] = set()
+    for r in previous:
+        key = _row_key(r, sweep)
+        if key[:1] + key[2:] in seen or not r.get("scenario_hash"):
+            continue
+        seen.add(key[:1] + key[2:])
+        p = points[key]
+        sc = load_scenario(p.scenario, [*sweep.sets, *p.sets()], p.seed, env=dict(sweep.env))
+        if scenario_hash(sc) != r["scenario_hash"]:
+            raise ConfigError("--resume", "", f"row {r.get('run')} ({p.scenario}, seed "
+                              f"{p.seed}) ran another scenario than this sweep's point (its "
+                              "scenario_hash differs: another --set, NVSC_* variable or "
+                              "scenario file): name another --output")  # fmt: skip
 
 
 def _hashable(v: Any) -> Any:

@@ -237,3 +237,173 @@ def test_a_mac_key_file_others_can_read_is_refused_in_a_simulation_too(tmp_path:
 def test_a_dos_period_shorter_than_a_control_period_is_refused() -> None:
     one_line(invoke("simulate", "paper-dos", "--set", "dos.links.0.period_s=1e-6"),
              "dos.links.0.period_s", "shorter than a control period (0.01 s)")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("sets", "needles"),
+    [
+        # a key one kind of its section reads, given with another kind: it was ignored
+        (('dos.links.0.schedule="windows"', "dos.links.0.windows=[[1,3]]", "dos.links.0.end_s=0"),
+         ("--set", "dos.links.0.end_s", "not read with schedule = 'windows'")),
+        (('dos.links.0.schedule="windows"',),
+         ("dos.links.0.schedule", "needs at least one window")),
+        (("topology.matrix=" + str([[0] * 6] * 6),),
+         ("--set", "topology.matrix", "not read with kind = 'LPF'")),
+        (("leader.brake_time_s=3",), ("leader.brake_time_s", "only with 'emergency-braking'")),
+        (('leader.profile="piecewise"', "leader.segments=[[0,3,1],[1,2,-1]]"),
+         ("leader.segments.1", "overlaps segment 0")),
+        (('leader.profile="piecewise"',), ("leader.profile", "at least one segment")),
+        (('faults=[{vehicle=1, mode="corrupt", schedule="windows", windows=[[1,2]], '
+          "delay_s=0.01}]",), ("faults.0.delay_s", "not read with mode = 'corrupt'")),
+    ],
+)  # fmt: skip
+def test_a_key_its_sections_kind_does_not_read_is_refused(sets, needles) -> None:
+    one_line(invoke("check", "paper-dos", "--no-run", *(a for s in sets for a in ("--set", s))),
+             *needles)  # fmt: skip
+
+
+def test_an_unread_key_is_blamed_on_the_override_that_made_it_unread(tmp_path: Path) -> None:
+    # The file sets a periodic schedule's period; --set makes the schedule windows.
+    f = tmp_path / "s.toml"
+    f.write_text('[[dos.links]]\nschedule = "periodic-random-duty"\nperiod_s = 1.0\n')
+    one_line(invoke("check", str(f), "--no-run", "--set", 'dos.links.0.schedule="windows"',
+                    "--set", "dos.links.0.windows=[[1,2]]"),
+             "--set: dos.links.0.period_s: not read with schedule = 'windows'")  # fmt: skip
+    # A default value of an unread key is no error (a resolved scenario lists every key).
+    r = invoke("check", "paper-dos", "--no-run", "--set", "leader.brake_time_s=10.0")
+    assert r.exit_code == 0, r.output
+
+
+def test_every_resolved_builtin_loads_back() -> None:
+    import tempfile
+
+    from scenarios import SCENARIOS, dump_toml, load_scenario
+
+    for name in SCENARIOS:
+        sc = load_scenario(name, env={})
+        with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as fh:
+            fh.write(dump_toml(sc))
+        assert dump_toml(load_scenario(fh.name, env={})) == dump_toml(sc), name
+        Path(fh.name).unlink()
+
+
+def test_a_simulation_says_it_leaves_out_faults_and_kills() -> None:
+    r = CliRunner().invoke(cli, ["simulate", "paper-dos", *SHORT, "--json", "--set",
+                                 'faults=[{vehicle=1, mode="delay", schedule="windows", '
+                                 "windows=[[0.2,0.8]]}]", "--set",
+                                 'kills=[{node="controller-1", at_s=0.5}]'],
+                           env={"NVSC_SEED": None})  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert ("nvsc: warning: [[faults]] (1) and [[kills]] (1) act in bus runs only"
+            in r.stderr)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (("--can-interface", "virtual", "--placement", "node"),
+         ("--placement", "node", "virtual bus")),
+        (("--can-interface", "virtual", "-b", "1000"), ("--can-bitrate", "virtual has no bitrate")),
+        (("--bus-kwargs", "bitrate=250000"), ("--can-bitrate", "udp_multicast has no bitrate")),
+        (("--zenoh-prefix", "foo"), ("--zenoh-prefix", "not read with --transport can")),
+        (("--zenoh-connect", "tcp/127.0.0.1:7447"), ("--zenoh-connect", "--transport can")),
+        (("--transport", "zenoh", "-c", "ff11::1"), ("--can-channel", "--transport zenoh")),
+        (("--transport", "zenoh", "-i", "virtual"), ("--can-interface", "--transport zenoh")),
+    ],
+)  # fmt: skip
+def test_run_refuses_options_it_would_not_read(args, needles) -> None:
+    # (refused before any node starts: no bus is opened)
+    one_line(invoke("run", "paper-dos", *SHORT, *args), *needles)
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (("-i", "virtual", "--can-port", "5000"), ("--can-port", "only udp_multicast has ports")),
+        (("-i", "virtual", "--zenoh-listen", "tcp/8.8.8.8:7447"),
+         ("--zenoh-listen", "--transport can")),
+        (("--transport", "zenoh", "-c", "ff11::1"), ("--can-channel", "--transport zenoh")),
+    ],
+)  # fmt: skip
+def test_replay_refuses_options_of_another_transport(tmp_path: Path, args, needles) -> None:
+    log = tmp_path / "s.mcap"
+    assert invoke("simulate", "paper-dos", *SHORT, "-o", str(log)).exit_code == 0
+    one_line(invoke("log", "replay", str(log), "--ignore-timestamps", *args), *needles)
+
+
+def test_replay_without_timestamps_says_so_rather_than_none(tmp_path: Path) -> None:
+    log = tmp_path / "s.mcap"
+    assert invoke("simulate", "paper-dos", *SHORT, "-o", str(log)).exit_code == 0
+    r = invoke("log", "replay", str(log), "-i", "virtual", "--ignore-timestamps")
+    assert r.exit_code == 0, r.output
+    assert "sent as fast as possible" in r.output and "None" not in r.output
+
+
+def test_sweep_runs_read_the_nvsc_environment(tmp_path: Path) -> None:
+    from nvsc.campaigns.sweep import read_rows
+
+    out = tmp_path / "e.parquet"
+    base = ("sweep", "paper-dos", *SHORT, "--jobs", "1", "-o", str(out))
+    one_line(invoke(*base, env={"NVSC_CONTROLLER__PSI": "abc"}),
+             "NVSC_CONTROLLER__PSI", "controller.psi", "'abc'")  # fmt: skip
+    one_line(invoke(*base, env={"NVSC_SEED": "7"}), "NVSC_SEED", "--seeds")
+    assert invoke(*base, env={"NVSC_CONTROLLER__PSI": "20"}).exit_code == 0
+    with_env = read_rows(out)[0]
+    r = invoke("simulate", "paper-dos", *SHORT, "--json", env={"NVSC_CONTROLLER__PSI": "20"})
+    import json
+
+    m = json.loads(r.output)
+    assert with_env["max_abs_spacing_error_m.1"] == m["max_abs_spacing_error_m"]["1"]
+    # Resuming without the variable would mix two sweeps' runs in one file.
+    one_line(invoke(*base, "--seeds", "0-1", "--resume"), "--resume", "scenario_hash differs")
+
+
+def test_tune_and_campaigns_read_or_refuse_the_nvsc_environment(tmp_path: Path) -> None:
+    db = str(tmp_path / "t.db")
+    one_line(invoke("tune", "--study", db, "--trials", "1", "--seeds", "0",
+                    env={"NVSC_CONTROLLER__PSI": "3"}), "NVSC_CONTROLLER__PSI", "a tuned gain")  # fmt: skip
+    one_line(invoke("tune", "--study", db, "--trials", "1", "--seeds", "0",
+                    env={"NVSC_SEED": "3"}), "NVSC_SEED", "--seeds")  # fmt: skip
+    one_line(invoke("campaign", "soak", "--minutes", "0.1",
+                    env={"NVSC_PLANT__TIMEOUT_ACTION": "zero"}),
+             "NVSC_PLANT__TIMEOUT_ACTION", "unset it")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (("--seeds", "99999999999999999999"), ("--seeds", "beyond the largest seed")),
+        (("--grid", "controller.psi=10,10"), ("--grid", "controller.psi", "the value 10 twice")),
+        (("--grid", "controller.psi=1,abc"), ("--grid", "controller.psi", "'abc'")),
+        (("--random", "platoon.n_followers=1:3", "--samples", "2"),
+         ("--random", "platoon.n_followers", "expected an integer")),
+    ],
+)  # fmt: skip
+def test_sweep_values_are_blamed_on_their_option(tmp_path: Path, args, needles) -> None:
+    one_line(invoke("sweep", "paper-dos", *args, *SHORT, "-o", str(tmp_path / "o.parquet")),
+             *needles)  # fmt: skip
+
+
+def test_a_sweep_names_each_scenario_once(tmp_path: Path) -> None:
+    one_line(invoke("sweep", "paper-dos", "paper-dos", *SHORT, "-o", str(tmp_path / "o.parquet")),
+             "paper-dos", "given twice")  # fmt: skip
+
+
+def test_a_sweep_files_scenarios_are_beside_it_and_resume_by_path(tmp_path: Path) -> None:
+    from nvsc.campaigns.sweep import read_rows
+
+    d = tmp_path / "sw"
+    d.mkdir()
+    (d / "mine.toml").write_text('[scenario]\nname = "other-name"\nduration_s = 1.0\n'
+                                 "[metrics]\nwindow_s = [0.5, 1.0]\n")  # fmt: skip
+    (d / "s.toml").write_text('[sweep]\nscenarios = ["mine.toml"]\nseeds = "0-1"\n')
+    out = tmp_path / "o.parquet"
+    r = invoke("sweep", str(d / "s.toml"), "--jobs", "1", "-o", str(out))
+    assert r.exit_code == 0, r.output
+    rows = read_rows(out)
+    assert [x["scenario"] for x in rows] == [str(d / "mine.toml")] * 2
+    assert [x["scenario_name"] for x in rows] == ["other-name"] * 2
+    (d / "s.toml").write_text('[sweep]\nscenarios = ["mine.toml"]\nseeds = "0-2"\n')
+    r = invoke("sweep", str(d / "s.toml"), "--jobs", "1", "-o", str(out), "--resume", "--json")
+    assert r.exit_code == 0, r.output
+    assert [x["seed"] for x in read_rows(out)] == [0, 1, 2]
