@@ -30,6 +30,7 @@ from nvsc.metrics import Stream, stream_tick, window_ns
 from nvsc.setup import RunSetup
 from nvsc.tick import ControllerTick, PlantTick, Sums
 from plants import deadline
+from plants.actuation import Actuation, Limits, actuate, radar_measure
 from plants.deadline import DeadlineMonitor
 from plants.disturbance import multisine
 from plants.vehicle import rk4_advance
@@ -235,8 +236,6 @@ def kernel_unsupported(setup: RunSetup) -> str | None:
         return "bus.quantise"
     if setup.state_blocked().any() or setup.state_blocked_for():
         return "attacks on state links"
-    if setup.limits.active or setup.fallback is not None:
-        return "actuator limits or the fallback"
     return None
 
 
@@ -244,7 +243,7 @@ def kernel_unsupported(setup: RunSetup) -> str | None:
 def _run_kernel(
     t_ns, lx, lf0, lead_sub, x, attacked, ptr, cols, vals, delta, varrho, params, st,
     mon, action, substitute, dist, sub_t, plant, h, h_ns, lengths_ahead, lengths_own,
-    a_max, u_max,
+    a_max, u_max, act, radar,
     xs, u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm,
     gap_min, contact_ns, acc, lengths_all, w0, w1, stream,
 ):  # pragma: no cover - jitted  # fmt: skip
@@ -259,6 +258,15 @@ def _run_kernel(
     deadline_ns, last_rx, u_last, last_seq, timed_out, since = mon
     no_rev, tau, k_drag, k_mech, f_roll, gp, gr = plant
     use_dist, amp, omega, phase, namp, nomega, nphase = dist
+    # The plants' limits and fallback (PlantTick.actuate): on, its arguments, its state.
+    act_on, act_tau, act_period_s, act_limits, act_fallback, act_st = act
+    radar_on, line, filled, noise, latency, range_m, gap_noise, rate_noise = radar
+    act_started = False
+    gap_t = np.empty(n)
+    rate_t = np.empty(n)
+    gap_m = np.zeros(n)
+    rate_m = np.zeros(n)
+    seen = np.zeros(n, np.bool_)
     e_all = np.zeros((n + 1, 3))
     nbr_e = np.empty((n, 3))
     nbr_eb = np.empty((n, 3))
@@ -289,6 +297,18 @@ def _run_kernel(
             seqs[i] = k
         deadline.update(t_ns[k], received, u_cmd[kr], seqs, deadline_ns, action, substitute,
                         last_rx, u_last, last_seq, timed_out, since, u_app[kr])  # fmt: skip
+        if act_on:
+            # The range sensor's truth: the vehicle ahead (the leader for the first) now.
+            for i in range(n):
+                ahead = x0 if i == 0 else x[i - 1]
+                gap_t[i] = ahead[0] - lengths_ahead[i] - x[i, 0]
+                rate_t[i] = ahead[1] - x[i, 1]
+            if radar_on:
+                filled = radar_measure(k, gap_t, rate_t, line, filled, noise, latency, range_m,
+                                       gap_noise, rate_noise, gap_m, rate_m, seen)  # fmt: skip
+            actuate(u_app[kr], timed_out, x, gap_m, rate_m, seen, act_tau, act_period_s,
+                    act_limits, act_fallback, act_st, act_started, u_app[kr])  # fmt: skip
+            act_started = True
         for i in range(n):
             hold[k, i] = timed_out[i]
             frozen[kr, i] = st_frozen[i] or predicted[kr, i]
@@ -439,9 +459,9 @@ def simulate(
             float(plant.h_s), int(setup.h_ns), lengths_ahead,
             np.ascontiguousarray(setup.lengths[1 : n + 1]),
             float(mc.diverged_accel_mps2), float(mc.diverged_input_mps2),
-            xs, u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm,
-            gap_min, contact_ns, stream.arrays, setup.lengths, *stream.window_ns,
-            not histories,
+            _act_args(plant, n), _radar_args(plant, n), xs, u_cmd, u_app, hold, frozen,
+            predicted, es, eos, fhat, uhat, u_d, eta_norm, gap_min, contact_ns, stream.arrays,
+            setup.lengths, *stream.window_ns, not histories,
         )  # fmt: skip
         if code:
             last = k_end - 1 if histories else 0
@@ -549,6 +569,28 @@ def simulate(
         diverged=div,
         kernel=use_kernel,
     )
+
+
+def _act_args(plant: PlantTick, n: int) -> tuple[Any, ...]:
+    """The kernel's ``act``: whether the plants have limits or a fallback, and
+    :func:`plants.actuation.actuate`'s arguments (its state updated in place by the run)."""
+    act = plant.act
+    if act is None:
+        z = np.zeros(n)
+        off = Actuation.start(z, 1.0, Limits(), None)
+        return (False, z, 1.0, off.limit_args(), off.fallback_args(), off.arrays())
+    return (True, act.tau, act.period_s, act.limit_args(), act.fallback_args(), act.arrays())
+
+
+def _radar_args(plant: PlantTick, n: int) -> tuple[Any, ...]:
+    """The kernel's ``radar``: whether there is one, and :func:`plants.actuation.radar_measure`'s
+    arguments."""
+    r = plant.radar
+    if r is None:
+        return (False, np.zeros((1, n, 2)), 0, np.zeros((1, n, 2)), 0, 0.0, 0.0, 0.0)
+    c = r.cfg
+    return (True, r.line, r.filled, np.ascontiguousarray(r.noise), c.latency_periods,
+            float(c.range_m), float(c.gap_noise_m), float(c.rate_noise_mps))  # fmt: skip
 
 
 @dataclass

@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 
@@ -134,17 +135,45 @@ class Radar:
         Returns the gap (m), the closing speed ``v_pred - v`` (m/s) and whether a target is
         seen; before the latency line has filled, the oldest truth stands in.
         """
-        slot = k % len(self.line)
-        self.line[slot, :, 0] = gap_m
-        self.line[slot, :, 1] = rate_mps
-        if self.filled == 0:
-            self.line[:] = self.line[slot]
-        self.filled = min(self.filled + 1, len(self.line))
-        old = self.line[(k - self.cfg.latency_periods) % len(self.line)]
-        nz = self.noise[min(k, len(self.noise) - 1)]
-        gap = old[:, 0] + self.cfg.gap_noise_m * nz[:, 0]
-        rate = old[:, 1] + self.cfg.rate_noise_mps * nz[:, 1]
-        return gap, rate, (old[:, 0] <= self.cfg.range_m) & (old[:, 0] > -1e3)
+        n = self.line.shape[1]
+        gap, rate, seen = np.empty(n), np.empty(n), np.empty(n, np.bool_)
+        c = self.cfg
+        self.filled = radar_measure(
+            k, np.asarray(gap_m, np.float64), np.asarray(rate_mps, np.float64), self.line,
+            self.filled, self.noise, c.latency_periods, c.range_m, c.gap_noise_m,
+            c.rate_noise_mps, gap, rate, seen,
+        )  # fmt: skip
+        return gap, rate, seen
+
+
+@njit(cache=True)
+def radar_measure(
+    k, gap_m, rate_mps, line, filled, noise, latency, range_m, gap_noise_m, rate_noise_mps,
+    gap, rate, seen,
+):  # pragma: no cover - jitted  # fmt: skip
+    """:meth:`Radar.measure` on its arrays (``line`` updated in place, the measurements
+    written to ``gap``, ``rate``, ``seen``); returns the new ``filled``. A whole-run kernel
+    calls it directly."""
+    n_line = line.shape[0]
+    n = line.shape[1]
+    slot = k % n_line
+    for i in range(n):
+        line[slot, i, 0] = gap_m[i]
+        line[slot, i, 1] = rate_mps[i]
+    if filled == 0:
+        for j in range(n_line):
+            for i in range(n):
+                line[j, i, 0] = line[slot, i, 0]
+                line[j, i, 1] = line[slot, i, 1]
+    filled = min(filled + 1, n_line)
+    old = (k - latency) % n_line
+    kn = min(k, noise.shape[0] - 1)
+    for i in range(n):
+        g = line[old, i, 0]
+        gap[i] = g + gap_noise_m * noise[kn, i, 0]
+        rate[i] = line[old, i, 1] + rate_noise_mps * noise[kn, i, 1]
+        seen[i] = g <= range_m and g > -1e3
+    return filled
 
 
 def range_truth(
@@ -182,12 +211,19 @@ def acc_accel(
     (``a_pred`` estimated from the radar); without one, speed control to ``v_set``. Clipped
     to the ACC's bounds.
     """
-    follow = cfg.k_gap * (gap_m - cfg.standstill_gap_m - cfg.time_gap_s * v_mps) + (
-        cfg.k_rate * rate_mps + cfg.k_accel * a_pred_mps2
-    )
-    cruise = cfg.k_rate * (v_set_mps - v_mps)
-    a = np.where(seen, np.minimum(follow, cruise), cruise)
-    return np.clip(a, cfg.accel_min_mps2, cfg.accel_max_mps2)
+    p = fallback_params(cfg)
+    out = np.empty(len(gap_m))
+    for i in range(len(out)):
+        out[i] = _acc_one(p, float(gap_m[i]), float(rate_mps[i]), bool(seen[i]),
+                          float(v_mps[i]), float(v_set_mps[i]), float(a_pred_mps2[i]))  # fmt: skip
+    return out
+
+
+def fallback_params(fb: FallbackCfg) -> NDArray[np.float64]:
+    """The fallback's numbers as :func:`actuate` takes them."""
+    return np.array([fb.standstill_gap_m, fb.time_gap_s, fb.k_gap, fb.k_rate,
+                     fb.accel_min_mps2, fb.accel_max_mps2, fb.handback_s, fb.estimator_s,
+                     fb.k_accel, fb.response_s], np.float64)  # fmt: skip
 
 
 @dataclass
@@ -261,48 +297,133 @@ class Actuation:
         radar
             ``(gap, closing speed, seen)`` from :meth:`Radar.measure`, with a fallback.
         """
-        t = self.period_s
-        a = x[:, 2]
-        if self.started:
-            raw = self.u_prev - a - self.tau * (a - self.a_prev) / t
-        else:
-            raw = self.u_prev - a
-        u = np.array(u_monitor, dtype=np.float64, copy=True)
+        if self.fallback is not None and radar is None:
+            raise ValueError("the fallback needs range measurements")
+        n = len(self.tau)
+        gap, rate, seen = radar if radar is not None else (self.u_prev, self.u_prev,
+                                                           np.zeros(n, np.bool_))  # fmt: skip
+        u = np.empty(n)
+        actuate(
+            np.asarray(u_monitor, np.float64), np.asarray(timed_out, np.bool_),
+            np.asarray(x, np.float64), np.asarray(gap, np.float64),
+            np.asarray(rate, np.float64), np.asarray(seen, np.bool_), self.tau, self.period_s,
+            self.limit_args(), self.fallback_args(), self.arrays(), self.started, u,
+        )  # fmt: skip
+        self.started = True
+        return u
+
+    def limit_args(self) -> tuple[bool, float, float, float]:
+        """``(active, lo, hi, jerk)`` of the limits, as :func:`actuate` takes them."""
+        lim = self.limits
+        return (lim.active, float(lim.lo), float(lim.hi), float(lim.jerk))
+
+    def fallback_args(self) -> tuple[bool, NDArray[np.float64]]:
+        """``(on, parameters)`` of the fallback, as :func:`actuate` takes them."""
         fb = self.fallback
-        if fb is not None:
-            alpha = t / (fb.estimator_s + t)
-            self.d_hat = self.d_hat + alpha * (raw - self.d_hat) if self.started else raw
-            now = np.array(timed_out, dtype=np.bool_, copy=True)
-            onset = now & ~self.in_fallback
-            self.v_set[onset] = x[onset, 1]
-            if radar is None:
-                raise ValueError("the fallback needs range measurements")
-            gap, rate, seen = radar
-            if not self.started:
-                self.rate_prev, self.a_pred = rate.copy(), a.copy()
-            a_raw = a + (rate - self.rate_prev) / t
-            self.a_pred = self.a_pred + alpha * (a_raw - self.a_pred)
-            self.rate_prev = rate.copy()
-            a_ff = np.where(seen, self.a_pred, 0.0)
-            a_des = acc_accel(fb, gap, rate, seen, x[:, 1], self.v_set, a_ff)
+        return (False, np.zeros(10)) if fb is None else (True, fallback_params(fb))
+
+    def arrays(self) -> tuple[NDArray[np.float64], ...]:
+        """The state arrays :func:`actuate` updates in place."""
+        return (self.u_prev, self.a_prev, self.d_hat, self.in_fallback, self.offset,
+                self.v_set, self.rate_prev, self.a_pred)  # fmt: skip
+
+
+@njit(cache=True)
+def _nmin(a, b):  # pragma: no cover - jitted
+    # np.minimum: a NaN wins, and of equal values (0 and -0) the second.
+    return a if (a < b or a != a) else b
+
+
+@njit(cache=True)
+def _nmax(a, b):  # pragma: no cover - jitted
+    # np.maximum: a NaN wins, and of equal values the second.
+    return a if (a > b or a != a) else b
+
+
+@njit(cache=True)
+def _clip_to(x, lo, hi):  # pragma: no cover - jitted
+    # np.clip with array bounds (another loop of numpy's): a tie gives the bound.
+    if x != x or lo != lo:
+        return x if x != x else lo
+    y = x if x > lo else lo
+    if hi != hi:
+        return hi
+    return y if y < hi else hi
+
+
+@njit(cache=True)
+def _clip(x, lo, hi):  # pragma: no cover - jitted
+    # np.clip with scalar bounds: a NaN anywhere wins, a tie keeps x, lo > hi gives hi.
+    if x != x or lo != lo:
+        return x if x != x else lo
+    y = lo if lo > x else x
+    if hi != hi:
+        return hi
+    return hi if hi < y else y
+
+
+@njit(cache=True)
+def _acc_one(fp, gap, rate, seen, v, v_set, a_pred):  # pragma: no cover - jitted
+    """:func:`acc_accel` of one vehicle (``fp``: :func:`fallback_params`)."""
+    follow = fp[2] * (gap - fp[0] - fp[1] * v) + (fp[3] * rate + fp[8] * a_pred)
+    cruise = fp[3] * (v_set - v)
+    return _clip(_nmin(follow, cruise) if seen else cruise, fp[4], fp[5])
+
+
+@njit(cache=True)
+def actuate(
+    u_monitor, timed_out, x, gap, rate, seen, tau, period_s, limits, fallback, st, started, out,
+):  # pragma: no cover - jitted  # fmt: skip
+    """:meth:`Actuation.apply` on its arrays: the state ``st`` (:meth:`Actuation.arrays`)
+    updated in place, the applied input written to ``out`` (which may be ``u_monitor``).
+    ``limits`` and ``fallback`` as :meth:`Actuation.limit_args` and
+    :meth:`Actuation.fallback_args`; ``gap``, ``rate``, ``seen`` the radar's (read with a
+    fallback only). The same operations in the same order as the vectorised form this
+    replaced, element by element (equal bit for bit: tests/plants/test_actuation.py). A
+    whole-run kernel calls it directly."""
+    u_prev, a_prev, d_hat, in_fallback, offset, v_set, rate_prev, a_pred = st
+    lim_on, lo, hi, jerk = limits
+    fb_on, fp = fallback
+    t = period_s
+    for i in range(tau.shape[0]):
+        a = x[i, 2]
+        if started:
+            raw = u_prev[i] - a - tau[i] * (a - a_prev[i]) / t
+        else:
+            raw = u_prev[i] - a
+        u = u_monitor[i]
+        if fb_on:
+            handback, est, response = fp[6], fp[7], fp[9]
+            alpha = t / (est + t)
+            d_hat[i] = d_hat[i] + alpha * (raw - d_hat[i]) if started else raw
+            now = timed_out[i]
+            if now and not in_fallback[i]:
+                v_set[i] = x[i, 1]
+            r = rate[i]
+            if not started:
+                rate_prev[i] = r
+                a_pred[i] = a
+            a_raw = a + (r - rate_prev[i]) / t
+            a_pred[i] = a_pred[i] + alpha * (a_raw - a_pred[i])
+            rate_prev[i] = r
+            a_ff = a_pred[i] if seen[i] else 0.0
+            a_des = _acc_one(fp, gap[i], r, seen[i], x[i, 1], v_set[i], a_ff)
             # tau a' + a = u + tau f: with u = d_hat + a + g (a_des - a) the acceleration
             # follows a_des with time constant tau / g. A 0.9 s drivetrain left to follow
             # a_des at its own pace braked 0.5 s too late for an emergency stop 7 m behind.
-            g = np.maximum(1.0, self.tau / fb.response_s) if fb.response_s > 0 else 1.0
-            u = np.where(now, self.d_hat + a + g * (a_des - a), u)
-            switched = now != self.in_fallback
-            if self.started:
-                self.offset[switched] = self.u_prev[switched] - u[switched]
-            self.in_fallback = now
-            u = u + self.offset
-            self.offset *= math.exp(-t / fb.handback_s) if fb.handback_s > 0 else 0.0
-        lim = self.limits
-        if lim.active:
-            u = np.clip(u, lim.lo, lim.hi)
-            if math.isfinite(lim.jerk) and self.started:
-                step = lim.jerk * t
-                u = np.clip(u, self.u_prev - step, self.u_prev + step)
-        self.u_prev = u
-        self.a_prev = a.copy()
-        self.started = True
-        return u
+            g = _nmax(1.0, tau[i] / response) if response > 0 else 1.0
+            if now:
+                u = d_hat[i] + a + g * (a_des - a)
+            if started and now != in_fallback[i]:
+                offset[i] = u_prev[i] - u
+            in_fallback[i] = now
+            u = u + offset[i]
+            offset[i] *= math.exp(-t / handback) if handback > 0 else 0.0
+        if lim_on:
+            u = _clip(u, lo, hi)
+            if math.isfinite(jerk) and started:
+                step = jerk * t
+                u = _clip_to(u, u_prev[i] - step, u_prev[i] + step)
+        u_prev[i] = u
+        a_prev[i] = a
+        out[i] = u

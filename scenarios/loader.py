@@ -290,8 +290,8 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
                 for kk, s in sources.items()
                 if kk == k or kk.startswith(k + ".") or k.startswith(kk + ".")
             ]
-            if hit:
-                return ConfigError(hit[0], k if k != key else key, msg)
+            if hit:  # (named by what was overridden; the message says what is wrong)
+                return ConfigError(hit[0], k, msg if k == key else f"{key} {msg}")
         return ConfigError(src, key, msg)
 
     t = sc.timing
@@ -339,8 +339,8 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
             raise err(f"leader.segments.{i}", "expected [t_start_s, t_end_s, accel_mps2]")
     if sc.leader.profile == "piecewise":
         if not sc.leader.segments:
-            raise err("leader.segments", "leader.profile = 'piecewise' needs at least one "
-                      "segment ('constant' is the profile without any)", "leader.profile")  # fmt: skip
+            raise err("leader.segments", "needs at least one segment with leader.profile = "
+                      "'piecewise' ('constant' is the profile without any)", "leader.profile")  # fmt: skip
         segs = sorted((r[0], r[1], i) for i, r in enumerate(sc.leader.segments))
         for (_, e0, i0), (s1, _, i1) in itertools.pairwise(segs):
             if s1 < e0:  # the profile would add their accelerations: say so instead
@@ -391,7 +391,7 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
         last = b[1] if b else kill.at_s
         if last >= sc.scenario.duration_s:
             raise err(f"kills.{i}", f"after the run's end (scenario.duration_s = "
-                      f"{sc.scenario.duration_s:g})")  # fmt: skip
+                      f"{sc.scenario.duration_s:g})", "scenario.duration_s")  # fmt: skip
     e = sc.e2e
     for st in ("init", "valid", "invalid"):
         if getattr(e, f"min_ok_{st}") > e.window_size:
@@ -421,14 +421,15 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
     if w and w[1] - w[0] < 2 * period - 1e-12:
         # (the second half of the run stands in only for a run cut short before it)
         raise err("metrics.window_s", f"shorter than two control periods ({2 * period:g} s): "
-                  "no metric can be taken over it")  # fmt: skip
+                  "no metric can be taken over it", "timing.control_period_s")  # fmt: skip
     if w and w[1] > sc.scenario.duration_s + 1e-9:
         raise err(
             "metrics.window_s",
             f"ends after the run (scenario.duration_s = {sc.scenario.duration_s:g})",
+            "scenario.duration_s",
         )
     if sc.topology.kind == "explicit" and not sc.topology.matrix:
-        raise err("topology.matrix", "is required when topology.kind = 'explicit'")
+        raise err("topology.matrix", "is required when topology.kind = 'explicit'", "topology.kind")
 
 
 def _check_schedule(link: DosLinkCfg, key: str, err: Callable[..., ConfigError],
@@ -446,8 +447,8 @@ def _check_schedule(link: DosLinkCfg, key: str, err: Callable[..., ConfigError],
         raise err(f"{key}.start_s", f"start_s ({link.start_s:g} s) must be before end_s "
                   f"({link.end_s:g} s)", f"{key}.end_s")  # fmt: skip
     if link.schedule == "windows" and not link.windows:
-        raise err(f"{key}.windows", "schedule = 'windows' needs at least one window (without "
-                  "one the link is never attacked)", f"{key}.schedule")  # fmt: skip
+        raise err(f"{key}.windows", "needs at least one window with schedule = 'windows' "
+                  "(without one the link is never attacked)", f"{key}.schedule")  # fmt: skip
     t_max = _bounds(ScenarioMeta, "duration_s")[1]
     for j, w in enumerate(link.windows):
         if len(w) != 2 or not 0 <= w[0] < w[1] <= t_max:

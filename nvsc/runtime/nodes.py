@@ -48,7 +48,7 @@ from nvsc.runtime.sched import Body, Op, Recv, RecvAny, Stopped, drive, sleep_un
 from nvsc.setup import RunSetup
 from nvsc.sim import Divergence, divergence
 from nvsc.tick import ControllerTick, PlantTick
-from plants.actuation import range_truth
+from plants.actuation import Actuation, FallbackCfg, Limits, Radar, RadarCfg, range_truth
 from plants.deadline import DeadlineMonitor
 from transport import frames, ids, quant, secoc
 from transport.base import RawFrame, Transport
@@ -1063,6 +1063,11 @@ def warm_up(setup: RunSetup) -> None:
     if setup.disturbance is not None:
         setup.disturbance.select([0])(np.zeros(2))
     DeadlineMonitor.start(1, 0, 1, "hold").update(0, np.ones(1, np.bool_), np.zeros(1), 0)
+    # The plants' limits, range sensor and fallback are compiled too (every run loads them).
+    act = Actuation.start(np.ones(1), 0.01, Limits(-1.0, 1.0, 1.0), FallbackCfg(1.0))
+    radar = Radar.start(RadarCfg(latency_periods=1), np.zeros((1, 1, 2)))
+    act.apply(np.zeros(1), np.ones(1, np.bool_), np.zeros((1, 3)),
+              radar.measure(0, np.zeros(1), np.zeros(1)))  # fmt: skip
     neighbour_sums(np.ones((1, setup.n + 1)), np.zeros((setup.n + 1, 3)), 1.0)
     # cantools builds each message's codec on first use: do it now, not in tick 0.
     pairs: list[tuple[frames.LeaderState | frames.VehicleState,

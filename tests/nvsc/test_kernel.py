@@ -24,6 +24,29 @@ CASES = [(name, ()) for name in SCENARIOS] + [
     ("paper-dos", (*SHORT, "platoon.grade_profile=[[0,0],[100,2],[300,-1]]")),
     ("paper-dos", SHORT + BIG),
     ("emergency-braking-dos", (*SHORT, "disturbance.amplitude=0", "disturbance.noise=0")),
+    # the plants' limits and fallback (PlantTick.actuate) in the kernel
+    (
+        "highway-fallback",
+        (
+            "dos.links.0.vehicle=5",
+            "dos.links.1.vehicle=5",
+            "plant.fallback.response_s=0",
+            "plant.fallback.handback_s=0",
+        ),
+    ),
+    ("highway-fallback", ('plant.timeout_action="hold"',)),
+    ("highway-fallback", ("plant.fallback.radar_latency_s=0", "plant.fallback.radar_range_m=5")),
+    (
+        "emergency-braking-dos",
+        (
+            'plant.timeout_action="fallback"',
+            "plant.jerk_limit_mps3=30",
+            'dos.links.0.schedule="windows"',
+            "dos.links.0.windows=[[9.5,12.5]]",
+        ),
+    ),
+    ("paper-dos-zim", ("plant.accel_limits_mps2=[-3, 2]",)),
+    ("paper-dos", (*SHORT, *BIG, 'plant.timeout_action="fallback"', "dos.links.0.vehicle=17")),
 ]
 ARRAYS = ("t_ns", "x0", "f0", "x", "u_cmd", "u_applied", "hold", "dropped", "frozen", "e", "eo",
           "fhat", "uhat", "u_d", "eta_norm", "f_true", "predicted", "gap_min", "contact_ns")  # fmt: skip
@@ -51,11 +74,9 @@ def test_the_kernel_equals_the_tick_loop_bit_for_bit(name: str, sets: tuple[str,
     assert m1 == m2
 
 
-def test_the_shipped_scenarios_that_need_the_tick_loop_say_why() -> None:
+def test_every_shipped_scenario_runs_in_the_kernel_and_the_rest_say_why() -> None:
     why = {n: kernel_unsupported(build_setup(load_scenario(n, [], env={}))) for n in SCENARIOS}
-    assert why["highway-fallback"] == "actuator limits or the fallback"
-    assert [n for n, w in why.items() if w is None] == [n for n in SCENARIOS
-                                                       if n != "highway-fallback"]  # fmt: skip
+    assert all(w is None for w in why.values()), why
     q = build_setup(load_scenario("paper-dos", ["bus.quantise=true"], env={}))
     assert kernel_unsupported(q) == "bus.quantise"
     st = build_setup(load_scenario("paper-dos", ['dos.links.0.link="state"'], env={}))

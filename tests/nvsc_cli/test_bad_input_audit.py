@@ -407,3 +407,19 @@ def test_a_sweep_files_scenarios_are_beside_it_and_resume_by_path(tmp_path: Path
     r = invoke("sweep", str(d / "s.toml"), "--jobs", "1", "-o", str(out), "--resume", "--json")
     assert r.exit_code == 0, r.output
     assert [x["seed"] for x in read_rows(out)] == [0, 1, 2]
+
+
+@pytest.mark.parametrize(
+    ("args", "env", "line"),
+    [
+        (("--set", "scenario.duration_s=5"), {},
+         "--set: scenario.duration_s: metrics.window_s ends after the run"),
+        ((), {"NVSC_SCENARIO__DURATION_S": "5"},
+         "NVSC_SCENARIO__DURATION_S: scenario.duration_s: metrics.window_s ends after the run"),
+        (("--set", 'topology.kind="explicit"'), {},
+         "--set: topology.kind: topology.matrix is required"),
+    ],
+)  # fmt: skip
+def test_a_relation_broken_by_an_override_is_blamed_on_it(args, env, line) -> None:
+    # (the built-in file was blamed for what the override did)
+    one_line(invoke("scenarios", "show", "paper-dos", *args, env=env), line)

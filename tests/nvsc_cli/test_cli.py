@@ -121,7 +121,10 @@ def test_simulate_writes_mcap(tmp_path):
             ["simulate", "paper-dos", "--set", "novalue"],
             "--set: novalue: expected dotted.key=value",
         ),
-        (["check", "paper-dos", "--set", "topology.kind=explicit"], "topology.matrix: is required"),
+        (
+            ["check", "paper-dos", "--set", "topology.kind=explicit"],
+            "--set: topology.kind: topology.matrix is required",
+        ),
     ],
 )
 def test_user_errors_are_one_line_exit_2(args, needle):
