@@ -81,7 +81,7 @@ def _check_text(c: LogCheck) -> str:
 
 def register(cli: click.Group) -> None:
     """Add the ``log`` group to ``nvsc``."""
-    from nvsc_cli.main import FiniteFloat, _dump_json, json_option
+    from nvsc_cli.main import FiniteFloat, _dump_json, check_output_place, json_option
     from nvsc_cli.progress import progress_bar
 
     log_time = FiniteFloat(min=0.0, max=(2**63 - 1) / 1e9)  # s: what int64 ns can hold
@@ -163,8 +163,7 @@ def register(cli: click.Group) -> None:
 
         if start is not None and end is not None and start > end:
             raise ConfigError("--start", "", f"{start:g} s is after --end {end:g} s")
-        if not out_dir:
-            raise ConfigError("--output", "", "an empty path")
+        check_output_place("--output", out_dir)
         out = Path(out_dir)
         with staged(out) as tmp:  # the tables and the CAN files land together, or neither
             with progress_bar("exporting", "messages") as bar:
@@ -198,6 +197,9 @@ def register(cli: click.Group) -> None:
           nvsc log recover logger.mcap -o logger-fixed.mcap
         """
         from nvsc.recover import recover as do_recover
+        from nvsc_cli.main import check_output_file
+
+        check_output_file("--output", output)
 
         with progress_bar("recovering", "records") as bar:
             r = do_recover(path, output, bar)
@@ -274,12 +276,10 @@ def register(cli: click.Group) -> None:
         """
         from pathlib import Path
 
-        from nvsc.errors import ConfigError
         from nvsc.plots import log_arrays
         from nvsc.plots import plot as draw
 
-        if not out_dir:
-            raise ConfigError("--output", "", "an empty path")
+        check_output_place("--output", out_dir)
         _files_out(draw([(Path(path).stem, log_arrays(path))], out_dir), as_json, "figures")
 
     @log.command()
@@ -296,12 +296,10 @@ def register(cli: click.Group) -> None:
         """
         from pathlib import Path
 
-        from nvsc.errors import ConfigError
         from nvsc.plots import log_arrays
         from nvsc.plots import plot as draw
 
-        if not out_dir:
-            raise ConfigError("--output", "", "an empty path")
+        check_output_place("--output", out_dir)
         runs = [(Path(a).stem, log_arrays(a)), (Path(b).stem, log_arrays(b))]
         _files_out(draw(runs, out_dir), as_json, "figures")
 

@@ -178,6 +178,23 @@ def check_output_dir(option: str, path: str | None) -> None:
     _check_writable(option, d)
 
 
+def check_output_place(option: str, path: str) -> None:
+    """Refuse an output directory that cannot be made or written: an empty path, an
+    existing file, or no writable directory above it (the command makes it later)."""
+    if not path:
+        raise ConfigError(option, "", "an empty path")
+    d = Path(path)
+    if d.exists():
+        if not d.is_dir():
+            raise ConfigError(option, "", f"{path}: not a directory")
+        _check_writable(option, d)
+        return
+    above = next((a for a in d.parents if a.exists()), Path("."))
+    if not above.is_dir():
+        raise ConfigError(option, "", f"cannot create {path}: {above} is not a directory")
+    _check_writable(option, above)
+
+
 def _check_writable(option: str, d: Path) -> None:
     try:
         with tempfile.TemporaryFile(dir=d):

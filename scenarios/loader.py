@@ -159,6 +159,8 @@ def load_scenario(
         source in an error (a sweep's ``--grid`` and ``--random`` values).
     """
     key = str(name_or_path)
+    if not key.strip():  # (Path("") is the working directory)
+        raise ConfigError("SCENARIO", "", "an empty name: a built-in's or a file's")
     if key in SCENARIOS:
         path = SCENARIOS[key]
         src = f"scenario {key} ({path.name})"

@@ -503,7 +503,7 @@ BAD_OPTIONS: list[tuple[tuple[str, ...], str]] = [
     (("simulate",), "SCENARIO"),
     (("simulate", "no-such-scenario"), "no-such-scenario"),
     (("simulate", "{dir}"), "files"),
-    (("simulate", ""), "."),
+    (("simulate", ""), "SCENARIO: an empty name"),
     (("simulate", "paper-nodos", "--seed", "abc"), "--seed"),
     (("simulate", "paper-nodos", "--seed", "1.5"), "--seed"),
     (("simulate", "paper-nodos", "--seed", "-1"), "--seed"),
@@ -642,8 +642,8 @@ BAD_OPTIONS: list[tuple[tuple[str, ...], str]] = [
     (("log", "export", "{log}", "-o", "{file}"), "--output"),
     (("log", "export", "{log}", "-o", "{file}/sub"), "sub"),
     (("log", "plot", "{log}"), "--output"),
-    (("log", "plot", "{log}", "-o", "{file}/sub"), "a-file/sub: cannot create"),
-    (("log", "compare", "{log}", "{log}", "-o", "{file}/sub"), "a-file/sub: cannot create"),
+    (("log", "plot", "{log}", "-o", "{file}/sub"), "--output: cannot create"),
+    (("log", "compare", "{log}", "{log}", "-o", "{file}/sub"), "--output: cannot create"),
     (("log", "compare", "{log}", "-o", "{dir}/c"), "B"),
     (("log", "rerun", "{log}", "--json", "--bogus"), "--bogus"),
     (("report", "-o", "{dir}/r.html"), "PATHS"),
@@ -675,7 +675,7 @@ BAD_OPTIONS: list[tuple[tuple[str, ...], str]] = [
     (("log", "recover", "{dir}"), "files"),
     (("log", "recover", "{file}"), "a-file"),
     (("log", "recover", "{log}", "-o", "{log}"), "overwrite"),
-    (("log", "recover", "{log}", "-o", "{dir}/missing/x.mcap"), "x.mcap"),
+    (("log", "recover", "{log}", "-o", "{dir}/missing/x.mcap"), "--output: cannot write in"),
 ]
 
 

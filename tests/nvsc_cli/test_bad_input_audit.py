@@ -423,3 +423,16 @@ def test_a_sweep_files_scenarios_are_beside_it_and_resume_by_path(tmp_path: Path
 def test_a_relation_broken_by_an_override_is_blamed_on_it(args, env, line) -> None:
     # (the built-in file was blamed for what the override did)
     one_line(invoke("scenarios", "show", "paper-dos", *args, env=env), line)
+
+
+def test_empty_names_and_unwritable_output_directories_name_their_option(tmp_path: Path) -> None:
+    one_line(invoke("simulate", ""), "SCENARIO", "an empty name")
+    log = tmp_path / "s.mcap"
+    assert invoke("simulate", "paper-dos", *SHORT, "-o", str(log)).exit_code == 0
+    one_line(invoke("log", "recover", str(log), "-o", ""), "--output", "an empty path")
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    for cmd in (("log", "export", str(log)), ("log", "plot", str(log)),
+                ("log", "compare", str(log), str(log))):  # fmt: skip
+        one_line(invoke(*cmd, "-o", str(blocker / "sub")), "--output", "is not a directory")
+    assert blocker.read_text() == "x"
