@@ -341,25 +341,18 @@ def _nmax(a, b):  # pragma: no cover - jitted
 
 
 @njit(cache=True)
-def _clip_to(x, lo, hi):  # pragma: no cover - jitted
-    # np.clip with array bounds (another loop of numpy's): a tie gives the bound.
+def _clip(x, lo, hi, tie_keeps_x=True):  # pragma: no cover - jitted
+    # np.clip: a NaN anywhere wins and lo > hi gives hi; on a tie (0 and -0) its loop for
+    # scalar bounds keeps x, its loop for array bounds gives the bound.
     if x != x or lo != lo:
         return x if x != x else lo
+    if hi != hi:
+        return hi
+    if tie_keeps_x:
+        y = lo if lo > x else x
+        return hi if hi < y else y
     y = x if x > lo else lo
-    if hi != hi:
-        return hi
     return y if y < hi else hi
-
-
-@njit(cache=True)
-def _clip(x, lo, hi):  # pragma: no cover - jitted
-    # np.clip with scalar bounds: a NaN anywhere wins, a tie keeps x, lo > hi gives hi.
-    if x != x or lo != lo:
-        return x if x != x else lo
-    y = lo if lo > x else x
-    if hi != hi:
-        return hi
-    return hi if hi < y else y
 
 
 @njit(cache=True)
@@ -423,7 +416,7 @@ def actuate(
             u = _clip(u, lo, hi)
             if math.isfinite(jerk) and started:
                 step = jerk * t
-                u = _clip_to(u, u_prev[i] - step, u_prev[i] + step)
+                u = _clip(u, u_prev[i] - step, u_prev[i] + step, False)
         u_prev[i] = u
         a_prev[i] = a
         out[i] = u
