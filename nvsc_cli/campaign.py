@@ -36,14 +36,6 @@ def register(cli: click.Group) -> None:
           nvsc campaign soak --minutes 10 --transport can
           nvsc campaign faults --only kills
         """
-        from nvsc.errors import ConfigError
-        from scenarios.loader import nvsc_env
-
-        # Its runs are the campaign's own scenarios (a report's figures are of those): a
-        # setting from the environment would be ignored, so it is refused.
-        for name, _ in nvsc_env(os.environ):
-            raise ConfigError(name, "", "a campaign runs its own scenarios and reads no NVSC_* "
-                              "setting: unset it")  # fmt: skip
 
     @campaign.command()
     @click.option("--minutes", type=FiniteFloat(0.1, 24 * 60), default=10.0,
@@ -71,7 +63,10 @@ def register(cli: click.Group) -> None:
         series); exits 1 unless every verdict is "pass"."""
         from nvsc.campaigns.soak import soak as run_soak
         from nvsc.campaigns.soak import to_markdown
+        from nvsc_cli.main import refuse_nvsc_settings
         from nvsc_cli.progress import progress_bar
+
+        refuse_nvsc_settings("a campaign")
 
         check_output_file("--report", report)
         check_output_file("--output", output)
@@ -115,7 +110,10 @@ def register(cli: click.Group) -> None:
         (every number in it measured by the run that writes it)."""
         from nvsc.campaigns.faults import TRANSPORTS, Campaign, regenerate
         from nvsc.errors import ConfigError
+        from nvsc_cli.main import refuse_nvsc_settings
         from nvsc_cli.progress import Steps, progress_bar
+
+        refuse_nvsc_settings("a campaign")
 
         names = tuple(transports.split(",")) if transports else None
         known = [t[1] for t in TRANSPORTS]

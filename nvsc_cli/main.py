@@ -98,6 +98,16 @@ class FiniteFloat(click.FloatRange):
 # Checks of options that would otherwise fail late: after the work, or in node processes.
 
 
+def refuse_nvsc_settings(what: str) -> None:
+    """A command whose runs are fixed (a campaign's, a resilience map's: its figures are of
+    those) refuses ``NVSC_*`` settings, which it would ignore."""
+    from scenarios.loader import nvsc_env
+
+    for name, _ in nvsc_env(os.environ):
+        raise ConfigError(name, "", f"{what} runs its own scenarios and reads no NVSC_* "
+                          "setting: unset it")  # fmt: skip
+
+
 def note_bus_only(sc: Any) -> None:
     """Say on stderr that a simulation leaves out the scenario's ``[[faults]]`` and
     ``[[kills]]`` (the bus proxy and the supervisor make them; the simulation models drops

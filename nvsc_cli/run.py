@@ -121,7 +121,14 @@ def bus_kwargs_options(
 
 #: Options of one transport that the other does not read (``nvsc run``, ``nvsc node``).
 CAN_OPTIONS = ("can_interface", "can_channel", "can_port", "can_bitrate", "bus_kwargs")
-ZENOH_OPTIONS = ("zenoh_connect", "zenoh_listen", "zenoh_mode", "zenoh_config", "zenoh_prefix")
+ZENOH_OPTIONS = (
+    "zenoh_connect",
+    "zenoh_listen",
+    "zenoh_mode",
+    "zenoh_config",
+    "zenoh_prefix",
+    "prefix",
+)  # (nvsc run's --zenoh-prefix is nvsc node's --prefix)
 
 
 def refuse_other_transport(transport: str) -> None:

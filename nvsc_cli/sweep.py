@@ -55,7 +55,8 @@ def _beside(sweep_file: Path, scenario: str) -> str:
     if scenario in SCENARIOS:
         return scenario
     p = Path(scenario).expanduser()
-    return str(p if p.is_absolute() else sweep_file.parent / p)
+    # Resolved: a row's scenario is the same however the sweep file's path was typed.
+    return str((p if p.is_absolute() else sweep_file.parent / p).resolve())
 
 
 def _num(v: Any) -> bool:
@@ -218,11 +219,18 @@ def register(cli: click.Group) -> None:
                    sample_seed=sample_seed, env=nvsc_env(os.environ))  # fmt: skip
         out = Path(output)
         if not as_json:
+            from nvsc.errors import NvscError
             from nvsc_cli.main import note_bus_only
             from scenarios import load_scenario
 
-            for name in sw.scenarios:  # ([[faults]] and [[kills]] are not in its runs)
-                note_bus_only(load_scenario(name, sw.sets, env=dict(sw.env)))
+            firsts = {p.scenario: p for p in reversed(sw.points())}  # each scenario's first
+            for p in firsts.values():  # ([[faults]] and [[kills]] are not in its runs)
+                try:
+                    sc = load_scenario(p.scenario, [*sw.sets, *p.sets()], p.seed,
+                                       env=dict(sw.env))  # fmt: skip
+                except NvscError:  # the sweep's own check says what is wrong, and where
+                    continue
+                note_bus_only(sc)
         previous = read_rows(out) if resume and out.exists() else None
         with progress_bar("sweep", "runs") as bar:
             res = run_sweep(sw, executor, jobs, address, previous,
@@ -269,9 +277,10 @@ def register(cli: click.Group) -> None:
         """
         from nvsc.campaigns.maps import plot_map
         from nvsc.campaigns.sweep import read_rows, run_sweep, write_rows
-        from nvsc_cli.main import check_output_dir
+        from nvsc_cli.main import check_output_dir, refuse_nvsc_settings
         from nvsc_cli.progress import progress_bar
 
+        refuse_nvsc_settings("a resilience map")
         check_output_dir("--output", out_dir)
         m = MAPS[name]
         pq_path = Path(out_dir) / f"{name}.parquet"

@@ -125,9 +125,15 @@ def env_sets(env: Mapping[str, str]) -> tuple[str, ...]:
     processes (a sweep's workers, which load with ``env={}``) apply in their place, in
     front of the ``--set`` ones (which take precedence). Each is checked as it is read."""
     out = []
-    for key, _, name in _env_overrides(env):
-        out.append(f"{key}={env[name]}")
+    for key, value, name in _env_overrides(env):
+        # A bare word is a string; quoted, its spaces survive a --set's stripping.
+        raw = env[name] if not isinstance(value, str) else _toml_string(value)
+        out.append(f"{key}={raw}")
     return tuple(out)
+
+
+def _toml_string(v: str) -> str:
+    return tomli_w.dumps({"v": v})[len("v = ") :].rstrip("\n")
 
 
 def nvsc_env(env: Mapping[str, str]) -> tuple[tuple[str, str], ...]:

@@ -436,3 +436,39 @@ def test_empty_names_and_unwritable_output_directories_name_their_option(tmp_pat
                 ("log", "compare", str(log), str(log))):  # fmt: skip
         one_line(invoke(*cmd, "-o", str(blocker / "sub")), "--output", "is not a directory")
     assert blocker.read_text() == "x"
+
+
+def test_review_findings_on_the_audit_fixes(tmp_path: Path, monkeypatch) -> None:
+    from nvsc.campaigns.sweep import read_rows
+
+    # A base scenario valid only with the grid's values runs (the faults note loads points).
+    r = invoke("sweep", "paper-dos", *SHORT, "--set", 'dos.links.0.schedule="windows"',
+               "--grid", "dos.links.0.windows=[[0.5,0.7]],[[0.7,0.9]]", "--jobs", "1",
+               "-o", str(tmp_path / "w.parquet"))  # fmt: skip
+    assert r.exit_code == 0, r.output
+    # A sweep file's rows resume however its path is typed.
+    d = tmp_path / "sw"
+    d.mkdir()
+    (d / "mine.toml").write_text("[scenario]\nduration_s = 1.0\n[metrics]\nwindow_s = [0.5, 1.0]\n")
+    (d / "s.toml").write_text('[sweep]\nscenarios = ["mine.toml"]\nseeds = "0-1"\n')
+    out = tmp_path / "o.parquet"
+    assert invoke("sweep", str(d / "s.toml"), "--jobs", "1", "-o", str(out)).exit_code == 0
+    monkeypatch.chdir(d)
+    r = invoke("sweep", "s.toml", "--jobs", "1", "-o", str(out), "--resume", "--json")
+    assert r.exit_code == 0, r.output
+    assert len(read_rows(out)) == 2
+    # A variable's spaces reach the runs as they reach a simulation, and resume.
+    env = {"NVSC_SCENARIO__DESCRIPTION": " padded "}
+    pad = tmp_path / "pad.parquet"
+    for seeds in ("0", "0-1"):
+        r = invoke("sweep", "paper-dos", *SHORT, "--seeds", seeds, "--jobs", "1", "-o",
+                   str(pad), "--resume", env=env)  # fmt: skip
+        assert r.exit_code == 0, r.output
+    # Fixed runs refuse NVSC_* settings, but their help is help.
+    one_line(invoke("sweep", "map", "jam-duty", "-o", str(tmp_path / "m"), env={"NVSC_SEED": "1"}),
+             "NVSC_SEED", "a resilience map")  # fmt: skip
+    r = invoke("campaign", "soak", "--help", env={"NVSC_SEED": "1"})
+    assert r.exit_code == 0 and "Usage" in r.output
+    # nvsc node's zenoh prefix is --prefix.
+    one_line(invoke("node", "plant", "paper-dos", "--index", "1", "-c", "ff11::1,ff11::2",
+                    "--prefix", "nvsc/x"), "--prefix", "--transport can")  # fmt: skip
