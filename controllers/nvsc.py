@@ -387,17 +387,25 @@ def predict_heard(
         Periods over which the acceleration is extrapolated.
     """
     out = np.array(x, dtype=np.float64, copy=True)
-    old = age_ticks > 0
-    if not old.any():
-        return out
-    t = age_ticks[old] * period_s
-    ta = np.minimum(age_ticks[old], horizon_ticks) * period_s
-    p, v, a = x[old, 0], x[old, 1], x[old, 2]
-    v_end = v + a * ta
-    out[old, 0] = p + v * ta + 0.5 * a * ta * ta + v_end * (t - ta)
-    out[old, 1] = v_end
-    out[old, 2] = np.where(age_ticks[old] > horizon_ticks, 0.0, a)
+    _predict_into(np.ascontiguousarray(age_ticks, np.int64), float(period_s), int(horizon_ticks),
+                  out)  # fmt: skip
     return out
+
+
+@njit(cache=True)
+def _predict_into(age_ticks, period_s, horizon_ticks, x):  # pragma: no cover - jitted
+    """:func:`predict_heard` in place (the whole-run kernel calls it directly)."""
+    for j in range(x.shape[0]):
+        age = age_ticks[j]
+        if age <= 0:
+            continue
+        t = age * period_s
+        ta = min(age, horizon_ticks) * period_s
+        p, v, a = x[j, 0], x[j, 1], x[j, 2]
+        v_end = v + a * ta
+        x[j, 0] = p + v * ta + 0.5 * a * ta * ta + v_end * (t - ta)
+        x[j, 1] = v_end
+        x[j, 2] = 0.0 if age > horizon_ticks else a
 
 
 def consensus_weights(
@@ -418,15 +426,112 @@ def consensus_weights(
     """
     if keep[1:].all():
         return alpha_rows
-    mask = keep.copy()
-    mask[0] = True
-    s = alpha_rows.sum(axis=1)
-    w = alpha_rows * mask[None, :]
-    kept = w.sum(axis=1)
-    out = w * np.where(kept > 0, s / np.where(kept > 0, kept, 1.0), 0.0)[:, None]
-    empty = kept <= 0
-    out[empty, 0] = s[empty]
+    out = np.empty(alpha_rows.shape)
+    _weights_into(np.ascontiguousarray(alpha_rows, np.float64),
+                  np.ascontiguousarray(keep, np.bool_), out)  # fmt: skip
     return out
+
+
+@njit(cache=True)
+def _pairwise_leaf(a, i, start, m):  # pragma: no cover - jitted
+    # numpy's pairwise summation of a[i, start:start + m] for m <= 128: its order, its bits.
+    if m < 8:
+        res = -0.0
+        for q in range(start, start + m):
+            res += a[i, q]
+        return res
+    r0, r1, r2, r3 = a[i, start], a[i, start + 1], a[i, start + 2], a[i, start + 3]
+    r4, r5, r6, r7 = a[i, start + 4], a[i, start + 5], a[i, start + 6], a[i, start + 7]
+    q = 8
+    while q < m - (m % 8):
+        b = start + q
+        r0 += a[i, b]
+        r1 += a[i, b + 1]
+        r2 += a[i, b + 2]
+        r3 += a[i, b + 3]
+        r4 += a[i, b + 4]
+        r5 += a[i, b + 5]
+        r6 += a[i, b + 6]
+        r7 += a[i, b + 7]
+        q += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while q < m:
+        res += a[i, start + q]
+        q += 1
+    return res
+
+
+@njit(cache=True)
+def _row_sum(a, i):  # pragma: no cover - jitted
+    """``a[i].sum()`` in numpy's order (its reduction along the last axis is pairwise: blocks
+    of at most 128 summed eight ways, halves of larger ones added), so equal bit for bit.
+    The halving is walked with a stack (a recursive jitted function does not cache)."""
+    m = a.shape[1]
+    if m <= 128:
+        return _pairwise_leaf(a, i, 0, m)
+    starts = np.empty(64, np.int64)
+    sizes = np.empty(64, np.int64)
+    phase = np.zeros(64, np.int64)
+    vals = np.empty(64)
+    starts[0], sizes[0], top, nv = 0, m, 1, 0
+    while top > 0:
+        t = top - 1
+        mm = sizes[t]
+        if mm <= 128:
+            vals[nv] = _pairwise_leaf(a, i, starts[t], mm)
+            nv += 1
+            top -= 1
+            continue
+        n2 = mm // 2
+        n2 -= n2 % 8
+        if phase[t] == 0:  # the first half
+            phase[t] = 1
+            starts[top], sizes[top], phase[top] = starts[t], n2, 0
+            top += 1
+        elif phase[t] == 1:  # the second
+            phase[t] = 2
+            starts[top], sizes[top], phase[top] = starts[t] + n2, mm - n2, 0
+            top += 1
+        else:  # both done: their sum
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+            top -= 1
+    return vals[0]
+
+
+@njit(cache=True)
+def _weights_into(alpha_rows, keep, out):  # pragma: no cover - jitted
+    """:func:`consensus_weights` (some source left out) written to ``out``; the whole-run
+    kernel calls it directly."""
+    n, m = alpha_rows.shape
+    for i in range(n):
+        s = _row_sum(alpha_rows, i)
+        for j in range(m):
+            out[i, j] = alpha_rows[i, j] * (1.0 if (keep[j] or j == 0) else 0.0)
+        kept = _row_sum(out, i)
+        f = s / kept if kept > 0 else 0.0
+        for j in range(m):
+            out[i, j] = out[i, j] * f
+        if kept <= 0:
+            out[i, 0] = s
+
+
+@njit(cache=True)
+def dense_neighbour_sums(weights, e_all, varrho, out_e, out_eb):  # pragma: no cover
+    """:func:`sparse_neighbour_sums` over the nonzero entries of dense rows ``weights``
+    (n, N+1), in column order: what :func:`neighbour_sums` adds for them."""
+    for i in range(weights.shape[0]):
+        for r in range(3):
+            acc_e = 0.0
+            acc_b = 0.0
+            for j in range(weights.shape[1]):
+                w = weights[i, j]
+                if w != 0.0:
+                    v = e_all[j, r]
+                    acc_e += w * v
+                    acc_b += w * (v * np.tanh(varrho * v))
+            out_e[i, r] = acc_e
+            out_eb[i, r] = acc_b
 
 
 @dataclass(frozen=True)

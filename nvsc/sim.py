@@ -20,7 +20,10 @@ from numpy.typing import NDArray
 
 from controllers.nvsc import (
     NvscConfig,
+    _predict_into,
     _tick,
+    _weights_into,
+    dense_neighbour_sums,
     heard_view,
     sparse_neighbour_sums,
     sparse_rows,
@@ -234,8 +237,8 @@ def kernel_unsupported(setup: RunSetup) -> str | None:
     (``None``: it runs in the kernel)."""
     if setup.scenario.bus.quantise:
         return "bus.quantise"
-    if setup.state_blocked().any() or setup.state_blocked_for():
-        return "attacks on state links"
+    if setup.state_blocked_for():
+        return "state links attacked towards one controller (dos.links.N.receiver)"
     return None
 
 
@@ -243,7 +246,7 @@ def kernel_unsupported(setup: RunSetup) -> str | None:
 def _run_kernel(
     t_ns, lx, lf0, lead_sub, x, attacked, ptr, cols, vals, delta, varrho, params, st,
     mon, action, substitute, dist, sub_t, plant, h, h_ns, lengths_ahead, lengths_own,
-    a_max, u_max, act, radar,
+    a_max, u_max, act, radar, heard,
     xs, u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm,
     gap_min, contact_ns, acc, lengths_all, w0, w1, stream,
 ):  # pragma: no cover - jitted  # fmt: skip
@@ -267,6 +270,18 @@ def _run_kernel(
     gap_m = np.zeros(n)
     rate_m = np.zeros(n)
     seen = np.zeros(n, np.bool_)
+    # State links attacked (what the controllers hear of the plants: the tick loop's
+    # x_seen, hold_seen, seq_seen, u_prev_seen, and the stale-measurement rule's view).
+    st_on, blocked, stale_rule, horizon, stale_periods, period_s, alpha = heard
+    x_seen = x.copy()
+    hold_seen = np.zeros(n, np.bool_)
+    seq_seen = np.full(n, -1, np.int64)
+    u_prev_seen = np.zeros(n)
+    heard_tick = np.zeros(n + 1, np.int64)
+    age = np.zeros(n + 1, np.int64)
+    x_view = np.empty((n + 1, 3))
+    keep = np.ones(n + 1, np.bool_)
+    w_view = np.empty(alpha.shape)
     e_all = np.zeros((n + 1, 3))
     nbr_e = np.empty((n, 3))
     nbr_eb = np.empty((n, 3))
@@ -283,13 +298,61 @@ def _run_kernel(
     for k in range(t_ns.shape[0]):
         x0 = lx[k]
         kr = 0 if stream else k
-        for i in range(n):
+        if not st_on:
+            for i in range(n):
+                for r in range(3):
+                    e_all[i + 1, r] = x[i, r] - x0[r] - delta[i, r]
+            sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, nbr_e, nbr_eb)
+            x_in, hold_in, seq_in, u_in = x, timed_out, last_seq, u_prev
+        else:
+            stale = False
+            for i in range(n):
+                if not blocked[k, i]:
+                    for r in range(3):
+                        x_seen[i, r] = x[i, r]
+                    hold_seen[i] = timed_out[i]
+                    seq_seen[i] = last_seq[i]
+                    u_prev_seen[i] = u_prev[i]
+                    heard_tick[i + 1] = k
+                age[i + 1] = k - heard_tick[i + 1]
+                stale = stale or age[i + 1] != 0
+            age[0] = 0  # (the leader's broadcast is never attacked)
             for r in range(3):
-                e_all[i + 1, r] = x[i, r] - x0[r] - delta[i, r]
-        sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, nbr_e, nbr_eb)
+                x_view[0, r] = x0[r]
+            for i in range(n):
+                for r in range(3):
+                    x_view[i + 1, r] = x_seen[i, r]
+            if not stale:  # every state of this tick: the plain sums (ControllerTick.sums)
+                for i in range(n):
+                    for r in range(3):
+                        e_all[i + 1, r] = x_view[i + 1, r] - x_view[0, r] - delta[i, r]
+                sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, nbr_e, nbr_eb)
+                for i in range(n):
+                    fresh[i] = True
+            else:  # heard_view and view_sums
+                weights = alpha
+                for i in range(n):
+                    fresh[i] = True
+                if stale_rule:
+                    _predict_into(age, period_s, horizon, x_view)
+                    all_kept = True
+                    for j in range(n + 1):
+                        keep[j] = age[j] <= horizon
+                        all_kept = all_kept and (j == 0 or keep[j])
+                    if not all_kept:
+                        _weights_into(alpha, keep, w_view)
+                        weights = w_view
+                    for i in range(n):
+                        fresh[i] = age[i + 1] < stale_periods
+                for i in range(n):
+                    for r in range(3):
+                        e_all[i + 1, r] = x_view[i + 1, r] - x_view[0, r] - delta[i, r]
+                dense_neighbour_sums(weights, e_all, varrho, nbr_e, nbr_eb)
+            x0 = x_view[0]
+            x_in, hold_in, seq_in, u_in = x_seen, hold_seen, seq_seen, u_prev_seen
         xs[kr] = x
         ki = k if es.shape[0] > 1 else 0  # one row: the run keeps no internals
-        _tick(x, x0, lf0[k], nbr_e, nbr_eb, timed_out, last_seq, u_prev, k, k > 0, fresh,
+        _tick(x_in, x0, lf0[k], nbr_e, nbr_eb, hold_in, seq_in, u_in, k, k > 0, fresh,
               params, st, u_cmd[kr], es[ki], eos[ki], fhat[ki], uhat[ki], u_d[ki],
               predicted[kr])  # fmt: skip
         for i in range(n):
@@ -459,9 +522,9 @@ def simulate(
             float(plant.h_s), int(setup.h_ns), lengths_ahead,
             np.ascontiguousarray(setup.lengths[1 : n + 1]),
             float(mc.diverged_accel_mps2), float(mc.diverged_input_mps2),
-            _act_args(plant, n), _radar_args(plant, n), xs, u_cmd, u_app, hold, frozen,
-            predicted, es, eos, fhat, uhat, u_d, eta_norm, gap_min, contact_ns, stream.arrays,
-            setup.lengths, *stream.window_ns, not histories,
+            _act_args(plant, n), _radar_args(plant, n), _heard_args(setup, core, blocked), xs,
+            u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm, gap_min,
+            contact_ns, stream.arrays, setup.lengths, *stream.window_ns, not histories,
         )  # fmt: skip
         if code:
             last = k_end - 1 if histories else 0
@@ -569,6 +632,16 @@ def simulate(
         diverged=div,
         kernel=use_kernel,
     )
+
+
+def _heard_args(setup: RunSetup, core: ControllerTick, blocked: NDArray[np.bool_]) -> tuple:
+    """The kernel's ``heard``: whether state links are attacked, which plants' frames each
+    tick loses (K, n), and the stale-measurement rule's numbers (heard_view's)."""
+    cfg = core.cfg
+    period_s = setup.period_ns * 1e-9
+    horizon = max(1, round(cfg.neighbour_timeout_s / period_s))
+    return (bool(blocked.any()), np.ascontiguousarray(blocked), bool(cfg.stale_rule), horizon,
+            int(cfg.stale_state_periods), period_s, np.ascontiguousarray(core.alpha_rows))  # fmt: skip
 
 
 def _act_args(plant: PlantTick, n: int) -> tuple[Any, ...]:

@@ -36,3 +36,66 @@ def test_heard_view_times_out_neighbours_and_flags_the_own_state() -> None:
     np.testing.assert_allclose(v.weights, [[2.0, 0.0, 0.0]])
     v = heard_view(cfg, alpha, np.array([1]), x, np.array([0, 0, 5]), 0.01)
     assert v.own_fresh[0] and v.weights is alpha
+
+
+# --- The compiled pieces against the numpy forms they replaced -----------------------------
+# (transcriptions of controllers/nvsc.py at e9e86c2; the whole-run kernel calls the compiled
+# ones, so a state-attacked run must add in numpy's order: its pairwise sums included.)
+
+
+def _ref_predict(x, age_ticks, period_s, horizon_ticks):
+    out = np.array(x, dtype=np.float64, copy=True)
+    old = age_ticks > 0
+    if not old.any():
+        return out
+    t = age_ticks[old] * period_s
+    ta = np.minimum(age_ticks[old], horizon_ticks) * period_s
+    p, v, a = x[old, 0], x[old, 1], x[old, 2]
+    v_end = v + a * ta
+    out[old, 0] = p + v * ta + 0.5 * a * ta * ta + v_end * (t - ta)
+    out[old, 1] = v_end
+    out[old, 2] = np.where(age_ticks[old] > horizon_ticks, 0.0, a)
+    return out
+
+
+def _ref_weights(alpha_rows, keep):
+    if keep[1:].all():
+        return alpha_rows
+    mask = keep.copy()
+    mask[0] = True
+    s = alpha_rows.sum(axis=1)
+    w = alpha_rows * mask[None, :]
+    kept = w.sum(axis=1)
+    out = w * np.where(kept > 0, s / np.where(kept > 0, kept, 1.0), 0.0)[:, None]
+    empty = kept <= 0
+    out[empty, 0] = s[empty]
+    return out
+
+
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+
+@given(data=st.data(), n=st.integers(1, 4),
+       # up to 1100 columns: rows past 128 and 256 entries take numpy's halving
+       m=st.one_of(st.integers(1, 20), st.integers(120, 140), st.integers(250, 1100)))  # fmt: skip
+def test_the_compiled_weights_equal_numpys_bit_for_bit(data, n, m) -> None:
+    from controllers.nvsc import _row_sum
+
+    scale = data.draw(st.sampled_from([1e-3, 1.0, 7.0, 1e3]))
+    alpha = data.draw(arrays(np.float64, (n, m), elements=st.floats(0, 1))) * scale
+    alpha *= data.draw(arrays(np.bool_, (n, m)))
+    keep = data.draw(arrays(np.bool_, m))
+    got, want = consensus_weights(alpha, keep), _ref_weights(alpha, keep)
+    assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+    sums = alpha.sum(axis=1)
+    assert all(_row_sum(alpha, i) == sums[i] for i in range(n))
+
+
+@given(x=arrays(np.float64, (6, 3), elements=st.floats(-1e4, 1e4)),
+       age=arrays(np.int64, 6, elements=st.integers(0, 200)),
+       period=st.sampled_from([0.01, 0.02, 0.05]), horizon=st.integers(1, 60))  # fmt: skip
+def test_the_compiled_prediction_equals_numpys_bit_for_bit(x, age, period, horizon) -> None:
+    got, want = predict_heard(x, age, period, horizon), _ref_predict(x, age, period, horizon)
+    assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))

@@ -47,6 +47,55 @@ CASES = [(name, ()) for name in SCENARIOS] + [
     ),
     ("paper-dos-zim", ("plant.accel_limits_mps2=[-3, 2]",)),
     ("paper-dos", (*SHORT, *BIG, 'plant.timeout_action="fallback"', "dos.links.0.vehicle=17")),
+    # state links attacked: what the controllers hear, and the stale-measurement rule
+    ("paper-dos", ('dos.links.0.link="state"', "dos.links.0.vehicle=3")),
+    (
+        "paper-dos",
+        (
+            *SHORT,
+            'dos.links.0.link="state"',
+            "dos.links.0.vehicle=3",
+            "dos.links.0.period_s=0.03",
+            "dos.links.0.duty_min=0.3",
+            "dos.links.0.duty_max=0.4",
+        ),
+    ),
+    ("paper-dos", (*SHORT, 'dos.links.0.link="state"', "controller.stale_rule=false")),
+    (
+        "paper-dos",
+        (
+            *SHORT,
+            'dos.links.0.link="state"',
+            "dos.links.0.vehicle=2",
+            "controller.stale_state_periods=3",
+            "controller.neighbour_timeout_s=0.05",
+        ),
+    ),
+    (
+        "paper-dos",
+        (
+            *SHORT,
+            'dos.links=[{vehicle=1, link="state"}, {vehicle=4, link="command", '
+            'schedule="windows", windows=[[3,5]]}]',
+            'topology.kind="BD"',
+        ),
+    ),
+    ("paper-dos", (*SHORT, *BIG, 'dos.links.0.link="state"', "dos.links.0.vehicle=20")),
+    (
+        "paper-dos",
+        (
+            "scenario.duration_s=6",
+            "metrics.window_s=[3,6]",
+            "platoon.n_followers=140",
+            "topology.kind=TPF",
+            "platoon.initial_position_error_m=[]",
+            "platoon.initial_velocity_error_mps=[]",
+            'dos.links.0.link="state"',
+            "dos.links.0.vehicle=70",
+        ),
+    ),  # (rows of 141: numpy's pairwise sums' halves)
+    ("paper-dos-zim", ('dos.links.0.link="state"',)),
+    ("highway-fallback", ('dos.links.0.link="state"',)),
 ]
 ARRAYS = ("t_ns", "x0", "f0", "x", "u_cmd", "u_applied", "hold", "dropped", "frozen", "e", "eo",
           "fhat", "uhat", "u_d", "eta_norm", "f_true", "predicted", "gap_min", "contact_ns")  # fmt: skip
@@ -80,7 +129,11 @@ def test_every_shipped_scenario_runs_in_the_kernel_and_the_rest_say_why() -> Non
     q = build_setup(load_scenario("paper-dos", ["bus.quantise=true"], env={}))
     assert kernel_unsupported(q) == "bus.quantise"
     st = build_setup(load_scenario("paper-dos", ['dos.links.0.link="state"'], env={}))
-    assert kernel_unsupported(st) == "attacks on state links"
+    assert kernel_unsupported(st) is None
+    one = build_setup(load_scenario("paper-dos", ['dos.links.0.link="state"',
+                                                  "dos.links.0.receiver=2"], env={}))  # fmt: skip
+    assert kernel_unsupported(one) == (
+        "state links attacked towards one controller (dos.links.N.receiver)")  # fmt: skip
 
 
 def test_a_diverging_run_stops_at_the_same_tick_with_the_same_reason() -> None:
