@@ -38,7 +38,13 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers.nvsc import NvscController, TickInputs, neighbour_sums
+from controllers.nvsc import (
+    NvscController,
+    TickInputs,
+    consensus_weights,
+    neighbour_sums,
+    predict_heard,
+)
 from nvsc.errors import NvscError, TransportError
 from nvsc.registry import Registry
 from nvsc.runtime.busspec import BusSpec, side_of, vehicle_of
@@ -1069,6 +1075,9 @@ def warm_up(setup: RunSetup) -> None:
     act.apply(np.zeros(1), np.ones(1, np.bool_), np.zeros((1, 3)),
               radar.measure(0, np.zeros(1), np.zeros(1)))  # fmt: skip
     neighbour_sums(np.ones((1, setup.n + 1)), np.zeros((setup.n + 1, 3)), 1.0)
+    # The stale-measurement rule's (a controller's first stale tick would load them).
+    consensus_weights(np.ones((1, 3)), np.array([True, False, True]))
+    predict_heard(np.zeros((2, 3)), np.array([0, 1]), 0.01, 3)
     # cantools builds each message's codec on first use: do it now, not in tick 0.
     pairs: list[tuple[frames.LeaderState | frames.VehicleState,
                       frames.LeaderRef | frames.PlantStatus]] = [
