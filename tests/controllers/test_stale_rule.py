@@ -87,8 +87,11 @@ def test_the_compiled_weights_equal_numpys_bit_for_bit(data, n, m) -> None:
     alpha = data.draw(arrays(np.float64, (n, m), elements=st.floats(0, 1))) * scale
     alpha *= data.draw(arrays(np.bool_, (n, m)))
     keep = data.draw(arrays(np.bool_, m))
-    got, want = consensus_weights(alpha, keep), _ref_weights(alpha, keep)
-    assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+    with np.errstate(all="ignore"):  # (a denormal weight kept alone: inf and NaN, both ways)
+        got, want = consensus_weights(alpha, keep), _ref_weights(alpha, keep)
+    num = ~np.isnan(want)
+    assert np.array_equal(got, want, equal_nan=True)
+    assert np.array_equal(np.signbit(got[num]), np.signbit(want[num]))
     sums = alpha.sum(axis=1)
     assert all(_row_sum(alpha, i) == sums[i] for i in range(n))
 
@@ -98,4 +101,6 @@ def test_the_compiled_weights_equal_numpys_bit_for_bit(data, n, m) -> None:
        period=st.sampled_from([0.01, 0.02, 0.05]), horizon=st.integers(1, 60))  # fmt: skip
 def test_the_compiled_prediction_equals_numpys_bit_for_bit(x, age, period, horizon) -> None:
     got, want = predict_heard(x, age, period, horizon), _ref_predict(x, age, period, horizon)
-    assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+    assert np.array_equal(got, want, equal_nan=True)
+    num = ~np.isnan(want)
+    assert np.array_equal(np.signbit(got[num]), np.signbit(want[num]))
