@@ -38,6 +38,7 @@ from plants.deadline import DeadlineMonitor
 from plants.disturbance import multisine
 from plants.vehicle import rk4_advance
 from transport import quant
+from transport.quant import round_one
 
 
 @dataclass(frozen=True)
@@ -235,8 +236,6 @@ def _eta_norms(eta, out):  # pragma: no cover - jitted
 def kernel_unsupported(setup: RunSetup) -> str | None:
     """Why ``setup`` runs tick by tick in Python rather than in the whole-run kernel
     (``None``: it runs in the kernel)."""
-    if setup.scenario.bus.quantise:
-        return "bus.quantise"
     if setup.state_blocked_for():
         return "state links attacked towards one controller (dos.links.N.receiver)"
     return None
@@ -246,7 +245,7 @@ def kernel_unsupported(setup: RunSetup) -> str | None:
 def _run_kernel(
     t_ns, lx, lf0, lead_sub, x, attacked, ptr, cols, vals, delta, varrho, params, st,
     mon, action, substitute, dist, sub_t, plant, h, h_ns, lengths_ahead, lengths_own,
-    a_max, u_max, act, radar, heard,
+    a_max, u_max, act, radar, heard, q_state, q_cmd, q_app,
     xs, u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm,
     gap_min, contact_ns, acc, lengths_all, w0, w1, stream,
 ):  # pragma: no cover - jitted  # fmt: skip
@@ -272,8 +271,12 @@ def _run_kernel(
     seen = np.zeros(n, np.bool_)
     # State links attacked (what the controllers hear of the plants: the tick loop's
     # x_seen, hold_seen, seq_seen, u_prev_seen, and the stale-measurement rule's view).
-    st_on, blocked, stale_rule, horizon, stale_periods, period_s, alpha = heard
-    x_seen = x.copy()
+    # (bus.quantise: what the controllers hear is rounded as the DBC rounds, the leader's
+    # states and f_0 in lx_c and lf0_c)
+    st_on, blocked, stale_rule, horizon, stale_periods, period_s, alpha = heard[:7]
+    quantise, lx_c, lf0_c, x_seen0 = heard[7:]
+    s_lo, s_hi, s_step = q_state
+    x_seen = x_seen0.copy()
     hold_seen = np.zeros(n, np.bool_)
     seq_seen = np.full(n, -1, np.int64)
     u_prev_seen = np.zeros(n)
@@ -296,7 +299,7 @@ def _run_kernel(
     st_frozen = st[2]
     st_eta = st[1]
     for k in range(t_ns.shape[0]):
-        x0 = lx[k]
+        x0 = lx_c[k]
         kr = 0 if stream else k
         if not st_on:
             for i in range(n):
@@ -309,10 +312,12 @@ def _run_kernel(
             for i in range(n):
                 if not blocked[k, i]:
                     for r in range(3):
-                        x_seen[i, r] = x[i, r]
+                        x_seen[i, r] = (round_one(x[i, r], s_lo[r], s_hi[r], s_step[r])
+                                        if quantise else x[i, r])  # fmt: skip
                     hold_seen[i] = timed_out[i]
                     seq_seen[i] = last_seq[i]
-                    u_prev_seen[i] = u_prev[i]
+                    u_prev_seen[i] = (round_one(u_prev[i], q_app[0][0], q_app[1][0], q_app[2][0])
+                                      if quantise else u_prev[i])  # fmt: skip
                     heard_tick[i + 1] = k
                 age[i + 1] = k - heard_tick[i + 1]
                 stale = stale or age[i + 1] != 0
@@ -352,9 +357,13 @@ def _run_kernel(
             x_in, hold_in, seq_in, u_in = x_seen, hold_seen, seq_seen, u_prev_seen
         xs[kr] = x
         ki = k if es.shape[0] > 1 else 0  # one row: the run keeps no internals
-        _tick(x_in, x0, lf0[k], nbr_e, nbr_eb, hold_in, seq_in, u_in, k, k > 0, fresh,
+        _tick(x_in, x0, lf0_c[k], nbr_e, nbr_eb, hold_in, seq_in, u_in, k, k > 0, fresh,
               params, st, u_cmd[kr], es[ki], eos[ki], fhat[ki], uhat[ki], u_d[ki],
               predicted[kr])  # fmt: skip
+        if quantise:  # the command as its frame carries it (ControllerTick.step)
+            for i in range(n):
+                u_cmd[kr, i] = round_one(u_cmd[kr, i], q_cmd[0][0], q_cmd[1][0], q_cmd[2][0])
+        x0 = lx[k]  # (the true leader for the range sensor and the metrics)
         for i in range(n):
             received[i] = not attacked[k, i]
             seqs[i] = k
@@ -522,7 +531,9 @@ def simulate(
             float(plant.h_s), int(setup.h_ns), lengths_ahead,
             np.ascontiguousarray(setup.lengths[1 : n + 1]),
             float(mc.diverged_accel_mps2), float(mc.diverged_input_mps2),
-            _act_args(plant, n), _radar_args(plant, n), _heard_args(setup, core, blocked), xs,
+            _act_args(plant, n), _radar_args(plant, n),
+            _heard_args(setup, core, blocked, x_seen, lx_seen, lf0_seen),
+            (quant.STATE_LO, quant.STATE_HI, quant.STATE_STEP), quant.COMMAND_Q, quant.APPLIED_Q, xs,
             u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm, gap_min,
             contact_ns, stream.arrays, setup.lengths, *stream.window_ns, not histories,
         )  # fmt: skip
@@ -634,14 +645,21 @@ def simulate(
     )
 
 
-def _heard_args(setup: RunSetup, core: ControllerTick, blocked: NDArray[np.bool_]) -> tuple:
-    """The kernel's ``heard``: whether state links are attacked, which plants' frames each
-    tick loses (K, n), and the stale-measurement rule's numbers (heard_view's)."""
+def _heard_args(setup: RunSetup, core: ControllerTick, blocked: NDArray[np.bool_],
+                x_seen: NDArray[np.float64], lx_seen: NDArray[np.float64],
+                lf0_seen: NDArray[np.float64]) -> tuple:  # fmt: skip
+    """The kernel's ``heard``: whether the controllers hear other than the plants' states
+    (state links attacked, or ``bus.quantise``), which plants' frames each tick loses (K, n),
+    the stale-measurement rule's numbers (heard_view's), ``bus.quantise``, the leader's
+    states and ``f_0`` as heard, and the plants' first states as heard."""
     cfg = core.cfg
     period_s = setup.period_ns * 1e-9
     horizon = max(1, round(cfg.neighbour_timeout_s / period_s))
-    return (bool(blocked.any()), np.ascontiguousarray(blocked), bool(cfg.stale_rule), horizon,
-            int(cfg.stale_state_periods), period_s, np.ascontiguousarray(core.alpha_rows))  # fmt: skip
+    q = bool(setup.scenario.bus.quantise)
+    return (bool(blocked.any()) or q, np.ascontiguousarray(blocked), bool(cfg.stale_rule),
+            horizon, int(cfg.stale_state_periods), period_s,
+            np.ascontiguousarray(core.alpha_rows), q, np.ascontiguousarray(lx_seen),
+            np.ascontiguousarray(lf0_seen, np.float64), np.ascontiguousarray(x_seen))  # fmt: skip
 
 
 def _act_args(plant: PlantTick, n: int) -> tuple[Any, ...]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from transport.dbcgen import LAYOUTS, STATE, Sig, limits
@@ -30,30 +31,58 @@ COMMAND_LIMITS = limits(_CMD)
 APPLIED_LIMITS = limits(_APPLIED)
 
 
-def _clip(x: Any, lo: Any, hi: Any) -> Any:
-    """``np.clip`` (a NaN stays NaN), without its dispatch: a bus node rounds a frame's
-    worth of values per call, where ``np.clip`` took most of the time."""
-    return np.minimum(np.maximum(x, lo), hi)
+#: ``(lo, hi, step)`` of a command, of an applied input and of ``f_0``, as :func:`round_to`
+#: takes them (arrays of one).
+COMMAND_Q = tuple(np.array([v], np.float64) for v in (*COMMAND_LIMITS, _CMD.scale))
+APPLIED_Q = tuple(np.array([v], np.float64) for v in (*APPLIED_LIMITS, _APPLIED.scale))
+F0_Q = tuple(np.array([v], np.float64) for v in (*limits(_F0), _F0.scale))
+
+
+@njit(cache=True)
+def round_one(x, lo, hi, step):  # pragma: no cover - jitted
+    """One value saturated to ``[lo, hi]`` and rounded to the nearest ``step`` (half to
+    even), as numpy's ``round(minimum(maximum(x, lo), hi) / step) * step``: a NaN stays
+    NaN, a tie with a bound gives the bound. A whole-run kernel calls it directly."""
+    y = x if (x > lo or x != x) else lo
+    y = y if (y < hi or y != y) else hi
+    return np.rint(y / step) * step
+
+
+@njit(cache=True)
+def round_to(x, lo, hi, step, out):  # pragma: no cover - jitted
+    """:func:`round_one` of every value of the flat ``x`` into ``out``; value ``i`` takes
+    the bounds and step ``i % len(step)`` (a state's three components)."""
+    m = step.shape[0]
+    for i in range(x.shape[0]):
+        c = i % m
+        out[i] = round_one(x[i], lo[c], hi[c], step[c])
+
+
+def _rounded(x: Any, q: tuple[NDArray[np.float64], ...]) -> NDArray[np.float64]:
+    a = np.ascontiguousarray(x, np.float64)
+    out = np.empty(a.shape)
+    round_to(a.reshape(-1), q[0], q[1], q[2], out.reshape(-1))
+    return out
+
+
+_STATE_Q = (STATE_LO, STATE_HI, STATE_STEP)
 
 
 def state(x: NDArray[np.float64]) -> NDArray[np.float64]:
     """States ``(..., 3)`` (m, m/s, m/s^2) as a state frame carries them."""
-    return np.round(_clip(x, STATE_LO, STATE_HI) / STATE_STEP) * STATE_STEP
+    return _rounded(x, _STATE_Q)
 
 
 def f0(v: float) -> float:
     """``f_0`` (m/s^3) as a ``LeaderRef`` frame carries it."""
-    lo, hi = limits(_F0)
-    return float(np.round(_clip(v, lo, hi) / _F0.scale) * _F0.scale)
+    return float(_rounded(np.array([v]), F0_Q)[0])
 
 
 def command(u: NDArray[np.float64]) -> NDArray[np.float64]:
     """Commands (m/s^2) saturated to the frame's range and rounded to its step."""
-    lo, hi = COMMAND_LIMITS
-    return np.round(_clip(u, lo, hi) / _CMD.scale) * _CMD.scale
+    return _rounded(u, COMMAND_Q)
 
 
 def applied(u: NDArray[np.float64]) -> NDArray[np.float64]:
     """Applied inputs (m/s^2) as a ``PlantStatus`` frame reports them."""
-    lo, hi = APPLIED_LIMITS
-    return np.round(_clip(u, lo, hi) / _APPLIED.scale) * _APPLIED.scale
+    return _rounded(u, APPLIED_Q)

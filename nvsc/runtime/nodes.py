@@ -1075,7 +1075,9 @@ def warm_up(setup: RunSetup) -> None:
     act.apply(np.zeros(1), np.ones(1, np.bool_), np.zeros((1, 3)),
               radar.measure(0, np.zeros(1), np.zeros(1)))  # fmt: skip
     neighbour_sums(np.ones((1, setup.n + 1)), np.zeros((setup.n + 1, 3)), 1.0)
-    # The stale-measurement rule's (a controller's first stale tick would load them).
+    # The DBC's rounding and the stale-measurement rule's (compiled: loaded now, not in tick 0).
+    quant.state(np.zeros(3)), quant.command(np.zeros(1)), quant.applied(np.zeros(1))
+    quant.f0(0.0)
     consensus_weights(np.ones((1, 3)), np.array([True, False, True]))
     predict_heard(np.zeros((2, 3)), np.array([0, 1]), 0.01, 3)
     # cantools builds each message's codec on first use: do it now, not in tick 0.

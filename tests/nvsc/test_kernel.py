@@ -96,6 +96,11 @@ CASES = [(name, ()) for name in SCENARIOS] + [
     ),  # (rows of 141: numpy's pairwise sums' halves)
     ("paper-dos-zim", ('dos.links.0.link="state"',)),
     ("highway-fallback", ('dos.links.0.link="state"',)),
+    # bus.quantise: what the controllers hear and send rounded as the DBC rounds
+    ("paper-dos", ("bus.quantise=true",)),
+    ("paper-dos", (*SHORT, "bus.quantise=true", 'dos.links.0.link="state"')),
+    ("highway-fallback", ("bus.quantise=true",)),
+    ("paper-dos", (*SHORT, *BIG, "bus.quantise=true")),
 ]
 ARRAYS = ("t_ns", "x0", "f0", "x", "u_cmd", "u_applied", "hold", "dropped", "frozen", "e", "eo",
           "fhat", "uhat", "u_d", "eta_norm", "f_true", "predicted", "gap_min", "contact_ns")  # fmt: skip
@@ -127,7 +132,7 @@ def test_every_shipped_scenario_runs_in_the_kernel_and_the_rest_say_why() -> Non
     why = {n: kernel_unsupported(build_setup(load_scenario(n, [], env={}))) for n in SCENARIOS}
     assert all(w is None for w in why.values()), why
     q = build_setup(load_scenario("paper-dos", ["bus.quantise=true"], env={}))
-    assert kernel_unsupported(q) == "bus.quantise"
+    assert kernel_unsupported(q) is None
     st = build_setup(load_scenario("paper-dos", ['dos.links.0.link="state"'], env={}))
     assert kernel_unsupported(st) is None
     one = build_setup(load_scenario("paper-dos", ['dos.links.0.link="state"',

@@ -18,14 +18,25 @@ def _same(a: np.ndarray, b: np.ndarray) -> bool:
 
 @settings(max_examples=500)
 @given(arrays(np.float64, (5, 3), elements=_any), st.floats(-1e3, -1e-300),
-       st.floats(1e-300, 1e3))  # fmt: skip
-def test_clip_is_numpys_clip(x, lo, hi):
+       st.floats(1e-300, 1e3), st.sampled_from([0.01, 0.001, 0.5]))  # fmt: skip
+def test_the_compiled_rounding_is_numpys_formula(x, lo, hi, step):
+    # The transcription of transport/quant.py at e9e86c2 (numpy whole arrays at a time): the
+    # compiled form (which the whole-run kernel calls) gives its bits, NaN and signed zeros too.
+    def ref(v, lo, hi, step):
+        return np.round(np.minimum(np.maximum(v, lo), hi) / step) * step
+
     # (a bound of exactly zero would differ in the sign of a clipped zero; no frame has one)
     for b in (*quant.STATE_LO, *quant.STATE_HI, *quant.COMMAND_LIMITS, *quant.APPLIED_LIMITS):
         assert b != 0
-    assert _same(quant._clip(x, lo, hi), np.clip(x, lo, hi))
-    assert _same(quant._clip(x, quant.STATE_LO, quant.STATE_HI),
-                 np.clip(x, quant.STATE_LO, quant.STATE_HI))  # fmt: skip
+    out = np.empty(x.size)
+    q = (np.array([lo]), np.array([hi]), np.array([step]))
+    quant.round_to(x.reshape(-1), *q, out)
+    assert _same(out.reshape(x.shape), ref(x, lo, hi, step))
+    assert _same(quant.state(x), ref(x, quant.STATE_LO, quant.STATE_HI, quant.STATE_STEP))
+    for fn, qq in ((quant.command, quant.COMMAND_Q), (quant.applied, quant.APPLIED_Q)):
+        assert _same(fn(x[:, 0]), ref(x[:, 0], qq[0][0], qq[1][0], qq[2][0]))
+    assert _same(np.array([quant.f0(float(x[0, 0]))]),
+                 np.array([float(ref(x[0, 0], *(v[0] for v in quant.F0_Q)))]))  # fmt: skip
 
 
 @settings(max_examples=500)
