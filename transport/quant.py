@@ -59,9 +59,9 @@ def round_to(x, lo, hi, step, out):  # pragma: no cover - jitted
 
 
 def _rounded(x: Any, q: tuple[NDArray[np.float64], ...]) -> NDArray[np.float64]:
-    a = np.ascontiguousarray(x, np.float64)
-    out = np.empty(a.shape)
-    round_to(a.reshape(-1), q[0], q[1], q[2], out.reshape(-1))
+    a = np.asarray(x, np.float64)
+    out = np.empty(a.shape)  # (of x's shape: a 0-d array stays one, as numpy's formula kept it)
+    round_to(np.ascontiguousarray(a).reshape(-1), q[0], q[1], q[2], out.reshape(-1))
     return out
 
 

@@ -48,3 +48,12 @@ def test_state_and_command_rounding_equal_the_clip_round_formula(x):
                  np.round(np.clip(x, quant.STATE_LO, quant.STATE_HI) / quant.STATE_STEP)
                  * quant.STATE_STEP)  # fmt: skip
     assert _same(quant.command(x[:, 0]), np.round(np.clip(x[:, 0], lo, hi) / step) * step)
+
+
+def test_the_rounding_keeps_the_shape_it_is_given():
+    # (a 0-d array came back 1-d once, and float() of it failed in the bus tests)
+    for shape in ((), (1,), (2, 3), (4, 1, 3)):
+        x = np.full(shape, 0.123456)
+        assert quant.command(x).shape == shape and quant.applied(x).shape == shape
+    assert quant.state(np.zeros((2, 3))).shape == (2, 3)
+    assert float(quant.command(np.array(0.123456))) == 0.12
