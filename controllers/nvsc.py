@@ -344,10 +344,30 @@ def sparse_rows(
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
     """The nonzero entries of adjacency rows ``(n, N+1)`` as compressed rows
     ``(row pointers (n+1,), columns, weights)``, columns ascending."""
-    rows, cols = np.nonzero(alpha_rows)
-    ptr = np.zeros(alpha_rows.shape[0] + 1, np.int64)
-    np.cumsum(np.bincount(rows, minlength=alpha_rows.shape[0]), out=ptr[1:])
-    return ptr, cols.astype(np.int64), np.ascontiguousarray(alpha_rows[rows, cols], np.float64)
+    a = np.ascontiguousarray(alpha_rows, np.float64)
+    ptr = np.empty(a.shape[0] + 1, np.int64)
+    cols = np.empty(a.size, np.int64)
+    vals = np.empty(a.size)
+    q = compress_rows(a, ptr, cols, vals)
+    return ptr, cols[:q].copy(), vals[:q].copy()
+
+
+@njit(cache=True)
+def compress_rows(rows, ptr, cols, vals):  # pragma: no cover - jitted
+    """:func:`sparse_rows` into ``ptr`` (n+1,), ``cols`` and ``vals`` (room for every
+    entry); returns the number of nonzero entries. The whole-run kernel calls it for the
+    re-normalised weights of a tick with a timed-out neighbour."""
+    q = 0
+    for i in range(rows.shape[0]):
+        ptr[i] = q
+        for j in range(rows.shape[1]):
+            w = rows[i, j]
+            if w != 0.0:  # (as np.nonzero: -0 is zero, NaN is not)
+                cols[q] = j
+                vals[q] = w
+                q += 1
+    ptr[rows.shape[0]] = q
+    return q
 
 
 @njit(cache=True)
@@ -514,24 +534,6 @@ def _weights_into(alpha_rows, keep, out):  # pragma: no cover - jitted
             out[i, j] = out[i, j] * f
         if kept <= 0:
             out[i, 0] = s
-
-
-@njit(cache=True)
-def dense_neighbour_sums(weights, e_all, varrho, out_e, out_eb):  # pragma: no cover
-    """:func:`sparse_neighbour_sums` over the nonzero entries of dense rows ``weights``
-    (n, N+1), in column order: what :func:`neighbour_sums` adds for them."""
-    for i in range(weights.shape[0]):
-        for r in range(3):
-            acc_e = 0.0
-            acc_b = 0.0
-            for j in range(weights.shape[1]):
-                w = weights[i, j]
-                if w != 0.0:
-                    v = e_all[j, r]
-                    acc_e += w * v
-                    acc_b += w * (v * np.tanh(varrho * v))
-            out_e[i, r] = acc_e
-            out_eb[i, r] = acc_b
 
 
 @dataclass(frozen=True)

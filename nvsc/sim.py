@@ -23,7 +23,7 @@ from controllers.nvsc import (
     _predict_into,
     _tick,
     _weights_into,
-    dense_neighbour_sums,
+    compress_rows,
     heard_view,
     sparse_neighbour_sums,
     sparse_rows,
@@ -285,6 +285,9 @@ def _run_kernel(
     x_view = np.empty((n + 1, 3))
     keep = np.ones(n + 1, np.bool_)
     w_view = np.empty(alpha.shape)
+    ptr_v = np.empty(n + 1, np.int64)  # the re-normalised weights' compressed rows
+    cols_v = np.empty(alpha.size, np.int64)
+    vals_v = np.empty(alpha.size)
     e_all = np.zeros((n + 1, 3))
     nbr_e = np.empty((n, 3))
     nbr_eb = np.empty((n, 3))
@@ -308,7 +311,7 @@ def _run_kernel(
             sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, nbr_e, nbr_eb)
             x_in, hold_in, seq_in, u_in = x, timed_out, last_seq, u_prev
         else:
-            stale = False
+            stale = False  # (the leader's broadcast is never attacked: its age stays 0)
             for i in range(n):
                 if not blocked[k, i]:
                     for r in range(3):
@@ -321,39 +324,30 @@ def _run_kernel(
                     heard_tick[i + 1] = k
                 age[i + 1] = k - heard_tick[i + 1]
                 stale = stale or age[i + 1] != 0
-            age[0] = 0  # (the leader's broadcast is never attacked)
             for r in range(3):
                 x_view[0, r] = x0[r]
             for i in range(n):
                 for r in range(3):
                     x_view[i + 1, r] = x_seen[i, r]
-            if not stale:  # every state of this tick: the plain sums (ControllerTick.sums)
+                fresh[i] = True
+            reweighted = False
+            if stale and stale_rule:  # heard_view (ControllerTick.sums with stale states)
+                _predict_into(age, period_s, horizon, x_view)
+                for j in range(n + 1):
+                    keep[j] = age[j] <= horizon
+                    reweighted = reweighted or (j > 0 and not keep[j])
+                if reweighted:
+                    _weights_into(alpha, keep, w_view)
+                    compress_rows(w_view, ptr_v, cols_v, vals_v)
                 for i in range(n):
-                    for r in range(3):
-                        e_all[i + 1, r] = x_view[i + 1, r] - x_view[0, r] - delta[i, r]
+                    fresh[i] = age[i + 1] < stale_periods
+            for i in range(n):
+                for r in range(3):
+                    e_all[i + 1, r] = x_view[i + 1, r] - x_view[0, r] - delta[i, r]
+            if reweighted:
+                sparse_neighbour_sums(ptr_v, cols_v, vals_v, e_all, varrho, nbr_e, nbr_eb)
+            else:  # the graph's own rows (all kept: its weights unchanged)
                 sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, nbr_e, nbr_eb)
-                for i in range(n):
-                    fresh[i] = True
-            else:  # heard_view and view_sums
-                weights = alpha
-                for i in range(n):
-                    fresh[i] = True
-                if stale_rule:
-                    _predict_into(age, period_s, horizon, x_view)
-                    all_kept = True
-                    for j in range(n + 1):
-                        keep[j] = age[j] <= horizon
-                        all_kept = all_kept and (j == 0 or keep[j])
-                    if not all_kept:
-                        _weights_into(alpha, keep, w_view)
-                        weights = w_view
-                    for i in range(n):
-                        fresh[i] = age[i + 1] < stale_periods
-                for i in range(n):
-                    for r in range(3):
-                        e_all[i + 1, r] = x_view[i + 1, r] - x_view[0, r] - delta[i, r]
-                dense_neighbour_sums(weights, e_all, varrho, nbr_e, nbr_eb)
-            x0 = x_view[0]
             x_in, hold_in, seq_in, u_in = x_seen, hold_seen, seq_seen, u_prev_seen
         xs[kr] = x
         ki = k if es.shape[0] > 1 else 0  # one row: the run keeps no internals
@@ -533,7 +527,7 @@ def simulate(
             float(mc.diverged_accel_mps2), float(mc.diverged_input_mps2),
             _act_args(plant, n), _radar_args(plant, n),
             _heard_args(setup, core, blocked, x_seen, lx_seen, lf0_seen),
-            (quant.STATE_LO, quant.STATE_HI, quant.STATE_STEP), quant.COMMAND_Q, quant.APPLIED_Q, xs,
+            quant.STATE_Q, quant.COMMAND_Q, quant.APPLIED_Q, xs,
             u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm, gap_min,
             contact_ns, stream.arrays, setup.lengths, *stream.window_ns, not histories,
         )  # fmt: skip

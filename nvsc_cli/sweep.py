@@ -218,23 +218,17 @@ def register(cli: click.Group) -> None:
                    parse_seeds(seeds) if seeds is not None else (0,), tuple(sets),
                    sample_seed=sample_seed, env=nvsc_env(os.environ))  # fmt: skip
         out = Path(output)
-        if not as_json:
-            from nvsc.errors import NvscError
-            from nvsc_cli.main import note_bus_only
-            from scenarios import load_scenario
+        from nvsc_cli.main import note_bus_only
 
-            firsts = {p.scenario: p for p in reversed(sw.points())}  # each scenario's first
-            for p in firsts.values():  # ([[faults]] and [[kills]] are not in its runs)
-                try:
-                    sc = load_scenario(p.scenario, [*sw.sets, *p.sets()], p.seed,
-                                       env=dict(sw.env))  # fmt: skip
-                except NvscError:  # the sweep's own check says what is wrong, and where
-                    continue
+        def checked(scenarios: dict[str, Any]) -> None:
+            for sc in scenarios.values():  # ([[faults]] and [[kills]] are not in its runs)
                 note_bus_only(sc)
+
         previous = read_rows(out) if resume and out.exists() else None
         with progress_bar("sweep", "runs") as bar:
             res = run_sweep(sw, executor, jobs, address, previous,
-                            lambda rows: write_rows(out, rows), bar)  # fmt: skip
+                            lambda rows: write_rows(out, rows), bar,
+                            checked=None if as_json else checked)  # fmt: skip
         per = sorted(res.per_run_s)
         body = {
             "output": str(out), "rows": len(res.rows), "ran": res.ran, "skipped": res.skipped,

@@ -378,6 +378,9 @@ def actuate(
     lim_on, lo, hi, jerk = limits
     fb_on, fp = fallback
     t = period_s
+    handback, response = fp[6], fp[9]
+    alpha = t / (fp[7] + t)  # the estimates' low-pass (estimator_s)
+    decay = math.exp(-t / handback) if handback > 0 else 0.0
     for i in range(tau.shape[0]):
         a = x[i, 2]
         if started:
@@ -386,8 +389,6 @@ def actuate(
             raw = u_prev[i] - a
         u = u_monitor[i]
         if fb_on:
-            handback, est, response = fp[6], fp[7], fp[9]
-            alpha = t / (est + t)
             d_hat[i] = d_hat[i] + alpha * (raw - d_hat[i]) if started else raw
             now = timed_out[i]
             if now and not in_fallback[i]:
@@ -411,7 +412,7 @@ def actuate(
                 offset[i] = u_prev[i] - u
             in_fallback[i] = now
             u = u + offset[i]
-            offset[i] *= math.exp(-t / handback) if handback > 0 else 0.0
+            offset[i] *= decay
         if lim_on:
             u = _clip(u, lo, hi)
             if math.isfinite(jerk) and started:

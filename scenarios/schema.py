@@ -669,5 +669,4 @@ def iter_fields(cls: type, prefix: str = "") -> typing.Iterator[tuple[str, Any, 
         if dataclasses.is_dataclass(tp):
             yield from iter_fields(tp, key)
         else:
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-            yield key, default, dict(f.metadata)
+            yield key, _default_of(f), dict(f.metadata)

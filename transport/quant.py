@@ -65,12 +65,13 @@ def _rounded(x: Any, q: tuple[NDArray[np.float64], ...]) -> NDArray[np.float64]:
     return out
 
 
-_STATE_Q = (STATE_LO, STATE_HI, STATE_STEP)
+#: ``(lo, hi, step)`` of a state's three components, as :func:`round_to` takes them.
+STATE_Q = (STATE_LO, STATE_HI, STATE_STEP)
 
 
 def state(x: NDArray[np.float64]) -> NDArray[np.float64]:
     """States ``(..., 3)`` (m, m/s, m/s^2) as a state frame carries them."""
-    return _rounded(x, _STATE_Q)
+    return _rounded(x, STATE_Q)
 
 
 def f0(v: float) -> float:

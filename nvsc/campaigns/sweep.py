@@ -239,11 +239,12 @@ def _split_top(raw: str) -> list[str]:
     return [*parts, cur]
 
 
-def check_points(sweep: Sweep, points: list[Point]) -> None:
+def check_points(sweep: Sweep, points: list[Point]) -> dict[str, Any]:
     """Load every point's scenario before anything runs: a bad key or value is one line now,
-    not a failed row an hour in."""
+    not a failed row an hour in. Returns each swept scenario's first point's scenario."""
     from scenarios import load_scenario
 
+    first: dict[str, Any] = {}
     src = {k: "--grid" for k, _ in sweep.grid} | {k: "--random" for k, _, _ in sweep.random}
     seen: set[tuple[str, ...]] = set()
     for p in points:
@@ -254,7 +255,10 @@ def check_points(sweep: Sweep, points: list[Point]) -> None:
         # Each varied value blamed on the option it came from, in an error.
         labelled = [(src.get(item.partition("=")[0], "a case of the sweep"), item)
                     for item in p.sets()]  # fmt: skip
-        load_scenario(p.scenario, sweep.sets, p.seed, env=dict(sweep.env), labelled=labelled)
+        sc = load_scenario(p.scenario, sweep.sets, p.seed, env=dict(sweep.env),
+                           labelled=labelled)  # fmt: skip
+        first.setdefault(p.scenario, sc)
+    return first
 
 
 def flatten_metrics(m: dict[str, Any]) -> dict[str, Any]:
@@ -354,19 +358,23 @@ def run_sweep(
     save: Callable[[list[dict[str, Any]]], None] | None = None,
     progress: Callable[[int, int | None], None] | None = None,
     save_every_s: float = 5.0,
+    checked: Callable[[dict[str, Any]], None] | None = None,
 ) -> Outcome:
     """Run every point of ``sweep`` not already in ``previous`` (``--resume``).
 
     ``save(rows)`` is called with all rows so far at most every ``save_every_s`` and at the
     end, also after Ctrl-C (which ends the sweep with ``interrupted``): finished rows are
-    never lost. ``progress(done, total)`` counts the runs.
+    never lost. ``progress(done, total)`` counts the runs; ``checked(scenarios)`` gets each
+    swept scenario's first point's scenario once every point loaded, before any run.
     """
     runner = EXECUTORS.get(executor)
     if runner is None:
         raise ConfigError("--executor", "", f"unknown {executor!r}; known: {', '.join(EXECUTORS)}")
     check_varied(sweep)
     points = sweep.points()
-    check_points(sweep, points)
+    first = check_points(sweep, points)
+    if checked is not None:
+        checked(first)
     rows = {r["run"]: r for r in _resumable(previous or [], sweep, points)}
     have = {_row_key(r, sweep) for r in rows.values()}
     todo = [p for p in points if _point_key(p, sweep) not in have]
