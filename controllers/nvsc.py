@@ -35,11 +35,11 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 from scipy.linalg import solve_continuous_are
 
 from nvsc.errors import ConfigError, DesignError
+from nvsc.jit import njit
 from nvsc.registry import Registry
 
 #: Controller variants: functions that adjust an :class:`NvscConfig`.
@@ -875,12 +875,14 @@ class NvscController:
 
 
 @njit(cache=True)
-def _fhat(x, eta, centres, inv_scales):  # pragma: no cover - jitted
+def _fhat(x, i, eta, centres, inv_scales):  # pragma: no cover - jitted
+    """``fhat`` of vehicle ``i`` at its state ``x[i]`` with its weights ``eta[i]``."""
+    # Rows by index, not as views: a view costs two atomic reference counts.
     acc = 0.0
     m = centres.shape[1]
     for l_ in range(3):
         for k in range(m):
-            acc += eta[l_, k] * np.tanh((x[l_] - centres[l_, k]) * inv_scales[l_, k])
+            acc += eta[i, l_, k] * np.tanh((x[i, l_] - centres[l_, k]) * inv_scales[l_, k])
     return acc
 
 
@@ -969,13 +971,13 @@ def _tick(
                     for k in range(m):
                         fp += eta[i, l_, k] * act_c[i, l_, k]
             elif use_est:
-                fp = _fhat(x_meas[i], eta[i], centres, inv_scales)
+                fp = _fhat(x_meas, i, eta, centres, inv_scales)
             g = 1.0 if lump_n[i] == 0 else lump_gain
             lump[i] += g * (c - fp - lump[i])
             lump_n[i] += 1
         if (pred or was_stale) and started and use_obs:
             h = period / n_obs
-            fo = _fhat(x_meas[i], eta[i], centres, inv_scales) if use_est else 0.0
+            fo = _fhat(x_meas, i, eta, centres, inv_scales) if use_est else 0.0
             up = u_applied[i] if attacked[i] else min(max(u_cmd_prev[i], u_lo), u_hi)
             for r in range(3):
                 xi[r] = x_meas[i, r]
@@ -1016,7 +1018,7 @@ def _tick(
                 xhat[i, r] = xm[r] - eo_hold[i, r]
         elif use_obs and started:
             h = period / n_obs
-            fo = _fhat(xhat[i], eta[i], centres, inv_scales) if use_est else 0.0
+            fo = _fhat(xhat, i, eta, centres, inv_scales) if use_est else 0.0
             for k in range(n_obs):
                 frac = k / n_obs
                 for r in range(3):
@@ -1093,7 +1095,9 @@ def _tick(
         # Snapshot for the roll-back, then the adaptive law (20) / (64).
         slot = seq % ring
         ring_seq[slot, i] = seq
-        ring_eta[slot, i] = eta[i]
+        for l_ in range(3):
+            for k in range(m):
+                ring_eta[slot, i, l_, k] = eta[i, l_, k]
         for r in range(3):
             ring_uhat[slot, i, r] = uh[r]
             ring_ud[slot, i, r] = u_d_out[i, r]

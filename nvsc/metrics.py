@@ -10,10 +10,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from nvsc import dos
+from nvsc.jit import njit
 from nvsc.setup import RunSetup, cav_a
 
 NS = 1_000_000_000

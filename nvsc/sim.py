@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from controllers.nvsc import (
@@ -29,6 +28,7 @@ from controllers.nvsc import (
     sparse_rows,
     view_sums,
 )
+from nvsc.jit import njit
 from nvsc.metrics import Stream, stream_tick, window_ns
 from nvsc.setup import RunSetup
 from nvsc.tick import ControllerTick, PlantTick, Sums

@@ -17,10 +17,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
+from nvsc.jit import njit
 from nvsc.registry import Registry
 
 PROFILES: Registry[Callable[..., Profile]] = Registry("profile")

@@ -19,9 +19,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from nvsc.jit import njit
 from plants.registry import register_plant
 
 G = 9.81  # m/s^2
@@ -252,10 +252,16 @@ class Platoon:
 
 
 @njit(cache=True, fastmath=False)
-def _accel_rate(p, v, a, u, w, tau, k_drag, k_mech, f_roll, gp, gr, grav):  # pragma: no cover
-    if gp.shape[0] > 1:
-        rho = np.interp(p, gp, gr)
-        grav = G * (f_roll * np.cos(rho) + np.sin(rho))
+def _grav_at(p, f_roll, gp, gr):  # pragma: no cover - jitted
+    """The gravity and rolling term (m/s^2) at position ``p`` (m) of a graded road."""
+    rho = np.interp(p, gp, gr)
+    return G * (f_roll * np.cos(rho) + np.sin(rho))
+
+
+@njit(cache=True, fastmath=False)
+def _accel_rate(v, a, u, w, tau, k_drag, k_mech, grav):  # pragma: no cover - jitted
+    # Scalars only: an array argument costs an atomic reference count per call, four calls
+    # per RK4 step (a quarter of the whole-run kernel's time before).
     f_res = k_drag * v * abs(v) + k_mech + grav
     return (-a + u) / tau - f_res / tau + w
 
@@ -281,23 +287,28 @@ def rk4_advance(x, p_sub, no_rev, u, w, h, tau, k_drag, k_mech, f_roll, gp, gr):
         ui = u[i]
         # On a constant grade the gravity term is a per-vehicle constant.
         grav = G * (fr * np.cos(gr[0]) + np.sin(gr[0]))
+        graded = gp.shape[0] > 1
         for k in range(n_steps):
             wi = w[k, i]
             k1p = v
             k1v = a
-            k1a = _accel_rate(p, v, a, ui, wi, ti, kd, km, fr, gp, gr, grav)
+            g1 = _grav_at(p, fr, gp, gr) if graded else grav
+            k1a = _accel_rate(v, a, ui, wi, ti, kd, km, g1)
             p2 = p + 0.5 * h * k1p
             v2 = v + 0.5 * h * k1v
             a2 = a + 0.5 * h * k1a
-            k2a = _accel_rate(p2, v2, a2, ui, wi, ti, kd, km, fr, gp, gr, grav)
+            g2 = _grav_at(p2, fr, gp, gr) if graded else grav
+            k2a = _accel_rate(v2, a2, ui, wi, ti, kd, km, g2)
             p3 = p + 0.5 * h * v2
             v3 = v + 0.5 * h * a2
             a3 = a + 0.5 * h * k2a
-            k3a = _accel_rate(p3, v3, a3, ui, wi, ti, kd, km, fr, gp, gr, grav)
+            g3 = _grav_at(p3, fr, gp, gr) if graded else grav
+            k3a = _accel_rate(v3, a3, ui, wi, ti, kd, km, g3)
             p4 = p + h * v3
             v4 = v + h * a3
             a4 = a + h * k3a
-            k4a = _accel_rate(p4, v4, a4, ui, wi, ti, kd, km, fr, gp, gr, grav)
+            g4 = _grav_at(p4, fr, gp, gr) if graded else grav
+            k4a = _accel_rate(v4, a4, ui, wi, ti, kd, km, g4)
             p = p + h / 6.0 * (k1p + 2.0 * v2 + 2.0 * v3 + v4)
             v = v + h / 6.0 * (k1v + 2.0 * a2 + 2.0 * a3 + a4)
             a = a + h / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)

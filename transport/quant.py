@@ -9,9 +9,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from nvsc.jit import njit
 from transport.dbcgen import LAYOUTS, STATE, Sig, limits
 from transport.ids import COMMAND, LEADER_REF, PLANT_STATUS
 
