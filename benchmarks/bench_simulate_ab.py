@@ -65,6 +65,7 @@ def main() -> None:
             for tree in trees.values():
                 walls(tree, a.scenario, a.followers, 1)  # compile outside the timing
             got: dict[str, list[float]] = {k: [] for k in trees}
+            ratios: list[float] = []
             sim_s = 0.0
             for r in range(a.rounds):
                 for name, tree in trees.items():
@@ -72,6 +73,8 @@ def main() -> None:
                     got[name] += w
                     print(f"round {r + 1} {name:4}: median {statistics.median(w):.4f} s",
                           flush=True)  # fmt: skip
+                ratios.append(statistics.median(got["this"][-a.repeats :])
+                              / statistics.median(got["base"][-a.repeats :]))  # fmt: skip
         finally:
             subprocess.run(["git", "-C", str(HERE), "worktree", "remove", "--force", str(base)],
                            check=False)  # fmt: skip
@@ -81,7 +84,11 @@ def main() -> None:
     med = {k: statistics.median(w) for k, w in got.items()}
     for k, m in med.items():
         print(f"  {k:4}: median {m:.4f} s (min {min(got[k]):.4f}), RTF {sim_s / m:.0f}")
-    print(f"  this / base: {med['this'] / med['base']:.3f}")
+    # The machine switches between speeds (a shared host): the fastest runs of each tree, and
+    # the ratio within each round, are steadier than the pooled medians.
+    print(f"  this / base: medians {med['this'] / med['base']:.3f}, minima "
+          f"{min(got['this']) / min(got['base']):.3f}, median of the rounds' ratios "
+          f"{statistics.median(ratios):.3f}")  # fmt: skip
 
 
 if __name__ == "__main__":
