@@ -106,7 +106,9 @@ def main() -> None:
     for k, w in walls.items():
         m = statistics.median(w)
         note = "" if ticks[k] == ticks["as shipped"] else f"  (ran {ticks[k]} ticks: stopped)"
-        print(f"  {k:18} loop {m:.4f} s  RTF {sim_s / m:7.1f}  {m / base:5.2f} of shipped{note}")
+        print(f"  {k:18} loop {m:.4f} s (fastest round {min(w):.4f})  RTF {sim_s / m:7.1f}  "
+              f"{m / base:5.2f} of shipped (fastest rounds: "
+              f"{min(w) / min(walls['as shipped']):.2f}){note}")  # fmt: skip
 
 
 if __name__ == "__main__":
