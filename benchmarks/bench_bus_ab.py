@@ -19,10 +19,9 @@ import os
 import statistics
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent.parent
+from worktree import HERE, worktree_of
 
 
 def one_run(tree: Path, n: int, speed: float, seconds: float, placement: str) -> dict:
@@ -57,36 +56,29 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--placement", default="side")
     a = ap.parse_args()
-    with tempfile.TemporaryDirectory(prefix="nvsc-ab-") as tmp:
-        base = Path(tmp) / "base"
-        subprocess.run(["git", "-C", str(HERE), "worktree", "add", "-q", "--detach", str(base),
-                        a.against], check=True)  # fmt: skip
-        try:
-            rows: dict[str, list[dict]] = {"base": [], "this": []}
-            print(f"paper-dos, {a.followers} followers, {a.placement}, speed {a.speed}, "
-                  f"{a.seconds} s; base = {a.against}")  # fmt: skip
-            print(f"{'pair':>4} {'tree':5} {'cores':>6} {'miss %':>7} {'stale':>6} {'p99 us':>8}")
-            for k in range(a.pairs):
-                for name, tree in (("base", base), ("this", HERE)):
-                    r = one_run(tree, a.followers, a.speed, a.seconds, a.placement)
-                    rows[name].append(r)
-                    print(f"{k + 1:>4} {name:5} {r['cores']:>6.3f} {r['miss_pct']:>7.3f} "
-                          f"{r['stale']:>6} {r['p99_us']:>8.0f}"
-                          f"{'  (stopped: a runaway)' if r['stopped'] else ''}", flush=True)  # fmt: skip
-            med = {n: {f: statistics.median(r[f] for r in rs) for f in ("cores", "miss_pct",
-                                                                        "p99_us")}
-                   for n, rs in rows.items()}  # fmt: skip
-            for n in ("base", "this"):
-                m = med[n]
-                print(f"median {n}: {m['cores']:.3f} cores, {m['miss_pct']:.3f} % misses, "
-                      f"p99 {m['p99_us']:.0f} us")  # fmt: skip
-            print(
-                f"this / base: cores {med['this']['cores'] / med['base']['cores']:.3f}, "
-                f"p99 {med['this']['p99_us'] / max(med['base']['p99_us'], 1e-9):.3f}"
-            )
-        finally:
-            subprocess.run(["git", "-C", str(HERE), "worktree", "remove", "--force", str(base)],
-                           check=False)  # fmt: skip
+    with worktree_of(a.against) as base:
+        rows: dict[str, list[dict]] = {"base": [], "this": []}
+        print(f"paper-dos, {a.followers} followers, {a.placement}, speed {a.speed}, "
+              f"{a.seconds} s; base = {a.against}")  # fmt: skip
+        print(f"{'pair':>4} {'tree':5} {'cores':>6} {'miss %':>7} {'stale':>6} {'p99 us':>8}")
+        for k in range(a.pairs):
+            for name, tree in (("base", base), ("this", HERE)):
+                r = one_run(tree, a.followers, a.speed, a.seconds, a.placement)
+                rows[name].append(r)
+                print(f"{k + 1:>4} {name:5} {r['cores']:>6.3f} {r['miss_pct']:>7.3f} "
+                      f"{r['stale']:>6} {r['p99_us']:>8.0f}"
+                      f"{'  (stopped: a runaway)' if r['stopped'] else ''}", flush=True)  # fmt: skip
+        med = {n: {f: statistics.median(r[f] for r in rs) for f in ("cores", "miss_pct",
+                                                                    "p99_us")}
+               for n, rs in rows.items()}  # fmt: skip
+        for n in ("base", "this"):
+            m = med[n]
+            print(f"median {n}: {m['cores']:.3f} cores, {m['miss_pct']:.3f} % misses, "
+                  f"p99 {m['p99_us']:.0f} us")  # fmt: skip
+        print(
+            f"this / base: cores {med['this']['cores'] / med['base']['cores']:.3f}, "
+            f"p99 {med['this']['p99_us'] / max(med['base']['p99_us'], 1e-9):.3f}"
+        )
 
 
 if __name__ == "__main__":

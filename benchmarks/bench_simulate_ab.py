@@ -18,10 +18,9 @@ import os
 import statistics
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent.parent
+from worktree import HERE, worktree_of
 
 _TIMER = """
 import os, sys
@@ -56,28 +55,21 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=5)
     a = ap.parse_args()
-    with tempfile.TemporaryDirectory(prefix="nvsc-simab-") as tmp:
-        base = Path(tmp) / "base"
-        subprocess.run(["git", "-C", str(HERE), "worktree", "add", "-q", "--detach", str(base),
-                        a.against], check=True)  # fmt: skip
-        try:
-            trees = {"base": base, "this": HERE}
-            for tree in trees.values():
-                walls(tree, a.scenario, a.followers, 1)  # compile outside the timing
-            got: dict[str, list[float]] = {k: [] for k in trees}
-            ratios: list[float] = []
-            sim_s = 0.0
-            for r in range(a.rounds):
-                for name, tree in trees.items():
-                    sim_s, w = walls(tree, a.scenario, a.followers, a.repeats)
-                    got[name] += w
-                    print(f"round {r + 1} {name:4}: median {statistics.median(w):.4f} s",
-                          flush=True)  # fmt: skip
-                ratios.append(statistics.median(got["this"][-a.repeats :])
-                              / statistics.median(got["base"][-a.repeats :]))  # fmt: skip
-        finally:
-            subprocess.run(["git", "-C", str(HERE), "worktree", "remove", "--force", str(base)],
-                           check=False)  # fmt: skip
+    with worktree_of(a.against) as base:
+        trees = {"base": base, "this": HERE}
+        for tree in trees.values():
+            walls(tree, a.scenario, a.followers, 1)  # compile outside the timing
+        got: dict[str, list[float]] = {k: [] for k in trees}
+        ratios: list[float] = []
+        sim_s = 0.0
+        for r in range(a.rounds):
+            for name, tree in trees.items():
+                sim_s, w = walls(tree, a.scenario, a.followers, a.repeats)
+                got[name] += w
+                print(f"round {r + 1} {name:4}: median {statistics.median(w):.4f} s",
+                      flush=True)  # fmt: skip
+            ratios.append(statistics.median(got["this"][-a.repeats :])
+                          / statistics.median(got["base"][-a.repeats :]))  # fmt: skip
     size = f"{a.followers} followers PF" if a.followers else "as shipped"
     print(f"{a.scenario} ({size}, {sim_s:.0f} s), base = {a.against}, "
           f"{a.rounds} rounds x {a.repeats} runs")  # fmt: skip
