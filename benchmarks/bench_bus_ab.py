@@ -32,7 +32,8 @@ def one_run(tree: Path, n: int, speed: float, seconds: float, placement: str) ->
     cmd = [sys.executable, "-m", "nvsc_cli", "run", "paper-dos", "--speed", str(speed),
            "--placement", placement, "--allow-overrun", "--json",
            *(a for s in sets for a in ("--set", s))]  # fmt: skip
-    env = {k: v for k, v in os.environ.items() if not k.startswith("NVSC_")}
+    # (each tree its own compiled-code cache: NUMBA_CACHE_DIR would make it one)
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("NVSC_", "NUMBA_CACHE"))}
     env.update(PYTHONPATH=str(tree), OPENBLAS_NUM_THREADS="1")
     out = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, check=False)
     if out.returncode not in (0, 4):  # 4: a runaway stopped it (an overloaded run can)

@@ -73,7 +73,8 @@ def copy_tree(dst: Path, tanh: bool, sin: bool) -> Path:
 
 def time_in(tree: Path, n: int, reps: int) -> tuple[float, float, int]:
     """Median loop seconds, simulated seconds and ticks run of ``reps`` runs in ``tree``."""
-    env = dict(os.environ, PYTHONPATH=str(tree), OPENBLAS_NUM_THREADS="1")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}  # a cache per copy
+    env.update(PYTHONPATH=str(tree), OPENBLAS_NUM_THREADS="1")
     out = subprocess.run([sys.executable, "-c", _TIMER, str(n), str(reps)], cwd=tree, env=env,
                          check=True, capture_output=True, text=True).stdout.split()  # fmt: skip
     if out[3] != "True":

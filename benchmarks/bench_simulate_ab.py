@@ -40,7 +40,8 @@ print(s.n_ticks * s.period_ns / 1e9, *(simulate(s, internals=False, histories=Fa
 
 def walls(tree: Path, name: str, n: int, reps: int) -> tuple[float, list[float]]:
     """Simulated seconds and ``reps`` loop times (s) of one fresh process in ``tree``."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("NVSC_")}
+    # (each tree its own compiled-code cache: NUMBA_CACHE_DIR would make it one)
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("NVSC_", "NUMBA_CACHE"))}
     env.update(PYTHONPATH=str(tree), OPENBLAS_NUM_THREADS="1")
     out = subprocess.run([sys.executable, "-c", _TIMER, name, str(n), str(reps)], cwd=tree,
                          env=env, check=True, capture_output=True, text=True).stdout.split()  # fmt: skip
