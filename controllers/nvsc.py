@@ -223,16 +223,178 @@ def cav_matrices(tau: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
 def solve_are(
     a: NDArray[np.float64], b: NDArray[np.float64], psi: float, s: float
 ) -> NDArray[np.float64]:
-    """``P`` of (17): ``A^T P + P A - s P B B^T P + psi I = 0`` (CARE with ``R = 1/s``)."""
+    """``P`` of (17): ``A^T P + P A - s P B B^T P + psi I = 0`` (CARE with ``R = 1/s``).
+
+    The same bits on every machine: scipy's solver runs on OpenBLAS, whose kernels are
+    chosen by the CPU and round differently (P moved by a few ulps between OpenBLAS's
+    Haswell, SkylakeX and Prescott kernels), and a run that diverges (``paper-dos-zim``)
+    amplifies that into a different outcome. So scipy's solution only proves that a
+    finite one exists (and words the error where none does); ``P`` itself comes from
+    Newton-Kleinman iterations in compiled scalar arithmetic (:func:`_kleinman`, no
+    BLAS), started from a gain that depends on ``A`` and ``B`` alone. Where those fail to
+    converge to scipy's solution (to 1e-9 of its largest entry), scipy's is returned.
+    """
     try:
         with np.errstate(all="ignore"):  # gains that overflow: the non-finite P says it
-            p = solve_continuous_are(a, b.reshape(3, 1), psi * np.eye(3), np.array([[1.0 / s]]))
+            ref = solve_continuous_are(a, b.reshape(3, 1), psi * np.eye(3), np.array([[1.0 / s]]))
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"the ARE (17) has no finite solution for psi = {psi:g}, "
                           f"s = {s:g} ({exc})") from exc  # fmt: skip
-    if not np.all(np.isfinite(p)):
+    if not np.all(np.isfinite(ref)):
         raise DesignError(f"the ARE (17) has no finite solution for psi = {psi:g}, s = {s:g}")
-    return 0.5 * (p + p.T)
+    ref = 0.5 * (ref + ref.T)
+    with np.errstate(all="ignore"):
+        p = _kleinman(np.ascontiguousarray(a, dtype=np.float64),
+                      np.ascontiguousarray(b, dtype=np.float64), float(psi), float(s))  # fmt: skip
+    if np.all(np.isfinite(p)) and np.abs(p - ref).max() <= 1e-9 * np.abs(ref).max():
+        return p
+    return ref
+
+
+@njit(cache=True)
+def _solve_into(m, rhs):  # pragma: no cover - jitted
+    """Solve ``m x = rhs`` in place (Gaussian elimination, partial pivoting); False if
+    singular. Plain scalar loops: the same operations in the same order on any CPU."""
+    n = rhs.shape[0]
+    for c in range(n):
+        piv = c
+        for r in range(c + 1, n):
+            if abs(m[r, c]) > abs(m[piv, c]):
+                piv = r
+        if m[piv, c] == 0.0:
+            return False
+        if piv != c:
+            for k in range(n):
+                m[c, k], m[piv, k] = m[piv, k], m[c, k]
+            rhs[c], rhs[piv] = rhs[piv], rhs[c]
+        for r in range(c + 1, n):
+            f = m[r, c] / m[c, c]
+            for k in range(c, n):
+                m[r, k] -= f * m[c, k]
+            rhs[r] -= f * rhs[c]
+    for c in range(n - 1, -1, -1):
+        acc = rhs[c]
+        for k in range(c + 1, n):
+            acc -= m[c, k] * rhs[k]
+        rhs[c] = acc / m[c, c]
+    return True
+
+
+@njit(cache=True)
+def _lyap_sym(ak, q, out):  # pragma: no cover - jitted
+    """``X`` of ``ak^T X + X ak + q = 0`` (``q`` symmetric) into ``out``, solved for the
+    upper triangle of ``X``; False if singular."""
+    n = ak.shape[0]
+    nu = n * (n + 1) // 2
+    idx = np.empty((n, n), dtype=np.int64)
+    u = 0
+    for i in range(n):
+        for j in range(i, n):
+            idx[i, j] = u
+            idx[j, i] = u
+            u += 1
+    m = np.zeros((nu, nu))
+    rhs = np.empty(nu)
+    for i in range(n):
+        for j in range(i, n):
+            e = idx[i, j]
+            rhs[e] = -q[i, j]
+            for k in range(n):
+                m[e, idx[k, j]] += ak[k, i]  # (ak^T X)_ij
+                m[e, idx[i, k]] += ak[k, j]  # (X ak)_ij
+    if not _solve_into(m, rhs):
+        return False
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = rhs[idx[i, j]]
+    return True
+
+
+@njit(cache=True)
+def _kleinman(a, b, psi, s):  # pragma: no cover - jitted
+    """The stabilising solution of the CARE (17) by Newton-Kleinman iterations.
+
+    Start: the gain ``K_0`` placing all three poles of ``A - B K_0`` at -1 1/s (Ackermann's
+    formula), then ``P_k`` solves ``(A - B K)^T P + P (A - B K) + psi I + K^T K / s = 0``
+    with ``K = s B^T P_{k-1}``; stops three iterations after the step falls below 1e-13 of
+    ``P`` (or when it is zero), at most 200. NaN where it breaks down.
+    """
+    n = 3
+    out = np.full((n, n), np.nan)
+    # controllability matrix C = [b, A b, A^2 b]; q^T = e_3^T C^-1 solves C^T q = e_3
+    c = np.empty((n, n))
+    for i in range(n):
+        c[i, 0] = b[i]
+    for col in range(1, n):
+        for i in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += a[i, k] * c[k, col - 1]
+            c[i, col] = acc
+    ct = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            ct[i, j] = c[j, i]
+    q = np.zeros(n)
+    q[n - 1] = 1.0
+    if not _solve_into(ct, q):
+        return out
+    # phi(A) = (A + I)^3
+    ai = a.copy()
+    for i in range(n):
+        ai[i, i] += 1.0
+    phi = np.eye(n)
+    for _ in range(n):
+        nxt = np.zeros((n, n))
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += phi[i, k] * ai[k, j]
+                nxt[i, j] = acc
+        phi = nxt
+    gain = np.zeros(n)
+    for j in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += q[k] * phi[k, j]
+        gain[j] = acc
+    p = np.zeros((n, n))
+    ak = np.empty((n, n))
+    rhs = np.empty((n, n))
+    settled = -1
+    for _ in range(200):
+        for i in range(n):
+            for j in range(n):
+                ak[i, j] = a[i, j] - b[i] * gain[j]
+                rhs[i, j] = gain[i] * gain[j] / s
+            rhs[i, i] += psi
+        nxt = np.empty((n, n))
+        if not _lyap_sym(ak, rhs, nxt):
+            return out
+        step = 0.0
+        big = 0.0
+        for i in range(n):
+            for j in range(n):
+                step = max(step, abs(nxt[i, j] - p[i, j]))
+                big = max(big, abs(nxt[i, j]))
+        p = nxt
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += b[k] * p[k, j]
+            gain[j] = s * acc
+        if not (step == step) or not (big == big):
+            return out
+        if step == 0.0:
+            return p
+        if settled < 0 and step <= 1e-13 * big:
+            settled = 0
+        if settled >= 0:
+            settled += 1
+            if settled > 3:
+                return p
+    return p
 
 
 def design(

@@ -2,17 +2,26 @@
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from controllers.nvsc import (
     CONTROLLERS,
     NvscConfig,
     NvscController,
     TickInputs,
+    _kleinman,
     cav_matrices,
     design,
     neighbour_sums,
@@ -43,6 +52,53 @@ def test_are_matches_scipy_and_hamiltonian(tau, psi, s):
     residual = a.T @ p + p @ a - s * p @ np.outer(b, b) @ p + psi * np.eye(3)
     assert np.abs(residual).max() < 1e-8 * max(1.0, np.abs(p).max())
     assert np.all(np.linalg.eigvalsh(p) > 0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    tau=st.floats(0.01, 5.0),
+    psi=st.floats(1e-3, 1e6),
+    s=st.floats(0.1, 10.0),
+)
+def test_the_kleinman_solution_is_scipys_to_1e12(tau: float, psi: float, s: float) -> None:
+    a, b = cav_matrices(tau)
+    p = _kleinman(a, b, psi, s)
+    ref = scipy.linalg.solve_continuous_are(a, b[:, None], psi * np.eye(3), np.array([[1 / s]]))
+    assert np.abs(p - ref).max() <= 1e-12 * np.abs(ref).max()
+    assert np.array_equal(p, p.T)
+    # what solve_are returns is this solution, not scipy's
+    assert np.array_equal(solve_are(a, b, psi, s), p)
+
+
+_BITS = """
+import hashlib, sys
+import numpy as np
+import scipy.linalg
+from controllers.nvsc import cav_matrices, solve_are
+out = []
+for tau, psi, s in ((0.5, 1.0, 1.0), (0.1, 1000.0, 2.0), (0.9, 10.0, 3.0)):
+    a, b = cav_matrices(tau)
+    ref = scipy.linalg.solve_continuous_are(a, b[:, None], psi * np.eye(3), np.array([[1 / s]]))
+    out.append((solve_are(a, b, psi, s).tobytes().hex(), ref.tobytes().hex()))
+print(repr(out))
+"""
+
+
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"),
+                    reason="OpenBLAS's x86-64 kernel names")  # fmt: skip
+def test_the_are_solution_is_the_same_bits_whichever_blas_kernels_the_cpu_picks() -> None:
+    # OpenBLAS picks its kernels by the CPU; Prescott (SSE3) runs on every x86-64 CPU,
+    # so the default choice against it is what two machines would compute.
+    runs = {}
+    for core in (None, "Prescott"):
+        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
+        if core:
+            env["OPENBLAS_CORETYPE"] = core
+        r = subprocess.run([sys.executable, "-c", _BITS], env=env, capture_output=True,
+                           text=True, check=True, cwd=Path(__file__).resolve().parents[2])  # fmt: skip
+        runs[core] = ast.literal_eval(r.stdout)
+    ours = [[mine for mine, _ in runs[core]] for core in runs]
+    assert ours[0] == ours[1]
 
 
 def make(cfg=None, n=3, s=None):
