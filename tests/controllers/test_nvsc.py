@@ -71,15 +71,22 @@ def test_the_kleinman_solution_is_scipys_to_1e12(tau: float, psi: float, s: floa
 
 
 _BITS = """
-import hashlib, sys
+import hashlib
 import numpy as np
-import scipy.linalg
 from controllers.nvsc import cav_matrices, solve_are
+from nvsc.setup import build_setup
+from nvsc.sim import simulate
+from scenarios import load_scenario
 out = []
 for tau, psi, s in ((0.5, 1.0, 1.0), (0.1, 1000.0, 2.0), (0.9, 10.0, 3.0)):
     a, b = cav_matrices(tau)
-    ref = scipy.linalg.solve_continuous_are(a, b[:, None], psi * np.eye(3), np.array([[1 / s]]))
-    out.append((solve_are(a, b, psi, s).tobytes().hex(), ref.tobytes().hex()))
+    out.append(solve_are(a, b, psi, s).tobytes().hex())
+for name, seed in (("paper-dos", 0), ("paper-dos-zim", 6)):
+    res = simulate(build_setup(load_scenario(name, [], seed, env={})))
+    h = hashlib.sha256()
+    for arr in (res.x, res.u_cmd, res.u_applied, res.x0, res.gap_min):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    out.append((name, len(res.t_ns), h.hexdigest()))
 print(repr(out))
 """
 
@@ -87,18 +94,19 @@ print(repr(out))
 @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"),
                     reason="OpenBLAS's x86-64 kernel names")  # fmt: skip
 def test_the_are_solution_is_the_same_bits_whichever_blas_kernels_the_cpu_picks() -> None:
-    # OpenBLAS picks its kernels by the CPU; Prescott (SSE3) runs on every x86-64 CPU,
-    # so the default choice against it is what two machines would compute.
-    runs = {}
+    # OpenBLAS picks its kernels by the CPU; Prescott (SSE3) runs on every x86-64 CPU, so
+    # the default choice against it is what two machines would compute. scipy's own CARE
+    # solution differs between the two in its last bits (seen on a Zen and a SkylakeX
+    # CPU), and so did paper-dos-zim seed 6's ending (a collision or a divergence).
+    runs = []
     for core in (None, "Prescott"):
         env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
         if core:
             env["OPENBLAS_CORETYPE"] = core
         r = subprocess.run([sys.executable, "-c", _BITS], env=env, capture_output=True,
                            text=True, check=True, cwd=Path(__file__).resolve().parents[2])  # fmt: skip
-        runs[core] = ast.literal_eval(r.stdout)
-    ours = [[mine for mine, _ in runs[core]] for core in runs]
-    assert ours[0] == ours[1]
+        runs.append(ast.literal_eval(r.stdout.strip().splitlines()[-1]))
+    assert runs[0] == runs[1]
 
 
 def make(cfg=None, n=3, s=None):
