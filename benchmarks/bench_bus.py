@@ -6,7 +6,7 @@
 - the CAN bus load of the default scenario as a share of 500 kbit/s.
 
 Usage: python benchmarks/bench_bus.py [--seconds 10] [--sizes 5,10,20] [--layouts per-vehicle,shared]
-[--placements node,side] [--cases can/udp_multicast,zenoh,can/virtual]
+[--placements node,side] [--cases can/udp_multicast,zenoh,can/virtual] [--speed 1] [--keep-going]
 """
 
 from __future__ import annotations
@@ -73,6 +73,8 @@ def main() -> None:
     )
     ap.add_argument("--cases", default="can/udp_multicast,zenoh,can/virtual")
     ap.add_argument("--layouts", default="per-vehicle", help="comma list of bus.layout values")
+    ap.add_argument("--keep-going", action="store_true",
+                    help="run every size (default: stop a case at its first size over 1 %% misses)")  # fmt: skip
     a = ap.parse_args()
     cases = [tuple([*c.split("/"), ""][:2]) for c in a.cases.split(",")]
     print(f"{'transport':18} {'layout':11} {'placement':9} {'N':>3} {'procs':>5} {'cpu/run s':>9} "
@@ -91,7 +93,7 @@ def main() -> None:
                       f"{load:>34}  {'/'.join(f'{v:.2f}' for v in r['cpu_by_role'].values())}"
                       f"{'  stopped (runaway)' if r['stopped'] else ''}",
                       flush=True)  # fmt: skip
-                if r["miss_rate"] > 0.01:
+                if r["miss_rate"] > 0.01 and not a.keep_going:
                     break  # larger platoons only get worse
 
 
