@@ -444,6 +444,7 @@ class StateReceiver:
         self._used: dict[int, dict[int, Heard]] = {j: {} for j in self.links}
         self._rollback: dict[int, Heard | None] = {}
         self._now = 0
+        self._slept = 0  # periods the node skipped since the last flood check
         self._per_period = 3 if self.keys is not None else 2
 
     def counts(self) -> dict[str, dict[str, int]]:
@@ -627,12 +628,21 @@ class StateReceiver:
         out, self._rollback = self._rollback, {}
         return out
 
+    def slept(self, periods: int) -> None:
+        """The node skipped ``periods`` control periods (it woke late and jumped to the
+        current tick): the frames those periods carried are queued, and the next flood check
+        allows for them. Only the node's own clock says so, never a frame."""
+        self._slept += max(0, periods)
+
     def end_period(self) -> None:
         """Close a control period: a source without a checked pair had no new data; pairs
         whose authenticator did not come in time are dropped (a MAC failure if an
         authenticator of their tick came and did not fit, or another pair of their tick was
         authenticated; else ``stale`` if they came too late to be used, ``unauthenticated``
-        if not: a loss); a flood is an alert."""
+        if not: a loss); a flood is an alert (the periods the node slept through count:
+        :meth:`slept`)."""
+        periods = 1 + self._slept
+        self._slept = 0
         for j, link in self.links.items():
             if self.keys is not None:
                 for t16 in [t for t in self._unauth[j] if self._expired(t)]:
@@ -646,7 +656,7 @@ class StateReceiver:
                 for t16 in [t for t in self._auths[j] if self._expired(t)]:
                     del self._auths[j][t16]
                 self._authed[j] = {t for t in self._authed[j] if not self._expired(t)}
-            if self._n_frames[j] > RATE_FACTOR * self._per_period:
+            if self._n_frames[j] > RATE_FACTOR * self._per_period * periods:
                 link.counts.rate += 1
                 self._attacked_until[j] = max(self._attacked_until[j], self._now + ATTACK_TICKS)
             self._n_frames[j] = 0

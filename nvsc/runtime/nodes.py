@@ -688,6 +688,7 @@ class ControllerNode(Node):
                 now_k = clock.now_run_ns() // self.period_ns
                 if now_k > k and now_k < self.n_ticks:
                     self.log("/skip", {"from": k, "to": int(now_k)})
+                    rxs.slept(int(now_k) - k)
                     k = int(now_k)
                 t_k = self.tick_ns(k)
                 late = yield from sleep_until(clock.mono_of(t_k))

@@ -269,6 +269,42 @@ def test_a_flood_on_a_state_link_is_a_rate_alert() -> None:
     assert rx.links[0].counts.rate == 0
 
 
+def test_a_node_that_slept_through_periods_finds_their_frames_queued_and_no_flood() -> None:
+    """An overloaded controller skips to the current tick; the genuine pairs of the periods
+    it slept through are read in one go. That is their rate, not a flood; a real flood
+    after a sleep still is one."""
+    keys = _keys()
+
+    def backlog(rx: StateReceiver, periods: int, now: int) -> None:
+        for k in range(now - periods + 1, now + 1):
+            for f in _pair(2, k, 10.0 + k / 100, keys[2]) + _pair(0, k, 10.0, keys[0]):
+                rx.on_frame(f, now)
+
+    woke = StateReceiver((2,), keys=keys)
+    woke.slept(11)
+    backlog(woke, 12, 20)
+    woke.end_period()
+    assert woke.links[2].counts.rate == woke.links[0].counts.rate == 0
+    assert not woke.attacked(2, 21)
+    # The same twelve periods' frames in one period the node did not sleep through: a flood.
+    awake = StateReceiver((2,), keys=keys)
+    backlog(awake, 12, 20)
+    awake.end_period()
+    assert awake.links[2].counts.rate == 1 and awake.attacked(2, 21)
+    # A sleep allows for its own periods only, once.
+    flood = StateReceiver((2,), keys=keys)
+    flood.slept(1)
+    triple = _pair(2, 0, 10.0, keys[2])
+    for _ in range(RATE_FACTOR * 3 * 2 + 1):
+        flood.on_frame(triple[0], 0)
+    flood.end_period()
+    assert flood.links[2].counts.rate == 1
+    for _ in range(RATE_FACTOR * 3 + 1):
+        flood.on_frame(triple[0], 1)
+    flood.end_period()
+    assert flood.links[2].counts.rate == 2
+
+
 def test_authenticators_are_laid_out_by_the_dbc() -> None:
     db = frames.database()
     assert db.get_message_by_frame_id(ids.VEHICLE_AUTH.base_id).length == 8
