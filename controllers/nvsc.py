@@ -225,14 +225,14 @@ def solve_are(
 ) -> NDArray[np.float64]:
     """``P`` of (17): ``A^T P + P A - s P B B^T P + psi I = 0`` (CARE with ``R = 1/s``).
 
-    The same bits on every machine: scipy's solver runs on OpenBLAS, whose kernels are
-    chosen by the CPU and round differently (P moved by a few ulps between OpenBLAS's
-    Haswell, SkylakeX and Prescott kernels), and a run that diverges (``paper-dos-zim``)
-    amplifies that into a different outcome. So scipy's solution only proves that a
-    finite one exists (and words the error where none does); ``P`` itself comes from
-    Newton-Kleinman iterations in compiled scalar arithmetic (:func:`_kleinman`, no
-    BLAS), started from a gain that depends on ``A`` and ``B`` alone. Where those fail to
-    converge to scipy's solution (to 1e-9 of its largest entry), scipy's is returned.
+    The same bits whatever BLAS kernels the CPU gets: scipy's solver runs on OpenBLAS,
+    whose kernels are chosen by the CPU and round differently (P moved by a few ulps
+    between OpenBLAS's Haswell, SkylakeX and Prescott kernels), and a run that diverges
+    (``paper-dos-zim``) amplifies that into a different outcome. So scipy's solution only
+    proves that a finite one exists (and words the error where none does); ``P`` itself
+    comes from Newton-Kleinman iterations in compiled scalar arithmetic (:func:`_kleinman`,
+    no BLAS), started from a gain that depends on ``A`` and ``B`` alone. Where those fail
+    to converge to scipy's solution (to 1e-9 of its largest entry), scipy's is returned.
     """
     try:
         with np.errstate(all="ignore"):  # gains that overflow: the non-finite P says it

@@ -31,12 +31,12 @@ from nvsc.campaigns.sweep import (
 from nvsc.errors import ConfigError
 from nvsc_cli.main import cli
 
-#: Seeds of paper-dos-zim whose 40 s run collides (measured, the same on every machine since
-#: the ARE is solved without BLAS): 6 of 10, where issue 12 asks for at least 8. The other
-#: four diverge first (an acceleration beyond 100 m/s^2) and stop there: every zero-input
-#: run is unsafe, 6 of them by a collision. Which way a seed ends is not robust: P of the
-#: ARE moved by a few ulps (scipy's solver on another CPU's OpenBLAS kernels) turned seed 6
-#: into a collision and seed 9 into a divergence (docs/sweep.md).
+#: Seeds of paper-dos-zim whose 40 s run collides (measured; the same whatever BLAS kernels
+#: the CPU gets, since the ARE is solved without BLAS): 6 of 10, where issue 12 asks for at
+#: least 8. The other four diverge first (an acceleration beyond 100 m/s^2) and stop there:
+#: every zero-input run is unsafe, 6 of them by a collision. Which way a seed ends is not
+#: robust: P of the ARE moved by a few ulps (scipy's solver on another CPU's OpenBLAS
+#: kernels) turned seed 6 into a collision and seed 9 into a divergence (docs/sweep.md).
 ZIM_COLLIDING_SEEDS = {0, 2, 4, 5, 7, 8}
 
 
