@@ -228,12 +228,24 @@ def solve_are(
     The same bits whatever BLAS kernels the CPU gets: scipy's solver runs on OpenBLAS,
     whose kernels are chosen by the CPU and round differently (P moved by a few ulps
     between OpenBLAS's Haswell, SkylakeX and Prescott kernels), and a run that diverges
-    (``paper-dos-zim``) amplifies that into a different outcome. So scipy's solution only
-    proves that a finite one exists (and words the error where none does); ``P`` itself
-    comes from Newton-Kleinman iterations in compiled scalar arithmetic (:func:`_kleinman`,
-    no BLAS), started from a gain that depends on ``A`` and ``B`` alone. Where those fail
-    to converge to scipy's solution (to 1e-9 of its largest entry), scipy's is returned.
+    (``paper-dos-zim``) amplifies that into a different outcome. So ``P`` comes from
+    Newton-Kleinman iterations in compiled scalar arithmetic (:func:`_kleinman`, no BLAS),
+    started from a gain that depends on ``A`` and ``B`` alone, and is kept if it solves
+    (17) to 1e-10 of the size of its terms and is positive definite (it is within 2e-15
+    of a 90-digit solution where scipy's is off by up to 1e-10). Only where the iterations
+    do not settle (200 of them) or fail that check does scipy's solver answer, and its
+    failure is the error naming psi and s.
     """
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    b = np.ascontiguousarray(b, dtype=np.float64)
+    with np.errstate(all="ignore"):
+        p = _kleinman(a, b, float(psi), float(s))
+        if np.all(np.isfinite(p)):
+            pb = p @ b
+            terms = np.abs(a.T @ p) + np.abs(p @ a) + s * np.abs(np.outer(pb, pb)) + psi
+            res = a.T @ p + p @ a - s * np.outer(pb, pb) + psi * np.eye(3)
+            if np.all(np.abs(res) <= 1e-10 * terms) and np.all(np.linalg.eigvalsh(p) > 0):
+                return p
     try:
         with np.errstate(all="ignore"):  # gains that overflow: the non-finite P says it
             ref = solve_continuous_are(a, b.reshape(3, 1), psi * np.eye(3), np.array([[1.0 / s]]))
@@ -242,13 +254,7 @@ def solve_are(
                           f"s = {s:g} ({exc})") from exc  # fmt: skip
     if not np.all(np.isfinite(ref)):
         raise DesignError(f"the ARE (17) has no finite solution for psi = {psi:g}, s = {s:g}")
-    ref = 0.5 * (ref + ref.T)
-    with np.errstate(all="ignore"):
-        p = _kleinman(np.ascontiguousarray(a, dtype=np.float64),
-                      np.ascontiguousarray(b, dtype=np.float64), float(psi), float(s))  # fmt: skip
-    if np.all(np.isfinite(p)) and np.abs(p - ref).max() <= 1e-9 * np.abs(ref).max():
-        return p
-    return ref
+    return 0.5 * (ref + ref.T)
 
 
 @njit(cache=True)
@@ -317,7 +323,7 @@ def _kleinman(a, b, psi, s):  # pragma: no cover - jitted
     Start: the gain ``K_0`` placing all three poles of ``A - B K_0`` at -1 1/s (Ackermann's
     formula), then ``P_k`` solves ``(A - B K)^T P + P (A - B K) + psi I + K^T K / s = 0``
     with ``K = s B^T P_{k-1}``; stops three iterations after the step falls below 1e-13 of
-    ``P`` (or when it is zero), at most 200. NaN where it breaks down.
+    ``P`` (or when it is zero). NaN where it breaks down or has not settled after 200.
     """
     n = 3
     out = np.full((n, n), np.nan)
@@ -394,7 +400,7 @@ def _kleinman(a, b, psi, s):  # pragma: no cover - jitted
             settled += 1
             if settled > 3:
                 return p
-    return p
+    return out  # not settled
 
 
 def design(

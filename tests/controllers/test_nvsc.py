@@ -54,20 +54,42 @@ def test_are_matches_scipy_and_hamiltonian(tau, psi, s):
     assert np.all(np.linalg.eigvalsh(p) > 0)
 
 
+def _care_residual(a, b, p, psi, s):
+    """The CARE (17) residual relative to the size of its terms, entry by entry (largest)."""
+    pb = p @ b
+    terms = np.abs(a.T @ p) + np.abs(p @ a) + s * np.abs(np.outer(pb, pb)) + psi
+    res = a.T @ p + p @ a - s * np.outer(pb, pb) + psi * np.eye(3)
+    return float(np.max(np.abs(res) / terms))
+
+
 @settings(max_examples=300, deadline=None)
 @given(
     tau=st.floats(0.01, 5.0),
     psi=st.floats(1e-3, 1e6),
     s=st.floats(0.1, 10.0),
 )
-def test_the_kleinman_solution_is_scipys_to_1e12(tau: float, psi: float, s: float) -> None:
+def test_the_kleinman_solution_solves_the_care_and_is_what_solve_are_returns(
+    tau: float, psi: float, s: float
+) -> None:
     a, b = cav_matrices(tau)
     p = _kleinman(a, b, psi, s)
+    assert _care_residual(a, b, p, psi, s) < 1e-13
+    assert np.array_equal(p, p.T) and np.all(np.linalg.eigvalsh(p) > 0)
+    # scipy's own solution is off by up to about 1e-11 of P in this range (a 90-digit one
+    # agrees with Kleinman's to 2e-15)
     ref = scipy.linalg.solve_continuous_are(a, b[:, None], psi * np.eye(3), np.array([[1 / s]]))
-    assert np.abs(p - ref).max() <= 1e-12 * np.abs(ref).max()
-    assert np.array_equal(p, p.T)
-    # what solve_are returns is this solution, not scipy's
+    assert np.abs(p - ref).max() <= 1e-9 * np.abs(ref).max()
     assert np.array_equal(solve_are(a, b, psi, s), p)
+
+
+def test_a_care_scipys_solver_fails_on_some_cpus_is_solved() -> None:
+    # With OpenBLAS's Haswell, Zen and Prescott kernels scipy raises "Reordering of (A, B)
+    # failed" here (SkylakeX's return a P): the design must not depend on the CPU.
+    tau, psi, s = 0.05172903743004122, 4.160630291633621e-05, 0.06063718085610688
+    a, b = cav_matrices(tau)
+    p = solve_are(a, b, psi, s)
+    assert _care_residual(a, b, p, psi, s) < 1e-13
+    assert np.array_equal(p, _kleinman(a, b, psi, s))
 
 
 _BITS = """
