@@ -291,6 +291,22 @@ def test_a_node_that_slept_through_periods_finds_their_frames_queued_and_no_floo
     backlog(awake, 12, 20)
     awake.end_period()
     assert awake.links[2].counts.rate == 1 and awake.attacked(2, 21)
+    # Exactly the slept periods' worth and the current one's: one frame more is a flood.
+    for extra, alerts in ((0, 0), (1, 1)):
+        edge = StateReceiver((2,), keys=keys)
+        edge.slept(11)
+        for _ in range(RATE_FACTOR * 3 * 12 + extra):
+            edge.on_frame(_pair(2, 20, 10.0, keys[2])[0], 20)
+        edge.end_period()
+        assert edge.links[2].counts.rate == alerts
+    # Two sleeps before one check add up; a check spends them.
+    twice = StateReceiver((2,), keys=keys)
+    twice.slept(1)
+    twice.slept(1)
+    for _ in range(RATE_FACTOR * 3 * 3):
+        twice.on_frame(_pair(2, 20, 10.0, keys[2])[0], 20)
+    twice.end_period()
+    assert twice.links[2].counts.rate == 0
     # A sleep allows for its own periods only, once.
     flood = StateReceiver((2,), keys=keys)
     flood.slept(1)
