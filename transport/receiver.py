@@ -175,6 +175,34 @@ class _Link:
 
 
 @dataclass
+class _Claims:
+    """A link's ticks claimed in a flood check's period: each tick newer than any the link
+    claimed before (no more than a tick ahead of the receiver, no more than
+    :data:`SEEN_TICKS` back) stands for a period of the sender's frames. A sender that fell
+    behind (or a forwarder that stalled) delivers its backlog with one new tick per frame
+    or pair; replays claim ticks claimed before, and a forger can add no more new ticks
+    than have passed since the link's last one."""
+
+    newest: int = -1
+    new: set[int] = field(default_factory=set)
+
+    def claim(self, tick: int, now: int) -> None:
+        """A frame of the link claims full tick ``tick``; the receiver is at ``now``."""
+        if max(self.newest, now - SEEN_TICKS) < tick <= now + 1:
+            self.new.add(tick)
+
+    def periods(self, slept: int) -> int:
+        """The periods this period's frames stand for (the current one, the ``slept``
+        ones the node's clock says it was away for, or the new ticks claimed, whichever
+        is more); starts the next period."""
+        n = max(1 + slept, len(self.new))
+        if self.new:
+            self.newest = max(self.new)
+            self.new.clear()
+        return n
+
+
+@dataclass
 class CommandReceiver:
     """Receiver of vehicle ``vehicle``'s commands.
 
@@ -211,6 +239,11 @@ class CommandReceiver:
     #: a frame was checked against.
     _n_frames: int = field(init=False, default=0)
     _now: int = field(init=False, default=0)
+    #: Whole periods the plant woke late by since the last flood check (:meth:`slept`),
+    #: and the ticks this period's commands claimed (a stalled sender's or forwarder's
+    #: backlog).
+    _slept: int = field(init=False, default=0)
+    _claims: _Claims = field(init=False, default_factory=_Claims)
 
     def __post_init__(self) -> None:
         self._link = _Link(CounterCheck(self.max_delta), StateMachine(self.sm))
@@ -243,6 +276,8 @@ class CommandReceiver:
         if cmd is None:
             return None
         assert isinstance(cmd, frames.Command)
+        if expect_seq is not None:
+            self._claims.claim(_full_tick(cmd.seq, expect_seq), expect_seq)
         # The MAC first, for the tick the frame claims (its full value from the plant's):
         # whatever fails it came from somebody without the key, for this tick or another.
         if self.mac_key is not None and not secoc.verify(
@@ -303,12 +338,20 @@ class CommandReceiver:
             self._attacked_until = max(self._attacked_until, now + ATTACK_TICKS)
             self._alarm = cmd.seq
 
+    def slept(self, periods: int) -> None:
+        """The plant woke ``periods`` whole control periods late: the commands of those
+        periods are queued, and the next flood check allows for them. Only the node's own
+        clock says so, never a frame."""
+        self._slept += max(0, periods)
+
     def tick(self, t_ns: int) -> float:
         """Apply the newest accepted command (if any) at ``t_ns``; returns the input (m/s^2)."""
         cmd = self._pending
         self._pending = None
         self._link.end_period()
-        if self._n_frames > RATE_FACTOR:
+        periods = self._claims.periods(self._slept)
+        self._slept = 0
+        if self._n_frames > RATE_FACTOR * periods:
             # A flood: whichever frame came first may be a forger's; treated as a conflict.
             self._link.counts.rate += 1
             self._attacked_until = max(self._attacked_until, self._now + ATTACK_TICKS)
@@ -445,6 +488,7 @@ class StateReceiver:
         self._rollback: dict[int, Heard | None] = {}
         self._now = 0
         self._slept = 0  # periods the node skipped since the last flood check
+        self._claims: dict[int, _Claims] = {j: _Claims() for j in self.links}  # by status
         self._per_period = 3 if self.keys is not None else 2
 
     def counts(self) -> dict[str, dict[str, int]]:
@@ -487,6 +531,7 @@ class StateReceiver:
         if tick is None:
             self.links[j].error("length")
             return None
+        self._claims[j].claim(_full_tick(tick, expect_tick), expect_tick)
         cand = self._pending[j].get(tick % 4)
         if cand is None or not self._recent(raw.t_ns, cand[0]):
             self._waiting[j][tick % 4] = raw  # its state may still come
@@ -639,11 +684,13 @@ class StateReceiver:
         whose authenticator did not come in time are dropped (a MAC failure if an
         authenticator of their tick came and did not fit, or another pair of their tick was
         authenticated; else ``stale`` if they came too late to be used, ``unauthenticated``
-        if not: a loss); a flood is an alert (the periods the node slept through count:
-        :meth:`slept`)."""
-        periods = 1 + self._slept
+        if not: a loss); a flood is an alert, counted against the periods the frames stand
+        for: the current one, the ones the node slept through (:meth:`slept`), or the new
+        ticks the source's statuses claimed (a late source's backlog), whichever is more."""
+        slept = self._slept
         self._slept = 0
         for j, link in self.links.items():
+            periods = self._claims[j].periods(slept)
             if self.keys is not None:
                 for t16 in [t for t in self._unauth[j] if self._expired(t)]:
                     for p in self._unauth[j].pop(t16):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from plants.deadline import DeadlineMonitor
 from transport import frames, ids
 from transport.base import RawFrame
-from transport.receiver import ATTACK_TICKS, CommandReceiver
+from transport.receiver import ATTACK_TICKS, RATE_FACTOR, CommandReceiver
 
 P = 10_000_000
 
@@ -124,6 +124,61 @@ def test_a_flood_of_a_links_frames_is_a_rate_alert_and_the_link_is_held() -> Non
         r.on_frame(raw(first), expect_seq=0)
     r.tick(0)
     assert r.counts.rate == 1 and r.attacked(1) and not r.attacked(ATTACK_TICKS)
+
+
+def test_a_plant_that_woke_periods_late_finds_their_commands_queued_and_no_flood() -> None:
+    """A plant's host that stalls finds the commands sent meanwhile (for ticks ahead of the
+    one it is on) queued: their rate, not a flood. Exactly the late periods' worth and the
+    current one's pass; one frame more is a flood; a check spends the allowance."""
+    for extra, alerts in ((0, 0), (1, 1)):
+        r = receiver()
+        r.slept(11)
+        queued = [raw(frames.Command(2, j, 1.0, j % 16)) for j in range(12)]
+        n = 0
+        for k in range(12 * RATE_FACTOR + extra):  # the queue, and repeats of it
+            n += r.on_frame(queued[k % 12], expect_seq=0) is not None
+        r.tick(0)
+        assert n == 1 and r.counts.rate == alerts and r.attacked(1) == bool(alerts)
+    r = receiver()
+    r.slept(1)
+    r.slept(1)
+    for _ in range(3 * RATE_FACTOR):
+        r.on_frame(raw(frames.Command(2, 0, 1.0, 0)), expect_seq=0)
+    r.tick(0)
+    assert r.counts.rate == 0
+    for _ in range(RATE_FACTOR + 1):
+        r.on_frame(raw(frames.Command(2, 1, 1.0, 1)), expect_seq=1)
+    r.tick(P)
+    assert r.counts.rate == 1
+
+
+def test_a_stalled_forwarders_backlog_is_its_rate_and_replays_are_a_flood() -> None:
+    """A DoS proxy (or controller host) that stalled delivers the commands of the ticks it
+    owes at once, one new tick each: their periods' worth passes, one frame more does not.
+    The same commands again claim no new tick: a flood."""
+    cmds = [raw(frames.Command(2, k, 1.0, k % 16)) for k in range(20)]
+
+    def steady(r: CommandReceiver) -> None:
+        for k in range(8):
+            r.on_frame(cmds[k], expect_seq=k)
+            r.tick(k * P)
+
+    for extra, alerts in ((0, 0), (1, 1)):
+        r = receiver()
+        steady(r)
+        for k in range(12 * RATE_FACTOR + extra):  # ticks 8..19, at tick 19, and repeats
+            r.on_frame(cmds[8 + k % 12], expect_seq=19)
+        r.tick(19 * P)
+        assert r.counts.rate == alerts
+    r = receiver()
+    steady(r)
+    for k in range(8, 20):
+        r.on_frame(cmds[k], expect_seq=19)
+    r.tick(19 * P)
+    for k in range(8, 20):
+        r.on_frame(cmds[k], expect_seq=20)
+    r.tick(20 * P)
+    assert r.counts.rate == 1
 
 
 def test_an_alert_makes_the_plant_hold_the_last_trusted_input() -> None:

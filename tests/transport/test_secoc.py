@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from nvsc.errors import ConfigError
 from transport import frames, ids, secoc
 from transport.base import RawFrame
-from transport.receiver import ATTACK_TICKS, RATE_FACTOR, StateReceiver
+from transport.receiver import ATTACK_TICKS, RATE_FACTOR, SEEN_TICKS, StateReceiver
 
 RUN_KEY = bytes(range(32))
 
@@ -286,9 +286,12 @@ def test_a_node_that_slept_through_periods_finds_their_frames_queued_and_no_floo
     woke.end_period()
     assert woke.links[2].counts.rate == woke.links[0].counts.rate == 0
     assert not woke.attacked(2, 21)
-    # The same twelve periods' frames in one period the node did not sleep through: a flood.
+    # Twelve periods' worth of one tick's frames in one period the node did not sleep
+    # through: a flood.
     awake = StateReceiver((2,), keys=keys)
-    backlog(awake, 12, 20)
+    for _ in range(12):
+        for f in _pair(2, 20, 10.2, keys[2]):
+            awake.on_frame(f, 20)
     awake.end_period()
     assert awake.links[2].counts.rate == 1 and awake.attacked(2, 21)
     # Exactly the slept periods' worth and the current one's: one frame more is a flood.
@@ -319,6 +322,54 @@ def test_a_node_that_slept_through_periods_finds_their_frames_queued_and_no_floo
         flood.on_frame(triple[0], 1)
     flood.end_period()
     assert flood.links[2].counts.rate == 2
+
+
+def test_a_late_sources_backlog_is_its_rate_and_a_replay_flood_is_not() -> None:
+    """A source that fell behind sends the pairs of the ticks it owes in one burst: one new
+    tick per pair, so they count as the periods they stand for. Replays claim ticks already
+    claimed, and claims ahead of the receiver or older than SEEN_TICKS stand for nothing."""
+    keys = _keys()
+    per_period = 3  # state, status, authenticator
+    state_only = _pair(2, 0, 10.0, keys[2])[0]  # claims no tick
+
+    def burst(rx: StateReceiver, ticks: range, now: int, total: int) -> None:
+        sent = 0
+        for k in ticks:
+            for f in _pair(2, k, 10.0 + k / 100, keys[2]):
+                rx.on_frame(f, now)
+                sent += 1
+        for _ in range(total - sent):
+            rx.on_frame(state_only, now)
+        rx.end_period()
+
+    def steady(rx: StateReceiver) -> None:
+        for k in range(8):
+            burst(rx, range(k, k + 1), k, per_period)
+
+    # Twelve new ticks (8..19) at tick 19: exactly their periods' worth passes, one more not.
+    for extra, alerts in ((0, 0), (1, 1)):
+        rx = StateReceiver((2,), keys=keys)
+        steady(rx)
+        burst(rx, range(8, 20), 19, RATE_FACTOR * per_period * 12 + extra)
+        assert rx.links[2].counts.rate == alerts
+        assert rx.attacked(2, 20) == bool(alerts)
+    # The same pairs replayed in the next period: ticks claimed before stand for nothing.
+    rx = StateReceiver((2,), keys=keys)
+    steady(rx)
+    burst(rx, range(8, 20), 19, 12 * per_period)
+    burst(rx, range(8, 20), 20, 12 * per_period)
+    assert rx.links[2].counts.rate == 1
+    # Claims of ticks ahead: only the next one stands for a period.
+    for extra, alerts in ((0, 0), (1, 1)):
+        rx = StateReceiver((2,), keys=keys)
+        steady(rx)
+        burst(rx, range(8, 16), 7, RATE_FACTOR * per_period + extra)
+        assert rx.links[2].counts.rate == alerts
+    # A receiver that starts late: of ticks 0..99 claimed at tick 99, the last SEEN_TICKS.
+    for extra, alerts in ((0, 0), (1, 1)):
+        rx = StateReceiver((2,), keys=keys)
+        burst(rx, range(100), 99, RATE_FACTOR * per_period * SEEN_TICKS + extra)
+        assert rx.links[2].counts.rate == alerts
 
 
 def test_authenticators_are_laid_out_by_the_dbc() -> None:
