@@ -181,7 +181,14 @@ def _register_tune(cli: click.Group) -> None:
         import time
 
         from nvsc.campaigns.sweep import parse_seeds
-        from nvsc.campaigns.tune import SPACE, TuneConfig, importances, summary, to_markdown
+        from nvsc.campaigns.tune import (
+            SPACE,
+            TuneConfig,
+            importances,
+            run_command,
+            summary,
+            to_markdown,
+        )
         from nvsc.campaigns.tune import tune as run_tune
         from nvsc.errors import ConfigError
         from nvsc_cli.progress import progress_bar
@@ -238,7 +245,6 @@ def _register_tune(cli: click.Group) -> None:
                     ps = ", ".join(f"{k}={v:.3g}" for k, v in r["params"].items())
                     click.echo(f"{label}: trial {r['number']}, score {r['score']:.4g}: {ps}")
             if s["sets_of_best"]:
-                click.echo("run it: nvsc simulate paper-dos "
-                           + " ".join(f"--set {x}" for x in s["sets_of_best"]))  # fmt: skip
+                click.echo(f"run it: {run_command(s['sets_of_best'])}")
         if interrupted:
             sys.exit(130)

@@ -178,11 +178,13 @@ def make_bus(
     if can_port is not None:
         if can_interface != "udp_multicast":
             raise ConfigError("--can-port", "", "only udp_multicast has ports")
-        try:
-            ports = tuple(int(p) for p in can_port.split(","))
-        except ValueError:
-            ports = ()
-        if not ports or not all(1 <= p <= 65535 for p in ports) or len(set(ports)) != len(ports):
+        items = [p.strip() for p in can_port.split(",")]
+        bad = next((p for p in items if not p.isdigit() or not 1 <= int(p) <= 65535), None)
+        if bad is not None:
+            raise ConfigError("--can-port", "", f"{bad!r} is not a UDP port (1-65535), in "
+                              f"{can_port!r}")  # fmt: skip
+        ports = tuple(int(p) for p in items)
+        if len(set(ports)) != len(ports):
             raise ConfigError("--can-port", "", f"expected distinct ports (shared: CTRL,PLANT), "
                               f"got {can_port!r}")  # fmt: skip
     bus = BusSpec.local("can", can_interface) if can_channel is None or can_interface in (
@@ -195,10 +197,11 @@ def make_bus(
             raise ConfigError("--can-channel", "", f"every channel needs its own name, got "
                               f"{can_channel!r}")  # fmt: skip
         if can_interface == "udp_multicast":
-            bad = [p for p in parts if not p.lower().startswith("ff11:")]
-            if bad:
-                raise ConfigError("--can-channel", "", f"{bad[0]!r} is not an interface-local "
-                                  "IPv6 group (ff11::/16): frames must stay on this host")  # fmt: skip
+            from transport.can_bus import local_group_error
+
+            why = next((w for p in parts if (w := local_group_error(p)) is not None), None)
+            if why is not None:
+                raise ConfigError("--can-channel", "", f"{why}: frames must stay on this host")
         bus = replace(bus, can_channels=parts)
     if ports is not None:
         bus = replace(bus, can_ports=ports, fixed_ports=True)

@@ -9,6 +9,7 @@ group (``ff11::/16``) with ``hop_limit = 0``, so no frame leaves the machine.
 from __future__ import annotations
 
 import collections
+import ipaddress
 import os
 import queue
 import select
@@ -25,15 +26,29 @@ import msgpack
 from nvsc.errors import TransportError
 from transport.base import TRANSPORTS, RawFrame, Transport
 
+#: The udp_multicast groups a run may use: interface-local IPv6 multicast (transient).
+INTERFACE_LOCAL = ipaddress.IPv6Network("ff11::/16")
+
+
+def local_group_error(channel: str) -> str | None:
+    """Why ``channel`` is not an interface-local IPv6 multicast group (``ff11::/16``), or
+    ``None`` if it is one."""
+    try:
+        group = ipaddress.IPv6Address(channel)
+    except ValueError as exc:
+        return f"{channel!r} is not an interface-local IPv6 group (ff11::/16): {exc}"
+    if group not in INTERFACE_LOCAL:
+        return f"{channel!r} is not an interface-local IPv6 group (ff11::/16)"
+    return None
+
 
 def check_local_only(interface: str, channel: str, config: dict[str, Any]) -> None:
     """Refuse a ``udp_multicast`` configuration that could reach another host."""
     if interface != "udp_multicast":
         return
-    if not channel.lower().startswith("ff11:"):
-        raise TransportError(
-            f"udp_multicast channel {channel!r} is not an interface-local IPv6 group (ff11::/16)"
-        )
+    why = local_group_error(channel)
+    if why is not None:
+        raise TransportError(f"udp_multicast channel {why}")
     if config.get("hop_limit", 1) != 0:
         raise TransportError("udp_multicast needs hop_limit=0 (frames must stay on this host)")
 

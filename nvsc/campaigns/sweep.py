@@ -406,7 +406,7 @@ def run_sweep(
         out.rows = _ordered(rows)
         out.ran = ran
         out.wall_s = time.monotonic() - t0
-        if save is not None:
+        if save is not None and (out.rows or previous):  # no empty file for a failed start
             save(out.rows)
     return out
 
@@ -544,6 +544,8 @@ def _dask(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: s
             client = Client(address, timeout=10)
         except OSError as exc:
             raise ConfigError("--address", "", f"no dask scheduler at {address}: {exc}") from exc
+        except (ValueError, TypeError) as exc:  # distributed's parse of the address
+            raise ConfigError("--address", address, f"not a dask address: {exc}") from exc
     try:
         client.run(_worker_init_dask)
         workers = len(client.scheduler_info()["workers"])

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+import shlex
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -155,6 +156,12 @@ class Score:
         if scenario == DOS:
             e = float(m["max_abs_spacing_error_m"]["1"])
             self.dos_error_v1_m = max(self.dos_error_v1_m, e if math.isfinite(e) else math.inf)
+
+
+def run_command(sets: Sequence[str]) -> str:
+    """The shell command that simulates the attacked scenario with ``sets`` (quoted, so it
+    pastes: a gain vector holds spaces and brackets)."""
+    return shlex.join(["nvsc", "simulate", DOS, *(a for x in sets for a in ("--set", x))])
 
 
 def controller_sets(params: dict[str, float]) -> list[str]:
@@ -471,7 +478,7 @@ def to_markdown(s: dict[str, Any], imp: dict[str, float], command: str, wall_s: 
             f"unsafe runs {best.get('unsafe')}, targets missed {best.get('targets_missed')}, "
             f"conditions not held {g(best.get('conditions_failed'), '.1%')}, vehicle 1's DoS error "
             f"{g(best.get('dos_error_v1_m'))} m.",
-            f"  Run it: `nvsc simulate paper-dos {' '.join('--set ' + x for x in s['sets_of_best'])}`",
+            f"  Run it: `{run_command(s['sets_of_best'])}`",
         ]
     if base:
         lines.append(

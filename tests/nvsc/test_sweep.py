@@ -190,6 +190,20 @@ def test_an_executor_that_is_not_installed_is_one_line(tmp_path: Path, monkeypat
         "nvsc: error: --executor: dask needs dask.distributed: pip install 'nvsc[dask]'"]  # fmt: skip
 
 
+@pytest.mark.parametrize(
+    ("address", "why"),
+    [("notanaddress", "missing port"), ("tcp://127.0.0.1:abc", "invalid literal"),
+     ("foo://127.0.0.1:8786", "unknown address scheme")],
+)  # fmt: skip
+def test_a_malformed_dask_address_is_one_line(tmp_path: Path, address: str, why: str) -> None:
+    r = invoke("sweep", "paper-dos", "--seeds", "0", "-o", str(tmp_path / "r.parquet"),
+               "--executor", "dask", "--address", address)  # fmt: skip
+    assert r.exit_code == 2, r.output
+    (line,) = r.output.strip().splitlines()
+    assert line.startswith(f"nvsc: error: --address: {address}: not a dask address: ")
+    assert why in line and not (tmp_path / "r.parquet").exists()
+
+
 def test_ray_not_installed_is_one_line(tmp_path: Path, monkeypatch) -> None:
     for mod in ("ray", "ray.util"):
         monkeypatch.setitem(sys.modules, mod, None)  # import fails as if not installed

@@ -163,3 +163,22 @@ def test_ctrl_c_keeps_the_finished_trials_and_resume_redoes_only_the_cut_one(
     monkeypatch.setattr(T, "evaluate", real)
     b = _tune(tmp_path, "--trials", "4")
     assert b["trials"]["complete"] + b["trials"]["pruned"] == 4 and b["trials"]["fail"] == 1
+
+
+def test_the_best_trials_command_pastes_into_a_shell_and_runs_those_gains() -> None:
+    """The report's "Run it" line is quoted: a gain vector's spaces and brackets survive a
+    shell, and the command simulates with exactly the trial's gains."""
+    import shlex
+
+    params = {"psi": 13.9, "k_u": 408.06, "k_o": 246.0, "boundary_layer": 89.9, "k_eta": 0.16}
+    sets = T.controller_sets(params)
+    argv = shlex.split(T.run_command(sets))
+    assert argv[:3] == ["nvsc", "simulate", "paper-dos"]
+    assert argv[3::2] == ["--set"] * len(sets) and argv[4::2] == list(sets)
+    assert any(" " in x for x in sets)  # what an unquoted line split apart
+    short = ["--set", "scenario.duration_s=1", "--set", "metrics.window_s=[0.5, 1]", "--json"]
+    tuned = CliRunner().invoke(cli, [*argv[1:], *short])
+    preset = CliRunner().invoke(cli, [*argv[1:3], *short])
+    assert tuned.exit_code == preset.exit_code == 0, tuned.output + preset.output
+    a, b = json.loads(tuned.output), json.loads(preset.output)
+    assert a["scenario"] == "paper-dos" and a["min_gap_m"] != b["min_gap_m"]

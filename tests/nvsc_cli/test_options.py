@@ -75,3 +75,30 @@ def test_scenario_names_complete() -> None:
     assert not any(i.startswith("plain,paper-nodos") for i in items)
     r = invoke(env={**env, "COMP_WORDS": "nvsc run x --can-i", "COMP_CWORD": "3"})
     assert "plain,--can-interface" in r.output.splitlines()
+
+
+@pytest.mark.parametrize(
+    ("args", "want"),
+    [
+        (("--can-channel", "ff11::zz,ff11::2"),
+         "--can-channel: 'ff11::zz' is not an interface-local IPv6 group (ff11::/16): Only hex"),
+        (("--can-channel", "ff11::1,ff02::1"),
+         "--can-channel: 'ff02::1' is not an interface-local IPv6 group (ff11::/16): frames"),
+        (("--can-channel", "ff11:1::1,ff11::2", "--can-port", "41000,41001,41002"),
+         None),  # ff11:1::1 is in ff11::/16: the three ports for two groups are what fails
+        (("--can-port", "70000"), "--can-port: '70000' is not a UDP port (1-65535), in '70000'"),
+        (("--can-port", "43000,0"), "--can-port: '0' is not a UDP port (1-65535), in '43000,0'"),
+        (("--bus-kwargs", "port=abc"), "--can-port: 'abc' is not a UDP port (1-65535)"),
+        (("--can-port", "43000,43000"), "--can-port: expected distinct ports"),
+    ],
+)  # fmt: skip
+def test_udp_multicast_groups_and_ports_are_checked_before_a_socket_opens(args, want) -> None:
+    """Each bad value is one line naming the option (a group that is no IPv6 address used to
+    pass the prefix check and fail at the socket, with python-can's shutdown warning)."""
+    r = invoke("run", "paper-dos", "--transport", "can", *args)
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert r.exit_code == 2 and len(lines) == 1, r.output
+    if want is None:
+        assert "--can-channel" not in lines[0] and "--can-port" in lines[0], lines[0]
+    else:
+        assert lines[0].startswith(f"nvsc: error: {want}"), lines[0]
