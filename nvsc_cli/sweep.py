@@ -209,6 +209,9 @@ def register(cli: click.Group) -> None:
                 raw = [raw]
             seeds = seeds or (",".join(map(str, raw)) if isinstance(raw, list) else raw)
             sets = (*spec.get("sets", ()), *sets)
+        if Path(output).suffix.lower() not in (".parquet", ".pq"):
+            raise ConfigError("--output", "", f"{output}: a sweep writes Parquet; name a "
+                              ".parquet file (DuckDB, polars and pandas read it)")  # fmt: skip
         rnd = parse_random(randoms)
         if rnd and not samples:
             raise ConfigError("--samples", "", "--random needs --samples N")

@@ -397,9 +397,12 @@ def run_sweep(
             save(_ordered(rows))
             last_save = time.monotonic()
 
+    def started(n: int) -> None:  # known before the first row (an interrupted sweep says it)
+        out.workers = n
+
     try:
         if todo:
-            out.workers = runner(todo, sweep.run_sets(), jobs, address, done)
+            out.workers = runner(todo, sweep.run_sets(), jobs, address, done, started)
     except KeyboardInterrupt:
         out.interrupted = True
     finally:
@@ -484,13 +487,14 @@ def _ordered(rows: dict[int, dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _local(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: str | None,
-           done: Callable[[dict[str, Any]], None]) -> int:  # fmt: skip
+           done: Callable[[dict[str, Any]], None], started: Callable[[int], None]) -> int:  # fmt: skip
     import multiprocessing as mp
     import os
 
     if address is not None:
         raise ConfigError("--address", "", "the local executor takes no address")
     n = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
+    started(n)
     # spawn: a fork of this process would copy its threads' locks (the progress bar's).
     with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_worker_init) as ex:
         pending: set[Future[dict[str, Any]]] = set()
@@ -523,7 +527,7 @@ def _worker_init() -> None:
 
 
 def _dask(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: str | None,
-          done: Callable[[dict[str, Any]], None]) -> int:  # fmt: skip
+          done: Callable[[dict[str, Any]], None], started: Callable[[int], None]) -> int:  # fmt: skip
     import os
 
     try:
@@ -549,6 +553,7 @@ def _dask(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: s
     try:
         client.run(_worker_init_dask)
         workers = len(client.scheduler_info()["workers"])
+        started(workers)
         futures = [client.submit(run_point, p, sets, pure=False) for p in todo]
         try:
             for f in as_completed(futures):
@@ -571,7 +576,7 @@ def _worker_init_dask() -> None:
 
 
 def _ray(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: str | None,
-         done: Callable[[dict[str, Any]], None]) -> int:  # fmt: skip
+         done: Callable[[dict[str, Any]], None], started: Callable[[int], None]) -> int:  # fmt: skip
     """Ray: a cluster at ``address`` (``HOST:PORT``, ``ray://HOST:PORT``, ``auto``), or a
     local one started for the sweep; one warm actor per worker.
 
@@ -607,6 +612,7 @@ def _ray(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: st
     try:
         if address is not None:
             n = max(1, min(jobs or int(ray.cluster_resources().get("CPU", 1)), len(todo)))
+        started(n)
         actor = ray.remote(num_cpus=1)(_RayWorker)
         pool = ActorPool([actor.remote() for _ in range(n)])
         # Ctrl-C: the shutdown below ends the actors (they die with their driver).

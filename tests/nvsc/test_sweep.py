@@ -238,6 +238,7 @@ def test_ctrl_c_keeps_the_finished_rows_and_resume_runs_only_the_rest(tmp_path: 
 
     first = run_sweep(sw, jobs=1, save=save, progress=interrupt_after_two)
     assert first.interrupted and first.ran == 2 and saved[-1] == 2
+    assert first.workers == 1  # known at the start, not only from a runner that returned
     kept = read_rows(out)
     assert [r["seed"] for r in kept] == [0, 1]
     second = run_sweep(sw, jobs=2, previous=kept, save=save)
@@ -263,7 +264,11 @@ def test_a_sweep_file_and_bad_sweeps(tmp_path: Path) -> None:
     r = invoke("sweep", str(bad), "-o", str(out))
     assert r.exit_code == 2 and "sweep.gird: unknown key" in r.output
     # A bad key is refused before anything runs.
-    r = invoke("sweep", "paper-dos", "--grid", "controller.nope=1,2", "-o", str(tmp_path / "x"))
-    assert r.exit_code == 2 and "controller.nope" in r.output and not (tmp_path / "x").exists()
+    r = invoke(
+        "sweep", "paper-dos", "--grid", "controller.nope=1,2", "-o", str(tmp_path / "x.parquet")
+    )
+    assert (
+        r.exit_code == 2 and "controller.nope" in r.output and not (tmp_path / "x.parquet").exists()
+    )
     r = invoke("sweep", "paper-dos", "--random", "controller.psi=1:2", "-o", str(out))
     assert r.exit_code == 2 and "--random needs --samples" in r.output

@@ -472,3 +472,11 @@ def test_review_findings_on_the_audit_fixes(tmp_path: Path, monkeypatch) -> None
     # nvsc node's zenoh prefix is --prefix.
     one_line(invoke("node", "plant", "paper-dos", "--index", "1", "-c", "ff11::1,ff11::2",
                     "--prefix", "nvsc/x"), "--prefix", "--transport can")  # fmt: skip
+
+
+def test_a_sweep_output_that_is_not_parquet_is_refused(tmp_path: Path) -> None:
+    """Rows are written as Parquet whatever the name says: an a.csv would hold Parquet."""
+    out = tmp_path / "a.csv"
+    one_line(invoke("sweep", "paper-dos", "--seeds", "0", *SHORT, "-o", str(out)),
+             "--output", "a.csv", "a sweep writes Parquet")  # fmt: skip
+    assert not out.exists()
