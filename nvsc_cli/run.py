@@ -435,7 +435,7 @@ def register(cli: click.Group) -> None:
             setup, dump_toml(sc), bus, speed=speed, threads=can_interface == "virtual"
             and transport == "can", workdir=Path(keep_journals) if keep_journals else None,
             progress=progress, rt_priority=rt_priority, restart=restart,
-            on_bus=None if as_json else _print_bus, placement=placement, remote=remote_nodes,
+            on_bus=_print_bus, placement=placement, remote=remote_nodes,
         )  # fmt: skip
         old = install_signal_handlers(sup)
         try:

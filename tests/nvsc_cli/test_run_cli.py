@@ -68,6 +68,14 @@ def test_short_virtual_run_json(tmp_path) -> None:
     assert b["links"]["command/1"]["sent"] + b["skipped_controller_ticks"]["1"] == 150
     assert b["links"]["command/1"]["dropped"] == 0 and b["links"]["leader"]["sent"] == 300
     assert b["latency_us"]["n"] > 0 and out.exists()
+    # Where the run is goes to stderr before it starts, with --json too (stdout is JSON).
+    assert r.stderr.splitlines()[: len(_described(body))] == _described(body)
+
+
+def _described(bus_json: dict) -> list[str]:
+    from nvsc.runtime.busspec import BusSpec
+
+    return BusSpec.from_json(json.dumps(bus_json["bus_spec"])).describe()
 
 
 def test_dead_node_is_named_and_the_run_exits_1(tmp_path) -> None:
