@@ -412,8 +412,10 @@ class Supervisor:
             if link.receiver:
                 raise ConfigError(
                     f"scenario {self.setup.scenario.scenario.name}", f"dos.links.{i}.receiver",
-                    "a bus run cannot attack one controller's reception: the controllers share "
-                    "one segment (simulation only)",
+                    "a bus run cannot attack one controller's reception: every controller "
+                    f"that listens to vehicle {link.vehicle} hears its states on one channel "
+                    "(its segment, or the shared one), which the DoS proxy forwards or drops "
+                    "for all of them (simulation only)",
                 )  # fmt: skip
 
     def interrupt(self) -> None:
