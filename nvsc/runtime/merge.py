@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from nvsc.errors import LogError
+from nvsc.errors import FrameError, LogError
 from nvsc.mcaplog import Entry, RunLogWriter, write_simulation
 from nvsc.metrics import History, compute_metrics, gaps
 from nvsc.runtime.clocksync import ClockOffset
@@ -168,6 +168,7 @@ def merge_run(
     rx_host = np.zeros((k_all, n), np.int64)
     send_host = np.zeros((k_all, n), np.int64)
     dropped = np.zeros((k_all, n), np.bool_)
+    faulted = np.zeros((k_all, n), np.bool_)  # commands a [[faults]] entry altered
     frozen = np.zeros((k_all, n), np.bool_)
     eo = np.full((k_all, n, 3), nan)
     fhat = np.full((k_all, n), nan)
@@ -235,6 +236,24 @@ def merge_run(
                     k = k_guess - ((k_guess - cmd.seq) % 65536)
                     if 0 <= k < k_all:
                         dropped[k, r["vehicle"] - 1] = True
+            for _, r in j.get("/fault"):
+                # A command the proxy delayed, corrupted, reordered (...) on purpose: if the
+                # plant lacked it, the fault is why, not a late bus.
+                try:
+                    kind, v = ids.lookup(r["id"])
+                except KeyError:
+                    continue
+                if kind is not ids.COMMAND or not 1 <= v <= n:
+                    continue
+                try:
+                    cmd = frames.decode(r["id"], bytes.fromhex(r["in"]))
+                except FrameError:  # not a genuine command (an outsider's frame): no tick
+                    continue
+                assert isinstance(cmd, frames.Command)
+                k_guess = r["t_run_ns"] // setup.period_ns
+                k = k_guess - ((k_guess - cmd.seq) % 65536)
+                if 0 <= k < k_all:
+                    faulted[k, v - 1] = True
             for _, r in j.get("/counts"):
                 proxy_counts = r
 
@@ -300,10 +319,10 @@ def merge_run(
         else 0.0,
         "hosts": {nm: c.host for nm, c in sorted(clocks.items()) if c.host},
     }
-    # A miss: the controller sent command k, the proxy let it through, the plant lacked it.
-    # Not a miss: a tick at which the link's frames came and were refused (an attack on the
-    # frames, not a late bus).
-    miss = has_ctrl & ~dropped & ~rx & ~rejected
+    # A miss: the controller sent command k, the proxy let it through unaltered, the plant
+    # lacked it. Not a miss: a tick at which the link's frames came and were refused (an
+    # attack on the frames, not a late bus), or whose command a fault altered.
+    miss = has_ctrl & ~dropped & ~faulted & ~rx & ~rejected
     miss[k_ok:] = False
     links: dict[str, Any] = {}
     fwd = {int(k): v for k, v in proxy_counts.get("forwarded", {}).items()}
@@ -389,6 +408,8 @@ def merge_run(
             "per_vehicle": {str(v + 1): int(miss[:, v].sum()) for v in range(n)},
             # Ticks whose frames came but were refused (not counted as misses).
             "refused_ticks": int((has_ctrl & ~dropped & ~rx & rejected)[:k_ok].sum()),
+            # Ticks whose command a [[faults]] entry altered and the plant lacked (not misses).
+            "faulted_ticks": int((has_ctrl & ~dropped & faulted & ~rx & ~rejected)[:k_ok].sum()),
         },
         "stale_controller_ticks": {str(v + 1): int(stale_ticks[v]) for v in range(n)},
         "skipped_controller_ticks": {str(v + 1): int(skipped[v]) for v in range(n)},

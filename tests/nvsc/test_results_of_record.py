@@ -48,7 +48,9 @@ def test_a_shipped_scenario_gives_its_results_of_record(name: str) -> None:
     assert got["ticks"] == want["ticks"]  # the same length: a diverging run stops as before
     for key in ("x", "u"):
         err = np.abs(np.array(got[key]) - np.array(want[key]))
-        assert err.max() <= TOL, f"{name}: {key} moved by {err.max():.3g} (tick index {err.argmax()})"
+        assert err.max() <= TOL, (
+            f"{name}: {key} moved by {err.max():.3g} (tick index {err.argmax()})"
+        )
 
 
 def test_every_shipped_scenario_has_a_record() -> None:

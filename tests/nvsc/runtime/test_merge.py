@@ -136,3 +136,31 @@ def test_a_recovered_run_takes_the_offsets_its_run_json_recorded(tmp_path: Path)
     for bad in ({"host-b": 3}, {"host-b": {"host": "host-b"}}):
         with pytest.raises(LogError, match=r"run\.json: clock_offsets\.host-b: "):
             clock_offsets_of({"clock_offsets": bad}, tmp_path / "run.json")
+
+
+def test_a_command_a_fault_delayed_past_the_plants_wait_is_no_deadline_miss() -> None:
+    """Commands the proxy altered on purpose (a ``[[faults]]`` delay, say) that the plant then
+    lacked are the fault's doing, not a late bus: counted in ``faulted_ticks``, never in the
+    misses that decide "real time not held". The same lacks without the proxy's record of
+    the fault are misses."""
+    from transport import frames
+
+    setup, js = _journals_of_a_simulation(0, 0, np.full((50, 5), 300_000))
+    late = range(10, 22)  # vehicle 2's commands of these ticks came after the plant's wait
+    plant = js["plant-2"].topics["/tick"]
+    for k in late:
+        t, r = plant[k]
+        plant[k] = (t, {**r, "rx": False})
+    faults = []
+    for k in late:
+        cid, data = frames.encode(frames.Command(2, k, 0.5, k % 16))
+        faults.append((0, {"id": cid, "t_run_ns": int(setup.tick_ns[k]) + 300_000,
+                           "in": data.hex(), "out": [[cid, data.hex(), 12_000_000]]}))  # fmt: skip
+    without = merge_run(setup, js, 1.0).bus
+    js["proxy"] = JournalData({"role": "proxy"}, {"/fault": faults}, True)
+    with_faults = merge_run(setup, js, 1.0).bus
+    assert without["deadline_misses"]["per_vehicle"]["2"] == len(late)
+    assert without["real_time"]["held"] is False
+    dm = with_faults["deadline_misses"]
+    assert dm["count"] == 0 and dm["faulted_ticks"] == len(late)
+    assert with_faults["real_time"]["held"] is True
