@@ -12,6 +12,7 @@ STREAM_DISTURBANCE = 1
 STREAM_DOS = 2
 STREAM_KILLS = 3
 STREAM_RADAR = 4
+STREAM_FAULTS = 7  # the DoS proxy's [[faults]] (jitter, corrupted bits, forgeries)
 
 
 def stream(seed: int, kind: int, index: int) -> np.random.Generator:

@@ -336,7 +336,8 @@ def _mode(mode: str) -> tuple[str, tuple[str, ...]]:
 class FaultCfg(DosLinkCfg):
     """``[[faults]]``: a fault or attack other than dropping, applied by the bus proxy to one
     vehicle's command frames, or to its state and status frames (``link = "state"``), inside
-    the windows of its schedule (bus runs only; the simulation models drops alone)."""
+    the windows of its schedule (bus runs; the simulation models of them the commands a
+    ``delay`` puts past the plant's wait, as lost)."""
 
     mode: str = fld("corrupt", "what the proxy does to each frame in a window",
                     choices=FAULT_MODES)  # fmt: skip

@@ -25,14 +25,14 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from numpy.typing import NDArray
 
-from nvsc.seeding import stream
+from nvsc.seeding import STREAM_FAULTS, stream
 from nvsc.setup import FaultLink, RunSetup
 from transport import frames, ids, quant
 from transport.e2e import crc8
 
 FLOOD_ID = ids.FLOOD_ID
-STREAM_FAULTS = 7
 #: How far ahead of the true position a forged state puts its vehicle (m).
 FORGED_OFFSET_M = 50.0
 
@@ -187,3 +187,32 @@ class FaultInjector:
     def release(self, can_id: int) -> bytes | None:
         """A held (reordered) frame whose release time came with no frame after it."""
         return self._held.pop(can_id, None)
+
+
+def commands_delayed_past_the_wait(setup: RunSetup) -> NDArray[np.bool_]:
+    """Which commands a ``delay`` fault makes reach the plant after its wait
+    (``bus.command_wait``), so that it treats them as lost, ``(n_ticks, N)``: what
+    ``nvsc simulate`` models of ``[[faults]]`` (the other modes act in bus runs only).
+
+    The proxy's own :class:`FaultInjector` decides, fed each tick's command as the proxy
+    gets it: the commands the DoS schedule let through, in tick order, each taken as sent
+    at its tick (on a bus the controller's time to compute it comes on top, so a delay
+    within that of the wait is decided by timing there); its jitter is drawn from the
+    fault's own stream as on the bus.
+    """
+    out = np.zeros((setup.n_ticks, setup.n), np.bool_)
+    vehicles = sorted({f.vehicle for f in setup.faults if f.link == "command"})
+    if not any(f.mode == "delay" and f.link == "command" for f in setup.faults):
+        return out
+    wait_ns = round(setup.scenario.bus.command_wait * setup.period_ns)
+    dropped = setup.attacked("command")
+    inj = FaultInjector(setup)
+    for k, t in enumerate(setup.tick_ns.tolist()):
+        for v in vehicles:
+            if dropped[k, v - 1] or inj.active(v, t) is None:
+                continue
+            cid, data = frames.encode(frames.Command(v, k % 65536, 0.0, k % 16))
+            ems = inj.process(cid, data, t, t)
+            if inj.active(v, t)[0].mode == "delay":
+                out[k, v - 1] = all(e.due_ns - t >= wait_ns for e in ems)
+    return out

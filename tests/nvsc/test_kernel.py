@@ -46,6 +46,15 @@ CASES = [(name, ()) for name in SCENARIOS] + [
         ),
     ),
     ("paper-dos-zim", ("plant.accel_limits_mps2=[-3, 2]",)),
+    # commands a delay fault makes late (nvsc.runtime.faults.commands_delayed_past_the_wait)
+    (
+        "paper-dos",
+        (
+            *SHORT,
+            'faults=[{vehicle=3, link="command", mode="delay", delay_s=0.007, '
+            'jitter_s=0.004, schedule="windows", windows=[[2, 6]]}]',
+        ),
+    ),
     ("paper-dos", (*SHORT, *BIG, 'plant.timeout_action="fallback"', "dos.links.0.vehicle=17")),
     # state links attacked: what the controllers hear, and the stale-measurement rule
     ("paper-dos", ('dos.links.0.link="state"', "dos.links.0.vehicle=3")),

@@ -288,14 +288,22 @@ def test_every_resolved_builtin_loads_back() -> None:
 
 
 def test_a_simulation_says_it_leaves_out_faults_and_kills() -> None:
-    r = CliRunner().invoke(cli, ["simulate", "paper-dos", *SHORT, "--json", "--set",
-                                 'faults=[{vehicle=1, mode="delay", schedule="windows", '
-                                 "windows=[[0.2,0.8]]}]", "--set",
-                                 'kills=[{node="controller-1", at_s=0.5}]'],
-                           env={"NVSC_SEED": None})  # fmt: skip
-    assert r.exit_code == 0, r.output
-    assert ("nvsc: warning: [[faults]] (1) and [[kills]] (1) act in bus runs only"
-            in r.stderr)  # fmt: skip
+    """A command delay it models (commands past the plant's wait are lost); the rest of
+    ``[[faults]]`` and ``[[kills]]`` it names as left out."""
+    delay = '{vehicle=1, mode="delay", schedule="windows", windows=[[0.2,0.8]]}'
+    corrupt = '{vehicle=1, mode="corrupt", schedule="windows", windows=[[0.2,0.8]]}'
+    kill = 'kills=[{node="controller-1", at_s=0.5}]'
+    for faults, want in (
+        (f"[{corrupt}]", "[[faults]] (1) and [[kills]] (1) act in bus runs only"),
+        (f"[{delay}, {corrupt}]",
+         "[[faults]] (1) other than command delays and [[kills]] (1) act in bus runs only"),
+        (f"[{delay}]", "[[kills]] (1) act in bus runs only"),
+    ):  # fmt: skip
+        r = CliRunner().invoke(cli, ["simulate", "paper-dos", *SHORT, "--json", "--set",
+                                     f"faults={faults}", "--set", kill],
+                               env={"NVSC_SEED": None})  # fmt: skip
+        assert r.exit_code == 0, r.output
+        assert f"nvsc: warning: {want}" in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize(

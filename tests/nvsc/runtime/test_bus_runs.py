@@ -138,7 +138,46 @@ def test_slow_bus_run_equals_the_quantised_simulation(tmp_path: Path) -> None:
     assert np.abs(res.x[:, :, 0] - ref.x[:, :, 0]).max() < 1e-3
 
 
-def _first_miss(out: RunOutcome) -> int:
+def test_slow_bus_run_with_a_delay_fault_equals_the_simulation_of_it(tmp_path: Path) -> None:
+    """``nvsc simulate`` models a command delay fault as the proxy applies it: the commands
+    its delay and jitter (the fault's own stream) put past the plant's wait are lost, the
+    others on time. A slow bus run (speed 0.1) loses the same commands and equals the
+    quantised simulation to float precision."""
+    from nvsc.runtime.faults import commands_delayed_past_the_wait
+
+    # Seed 2: the ten draws of [0.2, 0.3) s all lie 0.66 ms or more from the wait, 7 past it.
+    sets = ("scenario.duration_s=0.7", "metrics.window_s=[0.35,0.7]", "scenario.seed=2",
+            'faults=[{vehicle=2, link="command", mode="delay", delay_s=0.007, jitter_s=0.004, '
+            'schedule="windows", windows=[[0.2,0.3]]}]')  # fmt: skip
+    setup = build_setup(load_scenario("paper-nodos", (*sets, "bus.quantise=true"), env={}))
+    lost = commands_delayed_past_the_wait(setup)
+    # The draws: every delay at least 0.5 ms from the wait, so the bus's few hundred us of
+    # sending cannot decide one (deterministic: the seed's stream).
+    from nvsc.seeding import STREAM_FAULTS, stream
+
+    n_in = int(((setup.tick_ns >= 200_000_000) & (setup.tick_ns < 300_000_000)).sum())
+    delays = 0.007 + stream(setup.scenario.scenario.seed, STREAM_FAULTS, 0).uniform(0, 0.004, n_in)
+    assert np.abs(delays - 0.009).min() > 5e-4
+    assert (
+        0 < lost[:, 1].sum() == (delays >= 0.009).sum() < n_in and not lost[:, [0, 2, 3, 4]].any()
+    )
+    out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 0.1, tmp_path)
+    assert out.merged is not None
+    plant2 = out.merged.journals["plant-2"].get("/tick")
+    assert [r["k"] for _, r in plant2 if not r["rx"]] == np.flatnonzero(lost[:, 1]).tolist()
+    assert out.merged.bus["deadline_misses"]["faulted_ticks"] >= 1
+    k = _first_miss(out, lost)
+    assert k >= 40, f"a late frame at tick {k} even at speed 0.1"
+    ref = simulate(setup)
+    res = out.merged.result
+    assert np.abs(res.x[:k] - ref.x[:k]).max() < 1e-9
+    assert np.abs(res.u_applied[:k] - ref.u_applied[:k]).max() < 1e-9
+    plain = simulate(build_setup(load_scenario("paper-nodos", (*sets[:3], "bus.quantise=true"),
+                                               env={})))  # fmt: skip
+    assert np.abs(plain.u_applied[:k] - ref.u_applied[:k]).max() > 1e-3  # the fault mattered
+
+
+def _first_miss(out: RunOutcome, lost: np.ndarray | None = None) -> int:
     assert out.merged is not None
     res = out.merged.result
     first = len(res.t_ns)
@@ -150,7 +189,11 @@ def _first_miss(out: RunOutcome) -> int:
     for j in plants:
         i = int(j.meta["index"])
         for _, r in j.get("/tick"):
-            if not r["rx"] and not res.dropped[r["k"], i - 1]:
+            if (
+                not r["rx"]
+                and not res.dropped[r["k"], i - 1]
+                and not (lost is not None and lost[r["k"], i - 1])
+            ):
                 first = min(first, r["k"])
                 break
     return first
