@@ -281,6 +281,12 @@ def _placements() -> list[str]:
     return list(PLACEMENTS)
 
 
+def _placement_summaries() -> dict[str, str]:
+    from nvsc.runtime.placement import summaries
+
+    return summaries()
+
+
 def register(cli: click.Group) -> None:
     """Add ``run`` and ``node`` to the ``nvsc`` group."""
     from nvsc_cli.main import FiniteFloat, _dump_json, json_option, scenario_options
@@ -327,11 +333,11 @@ def register(cli: click.Group) -> None:
                   "elsewhere to join with nvsc node --prefix.")  # fmt: skip
     @click.option("--placement", type=click.Choice(["auto", *_placements()]), default="auto",
                   show_default=True,
-                  help="Which nodes share a process: node (each its own), vehicle (plant and "
-                  "controller of each vehicle), side (leader and plants; controllers; the "
-                  "proxy and the logger alone), single (all in one); auto: side, or node when "
-                  "[[kills]] or --restart need a process per node. Shared processes run their "
-                  "nodes on one scheduler thread; virtual hosts every node in this process.")  # fmt: skip
+                  help="Which nodes share a process: " + "; ".join(
+                      f"{k}: {v[0].lower()}{v[1:]}" for k, v in _placement_summaries().items())
+                  + "; auto: side, or node when [[kills]] or --restart need a process per "
+                  "node. Shared processes run their nodes on one scheduler thread; virtual "
+                  "hosts every node in this process.")  # fmt: skip
     def run(
         scenario: str, sets: tuple[str, ...], seed: int | None, transport: str,
         can_interface: str, can_channel: str | None, can_port: str | None,

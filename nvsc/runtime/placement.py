@@ -37,14 +37,15 @@ PLACEMENTS: Registry[Callable[[RunSetup], list[list[tuple[str, int]]]]] = Regist
 
 @PLACEMENTS.register("node")
 def _per_node(setup: RunSetup) -> list[list[tuple[str, int]]]:
-    """Every node its own process."""
+    """Each node its own process."""
     return [[n] for n in node_names(setup)]
 
 
 @PLACEMENTS.register("vehicle")
 def _per_vehicle(setup: RunSetup) -> list[list[tuple[str, int]]]:
-    """A process per vehicle (its plant and its controller, as an ECU and its car); the
-    leader, the DoS proxy and the logger in their own."""
+    """The plant and controller of each vehicle in one process.
+
+    As an ECU and its car; the leader, the DoS proxy and the logger in their own."""
     groups: list[list[tuple[str, int]]] = [[("leader", 0)]]
     groups += [[("plant", i), ("controller", i)] for i in range(1, setup.n + 1)]
     return [*groups, [("proxy", 0)], [("logger", 0)]]
@@ -52,8 +53,9 @@ def _per_vehicle(setup: RunSetup) -> list[list[tuple[str, int]]]:
 
 @PLACEMENTS.register("side")
 def _per_side(setup: RunSetup) -> list[list[tuple[str, int]]]:
-    """A process per side of the DoS proxy (leader and plants; controllers), the proxy and
-    the logger in their own."""
+    """A process per side of the DoS proxy (leader and plants, controllers).
+
+    The proxy and the logger in their own."""
     n = setup.n
     return [[("leader", 0), *(("plant", i) for i in range(1, n + 1))],
             [("controller", i) for i in range(1, n + 1)], [("proxy", 0)], [("logger", 0)]]  # fmt: skip
@@ -61,9 +63,10 @@ def _per_side(setup: RunSetup) -> list[list[tuple[str, int]]]:
 
 @PLACEMENTS.register("cores")
 def _per_core(setup: RunSetup) -> list[list[tuple[str, int]]]:
-    """As ``side``, with each side's vehicles split over one host per core (in runs of
-    consecutive vehicles; the leader with the first plants): no vehicle waits for a whole
-    side's round of one thread. The proxy and the logger in their own."""
+    """As side, with each side split over one process per core.
+
+    In runs of consecutive vehicles, the leader with the first plants: no vehicle waits for
+    a whole side's round of one thread. The proxy and the logger in their own."""
     n = setup.n
     k = max(1, min(n, os.cpu_count() or 1))
     runs = [range(1 + j * n // k, 1 + (j + 1) * n // k) for j in range(k)]
@@ -77,6 +80,12 @@ def _per_core(setup: RunSetup) -> list[list[tuple[str, int]]]:
 def _single(setup: RunSetup) -> list[list[tuple[str, int]]]:
     """Every node in one process."""
     return [node_names(setup)]
+
+
+def summaries() -> dict[str, str]:
+    """Each placement's one line (its docstring's first), for the CLI's help."""
+    return {name: (f.__doc__ or "").strip().splitlines()[0].rstrip(".")
+            for name, f in PLACEMENTS.items()}  # fmt: skip
 
 
 def resolve(placement: str, setup: RunSetup, restart: bool, virtual: bool) -> str:

@@ -102,3 +102,11 @@ def test_udp_multicast_groups_and_ports_are_checked_before_a_socket_opens(args, 
         assert "--can-channel" not in lines[0] and "--can-port" in lines[0], lines[0]
     else:
         assert lines[0].startswith(f"nvsc: error: {want}"), lines[0]
+
+
+def test_the_placement_help_describes_every_placement_of_the_registry() -> None:
+    from nvsc.runtime.placement import PLACEMENTS, summaries
+
+    text = " ".join(invoke("run", "--help").output.split())
+    for name in PLACEMENTS:
+        assert f"{name}: {summaries()[name][:1].lower()}{summaries()[name][1:]}" in text, name
