@@ -137,6 +137,21 @@ def refuse_given(names: Iterable[str], why: str) -> None:
             raise ConfigError(flag, "", f"not read {why}")
 
 
+def setup_of(sc: Any, sets: Sequence[str], seed: int | None, **kw: Any) -> Any:
+    """The run set-up of the loaded scenario ``sc``; a mistake it finds in a key that
+    ``--set``, ``NVSC_*`` or ``--seed`` gave is blamed on that, not on the scenario file."""
+    from nvsc.setup import build_setup
+    from scenarios.loader import reblame
+
+    try:
+        return build_setup(sc, **kw)
+    except ConfigError as exc:
+        better = reblame(exc, sc, sets, seed)
+        if better is exc:
+            raise
+        raise better from exc
+
+
 def check_output_file(option: str, path: str | None, inputs: Sequence[str] = ()) -> None:
     """Refuse an output file whose directory cannot be written (checked by creating and
     removing a temporary file there), or that is one of the command's ``inputs`` (writing
@@ -465,14 +480,13 @@ def simulate(
       nvsc simulate paper-nodos -o nodos.mcap
     """
     from nvsc.metrics import result_metrics
-    from nvsc.setup import build_setup
     from nvsc.sim import simulate as run
     from nvsc_cli.format import metrics_text
     from scenarios import dump_toml, load_scenario
 
     check_output_file("--output", output, [scenario])
     sc = load_scenario(scenario, sets, seed)
-    setup = build_setup(sc)
+    setup = setup_of(sc, sets, seed)
     note_bus_only(sc)
     res = run(setup, internals=bool(output), histories=bool(output))
     m = result_metrics(res)
@@ -513,7 +527,7 @@ def check(
     from scenarios import load_scenario
 
     sc = load_scenario(scenario, sets, seed)
-    setup = build_setup(sc, check_sampling=False, with_run=not no_run)
+    setup = setup_of(sc, sets, seed, check_sampling=False, with_run=not no_run)
     res = None if no_run else run(setup)
     c = run_check(setup, res)
     top = c["sampling"]["largest_stable_period_s"]

@@ -366,7 +366,6 @@ def register(cli: click.Group) -> None:
             install_signal_handlers,
             restore_signal_handlers,
         )
-        from nvsc.setup import build_setup
         from nvsc_cli.format import bus_text, metrics_text
         from nvsc_cli.main import (
             check_can_bus,
@@ -374,6 +373,7 @@ def register(cli: click.Group) -> None:
             check_output_file,
             check_zenoh_endpoints,
             exit_if_diverged,
+            setup_of,
         )
         from scenarios import dump_toml, load_scenario
 
@@ -395,7 +395,7 @@ def register(cli: click.Group) -> None:
 
             warm_parent(node_env())  # it imports and warms while this process sets up
         sc = load_scenario(scenario, sets, seed)
-        setup = build_setup(sc)
+        setup = setup_of(sc, sets, seed)
         bus = make_bus(transport, can_interface, can_channel, can_bitrate,
                        zenoh_connect, zenoh_listen, zenoh_mode, zenoh_config, can_port, extra)  # fmt: skip
         if zenoh_prefix:

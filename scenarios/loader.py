@@ -24,6 +24,7 @@ from scenarios.schema import (
     ScenarioMeta,
     Sources,
     build,
+    source_of,
     to_dict,
 )
 
@@ -178,24 +179,50 @@ def load_scenario(
         src = str(path)
     data = _read_toml(path)
     sources: Sources = {}
-    for k, v, s in _env_overrides(os.environ if env is None else env):
+    for k, v, s in _overrides(sets, seed, env, labelled):
         _set_path(data, k, v, s)
         sources[k] = s
-    for src_i, item in [*(("--set", x) for x in sets), *labelled]:
-        if "=" not in item:
-            raise ConfigError(src_i, item, "expected dotted.key=value")
-        k, _, v = item.partition("=")
-        k = k.strip()
-        _set_path(data, k, parse_value(v.strip(), src_i, k), src_i)
-        sources[k] = src_i
-    if seed is not None:
-        _set_path(data, "scenario.seed", seed, "--seed")
-        sources["scenario.seed"] = "--seed"
     sc = build(Scenario, data, sources, default_src=src)
     _cross_checks(sc, sources, src)
     sc = _resolve_key_file(sc, path, sources, src)
     sc = _resolve_dbc(sc, path, sources, src)
     return dataclasses.replace(sc, controller=_resolved_controller_cfg(sc.controller, sources, src))
+
+
+def _overrides(
+    sets: Sequence[str],
+    seed: int | None,
+    env: Mapping[str, str] | None,
+    labelled: Sequence[tuple[str, str]] = (),
+) -> list[tuple[str, Any, str]]:
+    """``(dotted key, value, source)`` of every override, in the order they apply:
+    ``NVSC_*`` variables, ``--set`` items (and ``labelled`` ones), ``--seed``."""
+    out = list(_env_overrides(os.environ if env is None else env))
+    for src_i, item in [*(("--set", x) for x in sets), *labelled]:
+        if "=" not in item:
+            raise ConfigError(src_i, item, "expected dotted.key=value")
+        k, _, v = item.partition("=")
+        k = k.strip()
+        out.append((k, parse_value(v.strip(), src_i, k), src_i))
+    if seed is not None:
+        out.append(("scenario.seed", seed, "--seed"))
+    return out
+
+
+def reblame(
+    exc: ConfigError,
+    sc: Scenario,
+    sets: Sequence[str] = (),
+    seed: int | None = None,
+    env: Mapping[str, str] | None = None,
+) -> ConfigError:
+    """``exc``, raised for the loaded scenario ``sc`` by what reads it later (a run's
+    set-up, which knows only the scenario), blamed on the override that set its key if one
+    did (``--set``, an ``NVSC_*`` variable, ``--seed``); else ``exc`` itself."""
+    if not exc.key or exc.source != f"scenario {sc.scenario.name}":
+        return exc
+    where = source_of({k: s for k, _, s in _overrides(sets, seed, env)}, exc.key, "")
+    return ConfigError(where, exc.key, exc.message) if where else exc
 
 
 #: Shortest MAC key accepted (bytes): 128 bits, as AES-CMAC's key in SecOC.

@@ -509,7 +509,7 @@ class Scenario:
 Sources = dict[str, str]  # dotted key -> where its value came from
 
 
-def _source(sources: Sources, key: str, default: str) -> str:
+def source_of(sources: Sources, key: str, default: str) -> str:
     """Where ``key`` came from: its own override, an enclosing one, or one inside it."""
     parts = key.split(".")
     for n in range(len(parts), 0, -1):
@@ -524,7 +524,7 @@ def _source(sources: Sources, key: str, default: str) -> str:
 
 def build(cls: type, data: Any, sources: Sources, prefix: str = "", default_src: str = "") -> Any:
     """Validate ``data`` (a dict) into an instance of the dataclass ``cls``."""
-    src = _source(sources, prefix, default_src) if prefix else default_src
+    src = source_of(sources, prefix, default_src) if prefix else default_src
     if not isinstance(data, dict):
         raise ConfigError(src, prefix, f"expected a table, got {_tname(data)}")
     hints = typing.get_type_hints(cls)
@@ -534,7 +534,7 @@ def build(cls: type, data: Any, sources: Sources, prefix: str = "", default_src:
             key = f"{prefix}.{k}" if prefix else k
             near = ", ".join(sorted(names))
             raise ConfigError(
-                _source(sources, key, default_src), key, f"unknown key (known: {near})"
+                source_of(sources, key, default_src), key, f"unknown key (known: {near})"
             )
     kwargs = {}
     for f in dataclasses.fields(cls):
@@ -555,7 +555,7 @@ def build(cls: type, data: Any, sources: Sources, prefix: str = "", default_src:
         key = f"{prefix}.{f.name}" if prefix else f.name
         sib = f"{prefix}.{sibling}" if prefix else sibling
         # Blamed on what was overridden: the key, else the sibling that made it unread.
-        src_of = _source(sources, key, "") or _source(sources, sib, default_src)
+        src_of = source_of(sources, key, "") or source_of(sources, sib, default_src)
         only = ", ".join(repr(v) for v in values)
         raise ConfigError(src_of, key,
                           f"not read with {sibling} = {getattr(obj, sibling)!r} (only with "
@@ -589,7 +589,7 @@ def _shown(v: Any) -> str:
 
 
 def _convert(tp: Any, v: Any, meta: Any, sources: Sources, key: str, dsrc: str) -> Any:
-    src = _source(sources, key, dsrc)
+    src = source_of(sources, key, dsrc)
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]

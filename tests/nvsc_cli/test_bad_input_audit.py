@@ -488,3 +488,17 @@ def test_a_sweep_output_that_is_not_parquet_is_refused(tmp_path: Path) -> None:
     one_line(invoke("sweep", "paper-dos", "--seeds", "0", *SHORT, "-o", str(out)),
              "--output", "a.csv", "a sweep writes Parquet")  # fmt: skip
     assert not out.exists()
+
+
+def test_a_set_up_mistake_is_blamed_on_the_override_that_made_it(tmp_path: Path) -> None:
+    """What only the run's set-up finds (overlapping attack windows) names the ``--set`` or
+    ``NVSC_*`` variable that gave the key, and the file where the file gave it."""
+    links = '[{vehicle=1, link="command", schedule="windows", windows=[[1,2],[1.5,3]]}]'
+    why = "dos.links.0: window 1 [1.5, 3.0] s overlaps window 0 [1.0, 2.0] s"
+    for cmd in (("simulate",), ("check", "--no-run"), ("run", "--transport", "can")):
+        one_line(invoke(*cmd, "paper-dos", "--set", f"dos.links={links}"), f"--set: {why}")
+    one_line(invoke("simulate", "paper-dos", env={"NVSC_DOS__LINKS": links}),
+             f"NVSC_DOS__LINKS: {why}")  # fmt: skip
+    f = tmp_path / "mine.toml"
+    f.write_text(f'[scenario]\nname = "mine"\n[dos]\nlinks = {links}\n')
+    one_line(invoke("simulate", str(f)), f"scenario mine: {why}")
