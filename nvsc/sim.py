@@ -439,7 +439,7 @@ def simulate(
     core = ControllerTick(setup, range(1, n + 1), quantise=setup.scenario.bus.quantise)
     plant = PlantTick(setup, range(n))
     attacked = setup.command_attacked()
-    if any(f.mode == "delay" and f.link == "command" for f in setup.faults):
+    if any(f.cfg.simulated for f in setup.faults):
         from nvsc.runtime.faults import commands_delayed_past_the_wait
 
         attacked = attacked | commands_delayed_past_the_wait(setup)

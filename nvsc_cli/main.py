@@ -112,7 +112,7 @@ def note_bus_only(sc: Any) -> None:
     """Say on stderr that a simulation leaves out the scenario's ``[[faults]]`` and
     ``[[kills]]`` (the bus proxy and the supervisor make them; the simulation models drops
     and the commands a delay fault makes late), rather than ignore them without a word."""
-    left = {"faults": [f for f in sc.faults if not (f.mode == "delay" and f.link == "command")],
+    left = {"faults": [f for f in sc.faults if not f.simulated],
             "kills": sc.kills}  # fmt: skip
     parts = [f"[[{name}]] ({len(v)})" for name, v in left.items() if v]
     if left["faults"] and len(left["faults"]) < len(sc.faults):

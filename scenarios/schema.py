@@ -355,6 +355,11 @@ class FaultCfg(DosLinkCfg):
     flood_frames: int = fld(20, "flood: junk frames (id 0x001) sent per forwarded frame",
                             lo=1, hi=1000, when=_mode("flood"))  # fmt: skip
 
+    @property
+    def simulated(self) -> bool:
+        """Whether ``nvsc simulate`` models it (a command delay); the rest act on a bus only."""
+        return self.mode == "delay" and self.link == "command"
+
 
 KILL_ROLES = ("leader", "plant", "controller", "proxy", "logger")
 

@@ -402,7 +402,7 @@ def run_sweep(
 
     try:
         if todo:
-            out.workers = runner(todo, sweep.run_sets(), jobs, address, done, started)
+            runner(todo, sweep.run_sets(), jobs, address, done, started)
     except KeyboardInterrupt:
         out.interrupted = True
     finally:
@@ -487,7 +487,7 @@ def _ordered(rows: dict[int, dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _local(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: str | None,
-           done: Callable[[dict[str, Any]], None], started: Callable[[int], None]) -> int:  # fmt: skip
+           done: Callable[[dict[str, Any]], None], started: Callable[[int], None]) -> None:  # fmt: skip
     import multiprocessing as mp
     import os
 
@@ -514,7 +514,6 @@ def _local(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: 
                 f.cancel()
             ex.shutdown(wait=False, cancel_futures=True)
             raise
-    return n
 
 
 def _worker_init() -> None:
@@ -527,7 +526,7 @@ def _worker_init() -> None:
 
 
 def _dask(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: str | None,
-          done: Callable[[dict[str, Any]], None], started: Callable[[int], None]) -> int:  # fmt: skip
+          done: Callable[[dict[str, Any]], None], started: Callable[[int], None]) -> None:  # fmt: skip
     import os
 
     try:
@@ -552,8 +551,7 @@ def _dask(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: s
             raise ConfigError("--address", address, f"not a dask address: {exc}") from exc
     try:
         client.run(_worker_init_dask)
-        workers = len(client.scheduler_info()["workers"])
-        started(workers)
+        started(len(client.scheduler_info()["workers"]))
         futures = [client.submit(run_point, p, sets, pure=False) for p in todo]
         try:
             for f in as_completed(futures):
@@ -561,7 +559,6 @@ def _dask(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: s
         except KeyboardInterrupt:
             client.cancel(futures)
             raise
-        return workers
     finally:
         client.close()
         if cluster is not None:
@@ -576,7 +573,7 @@ def _worker_init_dask() -> None:
 
 
 def _ray(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: str | None,
-         done: Callable[[dict[str, Any]], None], started: Callable[[int], None]) -> int:  # fmt: skip
+         done: Callable[[dict[str, Any]], None], started: Callable[[int], None]) -> None:  # fmt: skip
     """Ray: a cluster at ``address`` (``HOST:PORT``, ``ray://HOST:PORT``, ``auto``), or a
     local one started for the sweep; one warm actor per worker.
 
@@ -618,7 +615,6 @@ def _ray(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: st
         # Ctrl-C: the shutdown below ends the actors (they die with their driver).
         for row in pool.map_unordered(lambda a, p: a.run.remote(p, sets), todo):
             done(row)
-        return n
     finally:
         ray.shutdown()
 
@@ -641,7 +637,7 @@ class _RayWorker:
 
 
 #: The executors of ``nvsc sweep --executor``: name -> runner.
-EXECUTORS: dict[str, Callable[..., int]] = {"local": _local, "dask": _dask, "ray": _ray}
+EXECUTORS: dict[str, Callable[..., None]] = {"local": _local, "dask": _dask, "ray": _ray}
 
 
 # ---------------------------------------------------------------------------------------

@@ -201,18 +201,17 @@ def commands_delayed_past_the_wait(setup: RunSetup) -> NDArray[np.bool_]:
     fault's own stream as on the bus.
     """
     out = np.zeros((setup.n_ticks, setup.n), np.bool_)
-    vehicles = sorted({f.vehicle for f in setup.faults if f.link == "command"})
-    if not any(f.mode == "delay" and f.link == "command" for f in setup.faults):
-        return out
+    vehicles = sorted({f.vehicle for f in setup.faults if f.cfg.simulated})
     wait_ns = round(setup.scenario.bus.command_wait * setup.period_ns)
     dropped = setup.attacked("command")
     inj = FaultInjector(setup)
     for k, t in enumerate(setup.tick_ns.tolist()):
         for v in vehicles:
-            if dropped[k, v - 1] or inj.active(v, t) is None:
+            hit = None if dropped[k, v - 1] else inj.active(v, t)
+            if hit is None:
                 continue
             cid, data = frames.encode(frames.Command(v, k % 65536, 0.0, k % 16))
-            ems = inj.process(cid, data, t, t)
-            if inj.active(v, t)[0].mode == "delay":
+            ems = inj.process(cid, data, t, t)  # (any mode: it draws as the proxy does)
+            if hit[0].cfg.simulated:
                 out[k, v - 1] = all(e.due_ns - t >= wait_ns for e in ems)
     return out

@@ -80,6 +80,15 @@ def can_frame_bits(dlc: int) -> int:
     return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
 
 
+def _command_tick(can_id: int, data_hex: str, t_run_ns: int, period_ns: int) -> int:
+    """The tick of the command frame ``data_hex`` the proxy handled at run time ``t_run_ns``:
+    its sequence number's full value at or before that time's tick."""
+    cmd = frames.decode(can_id, bytes.fromhex(data_hex))
+    assert isinstance(cmd, frames.Command)
+    k_guess = t_run_ns // period_ns
+    return k_guess - ((k_guess - cmd.seq) % 65536)
+
+
 def read_journals(
     paths: dict[str, Path], progress: Callable[[int, int | None], None] | None = None
 ) -> dict[str, JournalData]:
@@ -230,10 +239,7 @@ def merge_run(
             for _, r in j.get("/drop"):
                 drops.append(r)
                 if r["link"] == "command":
-                    cmd = frames.decode(r["id"], bytes.fromhex(r["data"]))
-                    assert isinstance(cmd, frames.Command)
-                    k_guess = r["t_run_ns"] // setup.period_ns
-                    k = k_guess - ((k_guess - cmd.seq) % 65536)
+                    k = _command_tick(r["id"], r["data"], r["t_run_ns"], setup.period_ns)
                     if 0 <= k < k_all:
                         dropped[k, r["vehicle"] - 1] = True
             for _, r in j.get("/fault"):
@@ -246,12 +252,9 @@ def merge_run(
                 if kind is not ids.COMMAND or not 1 <= v <= n:
                     continue
                 try:
-                    cmd = frames.decode(r["id"], bytes.fromhex(r["in"]))
+                    k = _command_tick(r["id"], r["in"], r["t_run_ns"], setup.period_ns)
                 except FrameError:  # not a genuine command (an outsider's frame): no tick
                     continue
-                assert isinstance(cmd, frames.Command)
-                k_guess = r["t_run_ns"] // setup.period_ns
-                k = k_guess - ((k_guess - cmd.seq) % 65536)
                 if 0 <= k < k_all:
                     faulted[k, v - 1] = True
             for _, r in j.get("/counts"):

@@ -499,7 +499,7 @@ class PlantNode(Node):
                 late = yield from sleep_until(clock.mono_of(t_k))
                 t_wake = time.monotonic_ns()
                 # A plant that woke whole periods late finds their commands queued.
-                rx.slept(clock.now_run_ns() // self.period_ns - k)
+                rx.slept(clock.run_of(t_wake) // self.period_ns - k)
                 p, v, a = (float(c) for c in quant.state(x[0]))
                 port.send_pair(frames.VehicleState(i, p, v, a, tag=k % 4),
                                rx.status(tick=k, u_applied=u_prev), state_key, k)  # fmt: skip
