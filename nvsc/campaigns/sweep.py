@@ -543,12 +543,18 @@ def _dask(todo: list[Point], sets: tuple[str, ...], jobs: int | None, address: s
                                worker_dashboard_address=None)  # fmt: skip
         client = Client(cluster)
     else:
+        from distributed.comm.addressing import get_address_host_port
+
+        try:
+            # Parsed first: a Client that fails in its constructor can deadlock the next
+            # one when the garbage collector closes it (seen in the test suite).
+            get_address_host_port(address)
+        except (ValueError, TypeError) as exc:
+            raise ConfigError("--address", address, f"not a dask address: {exc}") from exc
         try:
             client = Client(address, timeout=10)
         except OSError as exc:
             raise ConfigError("--address", "", f"no dask scheduler at {address}: {exc}") from exc
-        except (ValueError, TypeError) as exc:  # distributed's parse of the address
-            raise ConfigError("--address", address, f"not a dask address: {exc}") from exc
     try:
         client.run(_worker_init_dask)
         started(len(client.scheduler_info()["workers"]))
