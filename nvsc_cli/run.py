@@ -316,8 +316,10 @@ def register(cli: click.Group) -> None:
                   help="Run the node processes SCHED_FIFO at this priority where allowed "
                   "(CAP_SYS_NICE or root; otherwise normal scheduling); 0 = never.")  # fmt: skip
     @click.option("--restart", is_flag=True,
-                  help="Keep a warm standby controller; a controller that dies is replaced "
-                  "by it at the next tick (separate processes only).")  # fmt: skip
+                  help="Keep a warm standby controller process; the controllers of a "
+                  "process that dies (one, or a host's with --placement side or cores) "
+                  "are replaced by it at the next tick (not with vehicle or single, whose "
+                  "controllers share a process with nodes no restart brings back).")  # fmt: skip
     @click.option("--allow-overrun", is_flag=True,
                   help="A run that did not hold real time (bus.max_miss_rate) warns instead "
                   "of exiting 3.")  # fmt: skip
@@ -632,7 +634,8 @@ def register(cli: click.Group) -> None:
                   "0600); without it a node derives them from e2e.mac_key_file.")  # fmt: skip
     @click.option("--standby", type=click.Path(dir_okay=False), default=None, hidden=True,
                   help="Warm standby controller: touch this file when ready, then read "
-                  '{"index", "t0_ns", "journal"} from stdin and join the run.')  # fmt: skip
+                  '{"t0_ns", "controllers": [{"index", "journal"}...]} from stdin and join '
+                  "the run as those controllers.")  # fmt: skip
     @json_option
     def node(
         role: str, scenario: str, sets: tuple[str, ...], seed: int | None, index: int,
@@ -723,8 +726,8 @@ def register(cli: click.Group) -> None:
         status = 0
         try:
             if standby is not None:
-                _stand_by(setup, bus, speed, standby, stop, rt_priority, ring)
-                return
+                status = _stand_by(setup, bus, speed, standby, stop, rt_priority, ring)
+                sys.exit(status)
             if role == "host":
                 assert journal_dir is not None
                 status = _host(setup, bus, speed, hosted, Path(journal_dir), stop, ring)
@@ -831,9 +834,24 @@ def _host(
     """Run ``hosted`` on one scheduler; returns the process's exit status (4: a plant ran
     away, 1: a node failed; each node's own status is in ``NAME.exit``)."""
     from nvsc.runtime.nodes import NODES, warm_up
-    from nvsc.runtime.sched import Scheduler, Task
 
     warm_up(setup)
+    nodes = []
+    for role, index in hosted:
+        node = NODES[role](setup, bus, index, journal_dir / f"{_node_name(role, index)}.mcap",
+                           speed)  # fmt: skip
+        node.keys = ring
+        nodes.append(node)
+    return _run_hosted(nodes, bus, stop)
+
+
+def _run_hosted(nodes: list[Any], bus: BusSpec, stop: threading.Event) -> int:
+    """Run ``nodes`` on one scheduler thread; each node's exit status goes to its journal's
+    path with ``.exit`` (the supervisor tells a node that ended from its host by it).
+
+    Returns the process's exit status: 4 if a plant ran away, 1 if a node failed, else 0."""
+    from nvsc.runtime.sched import Scheduler, Task
+
     external = bus.transport == "zenoh" or bus.can_interface != "virtual"
     sched = Scheduler(external=external)
     status: dict[str, int] = {}
@@ -845,17 +863,14 @@ def _host(
             click.echo(f"nvsc node host: {t.name} failed:\n{t.error}", err=True)
         if diverged:
             stop.set()  # a runaway ends the run: this host's other nodes stop now
-        (journal_dir / f"{t.name}.exit").write_text(f"{status[t.name]}\n")
+        Path(node.journal_path).with_suffix(".exit").write_text(f"{status[t.name]}\n")
 
-    for role, index in hosted:
-        node = NODES[role](setup, bus, index, journal_dir / f"{_node_name(role, index)}.mcap",
-                           speed)  # fmt: skip
-        node.keys = ring
+    for node in nodes:
         task = sched.add(node.name, node.body(stop), stop,
                          lambda t, node=node: done(t, node),
                          # Background only where its buffer is unbounded (virtual): a socket's
                          # or zenoh's would overflow while it waits, and lose records.
-                         background=role == "logger" and not external)  # fmt: skip
+                         background=node.role == "logger" and not external)  # fmt: skip
         node.cpu_s = lambda t=task: t.cpu_ns / 1e9
     sched.run()
     if any(v == EXIT_DIVERGED for v in status.values()):
@@ -875,9 +890,15 @@ def _stand_by(
     stop: threading.Event,
     rt_priority: int,
     ring: Any = None,
-) -> None:
-    """Warm up, say so, wait for the supervisor's order on stdin, then run as that controller
-    (at ``rt_priority`` once warm: its warm-up must not take a core from the running nodes)."""
+) -> int:
+    """Warm up, say so, wait for the supervisor's order on stdin, then run as the controllers
+    it names (at ``rt_priority`` once warm: its warm-up must not take a core from the running
+    nodes). Returns the process's exit status.
+
+    The order is one JSON line ``{"t0_ns": ..., "controllers": [{"index": I, "journal":
+    PATH}, ...]}``: one controller (it replaces a node process) or every controller of a host
+    process that died (``--placement side`` or ``cores``), which then run on one scheduler
+    as in the host."""
     import contextlib
     import json
     import os
@@ -902,9 +923,17 @@ def _stand_by(
     Path(ready).touch()
     line = sys.stdin.readline()
     if not line or stop.is_set():
-        return  # the run ended without needing this standby
+        return 0  # the run ended without needing this standby
     order = json.loads(line)
-    node = ControllerNode(setup, bus, int(order["index"]), order["journal"], speed)
-    node.resume_t0_ns = int(order["t0_ns"])
-    node.keys = ring
-    node.run(stop)
+    nodes = []
+    for c in order["controllers"]:
+        node = ControllerNode(setup, bus, int(c["index"]), c["journal"], speed)
+        node.resume_t0_ns = int(order["t0_ns"])
+        node.keys = ring
+        nodes.append(node)
+    if len(nodes) == 1:  # in the manner of the process it replaces: a node process
+        nodes[0].run(stop)
+        return 0
+    # The controllers of a host process (side, cores): a host again, each node's status in
+    # its .exit file.
+    return _run_hosted(nodes, bus, stop)

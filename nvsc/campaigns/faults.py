@@ -182,11 +182,16 @@ def kill_row(out: RunOutcome, setup: RunSetup, node: str) -> dict[str, Any]:
     v = int(node.split("-")[1]) if node.startswith(("controller", "plant")) else None
     gap = None
     if node.startswith("controller") and out.restarts:
-        rx = np.array([rec["rx"] for _, rec in sorted((rec["k"], rec) for _, rec in
-                                                      j[f"plant-{v}"].get("/tick"))])  # fmt: skip
+        # Over every controller the kill took (a host's: side, cores), the longest wait.
         k_kill = int(kill.run_s / (setup.period_ns / 1e9))
-        after = np.nonzero(rx[k_kill:])[0]
-        gap = int(after[0]) if len(after) else None
+        gaps = []
+        for rs in out.restarts:
+            w = int(rs.name.split("-")[1])
+            rx = np.array([rec["rx"] for _, rec in sorted((rec["k"], rec) for _, rec in
+                                                          j[f"plant-{w}"].get("/tick"))])  # fmt: skip
+            after = np.nonzero(rx[k_kill:])[0]
+            gaps.append(int(after[0]) if len(after) else None)
+        gap = None if None in gaps else max(gaps)  # type: ignore[type-var]
     return {
         "kill_s": kill.run_s,
         "last_s": last_run_s,
@@ -299,18 +304,20 @@ def faults_section(
 
 def kill_cases(placements: Sequence[str]) -> list[tuple[str, str, bool]]:
     """``(placement, node, restart)`` of every kill run: :data:`KILLS` in each placement,
-    ``--restart`` only where it can run (a controller's own process: ``node``, or ``auto``)."""
-    return [
-        (p, node, rs) for p in placements for node, rs in KILLS if not rs or p in ("auto", "node")
-    ]
+    ``--restart`` only where it can run (where a controller's process hosts only controllers:
+    :func:`nvsc.runtime.placement.restart_refusal`; ``auto`` makes it ``node``)."""
+    from nvsc.runtime.placement import restart_refusal
+
+    setup = build_setup(load_scenario("paper-dos", env={}))
+    can = {p: p == "auto" or restart_refusal(p, setup) is None for p in placements}
+    return [(p, node, rs) for p in placements for node, rs in KILLS if not rs or can[p]]
 
 
 def kills_section(
     seconds: float, step: Callable[[str], None], placements: Sequence[str] = ("auto",)
 ) -> str:
     """The process-fault table: every kill of :data:`KILLS` in every placement (``auto``:
-    ``node``, as ``[[kills]]`` make it; ``--restart`` needs ``node``, so its rows are in
-    ``node`` only)."""
+    ``node``, as ``[[kills]]`` make it), the ``--restart`` rows where a restart can run."""
     rows = [_kill_row_text(seconds, step, p, node, rs) for p, node, rs in kill_cases(placements)]
     return ("| placement | node killed (SIGKILL) | at run time (s) | its journal's last record "
             "(run time, s) | lost (wall time) | verdict | ticks in the run log | plant hold "
@@ -334,7 +341,9 @@ def _kill_row_text(
     lost = "-" if r["lost_wall_s"] is None else f"{1e3 * r['lost_wall_s']:.0f} ms"
     if r["restarts"]:
         rs = r["restarts"][0]
-        verdict = (f"restarted at {rs.resumed_run_s:.3f} s; first command applied "
+        names = sorted((x.name for x in r["restarts"]), key=lambda x: int(x.split("-")[1]))
+        who = names[0] if len(names) == 1 else ", ".join(names)
+        verdict = (f"{who} restarted at {rs.resumed_run_s:.3f} s; first command applied "
                    f"{r['cmd_gap_ticks']} tick{'s' * (r['cmd_gap_ticks'] != 1)} after "
                    "the kill; exit 0")  # fmt: skip
     else:
@@ -353,8 +362,12 @@ supervisor sends SIGKILL at {kill_at:g} s run time. Journals are flushed every
 record and its kill, which must stay under one flush interval plus one period. A killed node's
 arrays stop; the run log keeps everything the other nodes wrote. *placement* says which nodes
 shared a process (docs/runtime.md): a kill kills the process, with every node it hosts
-(`vehicle`: a vehicle's plant and controller; `side`: every node of a bus side), and a
-restart replaces a controller's own process, so `--restart` runs at `node` only."""
+(`vehicle`: a vehicle's plant and controller; `side`: every node of a bus side). A restart
+replaces every controller of the process that died (`side`: all of them; `cores`: those of
+the killed one's core) with the warm standby, from the next tick; *first command applied* is
+the longest wait of those vehicles. It cannot bring back a plant, the leader, the proxy or
+the logger, so `--restart` is refused where a controller shares its process with one of them
+(`vehicle`, `single`)."""
 
 SOAK_WHY = """Why the earlier soaks collided, and why these do not: of the soak's faults, only
 the corrupt-state one on vehicle 5 denies a vehicle its own state (0.02-0.08 s every 3 s on
@@ -482,7 +495,9 @@ def regenerate(
             t_k = time.time()
             table = kills_section(c.seconds, step, c.placements)  # before its timing line
             kills = KILLS_INTRO.format(seconds=c.seconds, kill_at=KILL_AT_S)
-            kills = measured(t_k, "--only kills") + "\n\n" + kills + "\n\n" + table
+            how = "--only kills" + (f" --placements {','.join(c.placements)}"
+                                    if c.placements != ("auto",) else "")  # fmt: skip
+            kills = measured(t_k, how) + "\n\n" + kills + "\n\n" + table
         else:
             kills = keep("Process faults")
     # Written before the soak too, so that a long soak that fails loses nothing else.

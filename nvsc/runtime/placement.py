@@ -82,6 +82,24 @@ def _single(setup: RunSetup) -> list[list[tuple[str, int]]]:
     return [node_names(setup)]
 
 
+def restart_refusal(placement: str, setup: RunSetup) -> str | None:
+    """Why ``--restart`` cannot run in ``placement``, or ``None`` where it can.
+
+    A restart replaces the controllers of a process that died (a kill kills the process with
+    every node it hosts) by a warm standby that runs the same controllers from the next tick.
+    It cannot bring back a plant, the leader, the proxy or the logger: their state (a
+    vehicle's motion, the run's records) died with them. So it runs where every process
+    that hosts a controller hosts only controllers."""
+    for group in PLACEMENTS[placement](setup):
+        roles = {role for role, _ in group}
+        if "controller" in roles and roles != {"controller"}:
+            others = ", ".join(sorted(roles - {"controller"}))
+            return (f"--restart replaces the controllers of a process that died, but with "
+                    f"--placement {placement} a controller's process also runs the {others} "
+                    "nodes, which no restart brings back: use --placement node, side or cores")  # fmt: skip
+    return None
+
+
 def summaries() -> dict[str, str]:
     """Each placement's one line (its docstring's first), for the CLI's help."""
     return {name: (f.__doc__ or "").strip().splitlines()[0].rstrip(".")

@@ -38,7 +38,7 @@ from nvsc.runtime.forkserver import (
 from nvsc.runtime.journal import JournalData
 from nvsc.runtime.merge import Merged, merge_run, read_journals, write_run_log
 from nvsc.runtime.nodes import NODES, Node, warm_up
-from nvsc.runtime.placement import PLACEMENTS, node_names
+from nvsc.runtime.placement import PLACEMENTS, node_names, restart_refusal
 from nvsc.runtime.placement import resolve as resolve_placement
 from nvsc.runtime.sched import Scheduler, Task
 from nvsc.runtime.signals import SignalRelay
@@ -440,9 +440,9 @@ class Supervisor:
         if killed:
             raise RunError(f"[[kills]]: {sorted(killed)[0]} is remote: only nodes this "
                            "supervisor started can be killed")  # fmt: skip
-        if self.restart and self.placement != "node":
-            raise RunError(f"--restart replaces a controller's process: it needs --placement "
-                           f"node, not {self.placement}")  # fmt: skip
+        why = restart_refusal(self.placement, self.setup) if self.restart else None
+        if why is not None:
+            raise RunError(why)
         if self.workdir is None and log_path is not None:
             # Next to the log, so that a run whose supervisor is killed can be recovered.
             self.workdir = log_path.with_name(log_path.name + ".journals")
@@ -595,10 +595,11 @@ class Supervisor:
             # real-time nodes would delay them by tens of ms on a busy machine.
             with _realtime(self.rt_priority if (self.restart or setup.kills) else 0):
                 if self.restart:
-                    for c in list(self.children):
-                        if c.role == "controller" and c.proc is not None:
-                            threading.Thread(target=self._reaper, args=(c, toml),
-                                             daemon=True).start()  # fmt: skip
+                    procs = {id(c.proc): c.proc for c in self.children
+                             if c.role == "controller" and c.proc is not None}  # fmt: skip
+                    for proc in procs.values():
+                        threading.Thread(target=self._reaper, args=(proc, toml),
+                                         daemon=True).start()  # fmt: skip
                 self._watch(t0, dead)
         finally:
             self._shutdown(dead, started)
@@ -731,43 +732,63 @@ class Supervisor:
         c.ready_path = ready
         return c
 
-    def _reaper(self, c: _Child, toml: Path) -> None:
-        """Wait for controller ``c`` to end; if it died during the run, hand over to the standby."""
-        assert c.proc is not None
-        rc = c.proc.wait()
+    def _reaper(self, proc: subprocess.Popen[bytes] | ForkedProcess, toml: Path) -> None:
+        """Wait for a controllers' process to end; if it died during the run, hand its
+        controllers over to the standby."""
+        rc = proc.wait()
         if rc != 0:
-            self._take_over(c, rc, toml)
+            self._take_over(proc, rc, toml)
 
-    def _take_over(self, c: _Child, rc: int | None, toml: Path) -> None:
-        """Order the standby to run as controller ``c`` from the next tick, spawn a new one."""
+    def _hosted_by(self, proc: object) -> list[_Child]:
+        """The controllers that ``proc`` runs (one, or a host's), not yet replaced."""
+        with self._lock:
+            return [c for c in self.children
+                    if c.proc is proc and c.role == "controller" and not c.replaced]  # fmt: skip
+
+    def _take_over(self, proc: object, rc: int | None, toml: Path) -> None:
+        """Order the standby to run the controllers of ``proc`` (which died) from the next
+        tick, as one node process or, for a host's controllers, as a host; spawn a new one."""
         died = self._run_s()
         end_s = self.setup.n_ticks * self.setup.period_ns / 1e9
+        gone = self._hosted_by(proc)
         with self._lock:
             sb = self._standby
-            if c.replaced or self._shutting_down or sb is None or died >= end_s or not sb.alive():
+            if (not gone or self._shutting_down or sb is None or died >= end_s
+                    or not sb.alive() or any(c.replaced for c in gone)):  # fmt: skip
                 return
-            journal = f"{c.name}.r{sum(r.name == c.name for r in self._restarts) + 1}"
-            order = {"index": c.index, "t0_ns": self._t0_ns,
-                     "journal": str(self.workdir / f"{journal}.mcap")}  # fmt: skip
+            assert self.workdir is not None
+            journals = {c.name: f"{c.name}.r{sum(r.name == c.name for r in self._restarts) + 1}"
+                        for c in gone}  # fmt: skip
+            order = {"t0_ns": self._t0_ns,
+                     "controllers": [{"index": c.index,
+                                      "journal": str(self.workdir / f"{journals[c.name]}.mcap")}
+                                     for c in gone]}  # fmt: skip
             assert sb.proc is not None and sb.proc.stdin is not None
             try:
                 sb.proc.stdin.write((json.dumps(order) + "\n").encode())
                 sb.proc.stdin.flush()
             except OSError:
                 return
-            c.replaced = True
-            sb.role, sb.index, sb.name = "controller", c.index, journal
-            self._restarts.append(Restart(c.name, rc, died, self._run_s(), journal))
+            resumed = self._run_s()
+            new = []
+            for c in gone:
+                c.replaced = True
+                r = _Child("controller", c.index)
+                r.name, r.proc, r.stderr_path = journals[c.name], sb.proc, sb.stderr_path
+                if len(gone) > 1:  # a host: each node's status in its own file
+                    r.exit_path = self.workdir / f"{journals[c.name]}.exit"
+                new.append(r)
+                self._restarts.append(Restart(c.name, rc, died, resumed, journals[c.name]))
             self._standby = None
             self._toml = toml
         # The next standby loads while the replacement runs (a second death needs it).
         nxt = self._spawn_standby(toml)
         with self._lock:
-            self.children.append(sb)
+            self.children.extend(new)
             if self._shutting_down:
                 nxt.terminate()
             self._standby = nxt
-        threading.Thread(target=self._reaper, args=(sb, toml), daemon=True).start()
+        threading.Thread(target=self._reaper, args=(sb.proc, toml), daemon=True).start()
 
     def _run_s(self) -> float:
         return (time.time_ns() - self._t0_ns) / 1e9 * self.speed
@@ -784,7 +805,7 @@ class Supervisor:
                 # A killed process runs no more code: the standby need not wait for the
                 # kernel to finish tearing it down (tens of ms) before it takes over.
                 if self.restart and target.role == "controller" and self._toml is not None:
-                    self._take_over(target, -signal.SIGKILL, self._toml)
+                    self._take_over(target.proc, -signal.SIGKILL, self._toml)
 
     def _node_env(self) -> dict[str, str]:
         return node_env()

@@ -480,12 +480,25 @@ def test_a_kill_in_a_shared_process_kills_every_node_it_hosts(tmp_path: Path) ->
     assert out.merged.journals["plant-1"].get("/tick")[-1][1]["k"] == 299
 
 
-def test_restart_needs_the_node_placement(tmp_path: Path) -> None:
+@pytest.mark.parametrize("placement", ["vehicle", "single"])
+def test_restart_is_refused_where_a_controller_shares_its_process(
+    tmp_path: Path, placement: str
+) -> None:
     sc = load_scenario("paper-dos", SHORT, env={})
     sup = Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("can", "udp_multicast"),
-                     restart=True, placement="vehicle", workdir=tmp_path)  # fmt: skip
-    with pytest.raises(NvscError, match="--placement node"):
+                     restart=True, placement=placement, workdir=tmp_path)  # fmt: skip
+    with pytest.raises(NvscError, match=f"--placement {placement} a controller's process also "
+                       r"runs the .*plant.* use --placement node, side or cores"):  # fmt: skip
         sup.run(None)
+    assert not list(tmp_path.glob("*.mcap"))  # refused before any node started
+
+
+def test_restart_refusals_follow_the_placements() -> None:
+    from nvsc.runtime.placement import PLACEMENTS, restart_refusal
+
+    setup = build_setup(load_scenario("paper-dos", SHORT, env={}))
+    allowed = {p for p in PLACEMENTS if restart_refusal(p, setup) is None}
+    assert allowed == {"node", "side", "cores"}
 
 
 def test_one_receiver_state_attacks_are_refused_on_a_bus() -> None:

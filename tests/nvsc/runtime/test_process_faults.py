@@ -31,11 +31,12 @@ PERIOD_S = 0.01
 FLUSH_S = 0.1
 
 
-def run(tmp: Path, sets: list[str], restart: bool = False, seconds: float = 3.0) -> RunOutcome:
+def run(tmp: Path, sets: list[str], restart: bool = False, seconds: float = 3.0,
+        placement: str = "auto") -> RunOutcome:  # fmt: skip
     base = [f"scenario.duration_s={seconds}", f"metrics.window_s=[{seconds / 2},{seconds}]"]
     sc = load_scenario("paper-dos", [*base, *sets], env={})
     sup = Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("can", "udp_multicast"),
-                     speed=SPEED, workdir=tmp, restart=restart)  # fmt: skip
+                     speed=SPEED, workdir=tmp, restart=restart, placement=placement)  # fmt: skip
     return sup.run(tmp / "run.mcap")
 
 
@@ -96,6 +97,40 @@ def test_restart_replaces_a_killed_controller_at_the_next_tick(tmp_path: Path) -
     assert (resume - k_kill) * PERIOD_S < RESUME_MAX_S, (k_kill, resume, first)
     assert rx[first:].mean() > 0.9
     assert not out.merged.metrics["collided"]
+
+
+@pytest.mark.parametrize(("placement", "replaced"), [("side", [1, 2, 3, 4, 5]),
+                                                     ("cores", [1, 2])])  # fmt: skip
+def test_restart_replaces_every_controller_of_a_killed_host(
+    tmp_path: Path, placement: str, replaced: list[int]
+) -> None:
+    if placement == "cores" and (os.cpu_count() or 1) != 2:
+        pytest.skip("the controllers' hosts of --placement cores follow the core count: "
+                    "this case is written for 2 cores")  # fmt: skip
+    # Without the DoS: every command that does not arrive is then the restart's.
+    out = run(tmp_path, ['kills=[{node="controller-2", at_s=1.5}]', "dos.links=[]"],
+              restart=True, placement=placement)  # fmt: skip
+    assert out.merged is not None and not out.dead, out.dead
+    # The kill took the host and every controller in it; each came back from the standby.
+    assert sorted(r.name for r in out.restarts) == [f"controller-{i}" for i in replaced]
+    assert {r.returncode for r in out.restarts} == {-signal.SIGKILL}
+    j = out.merged.journals
+    k_kill = int(out.kills[0].run_s / PERIOD_S)
+    for i in range(1, 6):
+        rx = np.array([x for _, x in sorted((rec["k"], rec["rx"])
+                                            for _, rec in j[f"plant-{i}"].get("/tick"))])  # fmt: skip
+        if i not in replaced:  # the other host's controllers never stopped
+            assert f"controller-{i}.r1" not in j
+            assert rx[k_kill:].mean() > 0.9, i
+            continue
+        resume = j[f"controller-{i}.r1"].get("/resume")[0][1]["k"]
+        assert k_kill <= resume and (resume - k_kill) * PERIOD_S < RESUME_MAX_S, (i, resume)
+        first = resume + int(np.argmax(rx[resume:]))
+        assert first - resume <= 3, (i, resume, first)
+        assert rx[first:].mean() > 0.9, i
+        assert j[f"controller-{i}.r1"].complete, i
+    assert not out.merged.metrics["collided"]
+    assert out.merged.metrics["ticks_logged"] == 300
 
 
 def test_killing_the_proxy_makes_every_plant_hold(tmp_path: Path) -> None:
