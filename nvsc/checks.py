@@ -114,7 +114,7 @@ def check(setup: RunSetup, result: SimResult | None) -> dict[str, Any]:
         vehicles.append(row)
     links = []
     for link in setup.links:
-        tau = float(setup.platoon.tau[link.vehicle - 1])
+        tau = setup.lemma1_tau(link.vehicle)
         bound = dos.lemma1_bound_s(cav_a(tau), sc.dos.gamma1)
         a1 = dos.check_assumption1(link.schedule, sc.dos.n0, sc.dos.tau_d_s)
         a2 = dos.check_assumption2(link.schedule, sc.dos.T, sc.dos.kappa_s)

@@ -349,7 +349,7 @@ def stream_metrics(
         s = dos.summarize(link.schedule, 0, dur_ns) if link.schedule.n_windows else None
         a1 = dos.check_assumption1(link.schedule, sc.dos.n0, sc.dos.tau_d_s)
         a2 = dos.check_assumption2(link.schedule, sc.dos.T, sc.dos.kappa_s)
-        tau = float(setup.platoon.tau[link.vehicle - 1])
+        tau = setup.lemma1_tau(link.vehicle)
         bound = dos.lemma1_bound_s(cav_a(tau), sc.dos.gamma1)
         if link.link == "command":
             lat, undetected = detection_latencies(link.schedule, t_ns, hold[:, link.vehicle - 1])

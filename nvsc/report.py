@@ -110,8 +110,10 @@ def render(paths: list[str | Path], title: str = "nvsc report") -> str:
                     f"{c['i']}-{c['j']} at {c['t']:.2f} s" for c in m["collisions"][:10]) + "</p>")  # fmt: skip
             for dd in m["dos"]:
                 lat = dd["detection_latency_s"]
+                what = ("the leader broadcast" if dd["vehicle"] == 0
+                        else f"vehicle {dd['vehicle']} {html.escape(dd['link'])}")  # fmt: skip
                 parts.append(
-                    f"<p>DoS on vehicle {dd['vehicle']} {html.escape(dd['link'])}: "
+                    f"<p>DoS on {what}: "
                     f"{dd['n_windows']} windows, {100 * dd['attacked_fraction']:.1f} % attacked, "
                     f"longest {dd['longest_window_s']:.3f} s; detection latency max "
                     f"{_f(lat['max'], 3)} s</p>"

@@ -34,7 +34,7 @@ NO_LIMITS = Limits()
 class AttackedLink:
     """One attacked link and its schedule."""
 
-    vehicle: int  # 1-based follower
+    vehicle: int  # 1-based follower; 0: the leader (its broadcast, link "state")
     link: str  # "command" or "state"
     schedule: dos.Schedule
     receiver: int = 0  # state links: the one controller that misses them; 0 = all
@@ -135,8 +135,25 @@ class RunSetup:
         t = self.tick_ns if t_ns is None else t_ns
         out = np.zeros((len(t), self.n), np.bool_)
         for link in self.links:
-            if link.link == kind and not link.receiver:
+            if link.link == kind and not link.receiver and link.vehicle > 0:
                 out[:, link.vehicle - 1] |= link.schedule.active(t)
+        return out
+
+    def lemma1_tau(self, vehicle: int) -> float:
+        """The drivetrain constant (s) whose Lemma 1 bound an attack on ``vehicle``'s link
+        is held to: its own, or for the leader's broadcast (vehicle 0), which every follower
+        hears, the follower's whose bound is the shortest."""
+        taus = self.platoon.tau if vehicle == 0 else self.platoon.tau[vehicle - 1 : vehicle]
+        g1 = self.scenario.dos.gamma1
+        return float(min(taus, key=lambda t: dos.lemma1_bound_s(cav_a(float(t)), g1)))
+
+    def leader_blocked(self) -> NDArray[np.bool_]:
+        """Whether each tick's broadcast of the leader (state and reference) is dropped for
+        every controller (``dos.links`` of vehicle 0), shape ``(n_ticks,)``."""
+        out = np.zeros(self.n_ticks, np.bool_)
+        for link in self.links:
+            if link.vehicle == 0:
+                out |= link.schedule.active(self.tick_ns)
         return out
 
     def command_attacked(self) -> NDArray[np.bool_]:

@@ -274,7 +274,7 @@ def _run_kernel(
     # (bus.quantise: what the controllers hear is rounded as the DBC rounds, the leader's
     # states and f_0 in lx_c and lf0_c)
     st_on, blocked, stale_rule, horizon, stale_periods, period_s, alpha = heard[:7]
-    quantise, lx_c, lf0_c, x_seen0 = heard[7:]
+    quantise, lx_c, lf0_c, x_seen0, lead_tick = heard[7:]
     s_lo, s_hi, s_step = q_state
     x_seen = x_seen0.copy()
     hold_seen = np.zeros(n, np.bool_)
@@ -310,8 +310,12 @@ def _run_kernel(
                     e_all[i + 1, r] = x[i, r] - x0[r] - delta[i, r]
             sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, nbr_e, nbr_eb)
             x_in, hold_in, seq_in, u_in = x, timed_out, last_seq, u_prev
+            x_lead = x0
         else:
-            stale = False  # (the leader's broadcast is never attacked: its age stays 0)
+            # The leader's broadcast as heard (lx_c, lf0_c: the last one, if it was attacked).
+            heard_tick[0] = lead_tick[k]
+            age[0] = k - heard_tick[0]
+            stale = age[0] != 0
             for i in range(n):
                 if not blocked[k, i]:
                     for r in range(3):
@@ -349,9 +353,12 @@ def _run_kernel(
             else:  # the graph's own rows (all kept: its weights unchanged)
                 sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, nbr_e, nbr_eb)
             x_in, hold_in, seq_in, u_in = x_seen, hold_seen, seq_seen, u_prev_seen
+            # The leader's state used: as heard, dead-reckoned by the rule if it is stale
+            # (ControllerTick.sums: the view's first row).
+            x_lead = x_view[0]
         xs[kr] = x
         ki = k if es.shape[0] > 1 else 0  # one row: the run keeps no internals
-        _tick(x_in, x0, lf0_c[k], nbr_e, nbr_eb, hold_in, seq_in, u_in, k, k > 0, fresh,
+        _tick(x_in, x_lead, lf0_c[k], nbr_e, nbr_eb, hold_in, seq_in, u_in, k, k > 0, fresh,
               params, st, u_cmd[kr], es[ki], eos[ki], fhat[ki], uhat[ki], u_d[ki],
               predicted[kr])  # fmt: skip
         if quantise:  # the command as its frame carries it (ControllerTick.step)
@@ -457,6 +464,12 @@ def simulate(
     if quantise:
         lx_seen = quant.state(lx)
         lf0_seen = np.array([quant.f0(v) for v in lf0])
+    lead_blocked = setup.leader_blocked()[:k_ticks]
+    # The tick of the leader's broadcast each controller tick uses (0 before any was heard).
+    lead_tick = np.arange(k_ticks, dtype=np.int64)
+    if lead_blocked.any():
+        lx_seen, lf0_seen, lead_tick = leader_heard(lx_seen, lf0_seen, lead_blocked)
+        any_blocked = True
 
     t_ns = setup.tick_ns
     k_h = k_ticks if histories else 1  # without histories, one row written over and over
@@ -483,7 +496,7 @@ def simulate(
     state = core.initial_state(x_seen)
     u_prev = np.zeros(n)
     # What the controllers last heard from each plant (differs only under a state attack),
-    # leader first in the tick record (the leader is never attacked).
+    # leader first in the tick record.
     hold_seen = np.zeros(n, np.bool_)
     seq_seen = np.full(n, -1, np.int64)
     u_prev_seen = np.zeros(n)
@@ -530,7 +543,7 @@ def simulate(
             np.ascontiguousarray(setup.lengths[1 : n + 1]),
             float(mc.diverged_accel_mps2), float(mc.diverged_input_mps2),
             _act_args(plant, n), _radar_args(plant, n),
-            _heard_args(setup, core, blocked, x_seen, lx_seen, lf0_seen),
+            _heard_args(setup, core, blocked, x_seen, lx_seen, lf0_seen, lead_tick, any_blocked),
             quant.STATE_Q, quant.COMMAND_Q, quant.APPLIED_Q, xs,
             u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm, gap_min,
             contact_ns, stream.arrays, setup.lengths, *stream.window_ns, not histories,
@@ -556,7 +569,7 @@ def simulate(
             age = None
             if any_blocked:
                 heard_tick[1:][heard] = k
-                heard_tick[0] = k
+                heard_tick[0] = lead_tick[k]
                 age = k - heard_tick
             sums = core.sums(x_heard, age)
             if one_receiver is not None:
@@ -645,19 +658,54 @@ def simulate(
 
 def _heard_args(setup: RunSetup, core: ControllerTick, blocked: NDArray[np.bool_],
                 x_seen: NDArray[np.float64], lx_seen: NDArray[np.float64],
-                lf0_seen: NDArray[np.float64]) -> tuple:  # fmt: skip
+                lf0_seen: NDArray[np.float64], lead_tick: NDArray[np.int64],
+                attacked: bool) -> tuple:  # fmt: skip
     """The kernel's ``heard``: whether the controllers hear other than the plants' states
-    (state links attacked, or ``bus.quantise``), which plants' frames each tick loses (K, n),
-    the stale-measurement rule's numbers (heard_view's), ``bus.quantise``, the leader's
-    states and ``f_0`` as heard, and the plants' first states as heard."""
+    (state links or the leader's broadcast attacked, or ``bus.quantise``), which plants'
+    frames each tick loses (K, n), the stale-measurement rule's numbers (heard_view's),
+    ``bus.quantise``, the leader's states and ``f_0`` as heard, the plants' first states as
+    heard, and the tick of the leader's broadcast each tick uses (:func:`leader_heard`)."""
     cfg = core.cfg
     period_s = setup.period_ns * 1e-9
     horizon = max(1, round(cfg.neighbour_timeout_s / period_s))
     q = bool(setup.scenario.bus.quantise)
-    return (bool(blocked.any()) or q, np.ascontiguousarray(blocked), bool(cfg.stale_rule),
+    return (attacked or q, np.ascontiguousarray(blocked), bool(cfg.stale_rule),
             horizon, int(cfg.stale_state_periods), period_s,
             np.ascontiguousarray(core.alpha_rows), q, np.ascontiguousarray(lx_seen),
-            np.ascontiguousarray(lf0_seen, np.float64), np.ascontiguousarray(x_seen))  # fmt: skip
+            np.ascontiguousarray(lf0_seen, np.float64), np.ascontiguousarray(x_seen),
+            np.ascontiguousarray(lead_tick, np.int64))  # fmt: skip
+
+
+def leader_heard(
+    lx: NDArray[np.float64], lf0: NDArray[np.float64], blocked: NDArray[np.bool_]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+    """What the controllers hear of the leader when its broadcast is attacked.
+
+    A bus controller keeps the last ``LeaderState`` and ``LeaderRef`` it heard; before the
+    first it has the scenario's initial state and ``f_0 = 0``, counted as of tick 0.
+
+    Parameters
+    ----------
+    lx, lf0
+        The leader's state (m, m/s, m/s^2) and ``f_0`` (m/s^3) as sent each tick, ``(K, 3)``
+        and ``(K,)``.
+    blocked
+        Whether each tick's broadcast is dropped, ``(K,)``.
+
+    Returns
+    -------
+    x, f0, tick
+        The state and ``f_0`` each tick uses, and the tick they are of (for their age).
+    """
+    k_all = len(blocked)
+    heard = np.nonzero(~blocked)[0]
+    # The newest tick heard at or before each k (-1: none yet).
+    idx = np.searchsorted(heard, np.arange(k_all), side="right") - 1
+    last = np.where(idx >= 0, heard[np.maximum(idx, 0)] if len(heard) else 0, -1)
+    tick = np.maximum(last, 0).astype(np.int64)
+    x = lx[tick].copy()
+    f0 = np.where(last >= 0, lf0[tick], 0.0)
+    return x, f0, tick
 
 
 def _act_args(plant: PlantTick, n: int) -> tuple[Any, ...]:

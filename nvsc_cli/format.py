@@ -5,6 +5,11 @@ from __future__ import annotations
 from typing import Any
 
 
+def link_name(d: dict[str, Any]) -> str:
+    """An attacked link as the reports name it: ``vehicle 2 command``, ``leader broadcast``."""
+    return "leader broadcast" if d["vehicle"] == 0 else f"vehicle {d['vehicle']} {d['link']}"
+
+
 def table(headers: list[str], rows: list[list[str]]) -> str:
     """A left-aligned text table with a dashed rule under the header."""
     widths = [
@@ -68,7 +73,7 @@ def metrics_text(m: dict[str, Any], timing: bool = True) -> str:
         a1 = "holds" if d["assumption1_holds"] else "fails"
         a2 = "holds" if d["assumption2_holds"] else "fails"
         out.append(
-            f"dos vehicle {d['vehicle']} {d['link']}: {d['n_windows']} windows, "
+            f"dos {link_name(d)}: {d['n_windows']} windows, "
             f"{100 * d['attacked_fraction']:.1f}% attacked, longest {d['longest_window_s']:.3f} s; "
             f"Assumption 1 {a1} (n0 >= {d['assumption1_n0_required']:.2f}), "
             f"Assumption 2 {a2} (kappa >= {d['assumption2_kappa_required_s']:.3f} s); "
@@ -125,7 +130,7 @@ def check_text(c: dict[str, Any]) -> str:
         a1, a2 = d["assumption1"], d["assumption2"]
         out.append("")
         out.append(
-            f"dos vehicle {d['vehicle']} {d['link']}: {d['windows']} windows, longest {d['longest_window_s']:.3f} s"
+            f"dos {link_name(d)}: {d['windows']} windows, longest {d['longest_window_s']:.3f} s"
         )
         out.append(
             f"  Assumption 1 (n0 = {a1['n0']:g}, tau_D = {a1['tau_d_s']:g} s): "

@@ -440,6 +440,12 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
                 "platoon.n_followers",
             )
         _check_schedule(link, f"dos.links.{i}", err, sc.timing.control_period_s)
+        if link.vehicle == 0 and link.link != "state":
+            raise err(f"dos.links.{i}.link", "must be \"state\" for vehicle 0 (the leader has "
+                      "no command link; its broadcast is a state link)", f"dos.links.{i}.vehicle")  # fmt: skip
+        if link.vehicle == 0 and link.receiver:
+            raise err(f"dos.links.{i}.receiver", "must be 0 for vehicle 0 (the leader's broadcast "
+                      "is attacked towards every controller)", f"dos.links.{i}.vehicle")  # fmt: skip
         if link.receiver and link.link != "state":
             raise err(f"dos.links.{i}.receiver", "only state links have a receiver",
                       f"dos.links.{i}.link")  # fmt: skip

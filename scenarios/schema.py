@@ -295,11 +295,14 @@ _DRAWN = ("schedule", ("periodic-random-duty", "random"))
 class DosLinkCfg:
     """``[[dos.links]]``: the schedule of one attacked link."""
 
-    vehicle: int = fld(1, "follower whose link is attacked (1-based)", lo=1)
+    vehicle: int = fld(
+        1, "follower whose link is attacked (1-based); 0: the leader's broadcast (its state "
+        "and reference frames to every controller; link = state)", lo=0,
+    )  # fmt: skip
     link: str = fld(
         "command",
         "which frames are blocked: command (controller to plant i) or state (plant i's state "
-        "and status frames to every controller)",
+        "and status frames, or the leader's broadcast, to every controller)",
         choices=("command", "state"),
     )
     schedule: str = fld(
@@ -339,6 +342,15 @@ class FaultCfg(DosLinkCfg):
     the windows of its schedule (bus runs; the simulation models of them the commands a
     ``delay`` puts past the plant's wait, as lost)."""
 
+    # (A follower's frames only: the leader's broadcast can be jammed, in dos.links, not
+    # faulted.)
+    vehicle: int = fld(1, "follower whose frames the fault acts on (1-based)", lo=1)
+    link: str = fld(
+        "command",
+        "which frames: command (controller to plant i) or state (plant i's state and status "
+        "frames to every controller)",
+        choices=("command", "state"),
+    )
     mode: str = fld("corrupt", "what the proxy does to each frame in a window",
                     choices=FAULT_MODES)  # fmt: skip
     delay_s: float = fld(0.005, "delay: fixed delay (s)", lo=0.0, hi=10.0, when=_mode("delay"))

@@ -360,7 +360,7 @@ def merge_run(
     links["leader"] = {
         "sent": per_pair * len(lead.get("/tick")) if lead else 0,
         "forwarded": sum(fwd.get(c, 0) for c in lids),
-        "dropped": 0,
+        "dropped": sum(drp.get(c, 0) for c in lids),
         **_rx_counts(state_counts.get(0)),
     }
     # Security alerts (docs/security.md): what each receiver raised, by kind and link.

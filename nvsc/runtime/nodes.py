@@ -865,8 +865,7 @@ class ProxyNode(Node):
             if cid not in link_of:
                 kind, v = ids.lookup(cid)
                 key = ("command" if kind is ids.COMMAND else "state", v)
-                leader = kind in (ids.LEADER_STATE, ids.LEADER_REF, ids.LEADER_AUTH)
-                w = None if leader else windows.get(key)
+                w = windows.get(key)  # the leader's broadcast: ("state", 0)
                 link_of[cid] = (key, w) if w and w[0] else None
             got = link_of[cid]
             if got is None:

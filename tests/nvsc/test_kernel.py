@@ -110,6 +110,34 @@ CASES = [(name, ()) for name in SCENARIOS] + [
     ("paper-dos", (*SHORT, "bus.quantise=true", 'dos.links.0.link="state"')),
     ("highway-fallback", ("bus.quantise=true",)),
     ("paper-dos", (*SHORT, *BIG, "bus.quantise=true")),
+    # the leader's broadcast attacked: the last one heard, dead-reckoned by the rule
+    ("paper-dos", ('dos.links.0.link="state"', "dos.links.0.vehicle=0")),
+    (
+        "paper-dos",
+        (*SHORT, 'dos.links.0.link="state"', "dos.links.0.vehicle=0", "bus.quantise=true"),
+    ),
+    (
+        "paper-dos",
+        (
+            *SHORT,
+            'dos.links.0.link="state"',
+            "dos.links.0.vehicle=0",
+            "controller.stale_rule=false",
+        ),
+    ),
+    (
+        "paper-dos",
+        (
+            *SHORT,
+            'dos.links=[{vehicle=0, link="state"}, {vehicle=2, link="state", '
+            'schedule="random"}, {vehicle=3}]',
+        ),
+    ),
+    # (from tick 0: a broadcast never heard, the scenario's initial state and f_0 = 0)
+    (
+        "paper-dos",
+        (*SHORT, 'dos.links=[{vehicle=0, link="state", schedule="windows", windows=[[0,1.5]]}]'),
+    ),
 ]
 ARRAYS = ("t_ns", "x0", "f0", "x", "u_cmd", "u_applied", "hold", "dropped", "frozen", "e", "eo",
           "fhat", "uhat", "u_d", "eta_norm", "f_true", "predicted", "gap_min", "contact_ns")  # fmt: skip

@@ -151,3 +151,17 @@ def test_a_run_shorter_than_two_control_periods_is_refused(duration):
     with pytest.raises(ConfigError, match=r"scenario\.duration_s: must be at least two"):
         load_scenario("paper-dos", [f"scenario.duration_s={duration}"], env={})
     load_scenario("paper-dos", ["scenario.duration_s=0.02", "metrics.window_s=[]"], env={})
+
+
+def test_the_leaders_broadcast_is_a_state_link_towards_every_controller():
+    ok = load_scenario("paper-dos", ['dos.links.0.link="state"', "dos.links.0.vehicle=0"], env={})
+    assert ok.dos.links[0].vehicle == 0
+    with pytest.raises(ConfigError, match=r"dos\.links\.0\.vehicle: dos\.links\.0\.link must be "
+                       '"state" for vehicle 0 \\(the leader has no command link'):  # fmt: skip
+        load_scenario("paper-dos", ["dos.links.0.vehicle=0"], env={})
+    with pytest.raises(ConfigError, match=r"dos\.links\.0\.receiver: must be 0 for vehicle 0 "
+                       r"\(the leader's broadcast is attacked towards every controller\)"):  # fmt: skip
+        load_scenario("paper-dos", ['dos.links.0.link="state"', "dos.links.0.vehicle=0",
+                                    "dos.links.0.receiver=2"], env={})  # fmt: skip
+    with pytest.raises(ConfigError, match=r"dos\.links\.0\.vehicle: must be >= 0, got -1"):
+        load_scenario("paper-dos", ["dos.links.0.vehicle=-1"], env={})

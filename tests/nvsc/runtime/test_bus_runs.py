@@ -177,12 +177,58 @@ def test_slow_bus_run_with_a_delay_fault_equals_the_simulation_of_it(tmp_path: P
     assert np.abs(plain.u_applied[:k] - ref.u_applied[:k]).max() > 1e-3  # the fault mattered
 
 
-def _first_miss(out: RunOutcome, lost: np.ndarray | None = None) -> int:
+def test_slow_bus_run_with_a_leader_jam_equals_the_simulation_of_it(tmp_path: Path) -> None:
+    """A jam of the leader's broadcast (``dos.links`` of vehicle 0): the proxy drops the
+    leader's state and reference frames, every controller goes on with the last it heard,
+    dead-reckoned by the stale-measurement rule, as ``nvsc simulate`` models it
+    (:func:`nvsc.sim.leader_heard`). A slow bus run equals the quantised simulation."""
+    from nvsc.sim import leader_heard
+
+    # A leader that accelerates from the start, so that dead reckoning is not exact.
+    sets = ("scenario.duration_s=0.7", "metrics.window_s=[0.35,0.7]",
+            'leader.profile="sinusoidal"', "leader.start_s=0", "leader.period_s=1.0",
+            "leader.amplitude_mps2=2.0",
+            'dos.links=[{vehicle=0, link="state", schedule="windows", windows=[[0.2,0.4]]}]')  # fmt: skip
+    setup = build_setup(load_scenario("paper-nodos", (*sets, "bus.quantise=true"), env={}))
+    blocked = setup.leader_blocked()
+    assert blocked.sum() == 20 and not setup.state_blocked().any()
+    lx = setup.leader.x[:: setup.n_sub][: setup.n_ticks]
+    _, _, lead_tick = leader_heard(lx, setup.leader.f0[:: setup.n_sub], blocked)
+    out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 0.1, tmp_path)
+    assert out.merged is not None
+    # LeaderState and LeaderRef of each of the 20 ticks, and nothing else.
+    assert out.merged.bus["links"]["leader"]["dropped"] == 40
+    assert out.merged.bus["frames_dropped"] == 40
+    # Up to the first frame that came late for another reason, every controller used the
+    # leader's broadcast of the tick the simulation uses, and its plants' of this tick.
+    k = _first_miss(out, stale_ok=True)
+    for name, j in out.merged.journals.items():
+        if not name.startswith("controller-"):
+            continue
+        for _, r in j.get("/tick"):
+            used = {src: tick for src, tick, *_ in r["heard"]}
+            if r["k"] < k and any(t != r["k"] for src, t in used.items() if src > 0):
+                k = r["k"]
+            if r["k"] < k and used[0] != lead_tick[r["k"]]:
+                k = r["k"]
+    assert k >= 50, f"a late frame at tick {k} even at speed 0.1"
+    ref = simulate(setup)
+    res = out.merged.result
+    assert np.abs(res.x[:k] - ref.x[:k]).max() < 1e-9
+    assert np.abs(res.u_applied[:k] - ref.u_applied[:k]).max() < 1e-9
+    plain = simulate(build_setup(load_scenario("paper-nodos", (*sets[:-1], "bus.quantise=true"),
+                                               env={})))  # fmt: skip
+    assert np.abs(plain.u_applied[:k] - ref.u_applied[:k]).max() > 1e-3  # the jam mattered
+
+
+def _first_miss(out: RunOutcome, lost: np.ndarray | None = None, stale_ok: bool = False) -> int:
+    """The first tick a frame came late (a stale controller tick, a plant's miss not of the
+    attack); ``stale_ok``: stale controller ticks are the caller's to judge."""
     assert out.merged is not None
     res = out.merged.result
     first = len(res.t_ns)
     for n, j in out.merged.journals.items():
-        if n.startswith("controller-"):
+        if n.startswith("controller-") and not stale_ok:
             stale = [r["k"] for _, r in j.get("/tick") if r["stale"]]
             first = min([first, *stale[:1]])
     plants = [j for n, j in out.merged.journals.items() if n.startswith("plant-")]
