@@ -122,6 +122,7 @@ def check(setup: RunSetup, result: SimResult | None) -> dict[str, Any]:
             {
                 "vehicle": link.vehicle,
                 "link": link.link,
+                **({"receiver": link.receiver} if link.receiver else {}),
                 "windows": link.schedule.n_windows,
                 "longest_window_s": link.schedule.longest_ns / 1e9,
                 "assumption1": {

@@ -186,17 +186,31 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         ),
         "channel",  # logs of earlier versions do not have it
     ),
-    "nvsc.Drop": _obj(
-        {
-            "side": {"type": "string", "description": "side the frame came from"},
-            "id": {"type": "integer", "description": "CAN identifier"},
-            "link": {"type": "string", "description": "attacked link kind"},
-            "vehicle": {"type": "integer", "description": "follower of the link"},
-            "t_run_ns": {"type": "integer", "description": "run time the proxy received it (ns)"},
-            "data": {"type": "string", "description": "payload, hex"},
-        },
-        "nvsc.Drop",
-        "A frame the DoS proxy dropped (bus runs only).",
+    "nvsc.Drop": _optional(
+        _obj(
+            {
+                "side": {"type": "string", "description": "side the frame came from"},
+                "id": {"type": "integer", "description": "CAN identifier"},
+                "link": {"type": "string", "description": "attacked link kind"},
+                "vehicle": {
+                    "type": "integer",
+                    "description": "vehicle of the link (0: the leader)",
+                },
+                "receiver": {
+                    "type": "integer",
+                    "description": "the one controller a V2V link "
+                    "attacked apart leads to (dos.links.N.receiver); absent: every one",
+                },
+                "t_run_ns": {
+                    "type": "integer",
+                    "description": "run time the proxy received it (ns)",
+                },
+                "data": {"type": "string", "description": "payload, hex"},
+            },
+            "nvsc.Drop",
+            "A frame the DoS proxy dropped (bus runs only).",
+        ),
+        "receiver",
     ),
     "nvsc.NodeTiming": _obj(
         {

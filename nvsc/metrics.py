@@ -359,6 +359,7 @@ def stream_metrics(
             {
                 "vehicle": link.vehicle,
                 "link": link.link,
+                **({"receiver": link.receiver} if link.receiver else {}),
                 "attacked_fraction": round(s.attacked_fraction, 6) if s else 0.0,
                 "n_windows": s.n_windows if s else 0,
                 "longest_window_s": round(s.longest_window_s, 6) if s else 0.0,

@@ -165,6 +165,11 @@ class RunSetup:
         controller, ``(n_ticks, N)``."""
         return self.attacked("state")
 
+    def v2v_links(self) -> tuple[tuple[int, int], ...]:
+        """``(source, receiver)`` of the state links attacked towards one controller
+        (``dos.links.N.receiver``): a bus run gives each a channel of its own."""
+        return tuple(sorted({(lk.vehicle, lk.receiver) for lk in self.links if lk.receiver}))
+
     def state_blocked_for(self) -> dict[tuple[int, int], NDArray[np.bool_]]:
         """State links attacked towards one controller: ``(receiver, vehicle)`` (1-based)
         to whether each tick's frames are dropped for it, ``(n_ticks,)``."""

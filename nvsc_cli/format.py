@@ -6,8 +6,12 @@ from typing import Any
 
 
 def link_name(d: dict[str, Any]) -> str:
-    """An attacked link as the reports name it: ``vehicle 2 command``, ``leader broadcast``."""
-    return "leader broadcast" if d["vehicle"] == 0 else f"vehicle {d['vehicle']} {d['link']}"
+    """An attacked link as the reports name it: ``vehicle 2 command``, ``leader broadcast``,
+    ``vehicle 2 state to controller 3``."""
+    if d["vehicle"] == 0:
+        return "leader broadcast"
+    to = f" to controller {d['receiver']}" if d.get("receiver") else ""
+    return f"vehicle {d['vehicle']} {d['link']}{to}"
 
 
 def table(headers: list[str], rows: list[list[str]]) -> str:

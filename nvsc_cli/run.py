@@ -214,7 +214,7 @@ def lay_out(bus: BusSpec, setup: Any) -> BusSpec:
     from nvsc.errors import TransportError
 
     try:
-        return bus.for_run(setup.scenario.bus.layout, setup.n)
+        return bus.for_run(setup.scenario.bus.layout, setup.n, setup.v2v_links())
     except TransportError as exc:
         if not str(exc).startswith("--"):
             raise

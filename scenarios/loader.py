@@ -408,6 +408,9 @@ def _cross_checks(sc: Scenario, sources: Sources, src: str) -> None:
         if fault.vehicle > n:
             raise err(f"faults.{i}.vehicle", f"must be <= {n} (platoon.n_followers)",
                       "platoon.n_followers")  # fmt: skip
+        if fault.receiver:
+            raise err(f"faults.{i}.receiver", "must be 0: a fault acts on a link towards every "
+                      "controller (dos.links.N.receiver drops one controller's reception)")  # fmt: skip
         if fault.link == "state" and fault.mode == "forge" and fault.forge == "valid":
             raise err(f"faults.{i}.forge", "'valid' forgeries need a MAC: only commands carry one",
                       f"faults.{i}.link")  # fmt: skip

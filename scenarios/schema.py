@@ -319,8 +319,8 @@ class DosLinkCfg:
     end_s: float = fld(1e9, "periodic, random: no attack from this time on (s)", lo=0.0,
                        when=_DRAWN)  # fmt: skip
     receiver: int = fld(
-        0, "state links: the controller that does not hear them (1-based); 0 = every "
-        "controller (simulation only)", lo=0,
+        0, "state links: the controller that does not hear them (1-based), on a bus over a "
+        "channel of its own (bus.layout = per-vehicle); 0 = every controller", lo=0,
     )  # fmt: skip
     mean_off_s: float = fld(2.0, "random: mean off time (s)", lo=0.0, lo_open=True, when=_RANDOM)
     off_min_s: float = fld(0.0, "random: shortest off time (s)", lo=0.0, when=_RANDOM)

@@ -43,9 +43,10 @@ def side_of(channel: str) -> str:
 
 
 def vehicle_of(channel: str) -> int:
-    """The vehicle a per-vehicle channel belongs to (0: the leader's, or a shared one)."""
+    """The vehicle whose frames a per-vehicle channel carries (0: the leader's, or a shared
+    one; ``ctrl/3@2``, vehicle 3's broadcast as controller 2 hears it: 3)."""
     _, _, v = channel.partition("/")
-    return int(v) if v else 0
+    return int(v.partition("@")[0]) if v else 0
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -112,6 +113,11 @@ class BusSpec:
         ``shared`` or ``per-vehicle`` (``bus.layout``).
     n
         Followers of the run (the per-vehicle layout has channels 0..n per side).
+    v2v
+        ``(source, receiver)`` of every V2V link attacked towards one controller
+        (``dos.links.N.receiver``): controller ``receiver`` hears ``source``'s broadcast on a
+        channel of its own, ``ctrl/<source>@<receiver>``, which the DoS proxy feeds (and
+        drops on) apart from ``ctrl/<source>`` (per-vehicle layout only).
     """
 
     transport: str
@@ -127,6 +133,7 @@ class BusSpec:
     can_id_map: tuple[tuple[int, int], ...] = ()
     layout: str = "shared"
     n: int = 0
+    v2v: tuple[tuple[int, int], ...] = ()
     #: Whether ``can_ports`` were named (``--can-port``): then they are used or refused,
     #: never replaced by free ones.
     fixed_ports: bool = False
@@ -160,28 +167,52 @@ class BusSpec:
 
     def channels(self) -> tuple[str, ...]:
         """The run's channels: ``ctrl``, ``plant`` (shared layout), or ``ctrl/0`` ..
-        ``ctrl/N``, ``plant/0`` .. ``plant/N`` (per-vehicle)."""
+        ``ctrl/N``, ``plant/0`` .. ``plant/N`` (per-vehicle), then ``ctrl/S@R`` for each of
+        :attr:`v2v`."""
         if self.layout == "shared":
             return SIDES
-        return tuple(f"{side}/{v}" for side in SIDES for v in range(self.n + 1))
+        return tuple(f"{side}/{v}" for side in SIDES for v in range(self.n + 1)) + tuple(
+            f"ctrl/{src}@{rx}" for src, rx in self.v2v
+        )
 
     def channel(self, side: str, vehicle: int = 0) -> str:
         """The channel that carries ``vehicle``'s frames on ``side`` (the leader: 0)."""
         return side if self.layout == "shared" else f"{side}/{vehicle}"
 
-    def for_run(self, layout: str, n: int) -> BusSpec:
+    def heard_on(self, source: int, receiver: int) -> str:
+        """The channel on which controller ``receiver`` hears ``source``'s broadcast: its
+        own V2V link's if that is attacked apart (:attr:`v2v`), else the broadcast's."""
+        if (source, receiver) in self.v2v:
+            return f"ctrl/{source}@{receiver}"
+        return self.channel("ctrl", source)
+
+    def for_run(self, layout: str, n: int, v2v: tuple[tuple[int, int], ...] = ()) -> BusSpec:
         """This spec laid out for a run of ``n`` followers: every channel named.
+
+        ``v2v`` are the ``(source, receiver)`` links attacked towards one controller; they
+        need the per-vehicle layout (``auto`` then picks it on zenoh too).
 
         Raises
         ------
         TransportError
-            The layout is unknown, the platoon too large for it, or the channels given do
-            not fit it (e.g. SocketCAN needs an interface per channel).
+            The layout is unknown, the platoon too large for it, the channels given do
+            not fit it (e.g. SocketCAN needs an interface per channel), or ``v2v`` links
+            asked of the shared layout.
         """
         from transport.ids import MAX_FOLLOWERS, MAX_VEHICLE
 
         if layout not in LAYOUTS:
             raise TransportError(f"bus.layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
+        v2v = tuple(sorted(set(v2v)))
+        if v2v and layout == "shared":
+            raise TransportError(
+                "bus.layout: a state link attacked towards one controller "
+                "(dos.links.N.receiver) needs bus.layout = per-vehicle: on a shared channel "
+                "every controller hears the same frames, which the proxy forwards or drops "
+                "for all of them"
+            )
+        if layout == "auto" and v2v:
+            layout = "per-vehicle"
         if layout == "auto":
             # zenoh: a node subscribes to its keys alone in either layout, and the per-vehicle
             # channels' extra endpoints cost real time (docs/performance.md "Layouts"). Two
@@ -199,7 +230,7 @@ class BusSpec:
             )
         if n > MAX_VEHICLE:
             raise TransportError(f"a bus run has at most {MAX_VEHICLE} followers, got {n}")
-        spec = replace(self, layout=layout, n=n)
+        spec = replace(self, layout=layout, n=n, v2v=v2v if layout == "per-vehicle" else ())
         names = spec.channels()
         if self.transport != "can" or len(self.can_channels) == len(names):
             if self.transport == "can" and self.can_interface == "udp_multicast":
@@ -225,9 +256,8 @@ class BusSpec:
             and layout == "per-vehicle"
             and len(self.can_channels) in (1, 2)
         ):
-            groups = tuple(self.can_channels[min(i * len(self.can_channels) // len(names),
-                                                 len(self.can_channels) - 1)]
-                           for i in range(len(names)))  # fmt: skip
+            # One group, or one per side (controller side first).
+            groups = tuple(self.can_channels[0 if side_of(c) == "ctrl" else -1] for c in names)
             return replace(spec, can_channels=groups, can_ports=spec._ports(len(names)))
         raise TransportError(
             f"--can-channel: bus.layout = {layout} with {n} followers has {len(names)} channels "
@@ -288,8 +318,9 @@ class BusSpec:
 
     def _describe_per_vehicle(self) -> list[str]:
         names = self.channels()
+        pairs = "".join(f", ctrl/{a}@{b}" for a, b in self.v2v)
         out = [f"layout: per-vehicle, {len(names)} channels (ctrl/0..{self.n}, plant/0..{self.n}; "
-               "0 is the leader's)"]  # fmt: skip
+               f"0 is the leader's{pairs})"]  # fmt: skip
         for side in SIDES:
             first, last = names.index(f"{side}/0"), names.index(f"{side}/{self.n}")
             if self.transport == "zenoh":
@@ -309,6 +340,17 @@ class BusSpec:
             g, port = self.can_channels[i], self.can_ports[i]
             out.append(f"plant/1 (join: python -m can.viewer -i udp_multicast -c {g} "
                        f"--bus-kwargs port={port} hop_limit=0)")  # fmt: skip
+        for src, rx in self.v2v:
+            c = f"ctrl/{src}@{rx}"
+            i = names.index(c)
+            if self.transport == "zenoh":
+                where = f"zenoh keys {self.prefix}/{c}/**"
+            elif self.can_interface == "udp_multicast":
+                where = f"udp_multicast group {self.can_channels[i]} port {self.can_ports[i]}"
+            else:
+                where = f"{self.can_interface} channel {self.can_channels[i]}"
+            out.append(f"{c}: vehicle {src}'s broadcast as controller {rx} hears it (its V2V "
+                       f"link, attacked apart): {where}")  # fmt: skip
         return out
 
     def to_json(self) -> str:
@@ -323,6 +365,7 @@ class BusSpec:
             d = json.loads(text)
             for k in ("can_channels", "can_ports", "zenoh_connect", "zenoh_listen"):
                 d[k] = tuple(d[k])
+            d["v2v"] = tuple((int(a), int(b)) for a, b in d.get("v2v", ()))
             d["can_id_map"] = tuple((int(a), int(b)) for a, b in d.get("can_id_map", ()))
             return cls(**d)
         except (ValueError, KeyError, TypeError, AttributeError) as exc:

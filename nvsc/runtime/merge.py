@@ -355,6 +355,15 @@ def merge_run(
             "dropped": sum(drp.get(c, 0) for c in sids),
             **_rx_counts(state_counts.get(v)),
         }
+    # V2V links attacked towards one controller (state/V@R): a copy of each frame of V's
+    # broadcast the proxy forwarded, less those it dropped on that link.
+    for key, val in proxy_counts.get("dropped_for", {}).items():
+        r, _, cid = key.partition(":")
+        v = ids.lookup(int(cid))[1]
+        fwd_v = links.get(f"state/{v}", {}).get("forwarded", 0)
+        lk = links.setdefault(f"state/{v}@{r}", {"sent": fwd_v, "forwarded": fwd_v, "dropped": 0})
+        lk["dropped"] += int(val)
+        lk["forwarded"] -= int(val)
     lead = journals.get("leader")
     lids = [k.can_id() for k in (ids.LEADER_STATE, ids.LEADER_REF, ids.LEADER_AUTH)]
     links["leader"] = {

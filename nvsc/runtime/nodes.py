@@ -604,10 +604,14 @@ class ControllerNode(Node):
         if self.mac:
             pair += (ids.VEHICLE_AUTH,)
             lead.add(ids.LEADER_AUTH.can_id())
+        # Each source's broadcast where this controller hears it: the source's channel, or
+        # the channel of its own V2V link from that source when the run attacks it apart.
+        heard = self.bus.heard_on
         return _union(
-            (self.ch("ctrl", i), {ids.RUN_START.can_id()} | {k.can_id(i) for k in pair}),
+            (self.ch("ctrl", i), {ids.RUN_START.can_id()}),
+            (heard(i, i), {k.can_id(i) for k in pair}),
             (self.ch("ctrl", 0), lead),
-            *((self.ch("ctrl", j), {k.can_id(j) for k in pair}) for j in others),
+            *((heard(j, i), {k.can_id(j) for k in pair}) for j in others),
         )
 
     def listens_to(self) -> list[int]:
@@ -822,18 +826,33 @@ class ProxyNode(Node):
                   for v in _vehicles(s)]  # fmt: skip
         ctrl = [(self.ch("ctrl", 0), set())]
         ctrl += [(self.ch("ctrl", v), {k.can_id(v) for k in ids.TO_PLANT}) for v in _vehicles(s)]
+        # The V2V links attacked apart: channels it only sends on.
+        ctrl += [(self.bus.heard_on(v, r), set()) for v, r in self.bus.v2v]
         # The start on every channel: a channel it only sends on then filters all the rest.
         return _union(*((c, w | start) for c, w in plant + ctrl))
 
     def main(self, clock: RunClock, stop: threading.Event) -> Body:
         s = self.setup
         spans: dict[tuple[str, int], list[tuple[int, int]]] = {}
+        spans_for: dict[tuple[int, int], list[tuple[int, int]]] = {}  # (source, receiver)
         for link in s.links:
             w = np.asarray(link.schedule.windows_ns, np.int64).reshape(-1, 2)
-            spans.setdefault((link.link, link.vehicle), []).extend(map(tuple, w.tolist()))
+            into = (spans_for.setdefault((link.vehicle, link.receiver), []) if link.receiver
+                    else spans.setdefault((link.link, link.vehicle), []))  # fmt: skip
+            into.extend(map(tuple, w.tolist()))
         # Each link's windows as disjoint sorted spans (their union: a time is in one of
         # them iff it is in a window), searched by bisection for every frame.
         windows = {key: _disjoint(ws) for key, ws in spans.items()}
+        windows_for = {key: _disjoint(ws) for key, ws in spans_for.items()}
+        # The V2V links attacked apart, by source: (receiver, its channel, its windows).
+        v2v: dict[int, list[tuple[int, str, tuple[list[int], list[int]]]]] = {}
+        for v, r in self.bus.v2v:
+            v2v.setdefault(v, []).append((r, self.bus.heard_on(v, r), windows_for[(v, r)]))
+
+        def inside(spans_: tuple[list[int], list[int]], t_run: int) -> bool:
+            i = bisect.bisect_right(spans_[0], t_run) - 1
+            return i >= 0 and t_run < spans_[1][i]
+
         start = ids.RUN_START.can_id()
         # What each channel may bring, and which channel of the other side takes it: the
         # counterpart of the frame's vehicle (its identifier says which).
@@ -857,6 +876,8 @@ class ProxyNode(Node):
 
         self.forwarded: dict[int, int] = {}
         self.dropped: dict[int, int] = {}
+        #: Copies dropped on V2V links attacked apart, by (receiver, identifier).
+        self.dropped_for: dict[tuple[int, int], int] = {}
         end_ns = s.n_ticks * s.period_ns + s.period_ns
 
         link_of: dict[int, tuple[tuple[str, int], tuple[list[int], list[int]]] | None] = {}
@@ -877,16 +898,15 @@ class ProxyNode(Node):
         from nvsc.runtime.faults import FaultInjector
 
         injector = FaultInjector(s, clock.speed) if s.faults else None
-        heap: list[tuple[int, int, str, int, bytes]] = []  # delayed emissions
+        heap: list[tuple[int, int, tuple[str, ...], int, bytes]] = []  # delayed emissions
         n_pushed = 0
 
-        def emit(dst: str, cid: int, data: bytes) -> None:
+        def emit(dsts: tuple[str, ...], cid: int, data: bytes) -> None:
+            if not data and injector is not None:
+                data = injector.release(cid) or b""  # (a reordered frame: released once)
             if data:
-                self.ports[dst].send(cid, data)
-            elif injector is not None:
-                held = injector.release(cid)
-                if held is not None:
-                    self.ports[dst].send(cid, held)
+                for dst in dsts:
+                    self.ports[dst].send(cid, data)
 
         next_beat = 0
         with contextlib.suppress(Stopped):  # a stop ends the loop; the record stays
@@ -897,8 +917,8 @@ class ProxyNode(Node):
                 got = self.got((yield self.recv_any(until)))
                 now = time.monotonic_ns()
                 while heap and heap[0][0] <= now:
-                    _, _, dst, cid, data = heapq.heappop(heap)
-                    emit(dst, cid, data)
+                    _, _, dsts, cid, data = heapq.heappop(heap)
+                    emit(dsts, cid, data)
                 if now >= next_beat:
                     # A heartbeat, so that the journal shows how far the proxy got even between
                     # drops, and what was written reaches the file in time.
@@ -926,6 +946,19 @@ class ProxyNode(Node):
                          "t_run_ns": t_run, "data": f.data.hex()},
                     )  # fmt: skip
                     continue
+                # A broadcast with V2V links attacked apart: a copy on each of their channels,
+                # unless that link is inside a window of its own.
+                extra: list[str] = []
+                if v2v and side_of(src) == "plant" and (v := vehicle_of(src)) in v2v:
+                    for r, ch, spans_r in v2v[v]:
+                        if inside(spans_r, t_run):
+                            key_r = (r, f.can_id)
+                            self.dropped_for[key_r] = self.dropped_for.get(key_r, 0) + 1
+                            self.log("/drop", {"side": "plant", "id": f.can_id, "link": "state",
+                                               "vehicle": v, "receiver": r, "t_run_ns": t_run,
+                                               "data": f.data.hex()})  # fmt: skip
+                        else:
+                            extra.append(ch)
                 if injector is not None:
                     ems = injector.process(f.can_id, f.data, now, t_run)
                     if any(e.altered for e in ems):
@@ -933,7 +966,7 @@ class ProxyNode(Node):
                                             "out": [[e.can_id, e.data.hex(), e.due_ns - now]
                                                     for e in ems]})  # fmt: skip
                     for e in ems:
-                        to = dst_of(src, e.can_id)
+                        to = (dst_of(src, e.can_id), *extra)
                         if e.due_ns <= now:
                             emit(to, e.can_id, e.data)
                         else:
@@ -941,11 +974,14 @@ class ProxyNode(Node):
                             heapq.heappush(heap, (e.due_ns, n_pushed, to, e.can_id, e.data))
                 else:
                     self.ports[dst].send(f.can_id, f.data)
+                    for to in extra:
+                        self.ports[to].send(f.can_id, f.data)
                 self.forwarded[f.can_id] = self.forwarded.get(f.can_id, 0) + 1
         self.log(
             "/counts",
             {"forwarded": {str(k): v for k, v in sorted(self.forwarded.items())},
              "dropped": {str(k): v for k, v in sorted(self.dropped.items())},
+             "dropped_for": {f"{r}:{k}": v for (r, k), v in sorted(self.dropped_for.items())},
              "faults": dict(injector.counts) if injector is not None else {}},
         )  # fmt: skip
 

@@ -409,13 +409,13 @@ class Supervisor:
             raise ConfigError("--placement", "", f"unknown placement {self.placement!r}; "
                               f"known: {', '.join(PLACEMENTS)}")  # fmt: skip
         for i, link in enumerate(self.setup.scenario.dos.links):
-            if link.receiver:
+            if link.receiver and self.setup.scenario.bus.layout == "shared":
                 raise ConfigError(
                     f"scenario {self.setup.scenario.scenario.name}", f"dos.links.{i}.receiver",
-                    "a bus run cannot attack one controller's reception: every controller "
-                    f"that listens to vehicle {link.vehicle} hears its states on one channel "
-                    "(its segment, or the shared one), which the DoS proxy forwards or drops "
-                    "for all of them (simulation only)",
+                    "attacking one controller's reception needs bus.layout = per-vehicle (or "
+                    "auto): on the shared channel every controller that listens to vehicle "
+                    f"{link.vehicle} hears the same frames, which the DoS proxy forwards or "
+                    "drops for all of them",
                 )  # fmt: skip
 
     def interrupt(self) -> None:
@@ -457,7 +457,7 @@ class Supervisor:
         router = None
         try:
             bus = self.bus.with_dbc(self.setup.scenario.bus.dbc).for_run(
-                self.setup.scenario.bus.layout, self.setup.n
+                self.setup.scenario.bus.layout, self.setup.n, self.setup.v2v_links()
             )
         except NvscError:
             if tmp is not None:

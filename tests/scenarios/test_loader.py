@@ -165,3 +165,10 @@ def test_the_leaders_broadcast_is_a_state_link_towards_every_controller():
                                     "dos.links.0.receiver=2"], env={})  # fmt: skip
     with pytest.raises(ConfigError, match=r"dos\.links\.0\.vehicle: must be >= 0, got -1"):
         load_scenario("paper-dos", ["dos.links.0.vehicle=-1"], env={})
+
+
+def test_a_fault_has_no_receiver():
+    with pytest.raises(ConfigError, match=r"faults\.0\.receiver: must be 0: a fault acts on a "
+                       "link towards every controller"):  # fmt: skip
+        load_scenario("paper-dos", ['faults=[{vehicle=2, link="state", mode="corrupt", '
+                                    "receiver=3}]"], env={})  # fmt: skip

@@ -547,11 +547,67 @@ def test_restart_refusals_follow_the_placements() -> None:
     assert allowed == {"node", "side", "cores"}
 
 
-def test_one_receiver_state_attacks_are_refused_on_a_bus() -> None:
-    sets = ("dos.links.0.link=state", "dos.links.0.receiver=2")
+def test_one_receiver_state_attacks_need_the_per_vehicle_layout(tmp_path: Path) -> None:
+    sets = ("dos.links.0.link=state", "dos.links.0.receiver=2", 'bus.layout="shared"')
     sc = load_scenario("paper-dos", sets, env={})
-    with pytest.raises(ConfigError, match=r"dos\.links\.0\.receiver"):
+    with pytest.raises(ConfigError, match=r"dos\.links\.0\.receiver: attacking one "
+                       r"controller's reception needs bus\.layout = per-vehicle"):  # fmt: skip
         Supervisor(build_setup(sc), dump_toml(sc), BusSpec.local("can", "virtual"))
+    # auto: per-vehicle even on zenoh (whose auto is otherwise shared), with the link's channel.
+    bus = BusSpec.local("zenoh").for_run("auto", 5, ((2, 3),))
+    assert bus.layout == "per-vehicle" and bus.channels()[-1] == "ctrl/2@3"
+    assert bus.heard_on(2, 3) == "ctrl/2@3" and bus.heard_on(2, 4) == "ctrl/2"
+    with pytest.raises(NvscError, match=r"needs bus\.layout = per-vehicle"):
+        BusSpec.local("zenoh").for_run("shared", 5, ((2, 3),))
+
+
+def test_slow_bus_run_with_one_receivers_v2v_links_attacked_equals_the_simulation(
+    tmp_path: Path,
+) -> None:
+    """V2V links attacked towards one controller (``dos.links.N.receiver``): controller 3
+    misses vehicle 2's broadcast, controller 4 its own, each on a channel of its own that the
+    proxy feeds apart; the other controllers hear them throughout. A slow bus run drops
+    exactly those frames and equals the quantised simulation, which models such links."""
+    sets = ("scenario.duration_s=0.7", "metrics.window_s=[0.35,0.7]",
+            'leader.profile="sinusoidal"', "leader.start_s=0", "leader.period_s=1.0",
+            "leader.amplitude_mps2=2.0",
+            'dos.links=[{vehicle=2, link="state", receiver=3, schedule="windows", '
+            'windows=[[0.2,0.4]]}, {vehicle=4, link="state", receiver=4, schedule="windows", '
+            "windows=[[0.3,0.5]]}]")  # fmt: skip
+    setup = build_setup(load_scenario("paper-nodos", (*sets, "bus.quantise=true"), env={}))
+    blocked = setup.state_blocked_for()
+    assert sorted(blocked) == [(3, 2), (4, 4)] and all(b.sum() == 20 for b in blocked.values())
+    out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 0.1, tmp_path)
+    assert out.merged is not None
+    links = out.merged.bus["links"]
+    # VehicleState and PlantStatus of each of the 20 ticks, on that link alone.
+    assert links["state/2@3"]["dropped"] == 40 and links["state/4@4"]["dropped"] == 40
+    assert links["state/2"]["dropped"] == links["state/4"]["dropped"] == 0
+    assert out.merged.bus["frames_dropped"] == 80
+    # Up to the first frame late for another reason, each controller used the states the
+    # simulation gives it: the last one before the window on an attacked link, else this tick's.
+    k = _first_miss(out, stale_ok=True)
+    for name, j in out.merged.journals.items():
+        if not name.startswith("controller-"):
+            continue
+        r = int(name.split("-")[1])
+        for _, rec in j.get("/tick"):
+            kk = rec["k"]
+            for src, tick, *_ in rec["heard"]:
+                act = blocked.get((r, src))
+                want = kk if act is None else int(np.flatnonzero(~act[: kk + 1])[-1])
+                if kk < k and tick != want:
+                    k = kk
+    assert k >= 60, f"a late frame at tick {k} even at speed 0.1"
+    ref = simulate(setup)
+    res = out.merged.result
+    assert np.abs(res.x[:k] - ref.x[:k]).max() < 1e-9
+    assert np.abs(res.u_applied[:k] - ref.u_applied[:k]).max() < 1e-9
+    plain = simulate(build_setup(load_scenario("paper-nodos", (*sets[:-1], "bus.quantise=true"),
+                                               env={})))  # fmt: skip
+    # Both attacks mattered (vehicles 3 and 4).
+    for v in (3, 4):
+        assert np.abs(plain.u_applied[:k, v - 1] - ref.u_applied[:k, v - 1]).max() > 1e-3, v
 
 
 def test_a_node_whose_journal_is_cut_short_is_reported(tmp_path: Path) -> None:

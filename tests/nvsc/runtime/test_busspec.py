@@ -40,6 +40,27 @@ def test_channels_per_layout():
     assert BusSpec.from_json(pv.to_json()) == pv
 
 
+def test_v2v_links_attacked_apart_get_channels_of_their_own():
+    pv = BusSpec.local("can", "udp_multicast").for_run("per-vehicle", 3, ((2, 3), (1, 1), (2, 3)))
+    assert pv.v2v == ((1, 1), (2, 3))
+    assert pv.channels()[8:] == ("ctrl/1@1", "ctrl/2@3")
+    assert [vehicle_of(c) for c in pv.channels()[8:]] == [1, 2]
+    assert pv.heard_on(2, 3) == "ctrl/2@3" and pv.heard_on(2, 1) == "ctrl/2"
+    # On the controllers' group, a port each, consecutive after the others.
+    assert set(pv.can_channels[8:]) == set(pv.can_channels[:4]) != set(pv.can_channels[4:8])
+    assert list(pv.can_ports) == list(range(pv.can_ports[0], pv.can_ports[0] + 10))
+    # Vehicle 2's frames on it: its own identifiers, as on ctrl/2 (its E2E data IDs hold).
+    assert pv.can_config("ctrl/2@3")["id_map"] == pv.can_config("ctrl/2")["id_map"]
+    assert pv.for_run("per-vehicle", 3, pv.v2v) == pv
+    assert BusSpec.from_json(pv.to_json()) == pv
+    assert any(line.startswith("ctrl/2@3: vehicle 2's broadcast as controller 3 hears it")
+               for line in pv.describe())  # fmt: skip
+    # A run without such links has none (and the shared layout cannot have them).
+    assert BusSpec.local("can", "virtual").for_run("per-vehicle", 3).v2v == ()
+    with pytest.raises(TransportError, match=r"needs bus\.layout = per-vehicle"):
+        BusSpec.local("can", "virtual").for_run("shared", 3, ((2, 3),))
+
+
 def test_per_vehicle_channels_reuse_identifiers_on_the_wire():
     pv = BusSpec.local("can", "udp_multicast").for_run("per-vehicle", 40)
     for v in (1, 7, 40):
