@@ -99,17 +99,18 @@ def test_restart_replaces_a_killed_controller_at_the_next_tick(tmp_path: Path) -
     assert not out.merged.metrics["collided"]
 
 
-@pytest.mark.parametrize(("placement", "replaced"), [("side", [1, 2, 3, 4, 5]),
-                                                     ("cores", [1, 2])])  # fmt: skip
-def test_restart_replaces_every_controller_of_a_killed_host(
-    tmp_path: Path, placement: str, replaced: list[int]
-) -> None:
-    if placement == "cores" and (os.cpu_count() or 1) != 2:
-        pytest.skip("the controllers' hosts of --placement cores follow the core count: "
-                    "this case is written for 2 cores")  # fmt: skip
+def test_restart_replaces_every_controller_of_a_killed_host(tmp_path: Path) -> None:
+    """``--placement cores``: the controllers' hosts split the vehicles by core; a kill of
+    controller 2 kills its host, and the standby runs every controller of it (``side`` is
+    the one-host case of the same code; docs/reliability.md measures both)."""
+    from nvsc.runtime.placement import PLACEMENTS
+
+    setup = build_setup(load_scenario("paper-dos", env={}))
+    host = next(g for g in PLACEMENTS["cores"](setup) if ("controller", 2) in g)
+    replaced = sorted(i for _, i in host)
     # Without the DoS: every command that does not arrive is then the restart's.
     out = run(tmp_path, ['kills=[{node="controller-2", at_s=1.5}]', "dos.links=[]"],
-              restart=True, placement=placement)  # fmt: skip
+              restart=True, placement="cores")  # fmt: skip
     assert out.merged is not None and not out.dead, out.dead
     # The kill took the host and every controller in it; each came back from the standby.
     assert sorted(r.name for r in out.restarts) == [f"controller-{i}" for i in replaced]
