@@ -12,6 +12,7 @@ import json
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -184,10 +185,7 @@ def test_slow_bus_run_with_a_leader_jam_equals_the_simulation_of_it(tmp_path: Pa
     (:func:`nvsc.sim.leader_heard`). A slow bus run equals the quantised simulation."""
     from nvsc.sim import leader_heard
 
-    # A leader that accelerates from the start, so that dead reckoning is not exact.
-    sets = ("scenario.duration_s=0.7", "metrics.window_s=[0.35,0.7]",
-            'leader.profile="sinusoidal"', "leader.start_s=0", "leader.period_s=1.0",
-            "leader.amplitude_mps2=2.0",
+    sets = (*ACCELERATING,
             'dos.links=[{vehicle=0, link="state", schedule="windows", windows=[[0.2,0.4]]}]')  # fmt: skip
     setup = build_setup(load_scenario("paper-nodos", (*sets, "bus.quantise=true"), env={}))
     blocked = setup.leader_blocked()
@@ -201,24 +199,48 @@ def test_slow_bus_run_with_a_leader_jam_equals_the_simulation_of_it(tmp_path: Pa
     assert out.merged.bus["frames_dropped"] == 40
     # Up to the first frame that came late for another reason, every controller used the
     # leader's broadcast of the tick the simulation uses, and its plants' of this tick.
-    k = _first_miss(out, stale_ok=True)
+    k = _first_heard_otherwise(out, _first_miss(out, stale_ok=True),
+                               lambda r, src, kk: int(lead_tick[kk]) if src == 0 else kk)  # fmt: skip
+    assert k >= 50, f"a late frame at tick {k} even at speed 0.1"
+    ref, plain = _equals_the_quantised_simulation(out, setup, k, sets[:-1])
+    assert np.abs(plain.u_applied[:k] - ref.u_applied[:k]).max() > 1e-3  # the jam mattered
+
+
+#: A short run whose leader accelerates from the start (so that dead reckoning is not exact).
+ACCELERATING = ("scenario.duration_s=0.7", "metrics.window_s=[0.35,0.7]",
+                'leader.profile="sinusoidal"', "leader.start_s=0", "leader.period_s=1.0",
+                "leader.amplitude_mps2=2.0")  # fmt: skip
+
+
+def _first_heard_otherwise(out: RunOutcome, k: int, want: Any) -> int:
+    """The first tick before ``k`` at which a controller used a state of another tick than
+    ``want(receiver, source, tick)`` (else ``k``)."""
+    assert out.merged is not None
     for name, j in out.merged.journals.items():
         if not name.startswith("controller-"):
             continue
-        for _, r in j.get("/tick"):
-            used = {src: tick for src, tick, *_ in r["heard"]}
-            if r["k"] < k and any(t != r["k"] for src, t in used.items() if src > 0):
-                k = r["k"]
-            if r["k"] < k and used[0] != lead_tick[r["k"]]:
-                k = r["k"]
-    assert k >= 50, f"a late frame at tick {k} even at speed 0.1"
+        r = int(name.split("-")[1])
+        for _, rec in j.get("/tick"):
+            if rec["k"] < k and any(
+                tick != want(r, src, rec["k"]) for src, tick, *_ in rec["heard"]
+            ):
+                k = rec["k"]
+    return k
+
+
+def _equals_the_quantised_simulation(
+    out: RunOutcome, setup: Any, k: int, sets_without: tuple[str, ...]
+) -> tuple[Any, Any]:
+    """Assert the run's first ``k`` ticks equal the quantised simulation of ``setup``;
+    returns it and the simulation of ``sets_without`` (the run without its attack)."""
+    assert out.merged is not None
     ref = simulate(setup)
     res = out.merged.result
     assert np.abs(res.x[:k] - ref.x[:k]).max() < 1e-9
     assert np.abs(res.u_applied[:k] - ref.u_applied[:k]).max() < 1e-9
-    plain = simulate(build_setup(load_scenario("paper-nodos", (*sets[:-1], "bus.quantise=true"),
+    plain = simulate(build_setup(load_scenario("paper-nodos", (*sets_without, "bus.quantise=true"),
                                                env={})))  # fmt: skip
-    assert np.abs(plain.u_applied[:k] - ref.u_applied[:k]).max() > 1e-3  # the jam mattered
+    return ref, plain
 
 
 def _first_miss(out: RunOutcome, lost: np.ndarray | None = None, stale_ok: bool = False) -> int:
@@ -568,9 +590,7 @@ def test_slow_bus_run_with_one_receivers_v2v_links_attacked_equals_the_simulatio
     misses vehicle 2's broadcast, controller 4 its own, each on a channel of its own that the
     proxy feeds apart; the other controllers hear them throughout. A slow bus run drops
     exactly those frames and equals the quantised simulation, which models such links."""
-    sets = ("scenario.duration_s=0.7", "metrics.window_s=[0.35,0.7]",
-            'leader.profile="sinusoidal"', "leader.start_s=0", "leader.period_s=1.0",
-            "leader.amplitude_mps2=2.0",
+    sets = (*ACCELERATING,
             'dos.links=[{vehicle=2, link="state", receiver=3, schedule="windows", '
             'windows=[[0.2,0.4]]}, {vehicle=4, link="state", receiver=4, schedule="windows", '
             "windows=[[0.3,0.5]]}]")  # fmt: skip
@@ -584,27 +604,16 @@ def test_slow_bus_run_with_one_receivers_v2v_links_attacked_equals_the_simulatio
     assert links["state/2@3"]["dropped"] == 40 and links["state/4@4"]["dropped"] == 40
     assert links["state/2"]["dropped"] == links["state/4"]["dropped"] == 0
     assert out.merged.bus["frames_dropped"] == 80
-    # Up to the first frame late for another reason, each controller used the states the
-    # simulation gives it: the last one before the window on an attacked link, else this tick's.
-    k = _first_miss(out, stale_ok=True)
-    for name, j in out.merged.journals.items():
-        if not name.startswith("controller-"):
-            continue
-        r = int(name.split("-")[1])
-        for _, rec in j.get("/tick"):
-            kk = rec["k"]
-            for src, tick, *_ in rec["heard"]:
-                act = blocked.get((r, src))
-                want = kk if act is None else int(np.flatnonzero(~act[: kk + 1])[-1])
-                if kk < k and tick != want:
-                    k = kk
+
+    def want(r: int, src: int, kk: int) -> int:
+        """The tick of ``src``'s state controller ``r`` uses in the simulation at ``kk``: the
+        last one before the window on an attacked link, else this tick's."""
+        act = blocked.get((r, src))
+        return kk if act is None else int(np.flatnonzero(~act[: kk + 1])[-1])
+
+    k = _first_heard_otherwise(out, _first_miss(out, stale_ok=True), want)
     assert k >= 60, f"a late frame at tick {k} even at speed 0.1"
-    ref = simulate(setup)
-    res = out.merged.result
-    assert np.abs(res.x[:k] - ref.x[:k]).max() < 1e-9
-    assert np.abs(res.u_applied[:k] - ref.u_applied[:k]).max() < 1e-9
-    plain = simulate(build_setup(load_scenario("paper-nodos", (*sets[:-1], "bus.quantise=true"),
-                                               env={})))  # fmt: skip
+    ref, plain = _equals_the_quantised_simulation(out, setup, k, sets[:-1])
     # Both attacks mattered (vehicles 3 and 4).
     for v in (3, 4):
         assert np.abs(plain.u_applied[:k, v - 1] - ref.u_applied[:k, v - 1]).max() > 1e-3, v
