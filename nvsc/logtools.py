@@ -337,9 +337,10 @@ def _layout_of(bus_json: str) -> dict[str, Any] | None:
     try:
         bus = json.loads(bus_json)
         layout, n = str(bus["layout"]), int(bus.get("n", 0))
+        v2v = len(bus.get("v2v", ()))  # V2V links attacked apart: a channel each
     except (ValueError, TypeError, KeyError, AttributeError):
         return None  # a log of an earlier version, or damaged metadata: nothing to say
-    return {"layout": layout, "channels": 2 if layout == "shared" else 2 * (n + 1)}
+    return {"layout": layout, "channels": 2 if layout == "shared" else 2 * (n + 1) + v2v}
 
 
 def raw_frame(path: Path, m: LogMessage) -> tuple[str, int, bytes]:

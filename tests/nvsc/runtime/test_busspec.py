@@ -55,6 +55,10 @@ def test_v2v_links_attacked_apart_get_channels_of_their_own():
     assert BusSpec.from_json(pv.to_json()) == pv
     assert any(line.startswith("ctrl/2@3: vehicle 2's broadcast as controller 3 hears it")
                for line in pv.describe())  # fmt: skip
+    # What nvsc log info says of a log of such a run.
+    from nvsc.logtools import _layout_of
+
+    assert _layout_of(pv.to_json()) == {"layout": "per-vehicle", "channels": 10}
     # A run without such links has none (and the shared layout cannot have them).
     assert BusSpec.local("can", "virtual").for_run("per-vehicle", 3).v2v == ()
     with pytest.raises(TransportError, match=r"needs bus\.layout = per-vehicle"):
