@@ -130,6 +130,31 @@ def test_the_papers_platoon_never_collides_and_zero_input_mostly_does(
     assert {"min_gap_m.5", "chattering_index.3", "dos.0.lemma1_violations"} <= set(rows[0])
 
 
+def test_zero_input_runs_not_stopped_at_the_physical_bounds_all_collide(
+    local_rows: tuple[Path, list[dict[str, Any]]],
+) -> None:
+    """The zero-input rows that diverge first (an acceleration beyond 100 m/s^2 ends the
+    run) collide if the run goes on: the issue's "at least 8 of 10 collide" holds for runs
+    that are not stopped at the bounds, and the colliding rows collide at the same time."""
+    from nvsc.metrics import result_metrics
+    from nvsc.setup import build_setup
+    from nvsc.sim import simulate
+    from scenarios import load_scenario
+
+    default = {r["seed"]: r for r in local_rows[1] if r["scenario"] == "paper-dos-zim"}
+    unbounded = ("metrics.diverged_accel_mps2=1e9", "metrics.diverged_input_mps2=1e9")
+    for seed in range(10):
+        m = result_metrics(simulate(build_setup(load_scenario("paper-dos-zim", unbounded, seed,
+                                                              env={})), internals=False))  # fmt: skip
+        assert m["collided"], seed
+        t = min(c["t"] for c in m["collisions"])
+        if seed in ZIM_COLLIDING_SEEDS:
+            assert t == default[seed]["first_collision_t_s"], seed
+        else:  # after the moment the default bounds stopped it
+            assert default[seed]["first_collision_t_s"] is None
+            assert t > default[seed]["diverged_t_s"], seed
+
+
 def test_dask_gives_the_same_rows(local_rows: tuple[Path, list[dict[str, Any]]],
                                   tmp_path: Path) -> None:  # fmt: skip
     out = tmp_path / "d.parquet"
