@@ -847,7 +847,8 @@ class ProxyNode(Node):
         # The V2V links attacked apart, by source: (receiver, its channel, its windows).
         v2v: dict[int, list[tuple[int, str, tuple[list[int], list[int]]]]] = {}
         for v, r in self.bus.v2v:
-            v2v.setdefault(v, []).append((r, self.bus.heard_on(v, r), windows_for[(v, r)]))
+            spans_r = windows_for.get((v, r), ([], []))  # (a bus laid out for another run)
+            v2v.setdefault(v, []).append((r, self.bus.heard_on(v, r), spans_r))
 
         def inside(spans_: tuple[list[int], list[int]], t_run: int) -> bool:
             i = bisect.bisect_right(spans_[0], t_run) - 1
@@ -891,9 +892,7 @@ class ProxyNode(Node):
             got = link_of[cid]
             if got is None:
                 return None
-            starts, ends = got[1]
-            i = bisect.bisect_right(starts, t_run) - 1
-            return got[0] if i >= 0 and t_run < ends[i] else None
+            return got[0] if inside(got[1], t_run) else None
 
         from nvsc.runtime.faults import FaultInjector
 

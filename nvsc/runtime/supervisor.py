@@ -779,12 +779,13 @@ class Supervisor:
                     r.exit_path = self.workdir / f"{journals[c.name]}.exit"
                 new.append(r)
                 self._restarts.append(Restart(c.name, rc, died, resumed, journals[c.name]))
+            # Children at once: a stop while the next standby loads must end them too.
+            self.children.extend(new)
             self._standby = None
             self._toml = toml
         # The next standby loads while the replacement runs (a second death needs it).
         nxt = self._spawn_standby(toml)
         with self._lock:
-            self.children.extend(new)
             if self._shutting_down:
                 nxt.terminate()
             self._standby = nxt
