@@ -146,16 +146,27 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "nvsc.Estimator",
         "Controller internals of a follower at a control tick.",
     ),
-    "nvsc.AttackWindow": _obj(
-        {
-            "vehicle": {"type": "integer", "description": "follower whose link is attacked"},
-            "link": {"type": "string", "description": "attacked link kind, e.g. command"},
-            "start_ns": {"type": "integer", "description": "window start (ns)"},
-            "end_ns": {"type": "integer", "description": "window end, exclusive (ns)"},
-            "duration_s": _num("window length (s)"),
-        },
-        "nvsc.AttackWindow",
-        "One DoS window of the schedule, logged at its start time.",
+    "nvsc.AttackWindow": _optional(
+        _obj(
+            {
+                "vehicle": {
+                    "type": "integer",
+                    "description": "vehicle whose link is attacked (0: the leader's broadcast)",
+                },
+                "link": {"type": "string", "description": "attacked link kind, e.g. command"},
+                "receiver": {
+                    "type": "integer",
+                    "description": "the one controller a state link "
+                    "is attacked towards (dos.links.N.receiver); absent: every one",
+                },
+                "start_ns": {"type": "integer", "description": "window start (ns)"},
+                "end_ns": {"type": "integer", "description": "window end, exclusive (ns)"},
+                "duration_s": _num("window length (s)"),
+            },
+            "nvsc.AttackWindow",
+            "One DoS window of the schedule, logged at its start time.",
+        ),
+        "receiver",
     ),
     # The two summary objects have keys that depend on the run (vehicles, nodes, links): each
     # log carries its own schema listing them (derived_schema), so that every field plots.
@@ -400,7 +411,7 @@ def write_simulation(
     )
     try:
         events = sorted(
-            (int(s), link.vehicle, link.link, int(e))
+            (int(s), link.vehicle, link.link, int(e), link.receiver)
             for link in setup.links
             for s, e in link.schedule.windows_ns
         )
@@ -416,10 +427,7 @@ def write_simulation(
         w.write_summary("/run/metrics", "nvsc.Metrics", t_end, metrics)
         # The summary's metadata index makes these readable without reading the messages
         # (``nvsc log info`` on a long log).
-        wins = [
-            {"vehicle": veh, "link": lk, "start_ns": s, "end_ns": en, "duration_s": (en - s) / 1e9}
-            for s, veh, lk, en in events
-        ]
+        wins = [_window(*e) for e in events]
         w.metadata("run", {"metrics": json.dumps(metrics), "windows": json.dumps(wins)})
         return w.close()
     except OSError as exc:  # a full disk, a quota: nothing half-written is left behind
@@ -428,6 +436,13 @@ def write_simulation(
     except BaseException:
         w.abort()
         raise
+
+
+def _window(s: int, vehicle: int, link: str, end: int, receiver: int) -> dict[str, Any]:
+    """An ``nvsc.AttackWindow`` record: start and end in ns (``receiver`` only for a state
+    link attacked towards one controller)."""
+    return {"vehicle": vehicle, "link": link, **({"receiver": receiver} if receiver else {}),
+            "start_ns": s, "end_ns": end, "duration_s": (end - s) / 1e9}  # fmt: skip
 
 
 def _ticks(
@@ -465,11 +480,7 @@ def _ticks(
     for k in range(len(t)):
         tk = int(t[k])
         while ev < len(events) and events[ev][0] <= tk:
-            s, veh, lk, en = events[ev]
-            yield s, win, {
-                "vehicle": veh, "link": lk, "start_ns": s, "end_ns": en,
-                "duration_s": (en - s) / 1e9,
-            }  # fmt: skip
+            yield events[ev][0], win, _window(*events[ev])
             ev += 1
         yield tk, lead, {
             "p_m": x0[k][0], "v_mps": x0[k][1], "a_mps2": x0[k][2],

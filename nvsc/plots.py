@@ -96,10 +96,10 @@ def _vehicles(p: Path) -> list[int]:
 
 
 def _dos_signal(t: NDArray[np.float64], windows: list[dict[str, Any]], vehicle: int,
-                link: str) -> NDArray[np.float64]:  # fmt: skip
+                link: str, receiver: int = 0) -> NDArray[np.float64]:  # fmt: skip
     s = np.zeros_like(t)
     for w in windows:
-        if w["vehicle"] == vehicle and w["link"] == link:
+        if (w["vehicle"], w["link"], w.get("receiver", 0)) == (vehicle, link, receiver):
             s[(t >= w["start_ns"] / NS) & (t < w["end_ns"] / NS)] = 1.0
     return s
 
@@ -134,14 +134,16 @@ def _plot(runs: list[tuple[str, dict[str, Any]]], out: Path, plt: Any) -> list[P
         written.append(fp)
 
     # Fig. 5: DoS signal.
-    links = sorted({(w["vehicle"], w["link"]) for _, a in runs for w in a["windows"]})
+    links = sorted({(w["vehicle"], w["link"], w.get("receiver", 0))
+                    for _, a in runs for w in a["windows"]})  # fmt: skip
     fig, ax = plt.subplots(max(1, len(links)), 1, figsize=(8, 1.6 + 1.2 * len(links)),
                            squeeze=False)  # fmt: skip
     for r, (label, a) in enumerate(runs):
-        for row, (v, lk) in enumerate(links):
-            ax[row, 0].step(a["t"], _dos_signal(a["t"], a["windows"], v, lk), where="post",
+        for row, (v, lk, rx) in enumerate(links):
+            ax[row, 0].step(a["t"], _dos_signal(a["t"], a["windows"], v, lk, rx), where="post",
                             ls=styles[r % 4], label=label)  # fmt: skip
-            ax[row, 0].set_ylabel(f"DoS {lk} {v}")
+            ax[row, 0].set_ylabel("DoS leader" if v == 0 else
+                                  f"DoS {lk} {v}" + (f" to {rx}" if rx else ""))  # fmt: skip
     if not links:
         ax[0, 0].text(0.5, 0.5, "no attack", ha="center", transform=ax[0, 0].transAxes)
     ax[-1, 0].set_xlabel("t (s)")

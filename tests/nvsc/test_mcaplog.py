@@ -65,3 +65,25 @@ def test_foreign_and_broken_files(tmp_path, logged):
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     with pytest.raises(LogError):
         list(iter_messages(cut))
+
+
+def test_windows_of_the_leaders_broadcast_and_of_one_receivers_link(tmp_path):
+    import json
+
+    from nvsc.logcheck import check_log
+
+    links = ('dos.links=[{vehicle=0, link="state", schedule="windows", windows=[[0.5,1]]}, '
+             '{vehicle=2, link="state", receiver=3, schedule="windows", windows=[[1,1.5]]}]')  # fmt: skip
+    sc = load_scenario("paper-dos", ["scenario.duration_s=2", "metrics.window_s=[]", links],
+                       env={})  # fmt: skip
+    setup = build_setup(sc)
+    res = simulate(setup)
+    path = tmp_path / "run.mcap"
+    write_simulation(path, res, compute_metrics(setup, History.of(res), res.wall_s), dump_toml(sc))
+    want = [{"vehicle": 0, "link": "state", "start_ns": 500_000_000, "end_ns": 1_000_000_000,
+             "duration_s": 0.5},
+            {"vehicle": 2, "link": "state", "receiver": 3, "start_ns": 1_000_000_000,
+             "end_ns": 1_500_000_000, "duration_s": 0.5}]  # fmt: skip
+    assert [m.data for m in iter_messages(path, ["/dos/windows"])] == want
+    assert json.loads(read_metadata(path)["run"]["windows"]) == want
+    assert check_log(path).problems == ()  # each record valid for its schema
