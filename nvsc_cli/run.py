@@ -404,6 +404,16 @@ def register(cli: click.Group) -> None:
             from dataclasses import replace
 
             bus = replace(bus, prefix=zenoh_prefix.strip("/"))
+        from nvsc.runtime.supervisor import check_layout
+        from scenarios.loader import reblame
+
+        try:
+            check_layout(setup)
+        except ConfigError as exc:
+            better = reblame(exc, sc, sets, seed)
+            if better is exc:
+                raise
+            raise better from exc
         bus = lay_out(bus, setup)
         remote_nodes = tuple(x.strip() for x in remote.split(",") if x.strip())
         # Before any node starts: these would otherwise fail in the nodes or after the run.

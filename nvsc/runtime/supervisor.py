@@ -408,15 +408,7 @@ class Supervisor:
         if self.placement not in PLACEMENTS:
             raise ConfigError("--placement", "", f"unknown placement {self.placement!r}; "
                               f"known: {', '.join(PLACEMENTS)}")  # fmt: skip
-        for i, link in enumerate(self.setup.scenario.dos.links):
-            if link.receiver and self.setup.scenario.bus.layout == "shared":
-                raise ConfigError(
-                    f"scenario {self.setup.scenario.scenario.name}", f"dos.links.{i}.receiver",
-                    "attacking one controller's reception needs bus.layout = per-vehicle (or "
-                    "auto): on the shared channel every controller that listens to vehicle "
-                    f"{link.vehicle} hears the same frames, which the DoS proxy forwards or "
-                    "drops for all of them",
-                )  # fmt: skip
+        check_layout(self.setup)
 
     def interrupt(self) -> None:
         """Ask the run to stop (Ctrl-C, SIGTERM)."""
@@ -1003,6 +995,20 @@ class Supervisor:
                 continue
             if c.name not in named and rc not in (0, None) and not self._interrupt.is_set():
                 dead.append(DeadNode(c.name, rc, c.stderr_tail()))
+
+
+def check_layout(setup: RunSetup) -> None:
+    """Refuse, naming the key, what a bus run cannot do in the scenario's ``bus.layout``:
+    a state link attacked towards one controller on the shared channels."""
+    for i, link in enumerate(setup.scenario.dos.links):
+        if link.receiver and setup.scenario.bus.layout == "shared":
+            raise ConfigError(
+                f"scenario {setup.scenario.scenario.name}", f"dos.links.{i}.receiver",
+                "attacking one controller's reception needs bus.layout = per-vehicle (or "
+                "auto): on the shared channel every controller that listens to vehicle "
+                f"{link.vehicle} hears the same frames, which the DoS proxy forwards or drops "
+                "for all of them",
+            )  # fmt: skip
 
 
 def journal_paths(workdir: Path) -> dict[str, Path]:

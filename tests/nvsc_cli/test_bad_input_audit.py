@@ -502,3 +502,19 @@ def test_a_set_up_mistake_is_blamed_on_the_override_that_made_it(tmp_path: Path)
     f = tmp_path / "mine.toml"
     f.write_text(f'[scenario]\nname = "mine"\n[dos]\nlinks = {links}\n')
     one_line(invoke("simulate", str(f)), f"scenario mine: {why}")
+
+
+def test_one_receivers_link_on_the_shared_layout_is_blamed_on_its_override(tmp_path: Path) -> None:
+    """A state link attacked towards one controller cannot run on the shared channels: the
+    refusal, before any node starts, names the ``--set`` that gave the link."""
+    why = (
+        "dos.links.0.receiver: attacking one controller's reception needs bus.layout = per-vehicle"
+    )
+    for transport in ("can", "zenoh"):
+        one_line(invoke("run", "paper-dos", "--transport", transport, "--set", 'bus.layout="shared"',
+                        "--set", 'dos.links=[{vehicle=2, link="state", receiver=3}]'),
+                 f"--set: {why}")  # fmt: skip
+    f = tmp_path / "mine.toml"
+    f.write_text('[scenario]\nname = "mine"\n[bus]\nlayout = "shared"\n[[dos.links]]\nvehicle = 2\n'
+                 'link = "state"\nreceiver = 3\n')  # fmt: skip
+    one_line(invoke("run", str(f)), f"scenario mine: {why}")
