@@ -9,6 +9,13 @@ from __future__ import annotations
 #: Exit status of a run whose state left physical bounds (``nvsc simulate``, ``nvsc run``) and
 #: of a plant node that stopped there (the supervisor then stops the whole run).
 EXIT_DIVERGED = 4
+#: A bus run in which a node died (or whose journals lost records).
+EXIT_NODE_DIED = 1
+#: A bus run whose misses or skipped ticks show the machine did not keep up
+#: (``bus.max_miss_rate``).
+EXIT_OVERRUN = 3
+#: A run stopped by Ctrl-C or SIGTERM.
+EXIT_INTERRUPTED = 130
 
 
 class NvscError(Exception):

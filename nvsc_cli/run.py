@@ -11,18 +11,13 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from nvsc.errors import EXIT_DIVERGED, ConfigError
+from nvsc.errors import EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_NODE_DIED, EXIT_OVERRUN, ConfigError
 from nvsc.files import SMALL_LIMIT
 from nvsc.runtime.signals import stop_on_signals
 from nvsc_cli.main import InputFile
 
 if TYPE_CHECKING:
     from nvsc.runtime.busspec import BusSpec
-
-EXIT_NODE_DIED = 1
-#: A run whose misses or skipped ticks show the machine did not keep up (bus.max_miss_rate).
-EXIT_OVERRUN = 3
-EXIT_INTERRUPTED = 130
 
 
 #: The fastest CAN bitrate any controller runs (CAN FD data phases reach 8 Mbit/s).
@@ -521,21 +516,16 @@ def register(cli: click.Group) -> None:
                 click.echo(f"journal lost records: {e}", err=True)
             if out.interrupted:
                 click.echo("interrupted: the run was stopped early", err=True)
-        if out.interrupted:
-            sys.exit(EXIT_INTERRUPTED)
-        if out.dead or out.journal_errors:
-            sys.exit(EXIT_NODE_DIED)
+        status = out.exit_status(allow_overrun)
         rt = out.merged.bus["real_time"] if out.merged is not None else None
-        if rt is not None and not rt["held"]:
-            # Before a divergence: an overloaded run's runaway says nothing of the controller.
-            if not allow_overrun:
-                click.echo(f"nvsc: real time not held: {rt['why']}", err=True)
-                sys.exit(EXIT_OVERRUN)
+        if status == EXIT_OVERRUN:
+            click.echo(f"nvsc: real time not held: {rt['why']}", err=True)  # type: ignore[index]
+        elif status not in (EXIT_INTERRUPTED, EXIT_NODE_DIED) and rt is not None and not rt["held"]:
             click.echo(f"nvsc: warning: real time not held: {rt['why']}", err=True)
-        if out.merged is not None:
+        if status == EXIT_DIVERGED and out.merged is not None:
             exit_if_diverged(out.merged.metrics)
-        if out.stopped_by is not None:
-            sys.exit(EXIT_DIVERGED)
+        if status:
+            sys.exit(status)
 
     @cli.command()
     @click.option(

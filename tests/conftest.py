@@ -28,7 +28,7 @@ _BUS_DIRS = ("tests/nvsc/runtime/",)
 _BUS_MODULES = ("tests/nvsc_cli/test_run_cli.py", "tests/nvsc/test_soak.py")
 #: Modules of those directories that run no node (files, merges, signals): with the rest.
 _NOT_BUS = tuple(f"tests/nvsc/runtime/test_{m}.py" for m in ("journal", "merge", "placement",
-                                                            "signals"))  # fmt: skip
+                                                            "signals", "outcome"))  # fmt: skip
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -204,6 +204,7 @@ def kill_row(out: RunOutcome, setup: RunSetup, node: str) -> dict[str, Any]:
         "min_gap": min(out.merged.metrics["min_gap_m"].values()),
         "ticks": out.merged.metrics["ticks_logged"],
         "v": v,
+        "exit": out.exit_status(),  # what nvsc run would exit with
     }
 
 
@@ -345,9 +346,9 @@ def _kill_row_text(
         who = names[0] if len(names) == 1 else ", ".join(names)
         verdict = (f"{who} restarted at {rs.resumed_run_s:.3f} s; first command applied "
                    f"{r['cmd_gap_ticks']} tick{'s' * (r['cmd_gap_ticks'] != 1)} after "
-                   "the kill; exit 0")  # fmt: skip
+                   f"the kill; exit {r['exit']}")  # fmt: skip
     else:
-        verdict = f"run reports {', '.join(r['dead']) or 'nothing'}; exit 1"
+        verdict = f"run reports {', '.join(r['dead']) or 'nothing'}; exit {r['exit']}"
     last = "-" if r["last_s"] is None else f"{r['last_s']:.3f}"
     return (
         f"| {where} | {node}{' with --restart' if restart else ''} | {r['kill_s']:.3f} | "

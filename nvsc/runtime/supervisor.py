@@ -26,7 +26,16 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from nvsc.errors import EXIT_DIVERGED, ConfigError, LogError, NvscError, TransportError
+from nvsc.errors import (
+    EXIT_DIVERGED,
+    EXIT_INTERRUPTED,
+    EXIT_NODE_DIED,
+    EXIT_OVERRUN,
+    ConfigError,
+    LogError,
+    NvscError,
+    TransportError,
+)
 from nvsc.runtime.busspec import BusSpec, free_port
 from nvsc.runtime.forkserver import (
     ForkedProcess,
@@ -142,6 +151,22 @@ class RunOutcome:
     clock_offsets: dict[str, Any] = field(default_factory=dict)
     #: Hellos before the start that were no node of this run's (name -> frames).
     foreign_hellos: dict[str, int] = field(default_factory=dict)
+
+    def exit_status(self, allow_overrun: bool = False) -> int:
+        """The exit status ``nvsc run`` gives this run, first reason first: interrupted
+        (130), a node died or a journal lost records (1), real time not held (3, unless
+        ``allow_overrun``: an overloaded run's runaway says nothing of the controller), the
+        platoon left physical bounds (4), else 0."""
+        if self.interrupted:
+            return EXIT_INTERRUPTED
+        if self.dead or self.journal_errors:
+            return EXIT_NODE_DIED
+        rt = self.merged.bus["real_time"] if self.merged is not None else None
+        if rt is not None and not rt["held"] and not allow_overrun:
+            return EXIT_OVERRUN
+        if (self.merged is not None and self.merged.metrics.get("diverged")) or self.stopped_by:
+            return EXIT_DIVERGED
+        return 0
 
 
 def _name(role: str, index: int) -> str:
