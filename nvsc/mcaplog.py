@@ -182,8 +182,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                 "side": {"type": "string", "description": "ctrl or plant side of the DoS proxy"},
                 "channel": {
                     "type": "string",
-                    "description": "channel it was on (bus.layout "
-                    "per-vehicle: ctrl/<v> or plant/<v>; shared: the side)",
+                    "description": "channel it was on (bus.layout per-vehicle: ctrl/<v> "
+                    "or plant/<v>, ctrl/<v>@<r> for a V2V link attacked apart; shared: the side)",
                 },
                 "id": {"type": "integer", "description": "CAN identifier (nvsc's)"},
                 "data": {"type": "string", "description": "payload, hex"},
