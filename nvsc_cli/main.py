@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 # Multi-threaded BLAS on 2 cores made a 3x3 Riccati solve 25 times slower: pin it before
@@ -14,7 +15,7 @@ import math
 import re
 import sys
 import tempfile
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
@@ -141,10 +142,20 @@ def setup_of(sc: Any, sets: Sequence[str], seed: int | None, **kw: Any) -> Any:
     """The run set-up of the loaded scenario ``sc``; a mistake it finds in a key that
     ``--set``, ``NVSC_*`` or ``--seed`` gave is blamed on that, not on the scenario file."""
     from nvsc.setup import build_setup
+
+    with blamed_on_overrides(sc, sets, seed):
+        return build_setup(sc, **kw)
+
+
+@contextlib.contextmanager
+def blamed_on_overrides(sc: Any, sets: Sequence[str], seed: int | None) -> Iterator[None]:
+    """A :class:`ConfigError` that a check of the loaded scenario ``sc`` raises in the body,
+    blamed on the ``--set``, ``NVSC_*`` variable or ``--seed`` that gave its key, if one did
+    (:func:`scenarios.loader.reblame`)."""
     from scenarios.loader import reblame
 
     try:
-        return build_setup(sc, **kw)
+        yield
     except ConfigError as exc:
         better = reblame(exc, sc, sets, seed)
         if better is exc:

@@ -365,6 +365,7 @@ def register(cli: click.Group) -> None:
         )
         from nvsc_cli.format import bus_text, metrics_text
         from nvsc_cli.main import (
+            blamed_on_overrides,
             check_can_bus,
             check_output_dir,
             check_output_file,
@@ -400,15 +401,9 @@ def register(cli: click.Group) -> None:
 
             bus = replace(bus, prefix=zenoh_prefix.strip("/"))
         from nvsc.runtime.supervisor import check_layout
-        from scenarios.loader import reblame
 
-        try:
+        with blamed_on_overrides(sc, sets, seed):
             check_layout(setup)
-        except ConfigError as exc:
-            better = reblame(exc, sc, sets, seed)
-            if better is exc:
-                raise
-            raise better from exc
         bus = lay_out(bus, setup)
         remote_nodes = tuple(x.strip() for x in remote.split(",") if x.strip())
         # Before any node starts: these would otherwise fail in the nodes or after the run.

@@ -230,7 +230,7 @@ class BusSpec:
             )
         if n > MAX_VEHICLE:
             raise TransportError(f"a bus run has at most {MAX_VEHICLE} followers, got {n}")
-        spec = replace(self, layout=layout, n=n, v2v=v2v if layout == "per-vehicle" else ())
+        spec = replace(self, layout=layout, n=n, v2v=v2v)  # (none on shared: refused above)
         names = spec.channels()
         if self.transport != "can" or len(self.can_channels) == len(names):
             if self.transport == "can" and self.can_interface == "udp_multicast":

@@ -947,8 +947,9 @@ class ProxyNode(Node):
                     continue
                 # A broadcast with V2V links attacked apart: a copy on each of their channels,
                 # unless that link is inside a window of its own.
-                extra: list[str] = []
+                extra: tuple[str, ...] = ()
                 if v2v and side_of(src) == "plant" and (v := vehicle_of(src)) in v2v:
+                    kept = []
                     for r, ch, spans_r in v2v[v]:
                         if inside(spans_r, t_run):
                             key_r = (r, f.can_id)
@@ -957,7 +958,8 @@ class ProxyNode(Node):
                                                "vehicle": v, "receiver": r, "t_run_ns": t_run,
                                                "data": f.data.hex()})  # fmt: skip
                         else:
-                            extra.append(ch)
+                            kept.append(ch)
+                    extra = tuple(kept)
                 if injector is not None:
                     ems = injector.process(f.can_id, f.data, now, t_run)
                     if any(e.altered for e in ems):
