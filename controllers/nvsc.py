@@ -716,11 +716,14 @@ class HeardView:
         Adjacency rows with timed-out neighbours left out, re-normalised (n, N+1).
     own_fresh
         Whether each controlled vehicle's own measurement is fresh (n,).
+    own_age
+        Periods since each controlled vehicle's own measurement was sampled (n,).
     """
 
     x: NDArray[np.float64]
     weights: NDArray[np.float64]
     own_fresh: NDArray[np.bool_]
+    own_age: NDArray[np.int64]
 
 
 def heard_view(
@@ -749,14 +752,14 @@ def heard_view(
     period_s
         Control period (s).
     """
+    own_age = np.asarray(age_ticks, np.int64)[own]
     if not cfg.stale_rule:
-        return HeardView(x_heard, alpha_rows, np.ones(len(own), np.bool_))
+        return HeardView(x_heard, alpha_rows, np.ones(len(own), np.bool_), own_age)
     timeout = max(1, round(cfg.neighbour_timeout_s / period_s))
     x = predict_heard(x_heard, age_ticks, period_s, timeout)
     keep = age_ticks <= timeout
-    return HeardView(
-        x, consensus_weights(alpha_rows, keep), age_ticks[own] < cfg.stale_state_periods
-    )
+    return HeardView(x, consensus_weights(alpha_rows, keep),
+                     own_age < cfg.stale_state_periods, own_age)  # fmt: skip
 
 
 def view_sums(
@@ -822,6 +825,12 @@ class NvscState:
         The state at which the estimator's activations were last evaluated (n, 3) and those
         activations (n, 3, m): the mismatch of the next tick evaluates ``fhat`` at that very
         state (bit for bit the same tanh values, a third of a tick's cost).
+    anchor
+        The tick of the newest sample the measurement chain starts from (n,): the last
+        fresh one, or a late one that came while the state was stale; -1 before any.
+    ring_up
+        The input the plant was taken to apply over the period ending at each of the last
+        ticks, by tick (ring, n): a late sample's prediction runs over them.
     started
         False until the first tick.
     """
@@ -847,6 +856,8 @@ class NvscState:
     ret_decay: NDArray[np.float64]
     act_x: NDArray[np.float64]
     act: NDArray[np.float64]
+    anchor: NDArray[np.int64]
+    ring_up: NDArray[np.float64]
     started: bool = False
 
     def arrays(self) -> tuple[NDArray[Any], ...]:
@@ -856,7 +867,7 @@ class NvscState:
             self.xhat, self.eta, self.frozen, self.uhat_frozen, self.x_prev, self.u_d_prev,
             self.ring_eta, self.ring_uhat, self.ring_ud, self.ring_seq, self.stale, self.lump,
             self.uh_cmd_last, self.u_cmd_prev, self.eo_hold, self.x_meas, self.ret_off,
-            self.ret_decay, self.lump_n, self.act_x, self.act,
+            self.ret_decay, self.lump_n, self.act_x, self.act, self.anchor, self.ring_up,
         )  # fmt: skip
 
 
@@ -884,8 +895,13 @@ class TickInputs:
         Counter of the command computed at this tick.
     own_fresh
         Whether each vehicle's own measurement is fresh (younger than the state deadline);
-        ``None``: all fresh. A stale one is ignored: the observer predicts the state open
-        loop and the adaptation is frozen (the stale-measurement rule, docs/design.md).
+        ``None``: all fresh. A stale one is not used as it is: the observer predicts the
+        state open loop and the adaptation is frozen (the stale-measurement rule,
+        docs/design.md).
+    own_age
+        Periods since each vehicle's own measurement was sampled (n,); ``None``: all of this
+        tick. A stale sample newer than the one the prediction started from (it came late)
+        starts the prediction again, over the periods since it was sampled.
     """
 
     x: NDArray[np.float64]
@@ -898,6 +914,7 @@ class TickInputs:
     u_applied: NDArray[np.float64]
     seq: int
     own_fresh: NDArray[np.bool_] | None = None
+    own_age: NDArray[np.int64] | None = None
 
 
 @dataclass(frozen=True)
@@ -981,6 +998,7 @@ class NvscController:
         self.lump_gain = self.period_s / (LUMP_FILTER_S + self.period_s)
         self.observer_substeps = observer_substeps(design, self.period_s)
         self._all_fresh = np.ones(design.n, np.bool_)
+        self._no_age = np.zeros(design.n, np.int64)
         flags = np.array(
             [cfg.estimator, cfg.observer, cfg.variable_structure, cfg.freeze_on_attack],
             dtype=np.bool_,
@@ -1020,6 +1038,8 @@ class NvscController:
             ret_decay=np.zeros(n),
             act_x=np.full((n, 3), np.nan),
             act=np.zeros((n, 3, m)),
+            anchor=np.full(n, -1, np.int64),
+            ring_up=np.zeros((self.ring, n)),
         )
 
     def step(self, state: NvscState, inp: TickInputs) -> TickOutputs:
@@ -1033,10 +1053,11 @@ class NvscController:
         u_d = np.empty((n, 3))
         predicted = np.empty(n, np.bool_)
         fresh = self._all_fresh if inp.own_fresh is None else inp.own_fresh
+        age = self._no_age if inp.own_age is None else inp.own_age
         _tick(
             inp.x, inp.x0, float(inp.f0), inp.nbr_e, inp.nbr_ebar,
             inp.attacked, inp.last_accepted, inp.u_applied, int(inp.seq), bool(state.started),
-            fresh, self.params, state.arrays(), u, e, eo, fhat, uhat, u_d, predicted,
+            fresh, age, self.params, state.arrays(), u, e, eo, fhat, uhat, u_d, predicted,
         )  # fmt: skip
         state.started = True
         return TickOutputs(u, e, eo, fhat, uhat, u_d, state.frozen | predicted, predicted)
@@ -1057,7 +1078,7 @@ def _fhat(x, i, eta, centres, inv_scales):  # pragma: no cover - jitted
 @njit(cache=True)
 def _tick(
     x, x0, f0, nbr_e, nbr_ebar, attacked, last_accepted, u_applied, seq, started,
-    own_fresh, params, st,
+    own_fresh, own_age, params, st,
     u_out, e_out, eo_out, fhat_out, uhat_out, u_d_out, predicted_out,
 ):  # pragma: no cover - jitted  # fmt: skip
     """One tick of the controllers of ``x.shape[0]`` vehicles; ``params`` is
@@ -1067,7 +1088,7 @@ def _tick(
      lump_gain) = params  # fmt: skip
     (xhat, eta, frozen, uhat_frozen, x_prev, u_d_prev, ring_eta, ring_uhat, ring_ud, ring_seq,
      stale, lump, uh_cmd_last, u_cmd_prev, eo_hold, x_meas, ret_off, ret_decay,
-     lump_n, act_x, act_c) = st  # fmt: skip
+     lump_n, act_x, act_c, anchor, ring_up) = st  # fmt: skip
     use_est, use_obs, use_vs, use_freeze = flags[0], flags[1], flags[2], flags[3]
     n = x.shape[0]
     m = centres.shape[1]
@@ -1143,21 +1164,34 @@ def _tick(
             g = 1.0 if lump_n[i] == 0 else lump_gain
             lump[i] += g * (c - fp - lump[i])
             lump_n[i] += 1
+        ring_up[seq % ring, i] = (u_applied[i] if attacked[i]
+                                  else min(max(u_cmd_prev[i], u_lo), u_hi))  # fmt: skip
         if (pred or was_stale) and started and use_obs:
             h = period / n_obs
             fo = _fhat(x_meas, i, eta, centres, inv_scales) if use_est else 0.0
-            up = u_applied[i] if attacked[i] else min(max(u_cmd_prev[i], u_lo), u_hi)
-            for r in range(3):
-                xi[r] = x_meas[i, r]
-            for _ in range(n_obs):
+            first = seq  # the prediction runs over the periods ending at ticks first..seq
+            s_tick = seq - own_age[i]
+            if pred and own_age[i] < ring and s_tick > anchor[i]:
+                # A sample newer than the chain's (it came late, e.g. held by the network):
+                # the chain starts again from it, over the periods since it was sampled.
+                first = s_tick + 1
+                anchor[i] = s_tick
                 for r in range(3):
-                    dx[r] = (
-                        a[i, r, 0] * xi[0] + a[i, r, 1] * xi[1] + a[i, r, 2] * xi[2]
-                        + b[i, r] * up
-                    )  # fmt: skip
-                dx[2] += fo + lump[i]
+                    xi[r] = x[i, r]
+            else:
                 for r in range(3):
-                    xi[r] += h * dx[r]
+                    xi[r] = x_meas[i, r]
+            for t in range(first, seq + 1):
+                up = ring_up[t % ring, i]
+                for _ in range(n_obs):
+                    for r in range(3):
+                        dx[r] = (
+                            a[i, r, 0] * xi[0] + a[i, r, 1] * xi[1] + a[i, r, 2] * xi[2]
+                            + b[i, r] * up
+                        )  # fmt: skip
+                    dx[2] += fo + lump[i]
+                    for r in range(3):
+                        xi[r] += h * dx[r]
             for r in range(3):
                 if pred:
                     xc[r] = xi[r]
@@ -1173,6 +1207,8 @@ def _tick(
             xm[r] = xc[r] + ret_off[i, r]
             ret_off[i, r] *= ret_decay[i]
         stale[i] = stale[i] + 1 if pred else 0
+        if not pred:
+            anchor[i] = seq
         predicted_out[i] = pred
 
         # Observer (21) over the previous period, measurement interpolated linearly. The

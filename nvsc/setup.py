@@ -25,6 +25,7 @@ from plants.leader import PROFILES, LeaderTrajectory, Profile, leader_trajectory
 from plants.vehicle import TABLE1, Platoon, Road, VehicleParams
 from scenarios.loader import resolve_controller
 from scenarios.schema import DosLinkCfg, FaultCfg, Scenario
+from transport.e2e import SmConfig
 
 NS = 1_000_000_000
 NO_LIMITS = Limits()
@@ -120,6 +121,20 @@ class RunSetup:
         return out
 
     @property
+    def max_delta(self) -> int:
+        """The bus receivers' E2E ``MaxDeltaCounter``, and how many ticks late a state pair
+        may come and still be used (``bus.max_delta_counter``; 0: the plant's deadline in
+        periods, at most 14)."""
+        return self.scenario.bus.max_delta_counter or min(self.scenario.plant.deadline_periods, 14)
+
+    @property
+    def e2e_sm(self) -> SmConfig:
+        """The receivers' E2E state machine thresholds (``[e2e]``)."""
+        e = self.scenario.e2e
+        return SmConfig(e.window_size, e.min_ok_init, e.max_error_init, e.min_ok_valid,
+                        e.max_error_valid, e.min_ok_invalid, e.max_error_invalid)  # fmt: skip
+
+    @property
     def n(self) -> int:
         """Number of followers."""
         return self.platoon.n
@@ -164,6 +179,22 @@ class RunSetup:
         """Whether each tick's state frames of each vehicle are dropped for every
         controller, ``(n_ticks, N)``."""
         return self.attacked("state")
+
+    def state_heard(self) -> NDArray[np.int64]:
+        """The tick of each follower's state broadcast that the controllers take as its
+        newest at each tick, ``(n_ticks, N)``; -1 where nothing newer comes: what ``nvsc
+        simulate`` models of a bus's state links. A pair dropped by an attack on the link
+        (``dos.links``) never comes; one held by a ``delay`` fault without jitter
+        (``[[faults]]``, ``link = "state"``) comes late, and the receivers' own checks say
+        whether and when it is used (:func:`nvsc.runtime.faults.state_pairs_used`)."""
+        blocked = self.state_blocked()
+        ticks = np.arange(self.n_ticks, dtype=np.int64)
+        out = np.where(blocked, -1, ticks[:, None]).astype(np.int64)
+        if any(f.link == "state" and f.cfg.simulated for f in self.faults):
+            from nvsc.runtime.faults import state_pairs_used
+
+            out = state_pairs_used(self, out)
+        return out
 
     def v2v_links(self) -> tuple[tuple[int, int], ...]:
         """``(source, receiver)`` of the state links attacked towards one controller

@@ -273,13 +273,19 @@ def _run_kernel(
     # x_seen, hold_seen, seq_seen, u_prev_seen, and the stale-measurement rule's view).
     # (bus.quantise: what the controllers hear is rounded as the DBC rounds, the leader's
     # states and f_0 in lx_c and lf0_c)
-    st_on, blocked, stale_rule, horizon, stale_periods, period_s, alpha = heard[:7]
-    quantise, lx_c, lf0_c, x_seen0, lead_tick = heard[7:]
+    st_on, src, stale_rule, horizon, stale_periods, period_s, alpha = heard[:7]
+    quantise, lx_c, lf0_c, x_seen0, lead_tick, n_ring = heard[7:]
     s_lo, s_hi, s_step = q_state
     x_seen = x_seen0.copy()
     hold_seen = np.zeros(n, np.bool_)
     seq_seen = np.full(n, -1, np.int64)
     u_prev_seen = np.zeros(n)
+    # Each plant's broadcast of the last n_ring ticks, as sent (a late pair is used when
+    # it comes: src names its tick).
+    ring_x = np.empty((n_ring, n, 3))
+    ring_hold = np.zeros((n_ring, n), np.bool_)
+    ring_seq = np.empty((n_ring, n), np.int64)
+    ring_u = np.empty((n_ring, n))
     heard_tick = np.zeros(n + 1, np.int64)
     age = np.zeros(n + 1, np.int64)
     x_view = np.empty((n + 1, 3))
@@ -292,6 +298,7 @@ def _run_kernel(
     nbr_e = np.empty((n, 3))
     nbr_eb = np.empty((n, 3))
     fresh = np.ones(n, np.bool_)
+    own_age = np.zeros(n, np.int64)
     u_prev = np.zeros(n)
     received = np.empty(n, np.bool_)
     seqs = np.empty(n, np.int64)
@@ -316,16 +323,24 @@ def _run_kernel(
             heard_tick[0] = lead_tick[k]
             age[0] = k - heard_tick[0]
             stale = age[0] != 0
+            slot = k % n_ring
             for i in range(n):
-                if not blocked[k, i]:
+                for r in range(3):
+                    ring_x[slot, i, r] = (round_one(x[i, r], s_lo[r], s_hi[r], s_step[r])
+                                          if quantise else x[i, r])  # fmt: skip
+                ring_hold[slot, i] = timed_out[i]
+                ring_seq[slot, i] = last_seq[i]
+                ring_u[slot, i] = (round_one(u_prev[i], q_app[0][0], q_app[1][0], q_app[2][0])
+                                   if quantise else u_prev[i])  # fmt: skip
+                j = src[k, i]
+                if j >= 0:
+                    sj = j % n_ring
                     for r in range(3):
-                        x_seen[i, r] = (round_one(x[i, r], s_lo[r], s_hi[r], s_step[r])
-                                        if quantise else x[i, r])  # fmt: skip
-                    hold_seen[i] = timed_out[i]
-                    seq_seen[i] = last_seq[i]
-                    u_prev_seen[i] = (round_one(u_prev[i], q_app[0][0], q_app[1][0], q_app[2][0])
-                                      if quantise else u_prev[i])  # fmt: skip
-                    heard_tick[i + 1] = k
+                        x_seen[i, r] = ring_x[sj, i, r]
+                    hold_seen[i] = ring_hold[sj, i]
+                    seq_seen[i] = ring_seq[sj, i]
+                    u_prev_seen[i] = ring_u[sj, i]
+                    heard_tick[i + 1] = j
                 age[i + 1] = k - heard_tick[i + 1]
                 stale = stale or age[i + 1] != 0
             for r in range(3):
@@ -334,6 +349,7 @@ def _run_kernel(
                 for r in range(3):
                     x_view[i + 1, r] = x_seen[i, r]
                 fresh[i] = True
+                own_age[i] = age[i + 1]
             reweighted = False
             if stale and stale_rule:  # heard_view (ControllerTick.sums with stale states)
                 _predict_into(age, period_s, horizon, x_view)
@@ -359,7 +375,7 @@ def _run_kernel(
         xs[kr] = x
         ki = k if es.shape[0] > 1 else 0  # one row: the run keeps no internals
         _tick(x_in, x_lead, lf0_c[k], nbr_e, nbr_eb, hold_in, seq_in, u_in, k, k > 0, fresh,
-              params, st, u_cmd[kr], es[ki], eos[ki], fhat[ki], uhat[ki], u_d[ki],
+              own_age, params, st, u_cmd[kr], es[ki], eos[ki], fhat[ki], uhat[ki], u_d[ki],
               predicted[kr])  # fmt: skip
         if quantise:  # the command as its frame carries it (ControllerTick.step)
             for i in range(n):
@@ -446,13 +462,17 @@ def simulate(
     core = ControllerTick(setup, range(1, n + 1), quantise=setup.scenario.bus.quantise)
     plant = PlantTick(setup, range(n))
     attacked = setup.command_attacked()
-    if any(f.cfg.simulated for f in setup.faults):
+    if any(f.cfg.simulated and f.link == "command" for f in setup.faults):
         from nvsc.runtime.faults import commands_delayed_past_the_wait
 
         attacked = attacked | commands_delayed_past_the_wait(setup)
-    blocked = setup.state_blocked()
+    # The tick of each plant's broadcast the controllers take as its newest (-1: none new).
+    src = setup.state_heard()
+    ticks = np.arange(k_ticks, dtype=np.int64)
+    lag = np.where(src >= 0, ticks[:, None] - src, 0)
+    n_ring = int(lag.max(initial=0)) + 1
     blocked_for = setup.state_blocked_for()
-    any_blocked = bool(blocked.any()) or bool(blocked_for)
+    any_blocked = bool((src != ticks[:, None]).any()) or bool(blocked_for)
     quantise = setup.scenario.bus.quantise
     monitor = DeadlineMonitor.start(
         n, 0, pc.deadline_periods * setup.period_ns, pc.timeout_action, pc.substitute_value_mps2
@@ -543,7 +563,8 @@ def simulate(
             np.ascontiguousarray(setup.lengths[1 : n + 1]),
             float(mc.diverged_accel_mps2), float(mc.diverged_input_mps2),
             _act_args(plant, n), _radar_args(plant, n),
-            _heard_args(setup, core, blocked, x_seen, lx_seen, lf0_seen, lead_tick, any_blocked),
+            _heard_args(setup, core, src, n_ring, x_seen, lx_seen, lf0_seen, lead_tick,
+                        any_blocked),
             quant.STATE_Q, quant.COMMAND_Q, quant.APPLIED_Q, xs,
             u_cmd, u_app, hold, frozen, predicted, es, eos, fhat, uhat, u_d, eta_norm, gap_min,
             contact_ns, stream.arrays, setup.lengths, *stream.window_ns, not histories,
@@ -553,14 +574,15 @@ def simulate(
             div = _divergence(setup, int(t_ns[k_end - 1]), code, row, x, u_app[last],
                               gap_min[last], 1)  # fmt: skip
     else:
+        ring = _Broadcasts.start(n_ring, n)
         for k in range(k_ticks):
             x0 = lx_seen[k]
             if any_blocked or quantise:
-                heard = ~blocked[k] if any_blocked else slice(None)
-                x_seen[heard] = quant.state(x[heard]) if quantise else x[heard]
-                hold_seen[heard] = monitor.timed_out[heard]
-                seq_seen[heard] = monitor.last_seq[heard]
-                u_prev_seen[heard] = quant.applied(u_prev[heard]) if quantise else u_prev[heard]
+                heard = src[k] >= 0 if any_blocked else slice(None)
+                ring.put(k, quant.state(x) if quantise else x, monitor.timed_out,
+                         monitor.last_seq, quant.applied(u_prev) if quantise else u_prev)  # fmt: skip
+                ring.take(src[k] if any_blocked else k, heard, x_seen, hold_seen, seq_seen,
+                          u_prev_seen)  # fmt: skip
                 inp = (x_seen, hold_seen, seq_seen, u_prev_seen)
             else:  # the controllers hear exactly the plants: no copies in the common case
                 inp = (x, monitor.timed_out, monitor.last_seq, u_prev)
@@ -568,7 +590,7 @@ def simulate(
             x_heard[1:] = inp[0]
             age = None
             if any_blocked:
-                heard_tick[1:][heard] = k
+                heard_tick[1:][heard] = src[k][heard]
                 heard_tick[0] = lead_tick[k]
                 age = k - heard_tick
             sums = core.sums(x_heard, age)
@@ -656,24 +678,26 @@ def simulate(
     )
 
 
-def _heard_args(setup: RunSetup, core: ControllerTick, blocked: NDArray[np.bool_],
+def _heard_args(setup: RunSetup, core: ControllerTick, src: NDArray[np.int64], n_ring: int,
                 x_seen: NDArray[np.float64], lx_seen: NDArray[np.float64],
                 lf0_seen: NDArray[np.float64], lead_tick: NDArray[np.int64],
                 attacked: bool) -> tuple:  # fmt: skip
     """The kernel's ``heard``: whether the controllers hear other than the plants' states
-    (state links or the leader's broadcast attacked, or ``bus.quantise``), which plants'
-    frames each tick loses (K, n), the stale-measurement rule's numbers (heard_view's),
-    ``bus.quantise``, the leader's states and ``f_0`` as heard, the plants' first states as
-    heard, and the tick of the leader's broadcast each tick uses (:func:`leader_heard`)."""
+    (state links or the leader's broadcast attacked or delayed, or ``bus.quantise``), the
+    tick of each plant's broadcast each tick takes as its newest (K, n; -1: none new,
+    :meth:`nvsc.setup.RunSetup.state_heard`), the stale-measurement rule's numbers
+    (heard_view's), ``bus.quantise``, the leader's states and ``f_0`` as heard, the plants'
+    first states as heard, the tick of the leader's broadcast each tick uses
+    (:func:`leader_heard`), and how many ticks of broadcasts to keep (the largest lag + 1)."""
     cfg = core.cfg
     period_s = setup.period_ns * 1e-9
     horizon = max(1, round(cfg.neighbour_timeout_s / period_s))
     q = bool(setup.scenario.bus.quantise)
-    return (attacked or q, np.ascontiguousarray(blocked), bool(cfg.stale_rule),
+    return (attacked or q, np.ascontiguousarray(src, np.int64), bool(cfg.stale_rule),
             horizon, int(cfg.stale_state_periods), period_s,
             np.ascontiguousarray(core.alpha_rows), q, np.ascontiguousarray(lx_seen),
             np.ascontiguousarray(lf0_seen, np.float64), np.ascontiguousarray(x_seen),
-            np.ascontiguousarray(lead_tick, np.int64))  # fmt: skip
+            np.ascontiguousarray(lead_tick, np.int64), int(n_ring))  # fmt: skip
 
 
 def leader_heard(
@@ -731,6 +755,37 @@ def _radar_args(plant: PlantTick, n: int) -> tuple[Any, ...]:
 
 
 @dataclass
+class _Broadcasts:
+    """The plants' broadcasts of the last ticks as sent (state, hold, last sequence, applied
+    input), so that a late pair is used when it comes (the kernel's ring)."""
+
+    x: NDArray[np.float64]
+    hold: NDArray[np.bool_]
+    seq: NDArray[np.int64]
+    u: NDArray[np.float64]
+
+    @classmethod
+    def start(cls, ticks: int, n: int) -> _Broadcasts:
+        return cls(np.empty((ticks, n, 3)), np.zeros((ticks, n), np.bool_),
+                   np.empty((ticks, n), np.int64), np.empty((ticks, n)))  # fmt: skip
+
+    def put(self, k: int, x: NDArray[np.float64], hold: NDArray[np.bool_],
+            seq: NDArray[np.int64], u: NDArray[np.float64]) -> None:  # fmt: skip
+        """Tick ``k``'s broadcasts."""
+        s = k % len(self.x)
+        self.x[s], self.hold[s], self.seq[s], self.u[s] = x, hold, seq, u
+
+    def take(self, src: NDArray[np.int64] | int, heard: Any, x: NDArray[np.float64],
+             hold: NDArray[np.bool_], seq: NDArray[np.int64], u: NDArray[np.float64]) -> None:  # fmt: skip
+        """Write the broadcasts of ticks ``src`` (per plant) into the ``heard`` rows of the
+        controllers' view."""
+        s = np.asarray(src) % len(self.x)
+        cols = np.arange(self.x.shape[1])
+        x[heard], hold[heard] = self.x[s, cols][heard], self.hold[s, cols][heard]
+        seq[heard], u[heard] = self.seq[s, cols][heard], self.u[s, cols][heard]
+
+
+@dataclass
 class _OneReceiverLinks:
     """State links attacked towards one controller alone (``dos.links.N.receiver``): what
     that controller last heard of the attacked vehicle, and its own view of the platoon.
@@ -774,8 +829,9 @@ class _OneReceiverLinks:
     ) -> tuple[tuple[NDArray[Any], ...], Sums]:
         """The controller inputs ``inp`` and the sums of the broadcast view, with the rows of
         the controllers that miss a vehicle replaced."""
-        nbr_e, nbr_ebar, own_fresh = (np.array(a, copy=True)
-                                      for a in (sums.nbr_e, sums.nbr_ebar, sums.own_fresh))  # fmt: skip
+        nbr_e, nbr_ebar, own_fresh, own_age = (
+            np.array(a, copy=True) for a in (sums.nbr_e, sums.nbr_ebar, sums.own_fresh, sums.own_age)
+        )  # fmt: skip
         x_in, hold_in, seq_in, u_in = (np.array(a, copy=True) for a in inp)
         rows: dict[int, list[tuple[int, int]]] = {}
         for (r, v), act in self.blocked.items():
@@ -801,4 +857,5 @@ class _OneReceiverLinks:
             ne, neb = view_sums(view, self.delta, self.varrho)
             nbr_e[r - 1], nbr_ebar[r - 1] = ne[0], neb[0]
             own_fresh[r - 1] = view.own_fresh[0]
-        return (x_in, hold_in, seq_in, u_in), Sums(nbr_e, nbr_ebar, own_fresh, sums.x0)
+            own_age[r - 1] = view.own_age[0]
+        return (x_in, hold_in, seq_in, u_in), Sums(nbr_e, nbr_ebar, own_fresh, own_age, sums.x0)

@@ -43,6 +43,8 @@ class Sums:
         ``sum_j alpha_ij E_j`` and ``sum_j alpha_ij Ebar_j`` per controlled vehicle (n, 3).
     own_fresh
         Whether each controlled vehicle's own measurement is fresh (n,).
+    own_age
+        Periods since each controlled vehicle's own measurement was sampled (n,).
     x0
         The leader's state used (m, m/s, m/s^2) (3,).
     """
@@ -50,6 +52,7 @@ class Sums:
     nbr_e: NDArray[np.float64]
     nbr_ebar: NDArray[np.float64]
     own_fresh: NDArray[np.bool_]
+    own_age: NDArray[np.int64]
     x0: NDArray[np.float64]
 
 
@@ -87,6 +90,7 @@ class ControllerTick:
         self.period_s = period
         self.quantise = quantise
         self._ones = np.ones(len(own), np.bool_)
+        self._zeros = np.zeros(len(own), np.int64)
         self._e_all = np.zeros((setup.n + 1, 3))
 
     def initial_state(self, x_own: NDArray[np.float64]) -> NvscState:
@@ -100,10 +104,10 @@ class ControllerTick:
             # Every state of this tick: the stale rule changes nothing (bit for bit).
             self._e_all[1:] = x_heard[1:] - x_heard[0] - self.delta
             e, eb = neighbour_sums(self.alpha_rows, self._e_all, self.varrho, self._rows)
-            return Sums(e, eb, self._ones, x_heard[0])
+            return Sums(e, eb, self._ones, self._zeros, x_heard[0])
         view = heard_view(self.cfg, self.alpha_rows, self.own, x_heard, age, self.period_s)
         e, eb = view_sums(view, self.delta, self.varrho)
-        return Sums(e, eb, view.own_fresh, view.x[0])
+        return Sums(e, eb, view.own_fresh, view.own_age, view.x[0])
 
     def step(
         self,
@@ -124,7 +128,7 @@ class ControllerTick:
         out = self.ctrl.step(
             state,
             TickInputs(x_own, sums.x0, f0, sums.nbr_e, sums.nbr_ebar, hold, last_seq,
-                       u_applied, k, sums.own_fresh),
+                       u_applied, k, sums.own_fresh, sums.own_age),
         )  # fmt: skip
         return (quant.command(out.u) if self.quantise else out.u), out
 

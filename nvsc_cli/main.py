@@ -112,12 +112,12 @@ def refuse_nvsc_settings(what: str) -> None:
 def note_bus_only(sc: Any) -> None:
     """Say on stderr that a simulation leaves out the scenario's ``[[faults]]`` and
     ``[[kills]]`` (the bus proxy and the supervisor make them; the simulation models drops
-    and the commands a delay fault makes late), rather than ignore them without a word."""
+    and what delay faults make late), rather than ignore them without a word."""
     left = {"faults": [f for f in sc.faults if not f.simulated],
             "kills": sc.kills}  # fmt: skip
     parts = [f"[[{name}]] ({len(v)})" for name, v in left.items() if v]
     if left["faults"] and len(left["faults"]) < len(sc.faults):
-        parts[0] += " other than command delays"
+        parts[0] += " other than command delays and state delays without jitter"
     if parts:
         click.echo(f"nvsc: warning: {' and '.join(parts)} act in bus runs only (nvsc run); "
                    "this simulation leaves them out", err=True)  # fmt: skip

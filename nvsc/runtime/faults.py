@@ -27,9 +27,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from nvsc.errors import ConfigError
 from nvsc.seeding import STREAM_FAULTS, stream
 from nvsc.setup import FaultLink, RunSetup
 from transport import frames, ids, quant
+from transport.base import RawFrame
 from transport.e2e import crc8
 
 FLOOD_ID = ids.FLOOD_ID
@@ -214,4 +216,87 @@ def commands_delayed_past_the_wait(setup: RunSetup) -> NDArray[np.bool_]:
             ems = inj.process(cid, data, t, t)  # (any mode: it draws as the proxy does)
             if hit[0].cfg.simulated:
                 out[k, v - 1] = all(e.due_ns - t >= wait_ns for e in ems)
+    return out
+
+
+def state_pairs_used(setup: RunSetup, heard: NDArray[np.int64]) -> NDArray[np.int64]:
+    """:meth:`RunSetup.state_heard` with the state pairs that ``delay`` faults without jitter
+    hold (``[[faults]]``, ``link = "state"``): ``heard`` (the drops' ticks) with the columns
+    of the delayed vehicles replaced.
+
+    The proxy judges each frame by the time it gets it, taken as its tick (the plants send
+    at the tick), and applies the first fault of the link active then (as
+    :meth:`FaultInjector.active` does); faults the simulation does not model leave the frame
+    as it is. A pair held ``delay_s`` comes then (the frames' own latency taken as an
+    instant after the send), and a controller reads it at the first tick whose wait
+    (``t_k + bus.sensor_wait``) it falls in. The pairs of a vehicle, in the order they
+    come, go through the receivers' own checks (:class:`transport.receiver.StateReceiver`:
+    freshness, the E2E alive counter and state machine): a pair that comes after a newer
+    one is stale, one more than ``bus.max_delta_counter`` ticks old is too old to use, and
+    a fresh pair that comes after a delayed run of them may jump the alive counter past
+    ``MaxDeltaCounter`` and be refused, with what follows (a delay of 3 periods with the
+    default counter). Every controller hears a vehicle's broadcast alike, so one receiver
+    per vehicle says what they all use.
+
+    Raises
+    ------
+    ConfigError
+        A state delay on a vehicle whose state link is also attacked towards one controller
+        alone (``dos.links.N.receiver``), or in a run with MACs (``e2e.mac``: the
+        authenticators are not delayed with their pairs): the simulation models neither.
+    """
+    from transport.receiver import StateReceiver
+
+    out = heard.copy()
+    delays = [(i, f) for i, f in enumerate(setup.faults) if f.link == "state" and f.cfg.simulated]
+    apart = {v for v, _ in setup.v2v_links()}
+    for i, f in delays:
+        why = None
+        if f.vehicle in apart:
+            why = (f"together with vehicle {f.vehicle}'s state link attacked towards one "
+                   "controller (dos.links receiver)")  # fmt: skip
+        elif setup.scenario.e2e.mac:
+            why = "with e2e.mac (the authenticators come undelayed, before their pairs)"
+        if why is not None:
+            raise ConfigError(f"scenario {setup.scenario.scenario.name}", f"faults.{i}",
+                              f"nvsc simulate does not model a state delay {why}; nvsc run "
+                              "does")  # fmt: skip
+    period, k_all = setup.period_ns, setup.n_ticks
+    wait_ns = round(setup.scenario.bus.sensor_wait * period)
+    blocked = setup.state_blocked()
+    t = setup.tick_ns
+    for v in sorted({f.vehicle for _, f in delays}):
+        delay = np.zeros(k_all, np.int64)
+        taken = np.zeros(k_all, np.bool_)  # ticks whose frames a fault acts on
+        for f in setup.faults:
+            if f.vehicle != v or f.link != "state":
+                continue
+            act = f.schedule.active(t) & ~taken
+            taken |= act
+            if f.cfg.simulated:
+                delay[act] = round(f.cfg.delay_s * 1e9)
+        sent = np.nonzero(~blocked[:, v - 1])[0]
+        come = t[sent] + delay[sent]
+        read = (come - wait_ns) // period + 1  # the tick whose wait each pair falls in
+        order = np.lexsort((sent, come))
+        rx = StateReceiver((v,), setup.max_delta, setup.e2e_sm, max_age_ns=period,
+                           max_late=setup.max_delta)  # fmt: skip
+        col = np.full(k_all, -1, np.int64)
+        at = 0
+        for k in range(k_all):
+            while at < len(order) and read[order[at]] <= k:
+                j = int(sent[order[at]])
+                c = int(come[order[at]])
+                at += 1
+                (sid, sd), (tid, td) = frames.encode_pair(
+                    frames.VehicleState(v, 0.0, 0.0, 0.0, tag=j % 4),
+                    frames.PlantStatus(v, False, 0, 0.0, tick=j % 65536, alive=j % 16),
+                )  # fmt: skip
+                for raw in (RawFrame(sid, sd, c), RawFrame(tid, td, c)):
+                    h = rx.on_frame(raw, k)
+                    if h is not None and h.source == v:
+                        col[k] = h.tick
+            rx.take_rollbacks()
+            rx.end_period()
+        out[:, v - 1] = col
     return out

@@ -1149,14 +1149,12 @@ def _disjoint(windows: list[tuple[int, int]]) -> tuple[list[int], list[int]]:
 
 def max_delta_of(s: RunSetup) -> int:
     """E2E MaxDeltaCounter of the run's receivers."""
-    return s.scenario.bus.max_delta_counter or min(s.scenario.plant.deadline_periods, 14)
+    return s.max_delta
 
 
 def sm_config(s: RunSetup) -> SmConfig:
     """The E2E state machine thresholds of the run (``[e2e]``)."""
-    e = s.scenario.e2e
-    return SmConfig(e.window_size, e.min_ok_init, e.max_error_init, e.min_ok_valid,
-                    e.max_error_valid, e.min_ok_invalid, e.max_error_invalid)  # fmt: skip
+    return s.e2e_sm
 
 
 def _vehicles(s: RunSetup) -> range:

@@ -104,3 +104,43 @@ def test_the_compiled_prediction_equals_numpys_bit_for_bit(x, age, period, horiz
     assert np.array_equal(got, want, equal_nan=True)
     num = ~np.isnan(want)
     assert np.array_equal(np.signbit(got[num]), np.signbit(want[num]))
+
+
+def test_a_late_own_sample_starts_the_prediction_again_from_it() -> None:
+    """A stale own state is predicted from the newest sample the controller has: a sample
+    that comes late (newer than the one the prediction ran from) replaces the chain, one
+    period's prediction from it; without one (a drop) the chain goes on from itself."""
+    import copy
+
+    from controllers.nvsc import NvscController, TickInputs, design
+
+    cfg = NvscConfig(neurons=4, centres_range=((0.0, 100.0), (0.0, 40.0), (-5.0, 5.0)))
+    d = design(cfg, np.array([0.3]), 0.1, np.array([1.0]), np.array([[-11.0, 0.0, 0.0]]))
+    ctrl = NvscController(d, 0.01)
+    x0 = np.array([0.0, 20.0, 0.0])
+    st = ctrl.initial_state(np.array([[-11.0, 20.0, 0.0]]))
+
+    def step(state, k, x, age):
+        fresh = np.array([age == 0])
+        ctrl.step(state, TickInputs(np.array([x]), x0 + np.array([20.0 * 0.01 * k, 0, 0]), 0.0,
+                                    np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, bool),
+                                    np.full(1, k - 1), np.zeros(1), k, fresh,
+                                    np.array([age], np.int64)))  # fmt: skip
+
+    xs = [np.array([-11.0 + 20.0 * 0.01 * k, 20.0, 0.0]) for k in range(7)]
+    for k in range(5):
+        step(st, k, xs[k], 0)
+    assert st.anchor[0] == 4
+    step(st, 5, xs[4], 1)  # tick 5's sample does not come: tick 4's, one period old
+    assert st.anchor[0] == 4  # nothing newer: the chain went on from itself
+    chain5 = st.x_meas[0].copy()
+    late, dropped = st, copy.deepcopy(st)
+    sample = chain5 + np.array(
+        [1.0, 0.0, 0.0]
+    )  # tick 5's sample comes at tick 6, 1 m ahead of the chain
+    step(late, 6, sample, 1)
+    step(dropped, 6, xs[4], 2)
+    assert late.anchor[0] == 5 and dropped.anchor[0] == 4
+    # A position offset is carried unchanged by the kinematics: the chains differ by it.
+    assert abs((late.x_meas[0, 0] - dropped.x_meas[0, 0]) - 1.0) < 1e-9
+    np.testing.assert_allclose(late.x_meas[0, 1:], dropped.x_meas[0, 1:], atol=1e-9)

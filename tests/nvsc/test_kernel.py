@@ -138,6 +138,27 @@ CASES = [(name, ()) for name in SCENARIOS] + [
         "paper-dos",
         (*SHORT, 'dos.links=[{vehicle=0, link="state", schedule="windows", windows=[[0,1.5]]}]'),
     ),
+    # state pairs a delay fault makes late: used one and three ticks late (the latter with
+    # the counter's refusals after its window), quantised, and with a drop on the same link
+    (
+        "paper-dos",
+        (
+            *SHORT,
+            "bus.quantise=true",
+            'faults=[{vehicle=2, link="state", mode="delay", delay_s=0.0135, '
+            'schedule="windows", windows=[[1,3]]}, {vehicle=4, link="state", mode="delay", '
+            'delay_s=0.032, schedule="windows", windows=[[2,2.5],[5,6]]}]',
+        ),
+    ),
+    (
+        "paper-dos",
+        (
+            *SHORT,
+            'dos.links=[{vehicle=3, link="state", schedule="windows", windows=[[2,2.2]]}]',
+            'faults=[{vehicle=3, link="state", mode="delay", delay_s=0.02, '
+            'schedule="windows", windows=[[1,4]]}]',
+        ),
+    ),
 ]
 ARRAYS = ("t_ns", "x0", "f0", "x", "u_cmd", "u_applied", "hold", "dropped", "frozen", "e", "eo",
           "fhat", "uhat", "u_d", "eta_norm", "f_true", "predicted", "gap_min", "contact_ns")  # fmt: skip

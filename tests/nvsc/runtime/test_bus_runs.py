@@ -178,32 +178,54 @@ def test_slow_bus_run_with_a_delay_fault_equals_the_simulation_of_it(tmp_path: P
     assert np.abs(plain.u_applied[:k] - ref.u_applied[:k]).max() > 1e-3  # the fault mattered
 
 
-def test_slow_bus_run_with_a_leader_jam_equals_the_simulation_of_it(tmp_path: Path) -> None:
+def test_slow_bus_run_with_a_leader_jam_and_state_delays_equals_the_simulation_of_them(
+    tmp_path: Path,
+) -> None:
     """A jam of the leader's broadcast (``dos.links`` of vehicle 0): the proxy drops the
     leader's state and reference frames, every controller goes on with the last it heard,
     dead-reckoned by the stale-measurement rule, as ``nvsc simulate`` models it
-    (:func:`nvsc.sim.leader_heard`). A slow bus run equals the quantised simulation."""
+    (:func:`nvsc.sim.leader_heard`). In the same run two ``delay`` faults hold vehicle 2's
+    and vehicle 4's state pairs for 13.5 ms and 32 ms: the controllers use them one and
+    three ticks late, when they come, as the simulation models it
+    (:meth:`RunSetup.state_heard`). A slow bus run equals the quantised simulation."""
     from nvsc.sim import leader_heard
 
-    sets = (*ACCELERATING,
+    delays = ('faults=[{vehicle=2, link="state", mode="delay", delay_s=0.0135, '
+              'schedule="windows", windows=[[0.3,0.5]]}, {vehicle=4, link="state", '
+              'mode="delay", delay_s=0.032, schedule="windows", windows=[[0.1,0.3]]}]')  # fmt: skip
+    sets = (*ACCELERATING, delays,
             'dos.links=[{vehicle=0, link="state", schedule="windows", windows=[[0.2,0.4]]}]')  # fmt: skip
     setup = build_setup(load_scenario("paper-nodos", (*sets, "bus.quantise=true"), env={}))
     blocked = setup.leader_blocked()
     assert blocked.sum() == 20 and not setup.state_blocked().any()
     lx = setup.leader.x[:: setup.n_sub][: setup.n_ticks]
     _, _, lead_tick = leader_heard(lx, setup.leader.f0[:: setup.n_sub], blocked)
+    # The tick of each plant's newest pair at each tick: one and three ticks late inside
+    # the faults' windows.
+    used = np.maximum.accumulate(setup.state_heard(), axis=0)
+    ticks = np.arange(setup.n_ticks)
+    lag = ticks[:, None] - used
+    assert set(lag[31:50, 1]) == {1} and set(lag[13:30, 3]) == {3}
+    assert not lag[:, [0, 2, 4]].any()
     out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 0.1, tmp_path)
     assert out.merged is not None
     # LeaderState and LeaderRef of each of the 20 ticks, and nothing else.
     assert out.merged.bus["links"]["leader"]["dropped"] == 40
     assert out.merged.bus["frames_dropped"] == 40
     # Up to the first frame that came late for another reason, every controller used the
-    # leader's broadcast of the tick the simulation uses, and its plants' of this tick.
+    # leader's broadcast of the tick the simulation uses, and each plant's of the tick the
+    # simulation uses.
     k = _first_heard_otherwise(out, _first_miss(out, stale_ok=True),
-                               lambda r, src, kk: int(lead_tick[kk]) if src == 0 else kk)  # fmt: skip
+                               lambda r, src, kk: int(lead_tick[kk] if src == 0
+                                                      else used[kk, src - 1]))  # fmt: skip
     assert k >= 50, f"a late frame at tick {k} even at speed 0.1"
-    ref, plain = _equals_the_quantised_simulation(out, setup, k, sets[:-1])
-    assert np.abs(plain.u_applied[:k] - ref.u_applied[:k]).max() > 1e-3  # the jam mattered
+    ref, plain = _equals_the_quantised_simulation(out, setup, k, sets[:-2])
+    assert np.abs(plain.u_applied[:k] - ref.u_applied[:k]).max() > 1e-3  # the attacks mattered
+    # Each delay mattered: the simulation without it differs.
+    for one in (sets[:-2] + sets[-1:], sets[:-1]):
+        alone = simulate(build_setup(load_scenario("paper-nodos", (*one, "bus.quantise=true"),
+                                                   env={})))  # fmt: skip
+        assert np.abs(alone.u_applied[:k] - ref.u_applied[:k]).max() > 1e-3
 
 
 #: A short run whose leader accelerates from the start (so that dead reckoning is not exact).

@@ -1,0 +1,127 @@
+"""What ``nvsc simulate`` models of state pairs a ``delay`` fault makes late
+(:meth:`nvsc.setup.RunSetup.state_heard`, :func:`nvsc.runtime.faults.state_pairs_used`);
+the bus run that agrees with it is in tests/nvsc/runtime/test_bus_runs.py."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nvsc.errors import ConfigError
+from nvsc.metrics import result_metrics
+from nvsc.setup import build_setup
+from nvsc.sim import simulate
+from scenarios import load_scenario
+
+SHORT = ("scenario.duration_s=6", "metrics.window_s=[3,6]")
+
+
+def _delay(delay_s: float, windows: str = "[[1,3]]", vehicle: int = 2, extra: str = "") -> str:
+    return (f'faults=[{{vehicle={vehicle}, link="state", mode="delay", delay_s={delay_s}, '
+            f'schedule="windows", windows={windows}{extra}}}]')  # fmt: skip
+
+
+def _setup(*sets: str, name: str = "paper-dos"):
+    return build_setup(load_scenario(name, (*SHORT, *sets), env={}))
+
+
+def _lag(setup) -> np.ndarray:
+    """How many ticks old each controller tick's newest pair of each vehicle is."""
+    used = np.maximum.accumulate(setup.state_heard(), axis=0)
+    return np.arange(setup.n_ticks)[:, None] - used
+
+
+def test_a_pair_that_comes_after_the_wait_is_used_at_the_next_tick() -> None:
+    # 13.5 ms: after the controller's wait (7 ms of the 10 ms period), before the next one's.
+    s = _setup(_delay(0.0135))
+    heard, lag = s.state_heard(), _lag(s)
+    assert heard[100, 1] == -1  # the window's first pair is not there at its tick
+    assert set(lag[101:300, 1]) == {1} and lag[300, 1] == 0  # the fresh pair after it
+    assert not np.delete(lag, 1, axis=1).any()  # the other vehicles' pairs come in time
+    assert (heard[301:, 1] == np.arange(301, s.n_ticks)).all()
+
+
+def test_a_delay_within_the_wait_changes_nothing() -> None:
+    plain = simulate(_setup("bus.quantise=true"))
+    late = simulate(_setup("bus.quantise=true", _delay(0.005)))
+    assert not _lag(_setup(_delay(0.005))).any()
+    assert np.array_equal(plain.x, late.x) and np.array_equal(plain.u_cmd, late.u_cmd)
+
+
+def test_a_pair_too_old_to_use_is_as_if_dropped() -> None:
+    # 45 ms: 4 ticks late, past the receivers' max_late (3): never used, as a jam of the link.
+    late = _setup(_delay(0.045), name="paper-nodos")
+    jam = _setup(
+        'dos.links=[{vehicle=2, link="state", schedule="windows", windows=[[1,3]]}]',
+        name="paper-nodos",
+    )
+    assert np.array_equal(late.state_heard(), jam.state_heard())
+    a, b = simulate(late), simulate(jam)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.u_cmd, b.u_cmd)
+
+
+def test_a_fresh_pair_behind_a_delayed_run_can_jump_the_alive_counter() -> None:
+    """32 ms: three ticks late. At the window's end the fresh pair comes before the
+    delayed one of three ticks before it, four ahead of the last used on the alive counter,
+    past MaxDeltaCounter (3): the receivers refuse it and re-synchronise, the delayed ones
+    that follow are out of sequence too, and the state machine goes invalid for a while."""
+    s = _setup(_delay(0.032))
+    heard, lag = s.state_heard(), _lag(s)
+    assert set(lag[103:300, 1]) == {3}
+    after = heard[300:320, 1]
+    assert (after == -1).sum() >= 4  # ticks with nothing used after the window
+    assert lag[330:, 1].max() == 0  # and then in sequence again
+    # With a counter that allows the jump, the fresh pair is used at once.
+    wide = _setup(_delay(0.032), "bus.max_delta_counter=4")
+    assert _lag(wide)[300, 1] == 0
+
+
+def test_the_first_fault_active_on_the_link_acts() -> None:
+    # a corruption (a bus-only fault) first in the list: the delay never acts in its window
+    corrupt = '{vehicle=2, link="state", mode="corrupt", schedule="windows", windows=[[1,2]]}'
+    delay = '{vehicle=2, link="state", mode="delay", delay_s=0.0135, schedule="windows", windows=[[1,3]]}'
+    s = _setup(f"faults=[{corrupt}, {delay}]")
+    lag = _lag(s)
+    assert not lag[:200, 1].any() and set(lag[201:300, 1]) == {1}
+
+
+def test_what_it_does_not_model_is_refused_naming_the_fault(tmp_path: Path) -> None:
+    key = tmp_path / "key"
+    key.write_bytes(os.urandom(32))
+    key.chmod(0o600)
+    for sets, needle in (
+        ((_delay(0.02), "e2e.mac=true", f'e2e.mac_key_file="{key}"'), "with e2e.mac"),
+        ((_delay(0.02), 'dos.links=[{vehicle=2, link="state", receiver=3}]'),
+         "towards one controller"),
+    ):  # fmt: skip
+        with pytest.raises(ConfigError, match=rf"faults\.0: nvsc simulate does not model a "
+                           rf"state delay .*{needle}.*; nvsc run does"):  # fmt: skip
+            _setup(*sets).state_heard()
+
+
+def test_a_jittered_state_delay_is_left_to_the_bus() -> None:
+    s = _setup(_delay(0.02, extra=", jitter_s=0.001"))
+    assert not s.faults[0].cfg.simulated
+    assert not _lag(s).any()
+
+
+def test_a_long_delay_of_one_to_three_periods_keeps_every_gap_a_pair_too_old_does_not() -> None:
+    """30 s of vehicle 3's pairs held 13.5-33.5 ms (one to three periods late): its
+    controller predicts its state from the newest sample it has, and every gap is kept.
+    Held 45 ms the pairs are too old to use: 30 s without its own state, as a jam of the
+    link, and vehicle 3 collides."""
+    win = "[[5,35]]"
+    for d, lag in ((0.0135, 1), (0.0335, 3)):
+        setup = build_setup(load_scenario("paper-dos", [_delay(d, win, vehicle=3)], env={}))
+        assert set(_lag(setup)[600:3400, 2]) == {lag}
+        r = simulate(setup)
+        assert r.diverged is None and (r.gap_min > 6.0).all()
+        assert r.predicted[600:3400, 2].all()  # predicted throughout, from late samples
+        m = result_metrics(r)  # over [20, 40] s: measured 0.505 m and 0.655 m on vehicle 3
+        assert max(m["max_abs_spacing_error_m"].values()) < 1.0, m
+    setup = build_setup(load_scenario("paper-dos", [_delay(0.045, win, vehicle=3)], env={}))
+    r = simulate(setup)
+    assert r.diverged is not None and r.gap_min.min() < 0
