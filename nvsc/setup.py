@@ -184,8 +184,8 @@ class RunSetup:
         """The tick of each follower's state broadcast that the controllers take as its
         newest at each tick, ``(n_ticks, N)``; -1 where nothing newer comes: what ``nvsc
         simulate`` models of a bus's state links. A pair dropped by an attack on the link
-        (``dos.links``) never comes; one held by a ``delay`` fault without jitter
-        (``[[faults]]``, ``link = "state"``) comes late, and the receivers' own checks say
+        (``dos.links``) never comes; one held by a ``delay`` fault (``[[faults]]``,
+        ``link = "state"``) comes late, and the receivers' own checks say
         whether and when it is used (:func:`nvsc.runtime.faults.state_pairs_used`)."""
         blocked = self.state_blocked()
         ticks = np.arange(self.n_ticks, dtype=np.int64)

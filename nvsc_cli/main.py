@@ -117,7 +117,7 @@ def note_bus_only(sc: Any) -> None:
             "kills": sc.kills}  # fmt: skip
     parts = [f"[[{name}]] ({len(v)})" for name, v in left.items() if v]
     if left["faults"] and len(left["faults"]) < len(sc.faults):
-        parts[0] += " other than command delays and state delays without jitter"
+        parts[0] += " other than delays"
     if parts:
         click.echo(f"nvsc: warning: {' and '.join(parts)} act in bus runs only (nvsc run); "
                    "this simulation leaves them out", err=True)  # fmt: skip

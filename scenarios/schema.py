@@ -340,8 +340,8 @@ class FaultCfg(DosLinkCfg):
     """``[[faults]]``: a fault or attack other than dropping, applied by the bus proxy to one
     vehicle's command frames, or to its state and status frames (``link = "state"``), inside
     the windows of its schedule (bus runs; the simulation models of them the commands a
-    ``delay`` puts past the plant's wait, as lost, and the state pairs a ``delay`` without
-    jitter makes late)."""
+    ``delay`` puts past the plant's wait, as lost, and the state pairs a ``delay`` makes
+    late)."""
 
     # (A follower's frames only: the leader's broadcast can be jammed, in dos.links, not
     # faulted.)
@@ -370,11 +370,10 @@ class FaultCfg(DosLinkCfg):
 
     @property
     def simulated(self) -> bool:
-        """Whether ``nvsc simulate`` models it: a command delay (the commands it puts past
-        the plant's wait are lost), or a state delay without jitter (the controllers use the
-        pairs it holds when they come, :func:`nvsc.runtime.faults.state_ticks_heard`); the
-        rest act on a bus only."""
-        return self.mode == "delay" and (self.link == "command" or self.jitter_s == 0)
+        """Whether ``nvsc simulate`` models it: a delay (the commands it puts past the
+        plant's wait are lost; the controllers use the state pairs it holds when they come,
+        :func:`nvsc.runtime.faults.state_pairs_used`); the rest act on a bus only."""
+        return self.mode == "delay"
 
 
 KILL_ROLES = ("leader", "plant", "controller", "proxy", "logger")

@@ -220,23 +220,25 @@ def commands_delayed_past_the_wait(setup: RunSetup) -> NDArray[np.bool_]:
 
 
 def state_pairs_used(setup: RunSetup, heard: NDArray[np.int64]) -> NDArray[np.int64]:
-    """:meth:`RunSetup.state_heard` with the state pairs that ``delay`` faults without jitter
-    hold (``[[faults]]``, ``link = "state"``): ``heard`` (the drops' ticks) with the columns
-    of the delayed vehicles replaced.
+    """:meth:`RunSetup.state_heard` with the state pairs that ``delay`` faults hold
+    (``[[faults]]``, ``link = "state"``): ``heard`` (the drops' ticks) with the columns of
+    the delayed vehicles replaced.
 
-    The proxy judges each frame by the time it gets it, taken as its tick (the plants send
-    at the tick), and applies the first fault of the link active then (as
-    :meth:`FaultInjector.active` does); faults the simulation does not model leave the frame
-    as it is. A pair held ``delay_s`` comes then (the frames' own latency taken as an
-    instant after the send), and a controller reads it at the first tick whose wait
-    (``t_k + bus.sensor_wait``) it falls in. The pairs of a vehicle, in the order they
+    The proxy's own fault logic decides (a :class:`FaultInjector`, its jitter drawn from
+    the fault's stream as on the bus), fed each frame of the vehicle's broadcast that the
+    DoS schedule lets through, in the order the plant sends them (its state, then its
+    status), each taken as received at its tick (the plants send at the tick); the first
+    fault of the link active then acts, and faults the simulation does not model leave the
+    frame as it is. A frame comes when the fault releases it (the frames' own latency taken
+    as an instant after the send), and a controller reads it at the first tick whose wait
+    (``t_k + bus.sensor_wait``) it falls in. The frames of a vehicle, in the order they
     come, go through the receivers' own checks (:class:`transport.receiver.StateReceiver`:
-    freshness, the E2E alive counter and state machine): a pair that comes after a newer
-    one is stale, one more than ``bus.max_delta_counter`` ticks old is too old to use, and
-    a fresh pair that comes after a delayed run of them may jump the alive counter past
-    ``MaxDeltaCounter`` and be refused, with what follows (a delay of 3 periods with the
-    default counter). Every controller hears a vehicle's broadcast alike, so one receiver
-    per vehicle says what they all use.
+    pairing, freshness, the E2E alive counter and state machine): a pair that comes after a
+    newer one is stale, one more than ``bus.max_delta_counter`` ticks old is too old to
+    use, and a fresh pair that comes after a delayed run of them may jump the alive counter
+    past ``MaxDeltaCounter`` and be refused, with what follows (a delay of 3 periods with
+    the default counter). Every controller hears a vehicle's broadcast alike, so one
+    receiver per vehicle says what they all use.
 
     Raises
     ------
@@ -264,38 +266,36 @@ def state_pairs_used(setup: RunSetup, heard: NDArray[np.int64]) -> NDArray[np.in
     period, k_all = setup.period_ns, setup.n_ticks
     wait_ns = round(setup.scenario.bus.sensor_wait * period)
     blocked = setup.state_blocked()
-    t = setup.tick_ns
+    inj = FaultInjector(setup)
     for v in sorted({f.vehicle for _, f in delays}):
-        delay = np.zeros(k_all, np.int64)
-        taken = np.zeros(k_all, np.bool_)  # ticks whose frames a fault acts on
-        for f in setup.faults:
-            if f.vehicle != v or f.link != "state":
+        come: list[tuple[int, int, RawFrame]] = []  # (when it comes, order sent, frame)
+        for j, t in enumerate(setup.tick_ns.tolist()):
+            if blocked[j, v - 1]:
                 continue
-            act = f.schedule.active(t) & ~taken
-            taken |= act
-            if f.cfg.simulated:
-                delay[act] = round(f.cfg.delay_s * 1e9)
-        sent = np.nonzero(~blocked[:, v - 1])[0]
-        come = t[sent] + delay[sent]
-        read = (come - wait_ns) // period + 1  # the tick whose wait each pair falls in
-        order = np.lexsort((sent, come))
+            pair = frames.encode_pair(
+                frames.VehicleState(v, 0.0, 0.0, 0.0, tag=j % 4),
+                frames.PlantStatus(v, False, 0, 0.0, tick=j % 65536, alive=j % 16),
+            )  # fmt: skip
+            hit = inj.active(v, t, "state")
+            for cid, data in pair:
+                due = t
+                if hit is not None and hit[0].cfg.simulated:
+                    due = max(e.due_ns for e in inj.process(cid, data, t, t))
+                come.append((due, len(come), RawFrame(cid, data, due)))
+        come.sort()
         rx = StateReceiver((v,), setup.max_delta, setup.e2e_sm, max_age_ns=period,
                            max_late=setup.max_delta)  # fmt: skip
         col = np.full(k_all, -1, np.int64)
         at = 0
         for k in range(k_all):
-            while at < len(order) and read[order[at]] <= k:
-                j = int(sent[order[at]])
-                c = int(come[order[at]])
+            # The frames that come by the end of this tick's wait (one exactly at its end: the
+            # next tick's).
+            end = k * period + wait_ns
+            while at < len(come) and come[at][0] < end:
+                h = rx.on_frame(come[at][2], k)
                 at += 1
-                (sid, sd), (tid, td) = frames.encode_pair(
-                    frames.VehicleState(v, 0.0, 0.0, 0.0, tag=j % 4),
-                    frames.PlantStatus(v, False, 0, 0.0, tick=j % 65536, alive=j % 16),
-                )  # fmt: skip
-                for raw in (RawFrame(sid, sd, c), RawFrame(tid, td, c)):
-                    h = rx.on_frame(raw, k)
-                    if h is not None and h.source == v:
-                        col[k] = h.tick
+                if h is not None and h.source == v:
+                    col[k] = h.tick
             rx.take_rollbacks()
             rx.end_period()
         out[:, v - 1] = col

@@ -12,6 +12,7 @@ import pytest
 
 from nvsc.errors import ConfigError
 from nvsc.metrics import result_metrics
+from nvsc.seeding import STREAM_FAULTS, stream
 from nvsc.setup import build_setup
 from nvsc.sim import simulate
 from scenarios import load_scenario
@@ -102,10 +103,28 @@ def test_what_it_does_not_model_is_refused_naming_the_fault(tmp_path: Path) -> N
             _setup(*sets).state_heard()
 
 
-def test_a_jittered_state_delay_is_left_to_the_bus() -> None:
-    s = _setup(_delay(0.02, extra=", jitter_s=0.001"))
-    assert not s.faults[0].cfg.simulated
-    assert not _lag(s).any()
+def test_a_jittered_delay_draws_as_the_proxy_does_and_pairs_as_the_receivers_do() -> None:
+    """5 ms plus up to 5 ms: each frame of a pair drawn apart from the fault's own stream
+    (state, then status, each tick), the pair complete when its second frame comes, read at
+    the tick whose wait (7 ms) that falls in; a pair that comes with a newer one is stale.
+    An independent transcription of that against the model."""
+    s = _setup(_delay(0.005, extra=", jitter_s=0.005"), name="paper-nodos")
+    assert s.faults[0].cfg.simulated
+    rng = stream(s.scenario.scenario.seed, STREAM_FAULTS, 0)
+    p, wait = s.period_ns, round(s.scenario.bus.sensor_wait * s.period_ns)
+    read = np.arange(s.n_ticks)
+    for j in range(100, 300):  # the window [1, 3) s
+        due = max(j * p + round((0.005 + rng.uniform(0.0, 0.005)) * 1e9) for _ in range(2))
+        read[j] = (due - wait) // p + 1
+    want = np.full(s.n_ticks, -1)
+    newest = -1
+    for k in range(s.n_ticks):
+        got = [j for j in range(max(0, k - 3), k + 1) if read[j] == k]
+        if got and max(got) > newest:
+            newest = want[k] = max(got)
+    np.testing.assert_array_equal(s.state_heard()[:, 1], want)
+    lag = _lag(s)[100:300, 1]
+    assert set(lag) == {0, 1}  # some pairs in time, some a period late
 
 
 def test_a_long_delay_of_one_to_three_periods_keeps_every_gap_a_pair_too_old_does_not() -> None:

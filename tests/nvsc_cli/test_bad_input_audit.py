@@ -288,19 +288,17 @@ def test_every_resolved_builtin_loads_back() -> None:
 
 
 def test_a_simulation_says_it_leaves_out_faults_and_kills() -> None:
-    """A command delay and a state delay without jitter it models (commands past the
-    plant's wait are lost, late state pairs used when they come); the rest of
-    ``[[faults]]`` and ``[[kills]]`` it names as left out."""
+    """Delays it models (commands past the plant's wait are lost, late state pairs used
+    when they come); the rest of ``[[faults]]`` and ``[[kills]]`` it names as left out."""
     delay = '{vehicle=1, mode="delay", schedule="windows", windows=[[0.2,0.8]]}'
-    state = '{vehicle=2, link="state", mode="delay", delay_s=0.015, schedule="windows", windows=[[0.2,0.8]]}'
-    jitter = '{vehicle=2, link="state", mode="delay", jitter_s=0.01, schedule="windows", windows=[[0.2,0.8]]}'
+    state = ('{vehicle=2, link="state", mode="delay", delay_s=0.015, jitter_s=0.01, '
+             'schedule="windows", windows=[[0.2,0.8]]}')  # fmt: skip
     corrupt = '{vehicle=1, mode="corrupt", schedule="windows", windows=[[0.2,0.8]]}'
     kill = 'kills=[{node="controller-1", at_s=0.5}]'
-    left = "[[faults]] (1) other than command delays and state delays without jitter"
     for faults, want in (
         (f"[{corrupt}]", "[[faults]] (1) and [[kills]] (1) act in bus runs only"),
-        (f"[{delay}, {corrupt}]", f"{left} and [[kills]] (1) act in bus runs only"),
-        (f"[{delay}, {state}, {jitter}]", f"{left} and [[kills]] (1) act in bus runs only"),
+        (f"[{delay}, {state}, {corrupt}]",
+         "[[faults]] (1) other than delays and [[kills]] (1) act in bus runs only"),
         (f"[{delay}, {state}]", "[[kills]] (1) act in bus runs only"),
     ):  # fmt: skip
         r = CliRunner().invoke(cli, ["simulate", "paper-dos", *SHORT, "--json", "--set",

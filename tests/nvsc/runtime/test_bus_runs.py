@@ -185,27 +185,43 @@ def test_slow_bus_run_with_a_leader_jam_and_state_delays_equals_the_simulation_o
     leader's state and reference frames, every controller goes on with the last it heard,
     dead-reckoned by the stale-measurement rule, as ``nvsc simulate`` models it
     (:func:`nvsc.sim.leader_heard`). In the same run two ``delay`` faults hold vehicle 2's
-    and vehicle 4's state pairs for 13.5 ms and 32 ms: the controllers use them one and
-    three ticks late, when they come, as the simulation models it
-    (:meth:`RunSetup.state_heard`). A slow bus run equals the quantised simulation."""
+    state pairs 13.5 ms plus a jitter of up to 6 ms (each frame one or two periods late)
+    and vehicle 4's 32 ms (three periods: the fresh pair after the window jumps the alive
+    counter and is refused), as the simulation models it (:meth:`RunSetup.state_heard`).
+    A slow bus run equals the quantised simulation."""
+    from nvsc.runtime.faults import FaultInjector
     from nvsc.sim import leader_heard
 
-    delays = ('faults=[{vehicle=2, link="state", mode="delay", delay_s=0.0135, '
+    delays = ('faults=[{vehicle=2, link="state", mode="delay", delay_s=0.0135, jitter_s=0.006, '
               'schedule="windows", windows=[[0.3,0.5]]}, {vehicle=4, link="state", '
               'mode="delay", delay_s=0.032, schedule="windows", windows=[[0.1,0.3]]}]')  # fmt: skip
-    sets = (*ACCELERATING, delays,
+    # (a seed whose jitter draws put every frame of vehicle 2 0.36 ms of run time or more
+    # from the end of a wait: 3.6 ms of wall time at this speed, far beyond the bus's own
+    # latency)
+    sets = (*ACCELERATING, delays, "scenario.seed=34",
             'dos.links=[{vehicle=0, link="state", schedule="windows", windows=[[0.2,0.4]]}]')  # fmt: skip
     setup = build_setup(load_scenario("paper-nodos", (*sets, "bus.quantise=true"), env={}))
     blocked = setup.leader_blocked()
     assert blocked.sum() == 20 and not setup.state_blocked().any()
     lx = setup.leader.x[:: setup.n_sub][: setup.n_ticks]
     _, _, lead_tick = leader_heard(lx, setup.leader.f0[:: setup.n_sub], blocked)
-    # The tick of each plant's newest pair at each tick: one and three ticks late inside
-    # the faults' windows.
+    inj, p = FaultInjector(setup), setup.period_ns
+    wait = round(setup.scenario.bus.sensor_wait * p)
+    margin = p
+    for j, t in enumerate(setup.tick_ns.tolist()):
+        if inj.active(2, t, "state") is not None:
+            for cid, data in frames.encode_pair(
+                frames.VehicleState(2, 0.0, 0.0, 0.0, tag=j % 4),
+                frames.PlantStatus(2, False, 0, 0.0, tick=j, alive=j % 16),
+            ):  # fmt: skip
+                rel = (max(e.due_ns for e in inj.process(cid, data, t, t)) - wait) % p
+                margin = min(margin, rel, p - rel)
+    assert margin > 300_000
+    # The tick of each plant's newest pair at each tick.
     used = np.maximum.accumulate(setup.state_heard(), axis=0)
-    ticks = np.arange(setup.n_ticks)
-    lag = ticks[:, None] - used
-    assert set(lag[31:50, 1]) == {1} and set(lag[13:30, 3]) == {3}
+    lag = np.arange(setup.n_ticks)[:, None] - used
+    assert set(lag[31:50, 1]) == {1, 2} and set(lag[13:30, 3]) == {3}
+    assert (used[30:35, 3] == 26).all()  # the fresh pairs after the window refused a while
     assert not lag[:, [0, 2, 4]].any()
     out = _run("paper-nodos", sets, BusSpec.local("can", "virtual"), 0.1, tmp_path)
     assert out.merged is not None
@@ -219,10 +235,10 @@ def test_slow_bus_run_with_a_leader_jam_and_state_delays_equals_the_simulation_o
                                lambda r, src, kk: int(lead_tick[kk] if src == 0
                                                       else used[kk, src - 1]))  # fmt: skip
     assert k >= 50, f"a late frame at tick {k} even at speed 0.1"
-    ref, plain = _equals_the_quantised_simulation(out, setup, k, sets[:-2])
+    ref, plain = _equals_the_quantised_simulation(out, setup, k, (*sets[:-3], sets[-2]))
     assert np.abs(plain.u_applied[:k] - ref.u_applied[:k]).max() > 1e-3  # the attacks mattered
-    # Each delay mattered: the simulation without it differs.
-    for one in (sets[:-2] + sets[-1:], sets[:-1]):
+    # The delays mattered, and the jam: the simulation without either differs.
+    for one in ((*sets[:-3], *sets[-2:]), sets[:-1]):
         alone = simulate(build_setup(load_scenario("paper-nodos", (*one, "bus.quantise=true"),
                                                    env={})))  # fmt: skip
         assert np.abs(alone.u_applied[:k] - ref.u_applied[:k]).max() > 1e-3
