@@ -237,16 +237,18 @@ def state_pairs_used(setup: RunSetup, heard: NDArray[np.int64]) -> NDArray[np.in
     newer one is stale, one more than ``bus.max_delta_counter`` ticks old is too old to
     use, and a fresh pair that comes after a delayed run of them may jump the alive counter
     past ``MaxDeltaCounter`` and be refused, with what follows (a delay of 3 periods with
-    the default counter). Every controller hears a vehicle's broadcast alike, so one
+    the default counter). With ``e2e.mac`` each pair's authenticator comes undelayed (a
+    state fault acts on the state and status frames only) and waits at the receivers for
+    its pair, as on the bus. Every controller hears a vehicle's broadcast alike, so one
     receiver per vehicle says what they all use.
 
     Raises
     ------
     ConfigError
         A state delay on a vehicle whose state link is also attacked towards one controller
-        alone (``dos.links.N.receiver``), or in a run with MACs (``e2e.mac``: the
-        authenticators are not delayed with their pairs): the simulation models neither.
+        alone (``dos.links.N.receiver``): the simulation does not model the two together.
     """
+    from transport import secoc
     from transport.receiver import StateReceiver
 
     out = heard.copy()
@@ -257,8 +259,6 @@ def state_pairs_used(setup: RunSetup, heard: NDArray[np.int64]) -> NDArray[np.in
         if f.vehicle in apart:
             why = (f"together with vehicle {f.vehicle}'s state link attacked towards one "
                    "controller (dos.links receiver)")  # fmt: skip
-        elif setup.scenario.e2e.mac:
-            why = "with e2e.mac (the authenticators come undelayed, before their pairs)"
         if why is not None:
             raise ConfigError(f"scenario {setup.scenario.scenario.name}", f"faults.{i}",
                               f"nvsc simulate does not model a state delay {why}; nvsc run "
@@ -267,6 +267,9 @@ def state_pairs_used(setup: RunSetup, heard: NDArray[np.int64]) -> NDArray[np.in
     wait_ns = round(setup.scenario.bus.sensor_wait * period)
     blocked = setup.state_blocked()
     inj = FaultInjector(setup)
+    # Any key does: a genuine pair verifies whatever the key, and the receivers' checks
+    # take nothing else from it.
+    key = secoc.derive(bytes(32), "simulation") if setup.scenario.e2e.mac else None
     for v in sorted({f.vehicle for _, f in delays}):
         come: list[tuple[int, int, RawFrame]] = []  # (when it comes, order sent, frame)
         for j, t in enumerate(setup.tick_ns.tolist()):
@@ -282,9 +285,13 @@ def state_pairs_used(setup: RunSetup, heard: NDArray[np.int64]) -> NDArray[np.in
                 if hit is not None and hit[0].cfg.simulated:
                     due = max(e.due_ns for e in inj.process(cid, data, t, t))
                 come.append((due, len(come), RawFrame(cid, data, due)))
+            if key is not None:
+                aid, ad = frames.encode(secoc.authenticate_pair(key, v, j, pair[0][1], pair[1][1]))
+                come.append((t, len(come), RawFrame(aid, ad, t)))
         come.sort()
         rx = StateReceiver((v,), setup.max_delta, setup.e2e_sm, max_age_ns=period,
-                           max_late=setup.max_delta)  # fmt: skip
+                           max_late=setup.max_delta,
+                           keys=None if key is None else {0: key, v: key})  # fmt: skip
         col = np.full(k_all, -1, np.int64)
         at = 0
         for k in range(k_all):

@@ -89,18 +89,24 @@ def test_the_first_fault_active_on_the_link_acts() -> None:
     assert not lag[:200, 1].any() and set(lag[201:300, 1]) == {1}
 
 
-def test_what_it_does_not_model_is_refused_naming_the_fault(tmp_path: Path) -> None:
+def test_what_it_does_not_model_is_refused_naming_the_fault() -> None:
+    with pytest.raises(ConfigError, match=r"faults\.0: nvsc simulate does not model a state "
+                       r"delay .*towards one controller.*; nvsc run does"):  # fmt: skip
+        _setup(_delay(0.02), 'dos.links=[{vehicle=2, link="state", receiver=3}]').state_heard()
+
+
+def test_with_macs_the_authenticators_wait_for_their_delayed_pairs(tmp_path: Path) -> None:
+    """``e2e.mac``: a state fault holds the state and status frames, not their
+    authenticator, which comes first and waits at the receivers; every pair is used as
+    without MACs, the counter's refusals after a three-period delay included."""
     key = tmp_path / "key"
     key.write_bytes(os.urandom(32))
     key.chmod(0o600)
-    for sets, needle in (
-        ((_delay(0.02), "e2e.mac=true", f'e2e.mac_key_file="{key}"'), "with e2e.mac"),
-        ((_delay(0.02), 'dos.links=[{vehicle=2, link="state", receiver=3}]'),
-         "towards one controller"),
-    ):  # fmt: skip
-        with pytest.raises(ConfigError, match=rf"faults\.0: nvsc simulate does not model a "
-                           rf"state delay .*{needle}.*; nvsc run does"):  # fmt: skip
-            _setup(*sets).state_heard()
+    mac = ("e2e.mac=true", f'e2e.mac_key_file="{key}"')
+    for fault in (_delay(0.0135), _delay(0.032), _delay(0.0135, extra=", jitter_s=0.006")):
+        plain, signed = _setup(fault).state_heard(), _setup(fault, *mac).state_heard()
+        assert (plain[100:300, 1] != np.arange(100, 300)).any()  # the delay acts
+        np.testing.assert_array_equal(signed, plain)
 
 
 def test_a_jittered_delay_draws_as_the_proxy_does_and_pairs_as_the_receivers_do() -> None:
