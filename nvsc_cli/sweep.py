@@ -266,7 +266,7 @@ def register(cli: click.Group) -> None:
     @json_option
     def map_(name: str, out_dir: str, executor: str, address: str | None, jobs: int | None,
              resume: bool, as_json: bool) -> None:  # fmt: skip
-        """Run a resilience map (every cell, timeout action and seed) and draw it.
+        """Run a resilience map (every cell, panel and seed) and draw it.
 
         \b
         Example:
@@ -325,7 +325,7 @@ def register(cli: click.Group) -> None:
             raise ConfigError("--map", "", f"{path}: which map? (known: {', '.join(MAPS)})")
         rows = read_rows(Path(path))
         m = MAPS[name]
-        need = (m.x[0], m.y[0], "plant.timeout_action")
+        need = (m.x[0], m.y[0], m.panels[0])
         missing = next((c for c in need if not rows or c not in rows[0]), None)
         if missing is not None:  # any other Parquet file drew an empty map
             raise ConfigError(path, "", f"not the rows of map {name} (no column {missing!r}"

@@ -78,3 +78,28 @@ def test_the_shipped_onset_map_is_what_its_command_makes(tmp_path: Path) -> None
     assert r.exit_code == 0, r.output
     shipped = Path(__file__).parents[2] / "docs" / "figures" / "resilience" / "onset-braking.json"
     assert (tmp_path / "onset-braking.json").read_text() == shipped.read_text()
+
+
+def test_the_state_delay_map_holds_vehicle_1s_pairs_and_some_cells_are_as_shipped() -> None:
+    """Each cell of docs/resilience.md's (delay x how long) map holds vehicle 1's state pairs
+    from 2 s on; a few of its cells (the whole map is 128 runs: docs/resilience.md), run
+    again, give the shipped numbers."""
+    from nvsc.campaigns.sweep import run_point
+
+    m = MAPS["state-delay"]
+    shipped = json.loads((Path(__file__).parents[2] / "docs" / "figures" / "resilience"
+                          / "state-delay.json").read_text())  # fmt: skip
+    pts = m.sweep().points()
+    assert len(pts) == len(m.x[2]) * len(m.y[2]) * 2
+    want = {(36.0, 37.0), (40.0, 10.0), (40.0, 5.0)}
+    for p in pts:
+        v = dict(p.values)
+        assert v["faults.0.windows"] == [[2.0, 2.0 + v["@length_s"]]]
+        assert abs(v["faults.0.delay_s"] * 1e3 - v["@delay_ms"]) < 1e-9
+        if (v["@delay_ms"], v["@length_s"]) not in want:
+            continue
+        row = run_point(p, m.sweep().run_sets())
+        cell = shipped["panels"][str(v["controller.stale_state_periods"])]
+        j, i = m.y[2].index(v["@length_s"]), m.x[2].index(v["@delay_ms"])
+        assert round(min(row[k] for k in row if k.startswith("min_gap_m.")), 4) == cell[
+            "min_gap_m"][j][i]  # fmt: skip
