@@ -185,16 +185,27 @@ class RunSetup:
         newest at each tick, ``(n_ticks, N)``; -1 where nothing newer comes: what ``nvsc
         simulate`` models of a bus's state links. A pair dropped by an attack on the link
         (``dos.links``) never comes; one held by a ``delay`` fault (``[[faults]]``,
-        ``link = "state"``) comes late, and the receivers' own checks say
-        whether and when it is used (:func:`nvsc.runtime.faults.state_pairs_used`)."""
+        ``link = "state"``) comes late, and the receivers' own checks say whether and when
+        it is used (:func:`nvsc.runtime.faults.state_pairs_used`)."""
+        return self._heard()[0]
+
+    def state_heard_for(self) -> dict[tuple[int, int], NDArray[np.int64]]:
+        """:meth:`state_heard` of the state links attacked towards one controller
+        (``dos.links.N.receiver``): ``(receiver, vehicle)`` (1-based) to the tick of the
+        vehicle's pair that controller takes as its newest at each tick, ``(n_ticks,)``."""
+        heard, late = self._heard()
+        return {key: late[key] if key in late else np.where(act, -1, heard[:, key[1] - 1])
+                for key, act in self.state_blocked_for().items()}  # fmt: skip
+
+    def _heard(self) -> tuple[NDArray[np.int64], dict[tuple[int, int], NDArray[np.int64]]]:
         blocked = self.state_blocked()
         ticks = np.arange(self.n_ticks, dtype=np.int64)
         out = np.where(blocked, -1, ticks[:, None]).astype(np.int64)
         if any(f.link == "state" and f.cfg.simulated for f in self.faults):
             from nvsc.runtime.faults import state_pairs_used
 
-            out = state_pairs_used(self, out)
-        return out
+            return state_pairs_used(self, out)
+        return out, {}
 
     def v2v_links(self) -> tuple[tuple[int, int], ...]:
         """``(source, receiver)`` of the state links attacked towards one controller

@@ -469,10 +469,11 @@ def simulate(
     # The tick of each plant's broadcast the controllers take as its newest (-1: none new).
     src = setup.state_heard()
     ticks = np.arange(k_ticks, dtype=np.int64)
-    lag = np.where(src >= 0, ticks[:, None] - src, 0)
-    n_ring = int(lag.max(initial=0)) + 1
-    blocked_for = setup.state_blocked_for()
-    any_blocked = bool((src != ticks[:, None]).any()) or bool(blocked_for)
+    # ... and of what a controller hears on a V2V link attacked apart: (receiver, vehicle).
+    src_for = setup.state_heard_for()
+    n_ring = 1 + max([int(np.where(c >= 0, ticks[:, None] - c, 0).max(initial=0))
+                      for c in (src, *(c[:, None] for c in src_for.values()))])  # fmt: skip
+    any_blocked = bool((src != ticks[:, None]).any()) or bool(src_for)
     quantise = setup.scenario.bus.quantise
     monitor = DeadlineMonitor.start(
         n, 0, pc.deadline_periods * setup.period_ns, pc.timeout_action, pc.substitute_value_mps2
@@ -523,7 +524,7 @@ def simulate(
     heard_tick = np.zeros(n + 1, np.int64)
     x_heard = np.zeros((n + 1, 3))
     x_heard[1:] = x_seen
-    one_receiver = _OneReceiverLinks.start(setup, blocked_for, x_heard) if blocked_for else None
+    one_receiver = _OneReceiverLinks.start(setup, src_for, x_heard) if src_for else None
     p_sub = np.empty((n_sub, n))
     first_neg = np.empty(n, np.int64)
     lengths_ahead = np.ascontiguousarray(setup.lengths[:-1])
@@ -595,7 +596,7 @@ def simulate(
                 age = k - heard_tick
             sums = core.sums(x_heard, age)
             if one_receiver is not None:
-                inp, sums = one_receiver.apply(k, heard_tick, x_heard, inp, sums)
+                inp, sums = one_receiver.apply(k, heard_tick, x_heard, inp, sums, ring)
             u_sent, out = core.step(state, k, inp[0], lf0_seen[k], sums, inp[1], inp[2], inp[3])
             applied = monitor.update(int(t_ns[k]), ~attacked[k], u_sent, k)
             if plant.act is not None:
@@ -793,7 +794,7 @@ class _OneReceiverLinks:
     Keys are ``(receiver, vehicle)``, 1-based; ``status`` only for a controller's own vehicle.
     """
 
-    blocked: dict[tuple[int, int], NDArray[np.bool_]]
+    src: dict[tuple[int, int], NDArray[np.int64]]
     cfg: NvscConfig
     alpha_rows: NDArray[np.float64]
     delta: NDArray[np.float64]
@@ -807,16 +808,17 @@ class _OneReceiverLinks:
     def start(
         cls,
         setup: RunSetup,
-        blocked: dict[tuple[int, int], NDArray[np.bool_]],
+        src: dict[tuple[int, int], NDArray[np.int64]],
         x_heard: NDArray[np.float64],
     ) -> _OneReceiverLinks:
-        """The links ``blocked`` (:meth:`RunSetup.state_blocked_for`) before the first tick
-        (every state known from the start)."""
+        """The links ``src`` (:meth:`RunSetup.state_heard_for`: the tick of the vehicle's
+        pair the receiver takes as its newest each tick) before the first tick (every state
+        known from the start)."""
         return cls(
-            blocked, setup.design.config, np.ascontiguousarray(setup.topology.alpha[1:]),
+            src, setup.design.config, np.ascontiguousarray(setup.topology.alpha[1:]),
             setup.delta, setup.design.config.varrho, setup.period_ns * 1e-9,
-            dict.fromkeys(blocked, 0), {key: x_heard[key[1]].copy() for key in blocked},
-            {key: (False, -1, 0.0) for key in blocked if key[0] == key[1]},
+            dict.fromkeys(src, 0), {key: x_heard[key[1]].copy() for key in src},
+            {key: (False, -1, 0.0) for key in src if key[0] == key[1]},
         )  # fmt: skip
 
     def apply(
@@ -826,21 +828,25 @@ class _OneReceiverLinks:
         x_heard: NDArray[np.float64],
         inp: tuple[NDArray[Any], ...],
         sums: Sums,
+        ring: _Broadcasts,
     ) -> tuple[tuple[NDArray[Any], ...], Sums]:
         """The controller inputs ``inp`` and the sums of the broadcast view, with the rows of
-        the controllers that miss a vehicle replaced."""
+        the controllers that hear a vehicle apart replaced (the broadcasts in ``ring``)."""
         nbr_e, nbr_ebar, own_fresh, own_age = (
             np.array(a, copy=True) for a in (sums.nbr_e, sums.nbr_ebar, sums.own_fresh, sums.own_age)
         )  # fmt: skip
         x_in, hold_in, seq_in, u_in = (np.array(a, copy=True) for a in inp)
         rows: dict[int, list[tuple[int, int]]] = {}
-        for (r, v), act in self.blocked.items():
-            if not act[k]:  # heard whatever the broadcast view heard
-                self.tick[(r, v)] = int(heard_tick[v])
-                self.x[(r, v)] = x_heard[v].copy()
+        n_ring = len(ring.x)
+        for (r, v), src in self.src.items():
+            j = int(src[k])
+            if j >= 0:  # a newer pair: the one of tick j, as its plant sent it
+                s, c = j % n_ring, v - 1
+                self.tick[(r, v)] = j
+                self.x[(r, v)] = ring.x[s, c].copy()
                 if r == v:
-                    self.status[(r, v)] = (bool(hold_in[v - 1]), int(seq_in[v - 1]),
-                                           float(u_in[v - 1]))  # fmt: skip
+                    self.status[(r, v)] = (bool(ring.hold[s, c]), int(ring.seq[s, c]),
+                                           float(ring.u[s, c]))  # fmt: skip
             rows.setdefault(r, []).append((r, v))
         for r, keys in rows.items():
             xh = x_heard.copy()

@@ -27,10 +27,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from nvsc.errors import ConfigError
 from nvsc.seeding import STREAM_FAULTS, stream
 from nvsc.setup import FaultLink, RunSetup
-from transport import frames, ids, quant
+from transport import frames, ids, quant, secoc
 from transport.base import RawFrame
 from transport.e2e import crc8
 
@@ -219,10 +218,14 @@ def commands_delayed_past_the_wait(setup: RunSetup) -> NDArray[np.bool_]:
     return out
 
 
-def state_pairs_used(setup: RunSetup, heard: NDArray[np.int64]) -> NDArray[np.int64]:
+def state_pairs_used(
+    setup: RunSetup, heard: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], dict[tuple[int, int], NDArray[np.int64]]]:
     """:meth:`RunSetup.state_heard` with the state pairs that ``delay`` faults hold
     (``[[faults]]``, ``link = "state"``): ``heard`` (the drops' ticks) with the columns of
-    the delayed vehicles replaced.
+    the delayed vehicles replaced, and for each state link attacked towards one controller
+    (``dos.links.N.receiver``) from a delayed vehicle, ``(receiver, vehicle)`` to what that
+    controller uses (``(n_ticks,)``, -1: nothing new).
 
     The proxy's own fault logic decides (a :class:`FaultInjector`, its jitter drawn from
     the fault's stream as on the bus), fed each frame of the vehicle's broadcast that the
@@ -240,70 +243,77 @@ def state_pairs_used(setup: RunSetup, heard: NDArray[np.int64]) -> NDArray[np.in
     the default counter). With ``e2e.mac`` each pair's authenticator comes undelayed (a
     state fault acts on the state and status frames only) and waits at the receivers for
     its pair, as on the bus. Every controller hears a vehicle's broadcast alike, so one
-    receiver per vehicle says what they all use.
-
-    Raises
-    ------
-    ConfigError
-        A state delay on a vehicle whose state link is also attacked towards one controller
-        alone (``dos.links.N.receiver``): the simulation does not model the two together.
+    receiver per vehicle says what they all use; a controller that hears it on a V2V link
+    of its own gets the same frames (the proxy copies each as it forwards it) less those
+    its link's windows drop, judged by their send tick.
     """
-    from transport import secoc
-    from transport.receiver import StateReceiver
-
     out = heard.copy()
-    delays = [(i, f) for i, f in enumerate(setup.faults) if f.link == "state" and f.cfg.simulated]
-    apart = {v for v, _ in setup.v2v_links()}
-    for i, f in delays:
-        why = None
-        if f.vehicle in apart:
-            why = (f"together with vehicle {f.vehicle}'s state link attacked towards one "
-                   "controller (dos.links receiver)")  # fmt: skip
-        if why is not None:
-            raise ConfigError(f"scenario {setup.scenario.scenario.name}", f"faults.{i}",
-                              f"nvsc simulate does not model a state delay {why}; nvsc run "
-                              "does")  # fmt: skip
-    period, k_all = setup.period_ns, setup.n_ticks
-    wait_ns = round(setup.scenario.bus.sensor_wait * period)
+    delayed = sorted({f.vehicle for f in setup.faults if f.link == "state" and f.cfg.simulated})
     blocked = setup.state_blocked()
+    apart = setup.state_blocked_for()
     inj = FaultInjector(setup)
     # Any key does: a genuine pair verifies whatever the key, and the receivers' checks
     # take nothing else from it.
     key = secoc.derive(bytes(32), "simulation") if setup.scenario.e2e.mac else None
-    for v in sorted({f.vehicle for _, f in delays}):
-        come: list[tuple[int, int, RawFrame]] = []  # (when it comes, order sent, frame)
-        for j, t in enumerate(setup.tick_ns.tolist()):
-            if blocked[j, v - 1]:
-                continue
-            pair = frames.encode_pair(
-                frames.VehicleState(v, 0.0, 0.0, 0.0, tag=j % 4),
-                frames.PlantStatus(v, False, 0, 0.0, tick=j % 65536, alive=j % 16),
-            )  # fmt: skip
-            hit = inj.active(v, t, "state")
-            for cid, data in pair:
-                due = t
-                if hit is not None and hit[0].cfg.simulated:
-                    due = max(e.due_ns for e in inj.process(cid, data, t, t))
-                come.append((due, len(come), RawFrame(cid, data, due)))
-            if key is not None:
-                aid, ad = frames.encode(secoc.authenticate_pair(key, v, j, pair[0][1], pair[1][1]))
-                come.append((t, len(come), RawFrame(aid, ad, t)))
-        come.sort()
-        rx = StateReceiver((v,), setup.max_delta, setup.e2e_sm, max_age_ns=period,
-                           max_late=setup.max_delta,
-                           keys=None if key is None else {0: key, v: key})  # fmt: skip
-        col = np.full(k_all, -1, np.int64)
-        at = 0
-        for k in range(k_all):
-            # The frames that come by the end of this tick's wait (one exactly at its end: the
-            # next tick's).
-            end = k * period + wait_ns
-            while at < len(come) and come[at][0] < end:
-                h = rx.on_frame(come[at][2], k)
-                at += 1
-                if h is not None and h.source == v:
-                    col[k] = h.tick
-            rx.take_rollbacks()
-            rx.end_period()
-        out[:, v - 1] = col
-    return out
+    one: dict[tuple[int, int], NDArray[np.int64]] = {}
+    for v in delayed:
+        come = _arrivals(setup, v, inj, key, blocked[:, v - 1])
+        out[:, v - 1] = _used(setup, v, come, key)
+        for (r, src), act in apart.items():
+            if src == v:
+                one[(r, v)] = _used(setup, v, [c for c in come if not act[c[2]]], key)
+    return out, one
+
+
+def _arrivals(
+    setup: RunSetup, v: int, inj: FaultInjector, key: bytes | None, dropped: NDArray[np.bool_]
+) -> list[tuple[int, int, int, RawFrame]]:
+    """The frames of vehicle ``v``'s broadcast that the proxy forwards, as ``(when it
+    comes, order sent, tick, frame)`` in the order they come."""
+    come: list[tuple[int, int, int, RawFrame]] = []
+    for j, t in enumerate(setup.tick_ns.tolist()):
+        if dropped[j]:
+            continue
+        pair = frames.encode_pair(
+            frames.VehicleState(v, 0.0, 0.0, 0.0, tag=j % 4),
+            frames.PlantStatus(v, False, 0, 0.0, tick=j % 65536, alive=j % 16),
+        )  # fmt: skip
+        hit = inj.active(v, t, "state")
+        for cid, data in pair:
+            due = t
+            if hit is not None and hit[0].cfg.simulated:
+                due = max(e.due_ns for e in inj.process(cid, data, t, t))
+            come.append((due, len(come), j, RawFrame(cid, data, due)))
+        if key is not None:
+            aid, ad = frames.encode(secoc.authenticate_pair(key, v, j, pair[0][1], pair[1][1]))
+            come.append((t, len(come), j, RawFrame(aid, ad, t)))
+    come.sort()
+    return come
+
+
+def _used(
+    setup: RunSetup, v: int, come: list[tuple[int, int, int, RawFrame]], key: bytes | None
+) -> NDArray[np.int64]:
+    """The tick of the pair of ``v`` a receiver uses at each tick (-1: nothing new), fed the
+    frames ``come`` (:func:`_arrivals`) at the ticks whose waits they fall in."""
+    from transport.receiver import StateReceiver
+
+    period, k_all = setup.period_ns, setup.n_ticks
+    wait_ns = round(setup.scenario.bus.sensor_wait * period)
+    rx = StateReceiver((v,), setup.max_delta, setup.e2e_sm, max_age_ns=period,
+                       max_late=setup.max_delta,
+                       keys=None if key is None else {0: key, v: key})  # fmt: skip
+    col = np.full(k_all, -1, np.int64)
+    at = 0
+    for k in range(k_all):
+        # The frames that come by the end of this tick's wait (one exactly at its end: the
+        # next tick's).
+        end = k * period + wait_ns
+        while at < len(come) and come[at][0] < end:
+            h = rx.on_frame(come[at][3], k)
+            at += 1
+            if h is not None and h.source == v:
+                col[k] = h.tick
+        rx.take_rollbacks()
+        rx.end_period()
+    return col

@@ -8,9 +8,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-from nvsc.errors import ConfigError
 from nvsc.metrics import result_metrics
 from nvsc.seeding import STREAM_FAULTS, stream
 from nvsc.setup import build_setup
@@ -89,10 +87,30 @@ def test_the_first_fault_active_on_the_link_acts() -> None:
     assert not lag[:200, 1].any() and set(lag[201:300, 1]) == {1}
 
 
-def test_what_it_does_not_model_is_refused_naming_the_fault() -> None:
-    with pytest.raises(ConfigError, match=r"faults\.0: nvsc simulate does not model a state "
-                       r"delay .*towards one controller.*; nvsc run does"):  # fmt: skip
-        _setup(_delay(0.02), 'dos.links=[{vehicle=2, link="state", receiver=3}]').state_heard()
+def test_a_delayed_vehicle_heard_on_a_v2v_link_of_its_own_loses_that_links_windows() -> None:
+    """Vehicle 2's pairs held 13.5 ms over [1, 3) s, and its V2V link towards controller 3
+    attacked apart over [2, 2.5) s: controller 3 gets the same late pairs as the rest (the
+    proxy copies each as it forwards it), less those sent inside its link's window."""
+    link = (
+        'dos.links=[{vehicle=2, link="state", receiver=3, schedule="windows", windows=[[2,2.5]]}]'
+    )
+    s = _setup(_delay(0.0135), link, name="paper-nodos")
+    heard, apart = s.state_heard(), s.state_heard_for()
+    assert set(apart) == {(3, 2)}
+    read = np.arange(s.n_ticks)
+    read[100:300] += 1  # one period late inside the delay's window
+    want = np.full(s.n_ticks, -1)
+    newest = -1
+    for k in range(s.n_ticks):
+        got = [j for j in range(max(0, k - 3), k + 1) if read[j] == k and not 200 <= j < 250]
+        if got and max(got) > newest:
+            newest = want[k] = max(got)
+    np.testing.assert_array_equal(apart[(3, 2)], want)
+    assert (heard[:, 1] != want).sum() == 50  # the broadcast view misses none of them
+    # The simulation runs it (tick by tick in Python), and controller 3 sees it.
+    r, plain = simulate(s), simulate(_setup(_delay(0.0135), name="paper-nodos"))
+    assert np.abs(r.u_cmd[:, 2] - plain.u_cmd[:, 2]).max() > 1e-3
+    assert np.array_equal(r.u_cmd[:200, 2], plain.u_cmd[:200, 2])
 
 
 def test_with_macs_the_authenticators_wait_for_their_delayed_pairs(tmp_path: Path) -> None:
