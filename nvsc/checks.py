@@ -28,6 +28,64 @@ def _cond(name: str, holds: bool, lhs: float, rhs: float, note: str) -> dict[str
     }
 
 
+def periods_late(delay_ns: int, wait_ns: int, period_ns: int) -> int:
+    """How many periods after its own tick a frame delayed ``delay_ns`` is read by a node
+    that waits ``wait_ns`` into each period for it (the first tick whose wait it falls in;
+    one that comes exactly as a wait ends is the next tick's, as the frames' own latency
+    on a bus puts it there). All times in ns."""
+    return (delay_ns - wait_ns) // period_ns + 1
+
+
+def _fault(setup: RunSetup, i: int) -> dict[str, Any]:
+    """What ``[[faults]]`` entry ``i`` does, as far as its settings tell: for a delay, how
+    late its frames come against the waits of the bus (``bus.command_wait``,
+    ``bus.sensor_wait``) and whether they can still be used (``nvsc.runtime.faults``
+    models it in the simulation; a run measures it)."""
+    f = setup.faults[i]
+    c = f.cfg
+    sch = f.schedule
+    out: dict[str, Any] = {
+        "index": i, "vehicle": f.vehicle, "link": f.link, "mode": f.mode,
+        "windows": sch.n_windows, "longest_window_s": sch.longest_ns / 1e9,
+        "simulated": bool(c.simulated),
+    }  # fmt: skip
+    if f.mode != "delay":
+        out["verdict"] = "acts in bus runs only (nvsc run)"
+        return out
+    bus, p = setup.scenario.bus, setup.period_ns
+    lo, hi = round(c.delay_s * 1e9), round((c.delay_s + c.jitter_s) * 1e9)
+    out |= {"delay_s": c.delay_s, "jitter_s": c.jitter_s}
+    if f.link == "command":
+        wait = round(bus.command_wait * p)
+        out["plant_wait_s"] = wait / 1e9
+        if lo >= wait:
+            why = "every command in a window comes after the plant's wait: lost, a jam of the link"
+        elif hi >= wait:
+            why = "commands that come after the plant's wait are lost: some do"
+        else:
+            why = "every command comes within the plant's wait"
+        out["verdict"] = why
+        return out
+    wait, late_max = round(bus.sensor_wait * p), setup.max_delta
+    a, b = periods_late(lo, wait, p), periods_late(hi, wait, p)
+    out |= {"controller_wait_s": wait / 1e9, "periods_late": [a, b], "max_late": late_max}
+    if a > late_max:
+        why = (f"every pair comes more than {late_max} periods late, too old to use: a jam of "
+               "the link")  # fmt: skip
+    elif b > late_max:
+        why = f"pairs more than {late_max} periods late are never used: some are"
+    elif b == 0:
+        why = "every pair comes within the controllers' wait"
+    else:
+        why = (f"pairs read {a if a == b else f'{a}-{b}'} period{'s' if b > 1 else ''} late, "
+               "each used when it comes if it is the newest")  # fmt: skip
+        if b >= late_max:
+            why += (f"; the first fresh pair after a window may jump the alive counter past "
+                    f"MaxDeltaCounter ({late_max}) and be refused, with the link invalid a while")  # fmt: skip
+    out["verdict"] = why
+    return out
+
+
 def check(setup: RunSetup, result: SimResult | None) -> dict[str, Any]:
     """All checks of a scenario; ``result`` adds the run-dependent ones."""
     d = setup.design
@@ -177,6 +235,7 @@ def check(setup: RunSetup, result: SimResult | None) -> dict[str, Any]:
         "seed": sc.scenario.seed,
         "vehicles": vehicles,
         "dos": links,
+        "faults": [_fault(setup, i) for i in range(len(setup.faults))],
         "sampling": {
             "control_period_s": period,
             "largest_stable_period_s": min(tops) if tops else None,

@@ -148,6 +148,15 @@ def check_text(c: dict[str, Any]) -> str:
             f"  Lemma 1 (gamma_1 = {l1['gamma1']:g}, ||A|| = {l1['norm_A']:.3f}): bound {l1['bound_s']:.3f} s; "
             f"{len(l1['windows_exceeding'])} windows longer"
         )
+    for f in c.get("faults", ()):
+        out.append("")
+        what = f"{f['mode']}"
+        if f["mode"] == "delay":
+            what += f" {1e3 * f['delay_s']:g} ms"
+            if f["jitter_s"]:
+                what += f" (+ up to {1e3 * f['jitter_s']:g} ms)"
+        out.append(f"faults.{f['index']} {link_name(f)} {what}: {f['windows']} windows, "
+                   f"longest {f['longest_window_s']:.3f} s: {f['verdict']}")  # fmt: skip
     sp = c.get("sampling")
     if sp:
         out.append("")

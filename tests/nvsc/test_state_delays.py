@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from nvsc.metrics import result_metrics
 from nvsc.seeding import STREAM_FAULTS, stream
@@ -168,3 +169,39 @@ def test_a_long_delay_of_one_to_three_periods_keeps_every_gap_a_pair_too_old_doe
     setup = build_setup(load_scenario("paper-dos", [_delay(0.045, win, vehicle=3)], env={}))
     r = simulate(setup)
     assert r.diverged is not None and r.gap_min.min() < 0
+
+
+@pytest.mark.parametrize(
+    ("fault", "late", "verdict"),
+    [
+        (_delay(0.005), [0, 0], "every pair comes within the controllers' wait"),
+        (_delay(0.0135), [1, 1], "pairs read 1 period late"),
+        (_delay(0.005, extra=", jitter_s=0.01"), [0, 1], "pairs read 0-1 period late"),
+        (_delay(0.032), [3, 3], "may jump the alive counter past MaxDeltaCounter (3)"),
+        (_delay(0.03, extra=", jitter_s=0.02"), [3, 5], "more than 3 periods late are never used: some"),
+        (_delay(0.045), [4, 4], "too old to use: a jam of the link"),
+    ],
+)  # fmt: skip
+def test_nvsc_check_says_how_late_a_state_delay_makes_the_pairs(fault, late, verdict) -> None:
+    """``nvsc check`` reads a delay against the bus's waits (the rule the simulation's model
+    reads frames by), and the model agrees with the periods it names."""
+    from nvsc.checks import check
+
+    s = _setup(fault, name="paper-nodos")
+    f = check(s, None)["faults"][0]
+    assert f["periods_late"] == late and verdict in f["verdict"], f
+    # Each pair sent in the window [1, 3) s that is used, is used as late as check says.
+    src = s.state_heard()[:, 1]
+    k = np.nonzero((src >= 100) & (src < 300))[0]
+    assert set(k - src[k]) <= set(range(late[0], late[1] + 1))
+    assert len(k) > 0 if late[0] <= 3 else len(k) == 0
+
+
+def test_nvsc_check_reads_command_delays_against_the_plants_wait() -> None:
+    from nvsc.checks import check
+
+    for d, jitter, verdict in ((0.005, 0.0, "every command comes within"),
+                               (0.0095, 0.0, "lost, a jam"), (0.0085, 0.001, "some do")):  # fmt: skip
+        fault = _delay(d, extra=f", jitter_s={jitter}").replace('link="state"', 'link="command"')
+        f = check(_setup(fault, name="paper-nodos"), None)["faults"][0]
+        assert f["link"] == "command" and verdict in f["verdict"], (d, f)
