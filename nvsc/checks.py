@@ -36,7 +36,7 @@ def periods_late(delay_ns: int, wait_ns: int, period_ns: int) -> int:
     return (delay_ns - wait_ns) // period_ns + 1
 
 
-def _fault(setup: RunSetup, i: int) -> dict[str, Any]:
+def fault_summary(setup: RunSetup, i: int) -> dict[str, Any]:
     """What ``[[faults]]`` entry ``i`` does, as far as its settings tell: for a delay, how
     late its frames come against the waits of the bus (``bus.command_wait``,
     ``bus.sensor_wait``) and whether they can still be used (``nvsc.runtime.faults``
@@ -235,7 +235,7 @@ def check(setup: RunSetup, result: SimResult | None) -> dict[str, Any]:
         "seed": sc.scenario.seed,
         "vehicles": vehicles,
         "dos": links,
-        "faults": [_fault(setup, i) for i in range(len(setup.faults))],
+        "faults": [fault_summary(setup, i) for i in range(len(setup.faults))],
         "sampling": {
             "control_period_s": period,
             "largest_stable_period_s": min(tops) if tops else None,

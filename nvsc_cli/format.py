@@ -14,6 +14,17 @@ def link_name(d: dict[str, Any]) -> str:
     return f"vehicle {d['vehicle']} {d['link']}{to}"
 
 
+def fault_line(f: dict[str, Any]) -> str:
+    """A ``[[faults]]`` entry as ``nvsc check`` reads it (:func:`nvsc.checks.fault_summary`)."""
+    what = f"{f['mode']}"
+    if f["mode"] == "delay":
+        what += f" {1e3 * f['delay_s']:g} ms"
+        if f["jitter_s"]:
+            what += f" (+ up to {1e3 * f['jitter_s']:g} ms)"
+    return (f"faults.{f['index']} {link_name(f)} {what}: {f['windows']} windows, "
+            f"longest {f['longest_window_s']:.3f} s: {f['verdict']}")  # fmt: skip
+
+
 def table(headers: list[str], rows: list[list[str]]) -> str:
     """A left-aligned text table with a dashed rule under the header."""
     widths = [
@@ -150,13 +161,7 @@ def check_text(c: dict[str, Any]) -> str:
         )
     for f in c.get("faults", ()):
         out.append("")
-        what = f"{f['mode']}"
-        if f["mode"] == "delay":
-            what += f" {1e3 * f['delay_s']:g} ms"
-            if f["jitter_s"]:
-                what += f" (+ up to {1e3 * f['jitter_s']:g} ms)"
-        out.append(f"faults.{f['index']} {link_name(f)} {what}: {f['windows']} windows, "
-                   f"longest {f['longest_window_s']:.3f} s: {f['verdict']}")  # fmt: skip
+        out.append(fault_line(f))
     sp = c.get("sampling")
     if sp:
         out.append("")

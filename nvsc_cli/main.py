@@ -509,6 +509,13 @@ def simulate(
         _dump_json(m)
     else:
         click.echo(metrics_text(m))
+        if any(f.cfg.simulated for f in setup.faults):
+            from nvsc.checks import fault_summary
+            from nvsc_cli.format import fault_line
+
+            for i, f in enumerate(setup.faults):  # what the simulation made of its delays
+                if f.cfg.simulated:
+                    click.echo(f"modelled: {fault_line(fault_summary(setup, i))}")
         if output:
             click.echo(f"log written to {output}")
     exit_if_diverged(m)

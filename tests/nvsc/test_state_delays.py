@@ -205,3 +205,15 @@ def test_nvsc_check_reads_command_delays_against_the_plants_wait() -> None:
         fault = _delay(d, extra=f", jitter_s={jitter}").replace('link="state"', 'link="command"')
         f = check(_setup(fault, name="paper-nodos"), None)["faults"][0]
         assert f["link"] == "command" and verdict in f["verdict"], (d, f)
+
+
+def test_nvsc_simulate_says_what_it_made_of_each_delay() -> None:
+    from click.testing import CliRunner
+
+    from nvsc_cli.main import cli
+
+    r = CliRunner().invoke(cli, ["simulate", "paper-nodos", *(a for kv in SHORT for a in ("--set", kv)),
+                                 "--set", _delay(0.0135)], env={"NVSC_SEED": None})  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert ("modelled: faults.0 vehicle 2 state delay 13.5 ms: 1 windows, longest 2.000 s: "
+            "pairs read 1 period late") in r.stdout  # fmt: skip
