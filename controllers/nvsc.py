@@ -52,6 +52,10 @@ MAX_OBSERVER_SUBSTEPS = 1000
 OBSERVER_STEP_TARGET = 0.5
 #: Time constant of the model mismatch a stale state's prediction uses (s).
 LUMP_FILTER_S = 0.05
+#: A late own sample up to this many periods old, predicted to the tick, is the measurement
+#: for the observer and the adaptation; an older one's prediction only feeds the control law,
+#: the adaptation frozen (3 periods taken so diverged on paper-dos: docs/safety.md).
+LATE_ADAPT_PERIODS = 2
 
 
 @dataclass(frozen=True)
@@ -1106,6 +1110,12 @@ def _tick(
     xc = np.empty(3)
     for i in range(n):
         pred = not own_fresh[i]
+        # A stale sample that came late, newer than the one the chain ran from: the chain
+        # starts again from it (below); up to LATE_ADAPT_PERIODS old, its prediction is
+        # the measurement for the observer and the adaptation (``hard``: they hold).
+        s_tick = seq - own_age[i]
+        late = pred and started and use_obs and own_age[i] < ring and s_tick > anchor[i]
+        hard = pred and not (late and own_age[i] <= LATE_ADAPT_PERIODS)
         # Reliability rule: freeze at t_k when the plant reports a held input.
         if use_freeze and attacked[i]:
             if not frozen[i]:
@@ -1130,10 +1140,10 @@ def _tick(
         else:
             frozen[i] = False
         # Stale-measurement rule: the uhat of the command is held at its last fresh value.
-        if pred and stale[i] == 0 and not frozen[i]:
+        if hard and stale[i] == 0 and not frozen[i]:
             for r in range(3):
                 uhat_frozen[i, r] = uh_cmd_last[i, r]
-        fr = frozen[i] or pred
+        fr = frozen[i] or hard
 
         # The stale-measurement rule. ``x_meas`` is the measurement chain: the sample when
         # fresh; when stale, the chain's prediction over the last period with the model, the
@@ -1145,7 +1155,7 @@ def _tick(
         was_stale = stale[i] > 0
         for r in range(3):
             xc[r] = x[i, r]
-        if started and not pred and not was_stale and use_obs:
+        if started and not pred and anchor[i] == seq - 1 and use_obs:
             # The acceleration's mismatch over a period with samples at both ends, from the
             # samples themselves (the exact solution of a' = (u - a)/tau + c with u and c
             # held), less the estimate fhat that the prediction adds: what a prediction
@@ -1170,8 +1180,7 @@ def _tick(
             h = period / n_obs
             fo = _fhat(x_meas, i, eta, centres, inv_scales) if use_est else 0.0
             first = seq  # the prediction runs over the periods ending at ticks first..seq
-            s_tick = seq - own_age[i]
-            if pred and own_age[i] < ring and s_tick > anchor[i]:
+            if late:
                 # A sample newer than the chain's (it came late, e.g. held by the network):
                 # the chain starts again from it, over the periods since it was sampled.
                 first = s_tick + 1
@@ -1206,7 +1215,7 @@ def _tick(
             x_meas[i, r] = xc[r]
             xm[r] = xc[r] + ret_off[i, r]
             ret_off[i, r] *= ret_decay[i]
-        stale[i] = stale[i] + 1 if pred else 0
+        stale[i] = stale[i] + 1 if hard else 0
         if not pred:
             anchor[i] = seq
         predicted_out[i] = pred
@@ -1217,7 +1226,7 @@ def _tick(
         # the observer keeps the error it last had, at the chain: its injection must not act
         # on a prediction made from its own mismatch (a loop of gain about h K_o P / phi),
         # and it must not jump when samples return.
-        if pred and use_obs and started:
+        if hard and use_obs and started:
             for r in range(3):
                 xhat[i, r] = xm[r] - eo_hold[i, r]
         elif use_obs and started:
@@ -1275,7 +1284,7 @@ def _tick(
         # Disturbance estimate (22) or its frozen value (63).
         for r in range(3):
             eo[r] = xm[r] - xhat[i, r]
-            if not pred:
+            if not hard:
                 eo_hold[i, r] = eo[r]
         for r in range(3):
             if not use_obs:

@@ -158,14 +158,17 @@ def test_a_long_delay_of_one_to_three_periods_keeps_every_gap_a_pair_too_old_doe
     Held 45 ms the pairs are too old to use: 30 s without its own state, as a jam of the
     link, and vehicle 3 collides."""
     win = "[[5,35]]"
-    for d, lag in ((0.0135, 1), (0.0335, 3)):
+    # One period late, the late samples predicted to the tick feed the observer and the
+    # adaptation (controllers.nvsc.LATE_ADAPT_PERIODS): as good as no delay (0.029 m);
+    # three periods late, the adaptation holds (0.655 m on vehicle 3).
+    for d, lag, bound in ((0.0135, 1, 0.1), (0.0335, 3, 1.0)):
         setup = build_setup(load_scenario("paper-dos", [_delay(d, win, vehicle=3)], env={}))
         assert set(_lag(setup)[600:3400, 2]) == {lag}
         r = simulate(setup)
         assert r.diverged is None and (r.gap_min > 6.0).all()
         assert r.predicted[600:3400, 2].all()  # predicted throughout, from late samples
-        m = result_metrics(r)  # over [20, 40] s: measured 0.505 m and 0.655 m on vehicle 3
-        assert max(m["max_abs_spacing_error_m"].values()) < 1.0, m
+        m = result_metrics(r)  # over [20, 40] s
+        assert max(m["max_abs_spacing_error_m"].values()) < bound, m
     setup = build_setup(load_scenario("paper-dos", [_delay(0.045, win, vehicle=3)], env={}))
     r = simulate(setup)
     assert r.diverged is not None and r.gap_min.min() < 0
