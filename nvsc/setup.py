@@ -7,6 +7,7 @@ simulation and the bus nodes both start from here.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -187,17 +188,25 @@ class RunSetup:
         (``dos.links``) never comes; one held by a ``delay`` fault (``[[faults]]``,
         ``link = "state"``) comes late, and the receivers' own checks say whether and when
         it is used (:func:`nvsc.runtime.faults.state_pairs_used`)."""
-        return self._heard()[0]
+        return self._heard[0].copy()
 
     def state_heard_for(self) -> dict[tuple[int, int], NDArray[np.int64]]:
         """:meth:`state_heard` of the state links attacked towards one controller
         (``dos.links.N.receiver``): ``(receiver, vehicle)`` (1-based) to the tick of the
         vehicle's pair that controller takes as its newest at each tick, ``(n_ticks,)``."""
-        heard, late = self._heard()
-        return {key: late[key] if key in late else np.where(act, -1, heard[:, key[1] - 1])
-                for key, act in self.state_blocked_for().items()}  # fmt: skip
+        apart = self.state_blocked_for()
+        if not apart:
+            return {}
+        heard, late = self._heard
+        return {key: late[key].copy() if key in late else np.where(act, -1, heard[:, key[1] - 1])
+                for key, act in apart.items()}  # fmt: skip
 
+    @functools.cached_property
     def _heard(self) -> tuple[NDArray[np.int64], dict[tuple[int, int], NDArray[np.int64]]]:
+        # Computed once per setup: a delayed vehicle's frames go through a receiver's checks
+        # tick by tick (a third of a second for a 40 s run), and the simulation asks for the
+        # broadcast and for each V2V link apart. (A frozen dataclass still has a __dict__,
+        # where cached_property keeps it.)
         blocked = self.state_blocked()
         ticks = np.arange(self.n_ticks, dtype=np.int64)
         out = np.where(blocked, -1, ticks[:, None]).astype(np.int64)

@@ -270,19 +270,33 @@ def _arrivals(
 ) -> list[tuple[int, int, int, RawFrame]]:
     """The frames of vehicle ``v``'s broadcast that the proxy forwards, as ``(when it
     comes, order sent, tick, frame)`` in the order they come."""
+    t_all = setup.tick_ns
+    # The first fault of the link active at each tick (FaultInjector.active's rule, for all
+    # ticks at once): its delay, and whether its jitter needs the injector's draws.
+    delay = np.zeros(len(t_all), np.int64)
+    drawn = np.zeros(len(t_all), np.bool_)
+    taken = np.zeros(len(t_all), np.bool_)
+    for f in setup.faults:
+        if f.vehicle != v or f.link != "state":
+            continue
+        act = f.schedule.active(t_all) & ~taken
+        taken |= act
+        if f.cfg.simulated:
+            delay[act] = round(f.cfg.delay_s * 1e9)
+            drawn |= act & (f.cfg.jitter_s > 0)
     come: list[tuple[int, int, int, RawFrame]] = []
-    for j, t in enumerate(setup.tick_ns.tolist()):
+    for j, t in enumerate(t_all.tolist()):
         if dropped[j]:
             continue
         pair = frames.encode_pair(
             frames.VehicleState(v, 0.0, 0.0, 0.0, tag=j % 4),
             frames.PlantStatus(v, False, 0, 0.0, tick=j % 65536, alive=j % 16),
         )  # fmt: skip
-        hit = inj.active(v, t, "state")
         for cid, data in pair:
-            due = t
-            if hit is not None and hit[0].cfg.simulated:
+            if drawn[j]:  # the injector draws each frame's jitter, in the proxy's order
                 due = max(e.due_ns for e in inj.process(cid, data, t, t))
+            else:  # (what its delay mode gives without jitter, without its bookkeeping)
+                due = t + int(delay[j])
             come.append((due, len(come), j, RawFrame(cid, data, due)))
         if key is not None:
             aid, ad = frames.encode(secoc.authenticate_pair(key, v, j, pair[0][1], pair[1][1]))
