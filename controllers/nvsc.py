@@ -899,9 +899,9 @@ class TickInputs:
         Counter of the command computed at this tick.
     own_fresh
         Whether each vehicle's own measurement is fresh (younger than the state deadline);
-        ``None``: all fresh. A stale one is not used as it is: the observer predicts the
-        state open loop and the adaptation is frozen (the stale-measurement rule,
-        docs/design.md).
+        ``None``: all fresh. A stale one is not used as it is: the state is predicted open
+        loop, the observer holds and the adaptation is frozen (the stale-measurement rule,
+        docs/design.md), but for a late sample up to :data:`LATE_ADAPT_PERIODS` old.
     own_age
         Periods since each vehicle's own measurement was sampled (n,); ``None``: all of this
         tick. A stale sample newer than the one the prediction started from (it came late)

@@ -14,7 +14,7 @@ import numpy as np
 
 from controllers.nvsc import OBSERVER_STEP_TARGET, observer_stiffness, observer_substeps
 from nvsc import dos
-from nvsc.setup import RunSetup, cav_a
+from nvsc.setup import RunSetup, cav_a, periods_late
 from nvsc.sim import SimResult
 
 
@@ -26,14 +26,6 @@ def _cond(name: str, holds: bool, lhs: float, rhs: float, note: str) -> dict[str
         "rhs": float(rhs),
         "note": note,
     }
-
-
-def periods_late(delay_ns: int, wait_ns: int, period_ns: int) -> int:
-    """How many periods after its own tick a frame delayed ``delay_ns`` is read by a node
-    that waits ``wait_ns`` into each period for it (the first tick whose wait it falls in;
-    one that comes exactly as a wait ends is the next tick's, as the frames' own latency
-    on a bus puts it there). All times in ns."""
-    return (delay_ns - wait_ns) // period_ns + 1
 
 
 def fault_summary(setup: RunSetup, i: int) -> dict[str, Any]:

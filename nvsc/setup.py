@@ -233,6 +233,15 @@ class RunSetup:
         return out
 
 
+def periods_late(delay_ns: int, wait_ns: int, period_ns: int) -> int:
+    """How many periods after its own tick a frame delayed ``delay_ns`` is read by a node
+    that waits ``wait_ns`` into each period for it (the first tick whose wait it falls in;
+    one that comes exactly as a wait ends is the next tick's, as the frames' own latency
+    on a bus puts it there). With ``delay_ns`` a frame's arrival from run time 0, it is the
+    tick that reads it. All times in ns."""
+    return (delay_ns - wait_ns) // period_ns + 1
+
+
 def vehicles_of(sc: Scenario) -> list[VehicleParams]:
     """Follower parameters: explicit, or Table 1 Veh1..Veh5 repeated cyclically."""
     pc = sc.platoon

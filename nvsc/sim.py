@@ -471,8 +471,8 @@ def simulate(
     ticks = np.arange(k_ticks, dtype=np.int64)
     # ... and of what a controller hears on a V2V link attacked apart: (receiver, vehicle).
     src_for = setup.state_heard_for()
-    n_ring = 1 + max([int(np.where(c >= 0, ticks[:, None] - c, 0).max(initial=0))
-                      for c in (src, *(c[:, None] for c in src_for.values()))])  # fmt: skip
+    every = np.column_stack([src, *src_for.values()])
+    n_ring = 1 + int(np.where(every >= 0, ticks[:, None] - every, 0).max(initial=0))
     any_blocked = bool((src != ticks[:, None]).any()) or bool(src_for)
     quantise = setup.scenario.bus.quantise
     monitor = DeadlineMonitor.start(

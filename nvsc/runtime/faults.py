@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from nvsc.seeding import STREAM_FAULTS, stream
-from nvsc.setup import FaultLink, RunSetup
+from nvsc.setup import FaultLink, RunSetup, periods_late
 from transport import frames, ids, quant, secoc
 from transport.base import RawFrame
 from transport.e2e import crc8
@@ -270,33 +270,21 @@ def _arrivals(
 ) -> list[tuple[int, int, int, RawFrame]]:
     """The frames of vehicle ``v``'s broadcast that the proxy forwards, as ``(when it
     comes, order sent, tick, frame)`` in the order they come."""
-    t_all = setup.tick_ns
-    # The first fault of the link active at each tick (FaultInjector.active's rule, for all
-    # ticks at once): its delay, and whether its jitter needs the injector's draws.
-    delay = np.zeros(len(t_all), np.int64)
-    drawn = np.zeros(len(t_all), np.bool_)
-    taken = np.zeros(len(t_all), np.bool_)
-    for f in setup.faults:
-        if f.vehicle != v or f.link != "state":
-            continue
-        act = f.schedule.active(t_all) & ~taken
-        taken |= act
-        if f.cfg.simulated:
-            delay[act] = round(f.cfg.delay_s * 1e9)
-            drawn |= act & (f.cfg.jitter_s > 0)
     come: list[tuple[int, int, int, RawFrame]] = []
-    for j, t in enumerate(t_all.tolist()):
+    for j, t in enumerate(setup.tick_ns.tolist()):
         if dropped[j]:
             continue
         pair = frames.encode_pair(
             frames.VehicleState(v, 0.0, 0.0, 0.0, tag=j % 4),
             frames.PlantStatus(v, False, 0, 0.0, tick=j % 65536, alive=j % 16),
         )  # fmt: skip
+        hit = inj.active(v, t, "state")  # the fault acting on this tick's frames
+        c = hit[0].cfg if hit is not None and hit[0].cfg.simulated else None
         for cid, data in pair:
-            if drawn[j]:  # the injector draws each frame's jitter, in the proxy's order
+            if c is not None and c.jitter_s > 0:  # its draws, frame by frame, in the proxy's order
                 due = max(e.due_ns for e in inj.process(cid, data, t, t))
-            else:  # (what its delay mode gives without jitter, without its bookkeeping)
-                due = t + int(delay[j])
+            else:  # what its delay mode gives without jitter, without its bookkeeping
+                due = t + (round(c.delay_s * 1e9) if c is not None else 0)
             come.append((due, len(come), j, RawFrame(cid, data, due)))
         if key is not None:
             aid, ad = frames.encode(secoc.authenticate_pair(key, v, j, pair[0][1], pair[1][1]))
@@ -314,19 +302,17 @@ def _used(
 
     period, k_all = setup.period_ns, setup.n_ticks
     wait_ns = round(setup.scenario.bus.sensor_wait * period)
+    read = [periods_late(c[0], wait_ns, period) for c in come]  # the tick that reads each
     rx = StateReceiver((v,), setup.max_delta, setup.e2e_sm, max_age_ns=period,
                        max_late=setup.max_delta,
                        keys=None if key is None else {0: key, v: key})  # fmt: skip
     col = np.full(k_all, -1, np.int64)
     at = 0
     for k in range(k_all):
-        # The frames that come by the end of this tick's wait (one exactly at its end: the
-        # next tick's).
-        end = k * period + wait_ns
-        while at < len(come) and come[at][0] < end:
+        while at < len(come) and read[at] <= k:
             h = rx.on_frame(come[at][3], k)
             at += 1
-            if h is not None and h.source == v:
+            if h is not None:  # (a pair of v: it hears no other source)
                 col[k] = h.tick
         rx.take_rollbacks()
         rx.end_period()

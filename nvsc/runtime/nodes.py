@@ -58,7 +58,6 @@ from plants.actuation import Actuation, FallbackCfg, Limits, Radar, RadarCfg, ra
 from plants.deadline import DeadlineMonitor
 from transport import frames, ids, quant, secoc
 from transport.base import RawFrame, Transport
-from transport.e2e import SmConfig
 from transport.receiver import ALERT_KINDS, CommandReceiver, StateReceiver
 
 HELLO_PERIOD_S = 0.1
@@ -481,7 +480,7 @@ class PlantNode(Node):
         )
         key = self.key_of(secoc.command_link(i))
         state_key = self.key_of(secoc.state_link(i))
-        rx = CommandReceiver(i, monitor, max_delta_of(s), sm_config(s), key)
+        rx = CommandReceiver(i, monitor, s.max_delta, s.e2e_sm, key)
         self.receiver = rx
         wait_ns = round(s.scenario.bus.command_wait * s.period_ns)
         x = s.x_init[i - 1 : i].copy()
@@ -657,9 +656,9 @@ class ControllerNode(Node):
         if self.mac:
             state_keys = {j: self.key_of(secoc.state_link(j)) for j in (0, *nbrs)}
         # A state frame pairs with its status only if they came within a period (wall time).
-        rxs = StateReceiver(tuple(nbrs), max_delta_of(s), sm_config(s),
+        rxs = StateReceiver(tuple(nbrs), s.max_delta, s.e2e_sm,
                             max_age_ns=round(self.period_ns / clock.speed),
-                            max_late=max_delta_of(s), keys=state_keys,  # type: ignore[arg-type]
+                            max_late=s.max_delta, keys=state_keys,  # type: ignore[arg-type]
                             period_s=s.period_ns * 1e-9)  # fmt: skip
         n_alerts = 0
         # Last states heard; the plants' initial states are known from the scenario.
@@ -1145,16 +1144,6 @@ def _disjoint(windows: list[tuple[int, int]]) -> tuple[list[int], list[int]]:
             starts.append(a)
             ends.append(b)
     return starts, ends
-
-
-def max_delta_of(s: RunSetup) -> int:
-    """E2E MaxDeltaCounter of the run's receivers."""
-    return s.max_delta
-
-
-def sm_config(s: RunSetup) -> SmConfig:
-    """The E2E state machine thresholds of the run (``[e2e]``)."""
-    return s.e2e_sm
 
 
 def _vehicles(s: RunSetup) -> range:
