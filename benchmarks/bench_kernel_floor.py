@@ -65,7 +65,7 @@ def copy_tree(dst: Path, tanh: bool, sin: bool) -> Path:
     for p in PACKAGES:
         shutil.copytree(HERE / p, dst / p, ignore=ignore)
     if tanh:
-        patch(dst / "controllers" / "nvsc.py", "_ft", FAKE_TANH, r"np\.tanh\(")
+        patch(dst / "controllers" / "nvsc.py", "_ft", FAKE_TANH, r"(?<![\w.])tanh\(")
     if sin:
         patch(dst / "plants" / "disturbance.py", "_fs", FAKE_SIN, r"np\.sin\((?=n?omega)")
     return dst

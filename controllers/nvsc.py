@@ -40,6 +40,7 @@ from scipy.linalg import solve_continuous_are
 
 from nvsc.errors import ConfigError, DesignError
 from nvsc.jit import njit
+from nvsc.libm import tanh
 from nvsc.registry import Registry
 
 #: Controller variants: functions that adjust an :class:`NvscConfig`.
@@ -554,7 +555,7 @@ def sparse_neighbour_sums(ptr, cols, vals, e_all, varrho, out_e, out_eb):  # pra
             for q in range(ptr[i], ptr[i + 1]):
                 v = e_all[cols[q], r]
                 acc_e += vals[q] * v
-                acc_b += vals[q] * (v * np.tanh(varrho * v))
+                acc_b += vals[q] * (v * tanh(varrho * v))
             out_e[i, r] = acc_e
             out_eb[i, r] = acc_b
 
@@ -1068,14 +1069,28 @@ class NvscController:
 
 
 @njit(cache=True)
-def _fhat(x, i, eta, centres, inv_scales):  # pragma: no cover - jitted
-    """``fhat`` of vehicle ``i`` at its state ``x[i]`` with its weights ``eta[i]``."""
+def _activations(x, i, centres, inv_scales, act):  # pragma: no cover - jitted
+    """``act[l, k] = tanh((x[i, l] - c_lk) / s_l)``: the neurons of vehicle ``i`` at ``x[i]``."""
+    # A loop of nothing but exact tanh (nvsc.libm) over a row: LLVM vectorises it. The sums
+    # that use the activations run apart, in their own order.
+    m = centres.shape[1]
+    for l_ in range(3):
+        xl = x[i, l_]
+        for k in range(m):
+            act[l_, k] = tanh((xl - centres[l_, k]) * inv_scales[l_, k])
+
+
+@njit(cache=True)
+def _fhat(x, i, eta, centres, inv_scales, act):  # pragma: no cover - jitted
+    """``fhat`` of vehicle ``i`` at its state ``x[i]`` with its weights ``eta[i]``; ``act``
+    (3 x m) is scratch and holds the activations after the call."""
     # Rows by index, not as views: a view costs two atomic reference counts.
+    _activations(x, i, centres, inv_scales, act)
     acc = 0.0
     m = centres.shape[1]
     for l_ in range(3):
         for k in range(m):
-            acc += eta[i, l_, k] * np.tanh((x[i, l_] - centres[l_, k]) * inv_scales[l_, k])
+            acc += eta[i, l_, k] * act[l_, k]
     return acc
 
 
@@ -1106,6 +1121,7 @@ def _tick(
     xi = np.empty(3)
     dx = np.empty(3)
     act = np.empty((3, m))
+    wk = np.empty((3, m))
     xm = np.empty(3)
     xc = np.empty(3)
     for i in range(n):
@@ -1132,7 +1148,7 @@ def _tick(
                     u_d_prev[i] = ring_ud[slot, i]
                 else:
                     for r in range(3):
-                        uhat_frozen[i, r] = -k_o[r] * np.tanh(
+                        uhat_frozen[i, r] = -k_o[r] * tanh(
                             inv_phi * (p[i, r, 0] * (x_prev[i, 0] - xhat[i, 0])
                                        + p[i, r, 1] * (x_prev[i, 1] - xhat[i, 1])
                                        + p[i, r, 2] * (x_prev[i, 2] - xhat[i, 2]))
@@ -1170,7 +1186,7 @@ def _tick(
                     for k in range(m):
                         fp += eta[i, l_, k] * act_c[i, l_, k]
             elif use_est:
-                fp = _fhat(x_meas, i, eta, centres, inv_scales)
+                fp = _fhat(x_meas, i, eta, centres, inv_scales, wk)
             g = 1.0 if lump_n[i] == 0 else lump_gain
             lump[i] += g * (c - fp - lump[i])
             lump_n[i] += 1
@@ -1178,7 +1194,7 @@ def _tick(
                                   else min(max(u_cmd_prev[i], u_lo), u_hi))  # fmt: skip
         if (pred or was_stale) and started and use_obs:
             h = period / n_obs
-            fo = _fhat(x_meas, i, eta, centres, inv_scales) if use_est else 0.0
+            fo = _fhat(x_meas, i, eta, centres, inv_scales, wk) if use_est else 0.0
             first = seq  # the prediction runs over the periods ending at ticks first..seq
             if late:
                 # A sample newer than the chain's (it came late, e.g. held by the network):
@@ -1231,7 +1247,7 @@ def _tick(
                 xhat[i, r] = xm[r] - eo_hold[i, r]
         elif use_obs and started:
             h = period / n_obs
-            fo = _fhat(xhat, i, eta, centres, inv_scales) if use_est else 0.0
+            fo = _fhat(xhat, i, eta, centres, inv_scales, wk) if use_est else 0.0
             for k in range(n_obs):
                 frac = k / n_obs
                 for r in range(3):
@@ -1240,7 +1256,7 @@ def _tick(
                 # The observer's own injection stays live while attacked: only the uhat
                 # that enters the command is frozen (63); the measurements still arrive.
                 for r in range(3):
-                    uh[r] = -k_o[r] * np.tanh(
+                    uh[r] = -k_o[r] * tanh(
                         inv_phi * (p[i, r, 0] * eo[0] + p[i, r, 1] * eo[1] + p[i, r, 2] * eo[2])
                     )
                 for r in range(3):
@@ -1257,13 +1273,16 @@ def _tick(
             e[r] = xm[r] - x0[r] - delta[i, r]
         for r in range(3):
             pe[r] = p[i, r, 0] * e[0] + p[i, r, 1] * e[1] + p[i, r, 2] * e[2]
-            th[r] = np.tanh(inv_phi * pe[r]) if use_vs else 0.0
+            th[r] = tanh(inv_phi * pe[r]) if use_vs else 0.0
 
         fh = 0.0
         if use_est:
             for l_ in range(3):
+                xl = xm[l_]  # a scalar: the loop is then nothing but tanh (vectorised)
                 for k in range(m):
-                    act[l_, k] = np.tanh((xm[l_] - centres[l_, k]) * inv_scales[l_, k])
+                    act[l_, k] = tanh((xl - centres[l_, k]) * inv_scales[l_, k])
+            for l_ in range(3):
+                for k in range(m):
                     fh += eta[i, l_, k] * act[l_, k]
                     act_c[i, l_, k] = act[l_, k]
             for r in range(3):
@@ -1292,7 +1311,7 @@ def _tick(
             elif fr:
                 uh[r] = uhat_frozen[i, r]
             else:
-                uh[r] = -k_o[r] * np.tanh(
+                uh[r] = -k_o[r] * tanh(
                     inv_phi * (p[i, r, 0] * eo[0] + p[i, r, 1] * eo[1] + p[i, r, 2] * eo[2])
                 )
 

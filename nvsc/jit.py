@@ -40,9 +40,12 @@ from pathlib import Path
 from typing import Any
 
 import numba
+from llvmlite import ir
+from numba.core import types
 from numba.core.caching import NullCache
+from numba.extending import intrinsic
 
-__all__ = ["CACHE_DIR", "KEEP", "njit", "sources_digest"]
+__all__ = ["CACHE_DIR", "KEEP", "as_float64", "as_int64", "fdiv", "fma", "njit", "sources_digest"]
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The packages whose modules jitted code may use.
@@ -213,3 +216,57 @@ def njit(fn: Callable[..., Any] | None = None, **options: Any) -> Any:
     if options.get("cache"):
         _cached.append(disp)
     return disp
+
+
+# Operations numba's Python semantics do not give, for jitted code that must be exact to the
+# bit and stay vectorisable (nvsc.libm). They compile to one LLVM instruction each.
+
+
+@intrinsic
+def fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
+    """``a * b + c`` rounded once (IEEE 754 fusedMultiplyAdd), as jitted code's ``fma(a, b, c)``."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        f64 = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [f64], ir.FunctionType(f64, [f64] * 3))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@intrinsic
+def fdiv(typingctx: Any, a: Any, b: Any) -> Any:
+    """``a / b`` by IEEE 754 (``b == 0`` gives an infinity or NaN, no ZeroDivisionError).
+
+    numba's ``/`` tests the divisor and may raise; that branch keeps LLVM from vectorising
+    the loop around it.
+    """
+    sig = types.float64(types.float64, types.float64)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.fdiv(args[0], args[1])
+
+    return sig, codegen
+
+
+@intrinsic
+def as_int64(typingctx: Any, x: Any) -> Any:
+    """The bits of float64 ``x`` as an int64 (a reinterpretation, not a conversion)."""
+    sig = types.int64(types.float64)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return sig, codegen
+
+
+@intrinsic
+def as_float64(typingctx: Any, bits: Any) -> Any:
+    """The float64 whose bits are int64 ``bits`` (the inverse of :func:`as_int64`)."""
+    sig = types.float64(types.int64)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return sig, codegen

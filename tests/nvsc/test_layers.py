@@ -12,8 +12,9 @@ from nvsc import jit
 ROOT = Path(nvsc.__file__).resolve().parent.parent
 
 #: The base every layer may import: errors, the registry, seeding, bounded file reads and
-#: the compiled-code cache. They import nothing of nvsc but each other.
-BASE = {"nvsc.errors", "nvsc.registry", "nvsc.seeding", "nvsc.files", "nvsc.jit"}
+#: the compiled-code cache with the exact math it compiles in. They import nothing of nvsc but
+#: each other.
+BASE = {"nvsc.errors", "nvsc.registry", "nvsc.seeding", "nvsc.files", "nvsc.jit", "nvsc.libm"}
 #: The layers below the top package: the control laws, the models, the transports, the
 #: scenario files.
 LOWER = ("controllers", "plants", "transport", "scenarios")
