@@ -2,7 +2,7 @@
 
 The real-time targets of the simulation (paper-dos RTF >= 1000, 1000 followers RTF >= 5)
 ask whether anything but different numerics could reach them. This benchmark copies the
-sources to a temporary tree three times: as they are, with every ``np.tanh`` of the
+sources to a temporary tree three times: as they are, with every ``tanh`` (nvsc.libm) of the
 controller (``controllers/nvsc.py``) replaced by a cheap rational stand-in, and with the
 disturbance's ``np.sin`` (``plants/disturbance.py``) replaced too. It times the kernel on
 each copy in fresh processes, turn about (each copy compiles once, about 20 s, into a cache

@@ -21,8 +21,20 @@ doubles everywhere (``llvm.fma`` is exact on every target). tests/nvsc/test_libm
 bit for bit against the C library where that is glibc's FMA variant, and against a table of
 that library's results everywhere.
 
-References: fdlibm 5.3 ``s_tanh.c``, ``s_expm1.c`` (Sun Microsystems, 1993); glibc
-``sysdeps/ieee754/dbl-64/s_tanh.c``, ``s_expm1.c``, ``sysdeps/x86_64/fpu/multiarch/s_expm1-fma.c``.
+References: fdlibm 5.3 ``s_tanh.c``, ``s_expm1.c``; glibc ``sysdeps/ieee754/dbl-64/s_tanh.c``,
+``s_expm1.c`` (the polynomial in Estrin's order), ``sysdeps/x86_64/fpu/multiarch/s_expm1-fma.c``.
+The fusions were read from glibc 2.36's compiled ``__expm1_fma``. The algorithm and constants
+are fdlibm's, under its notice:
+
+    Copyright (C) 1993 by Sun Microsystems, Inc. All rights reserved.
+
+    Developed at SunPro, a Sun Microsystems, Inc. business.
+    Permission to use, copy, modify, and distribute this
+    software is freely granted, provided that this notice
+    is preserved.
+
+``sin`` is not ported: glibc's (IBM's accurate library, table-driven) is LGPL code, and
+fdlibm's rounds differently (docs/performance.md).
 """
 
 from __future__ import annotations
