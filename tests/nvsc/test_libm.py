@@ -173,3 +173,31 @@ def test_fdiv_by_zero_is_ieee_and_raises_nothing():
     assert q == -math.inf
     _, q, _, _ = _ops(0.0, 0.0, 0.0)
     assert math.isnan(q)
+
+
+def test_no_jitted_code_of_nvsc_calls_the_c_librarys_tanh():
+    # np.tanh or math.tanh in compiled code would be the C library's again: slower (a call
+    # per value, no vectorised loop) and its bits the machine's.
+    import ast
+    from pathlib import Path
+
+    from nvsc import jit
+
+    root = Path(jit.__file__).resolve().parent.parent
+    offenders = []
+    for pkg in jit.PACKAGES:
+        for path in sorted((root / pkg).rglob("*.py")):
+            for fn in ast.walk(ast.parse(path.read_text())):
+                if not isinstance(fn, ast.FunctionDef):
+                    continue
+                jitted = any(
+                    (d.func if isinstance(d, ast.Call) else d).id == "njit"
+                    for d in fn.decorator_list
+                    if isinstance(d.func if isinstance(d, ast.Call) else d, ast.Name)
+                )
+                offenders += [
+                    f"{path.relative_to(root)}:{node.lineno}"
+                    for node in ast.walk(fn) if jitted
+                    and isinstance(node, ast.Attribute) and node.attr == "tanh"
+                ]  # fmt: skip
+    assert offenders == []
