@@ -1068,16 +1068,14 @@ class NvscController:
         return TickOutputs(u, e, eo, fhat, uhat, u_d, state.frozen | predicted, predicted)
 
 
-@njit(cache=True)
-def _activations(x, i, centres, inv_scales, act):  # pragma: no cover - jitted
-    """``act[l, k] = tanh((x[i, l] - c_lk) / s_l)``: the neurons of vehicle ``i`` at ``x[i]``."""
+@njit(inline="always")
+def _neuron_row(xl, l_, centres, inv_scales, act):  # pragma: no cover - jitted
+    """``act[l, k] = tanh((x_l - c_lk) / s_l)`` for every neuron ``k`` of state component
+    ``l`` at ``x_l = xl``."""
     # A loop of nothing but exact tanh (nvsc.libm) over a row: LLVM vectorises it. The sums
     # that use the activations run apart, in their own order.
-    m = centres.shape[1]
-    for l_ in range(3):
-        xl = x[i, l_]
-        for k in range(m):
-            act[l_, k] = tanh((xl - centres[l_, k]) * inv_scales[l_, k])
+    for k in range(centres.shape[1]):
+        act[l_, k] = tanh((xl - centres[l_, k]) * inv_scales[l_, k])
 
 
 @njit(cache=True)
@@ -1085,7 +1083,8 @@ def _fhat(x, i, eta, centres, inv_scales, act):  # pragma: no cover - jitted
     """``fhat`` of vehicle ``i`` at its state ``x[i]`` with its weights ``eta[i]``; ``act``
     (3 x m) is scratch and holds the activations after the call."""
     # Rows by index, not as views: a view costs two atomic reference counts.
-    _activations(x, i, centres, inv_scales, act)
+    for l_ in range(3):
+        _neuron_row(x[i, l_], l_, centres, inv_scales, act)
     acc = 0.0
     m = centres.shape[1]
     for l_ in range(3):
@@ -1120,8 +1119,9 @@ def _tick(
     uh = np.empty(3)
     xi = np.empty(3)
     dx = np.empty(3)
+    # The activations at the state used; also _fhat's scratch, whose calls all come
+    # before a vehicle's own activations overwrite it.
     act = np.empty((3, m))
-    wk = np.empty((3, m))
     xm = np.empty(3)
     xc = np.empty(3)
     for i in range(n):
@@ -1186,7 +1186,7 @@ def _tick(
                     for k in range(m):
                         fp += eta[i, l_, k] * act_c[i, l_, k]
             elif use_est:
-                fp = _fhat(x_meas, i, eta, centres, inv_scales, wk)
+                fp = _fhat(x_meas, i, eta, centres, inv_scales, act)
             g = 1.0 if lump_n[i] == 0 else lump_gain
             lump[i] += g * (c - fp - lump[i])
             lump_n[i] += 1
@@ -1194,7 +1194,7 @@ def _tick(
                                   else min(max(u_cmd_prev[i], u_lo), u_hi))  # fmt: skip
         if (pred or was_stale) and started and use_obs:
             h = period / n_obs
-            fo = _fhat(x_meas, i, eta, centres, inv_scales, wk) if use_est else 0.0
+            fo = _fhat(x_meas, i, eta, centres, inv_scales, act) if use_est else 0.0
             first = seq  # the prediction runs over the periods ending at ticks first..seq
             if late:
                 # A sample newer than the chain's (it came late, e.g. held by the network):
@@ -1247,7 +1247,7 @@ def _tick(
                 xhat[i, r] = xm[r] - eo_hold[i, r]
         elif use_obs and started:
             h = period / n_obs
-            fo = _fhat(xhat, i, eta, centres, inv_scales, wk) if use_est else 0.0
+            fo = _fhat(xhat, i, eta, centres, inv_scales, act) if use_est else 0.0
             for k in range(n_obs):
                 frac = k / n_obs
                 for r in range(3):
@@ -1278,9 +1278,7 @@ def _tick(
         fh = 0.0
         if use_est:
             for l_ in range(3):
-                xl = xm[l_]  # a scalar: the loop is then nothing but tanh (vectorised)
-                for k in range(m):
-                    act[l_, k] = tanh((xl - centres[l_, k]) * inv_scales[l_, k])
+                _neuron_row(xm[l_], l_, centres, inv_scales, act)
             for l_ in range(3):
                 for k in range(m):
                     fh += eta[i, l_, k] * act[l_, k]
